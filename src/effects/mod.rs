@@ -1,0 +1,1 @@
+//! Weather effect presets (being written).

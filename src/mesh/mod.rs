@@ -1,0 +1,1 @@
+//! Collision meshes (being written).

@@ -1,0 +1,1 @@
+//! The Bevy integration (being written).

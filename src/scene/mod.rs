@@ -1,0 +1,1 @@
+//! Scene frame, cameras and the embedded demo scene (being written).
