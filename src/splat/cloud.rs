@@ -168,7 +168,15 @@ impl GaussianCloud {
     }
 
     /// Appends one Gaussian. `rest` must hold `rest_coeffs()` triples.
-    pub fn push(&mut self, position: Vec3, log_scale: Vec3, rotation: Quat, opacity_logit: f32, dc: Vec3, rest: &[Vec3]) {
+    pub fn push(
+        &mut self,
+        position: Vec3,
+        log_scale: Vec3,
+        rotation: Quat,
+        opacity_logit: f32,
+        dc: Vec3,
+        rest: &[Vec3],
+    ) {
         debug_assert_eq!(rest.len(), self.rest_coeffs());
         self.positions.push(position);
         self.log_scales.push(log_scale);
@@ -277,12 +285,8 @@ impl GaussianCloud {
     pub fn stats(&self) -> CloudStats {
         let n = self.len();
         let dc = Summary::of(self.sh_dc.iter().flat_map(|d| sh_dc_to_rgb(*d).to_array()));
-        let in_unit = self
-            .sh_dc
-            .iter()
-            .flat_map(|d| sh_dc_to_rgb(*d).to_array())
-            .filter(|c| (0.0..=1.0).contains(c))
-            .count();
+        let in_unit =
+            self.sh_dc.iter().flat_map(|d| sh_dc_to_rgb(*d).to_array()).filter(|c| (0.0..=1.0).contains(c)).count();
         CloudStats {
             count: n,
             sh_degree: self.sh_degree,

@@ -124,7 +124,11 @@ pub fn detect_format(bytes: &[u8], extension: Option<&str>) -> Option<SplatForma
 }
 
 /// Decodes a file's bytes in whatever supported format they are.
-pub fn decode_bytes(bytes: &[u8], extension: Option<&str>, options: LoadOptions) -> Result<LoadedCloud, DecodeOrUnknown> {
+pub fn decode_bytes(
+    bytes: &[u8],
+    extension: Option<&str>,
+    options: LoadOptions,
+) -> Result<LoadedCloud, DecodeOrUnknown> {
     let format = detect_format(bytes, extension).ok_or_else(|| DecodeOrUnknown::Unknown(describe_unknown(bytes)))?;
     let decoded = match format {
         SplatFormat::InriaPly => ply::decode(bytes),
@@ -133,7 +137,8 @@ pub fn decode_bytes(bytes: &[u8], extension: Option<&str>, options: LoadOptions)
         SplatFormat::Spz => spz::decode(bytes),
     }
     .map_err(DecodeOrUnknown::Decode)?;
-    let (cloud, dropped) = apply_non_finite_policy(decoded.cloud, format, options.non_finite).map_err(DecodeOrUnknown::Decode)?;
+    let (cloud, dropped) =
+        apply_non_finite_policy(decoded.cloud, format, options.non_finite).map_err(DecodeOrUnknown::Decode)?;
     Ok(LoadedCloud { cloud, format, detail: decoded.detail, dropped })
 }
 
@@ -157,7 +162,8 @@ fn describe_unknown(bytes: &[u8]) -> String {
 /// Reads and decodes a splat file of any supported format.
 pub fn read_splat_file(path: impl AsRef<Path>, options: LoadOptions) -> Result<LoadedCloud, SplatError> {
     let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|source| SplatError::Io { path: path.into(), action: "cannot read", source })?;
+    let bytes =
+        std::fs::read(path).map_err(|source| SplatError::Io { path: path.into(), action: "cannot read", source })?;
     let ext = path.extension().and_then(|e| e.to_str());
     decode_bytes(&bytes, ext, options).map_err(|e| match e {
         DecodeOrUnknown::Decode(source) => SplatError::decode(path, source),
@@ -178,8 +184,13 @@ pub fn encode(cloud: &GaussianCloud, format: SplatFormat) -> Result<Vec<u8>, Str
 /// `path`, then renamed, so a failure never leaves a partial output.
 pub fn write_splat_file(path: impl AsRef<Path>, cloud: &GaussianCloud, format: SplatFormat) -> Result<(), SplatError> {
     let path = path.as_ref();
-    let bytes = encode(cloud, format).map_err(|problem| SplatError::Unwritable { path: path.into(), format, problem })?;
-    write_atomically(path, &bytes).map_err(|source| SplatError::Io { path: path.into(), action: "cannot write", source })
+    let bytes =
+        encode(cloud, format).map_err(|problem| SplatError::Unwritable { path: path.into(), format, problem })?;
+    write_atomically(path, &bytes).map_err(|source| SplatError::Io {
+        path: path.into(),
+        action: "cannot write",
+        source,
+    })
 }
 
 /// Writes `bytes` to `path` through a temporary file in the same directory and a rename.
@@ -237,7 +248,9 @@ fn describe_bad_gaussian(c: &GaussianCloud, i: usize, format: SplatFormat) -> De
         return DecodeError::field(
             format,
             "rotation",
-            format!("Gaussian {i} has a zero quaternion (no rotation); load with the drop policy to skip such Gaussians"),
+            format!(
+                "Gaussian {i} has a zero quaternion (no rotation); load with the drop policy to skip such Gaussians"
+            ),
         );
     };
     DecodeError::field(
