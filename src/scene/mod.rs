@@ -1,1 +1,7 @@
-//! Scene frame, cameras and the embedded demo scene (being written).
+//! Scene frame, cameras and the embedded demo scene.
+//!
+//! Every scene the crate builds or expects is y-up, right-handed, in metres.
+
+pub mod demo;
+
+pub use demo::{DemoPart, DemoScene, DemoSceneOptions, build_demo_scene};

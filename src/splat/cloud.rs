@@ -122,11 +122,21 @@ pub struct CloudStats {
     pub dc_color: Option<Summary>,
     /// Fraction of DC colour channels inside [0, 1].
     pub dc_color_in_unit: f32,
-    /// Gaussians with at least one non-finite parameter.
+    /// Gaussians with at least one non-finite parameter (including ±∞ opacity logits).
     pub non_finite: usize,
+    /// Of those, Gaussians whose only non-finite value is a saturated (±∞) opacity logit.
+    pub saturated_opacity: usize,
+    /// Gaussians the default load policy rejects: NaN anywhere, ±∞ outside the opacity,
+    /// or a zero quaternion (see [`GaussianCloud::is_usable_at`]).
+    pub unusable: usize,
     /// Gaussians whose stored quaternion is (near) zero and so has no rotation.
     pub zero_quaternions: usize,
 }
+
+/// Sign of each non-DC real SH basis function (degree 1–3, basis order of
+/// [`super::sh::sh_basis`]) under (x, y, z) → (x, −y, −z): odd powers of y + z flip.
+pub const SH_SIGNS_UNDER_X_FLIP: [f32; 15] =
+    [-1.0, -1.0, 1.0, -1.0, 1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0, -1.0, 1.0, -1.0, 1.0];
 
 /// A stored quaternion with squared norm below this has no usable direction.
 pub const ZERO_QUAT_NORM2: f32 = 1e-12;
@@ -247,6 +257,22 @@ impl GaussianCloud {
             && self.rest(i).iter().all(|c| c.is_finite())
     }
 
+    /// True when Gaussian `i` can be rendered and simulated: every parameter finite except
+    /// that the opacity logit may be ±∞ (a saturated opacity of exactly 1 or 0, which
+    /// trained files do contain — fox.ply has 37 `+inf` logits), and the quaternion is not
+    /// zero.
+    pub fn is_usable_at(&self, i: usize) -> bool {
+        let o = self.opacity_logits[i];
+        let opacity_ok = o.is_finite() || o.is_infinite();
+        opacity_ok
+            && self.positions[i].is_finite()
+            && self.log_scales[i].is_finite()
+            && self.rotations[i].is_finite()
+            && self.sh_dc[i].is_finite()
+            && self.rest(i).iter().all(|c| c.is_finite())
+            && !self.has_zero_quaternion(i)
+    }
+
     /// True when the stored quaternion of Gaussian `i` is (near) zero.
     pub fn has_zero_quaternion(&self, i: usize) -> bool {
         self.rotations[i].length_squared() < ZERO_QUAT_NORM2
@@ -276,6 +302,27 @@ impl GaussianCloud {
         }
     }
 
+    /// Rotates the whole cloud by 180° about the x axis, (x, y, z) → (x, −y, −z): the
+    /// change between right-up-back (OpenGL, SPZ) and right-down-front (COLMAP, INRIA PLY)
+    /// axes. Positions and rotations are conjugated, and each SH coefficient is multiplied
+    /// by the sign its basis function takes under the flip ([`SH_SIGNS_UNDER_X_FLIP`]), so
+    /// the view-dependent colour is preserved. The map is its own inverse.
+    pub fn rotate_180_about_x(&mut self) {
+        for p in &mut self.positions {
+            *p = Vec3::new(p.x, -p.y, -p.z);
+        }
+        for q in &mut self.rotations {
+            // q' = r q r⁻¹ with r = (0, 1, 0, 0) leaves w and x and negates y and z.
+            *q = Quat::from_xyzw(q.x, -q.y, -q.z, q.w);
+        }
+        let k = self.rest_coeffs();
+        if k > 0 {
+            for (j, c) in self.sh_rest.iter_mut().enumerate() {
+                *c *= SH_SIGNS_UNDER_X_FLIP[j % k];
+            }
+        }
+    }
+
     /// Bounds of the finite centres.
     pub fn bounds(&self) -> Option<Aabb> {
         Aabb::from_points(&self.positions)
@@ -297,6 +344,10 @@ impl GaussianCloud {
             dc_color: dc,
             dc_color_in_unit: if n == 0 { 0.0 } else { in_unit as f32 / (3 * n) as f32 },
             non_finite: (0..n).filter(|&i| !self.is_finite_at(i)).count(),
+            saturated_opacity: (0..n)
+                .filter(|&i| self.opacity_logits[i].is_infinite() && self.is_usable_at(i) && !self.is_finite_at(i))
+                .count(),
+            unusable: (0..n).filter(|&i| !self.is_usable_at(i)).count(),
             zero_quaternions: (0..n).filter(|&i| self.has_zero_quaternion(i)).count(),
         }
     }
@@ -334,6 +385,32 @@ mod tests {
         assert!(c.is_consistent());
         assert_eq!(c.positions, vec![Vec3::ONE]);
         assert_eq!(c.rest(0), &[Vec3::splat(0.2); 3]);
+    }
+
+    #[test]
+    fn flipping_axes_preserves_view_dependent_colour_and_covariance() {
+        let mut rng = crate::rng::SplitMix64::new(3);
+        let mut c = GaussianCloud::with_degree(3);
+        for _ in 0..20 {
+            let v = |r: &mut crate::rng::SplitMix64| Vec3::new(r.normal_f32(), r.normal_f32(), r.normal_f32());
+            let rest: Vec<Vec3> = (0..15).map(|_| v(&mut rng) * 0.2).collect();
+            let q = Quat::from_xyzw(rng.normal_f32(), rng.normal_f32(), rng.normal_f32(), rng.normal_f32());
+            c.push(v(&mut rng), v(&mut rng) * 0.3 - Vec3::splat(2.0), q, 0.3, v(&mut rng), &rest);
+        }
+        let mut f = c.clone();
+        f.rotate_180_about_x();
+        let flip = |p: Vec3| Vec3::new(p.x, -p.y, -p.z);
+        let m = glam::Mat3::from_diagonal(Vec3::new(1.0, -1.0, -1.0));
+        for i in 0..c.len() {
+            for cam in [Vec3::new(3.0, 1.0, -2.0), Vec3::new(-1.0, 4.0, 0.5)] {
+                let d = (c.color(i, cam) - f.color(i, flip(cam))).abs().max_element();
+                assert!(d < 1e-5, "colour changed by {d}");
+            }
+            let want = m * c.covariance(i) * m;
+            assert!((f.covariance(i) - want).abs().to_cols_array().iter().all(|e| *e < 1e-5));
+        }
+        f.rotate_180_about_x();
+        assert_eq!(f, c, "the flip is an involution");
     }
 
     #[test]

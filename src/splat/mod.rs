@@ -7,8 +7,9 @@
 //! | antimatter15 `.splat` (32 bytes per splat) | ✓ | ✓ | size multiple of 32 and plausible content (no magic) |
 //! | Niantic `.spz` v2/v3 (gzip), v4 (zstd streams), raw | ✓ | | gzip magic / `NGSP` |
 //!
-//! **Non-finite policy.** A Gaussian with a NaN/Inf parameter, or a zero quaternion, has
-//! no meaning. By default ([`NonFinitePolicy::Reject`]) loading fails with an error naming
+//! **Non-finite policy.** A Gaussian with a NaN anywhere, ±∞ in its position, scale,
+//! rotation or SH, or a zero quaternion, has no meaning; an opacity logit of ±∞ is kept (it
+//! is a saturated opacity of 1 or 0, which trained files contain). By default ([`NonFinitePolicy::Reject`]) loading fails with an error naming
 //! the first such Gaussian and field; [`NonFinitePolicy::Drop`] removes them and reports
 //! how many; [`NonFinitePolicy::Keep`] keeps them verbatim (used by `info` to count them).
 
@@ -216,7 +217,7 @@ pub fn apply_non_finite_policy(
     if policy == NonFinitePolicy::Keep {
         return Ok((cloud, 0));
     }
-    let bad = |c: &GaussianCloud, i: usize| !c.is_finite_at(i) || c.has_zero_quaternion(i);
+    let bad = |c: &GaussianCloud, i: usize| !c.is_usable_at(i);
     let first_bad = (0..cloud.len()).find(|&i| bad(&cloud, i));
     let Some(first) = first_bad else { return Ok((cloud, 0)) };
     match policy {
@@ -238,7 +239,7 @@ fn describe_bad_gaussian(c: &GaussianCloud, i: usize, format: SplatFormat) -> De
         "scale"
     } else if !c.rotations[i].is_finite() {
         "rotation"
-    } else if !c.opacity_logits[i].is_finite() {
+    } else if c.opacity_logits[i].is_nan() {
         "opacity"
     } else if !c.sh_dc[i].is_finite() {
         "f_dc"

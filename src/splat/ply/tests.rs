@@ -123,10 +123,11 @@ fn sh_rest_is_channel_major_and_evaluates_to_the_hand_computed_colour() {
     let cloud = load(&build_ply(PlyEncoding::BinaryLittleEndian, &refs, &[row])).unwrap();
     assert_eq!(cloud.sh_degree, 3);
     let rest = cloud.rest(0);
-    for k in 0..r {
-        for c in 0..3 {
+    assert_eq!(rest.len(), r);
+    for (k, coeff) in rest.iter().enumerate() {
+        for (c, got) in coeff.to_array().into_iter().enumerate() {
             let want = (scale * (100.0 * c as f64 + k as f64 + 1.0)) as f32;
-            assert_eq!(rest[k][c], want, "coefficient {k} channel {c}");
+            assert_eq!(got, want, "coefficient {k} channel {c}");
         }
     }
     // Hand evaluation along d = (0.6, 0, 0.8) (unit), degrees 0–2 written out; degree-3

@@ -1,0 +1,410 @@
+//! The data model of a weather effect: every parameter of the paper's four effects.
+//!
+//! One [`EffectPreset`] describes one effect end to end — the MPM material of the emitted
+//! particles, the emitter, the solver frame, the rule that turns a moving particle into a
+//! collided one, how active and collided particles look, how collisions are handled, and
+//! the prompt of the appearance bake. Presets are plain data, read from and written to
+//! `.weather.ron` files (see [`super::builtin`] for the four shipped ones).
+//!
+//! Units, stated on every field:
+//! - **simulation units**: the normalised simulation box. The scene is ground-aligned,
+//!   scaled so its longest side is 1 and its bottom sits at y = 0 (reference code §1.2).
+//!   The solver treats this box as one metre with SI material constants, so velocities are
+//!   simulation units per second and gravity simulation units per second².
+//! - **scene units**: the world frame of the captured splat scene (Gaussian scales, surface
+//!   offsets, clone offsets — the reference renderers apply these after the inverse
+//!   normalisation).
+//! - **per frame**: one simulation frame is `frame_dt` seconds of simulated time (4 ms in
+//!   the reference), several MPM substeps.
+//!
+//! "Reference" below means the Let it Snow! code (`let_it_snow_code.md`), "supplement"
+//! the paper's supplementary material, §8.
+
+use glam::Vec3;
+use serde::{Deserialize, Serialize};
+
+/// A complete, self-contained description of one weather effect.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EffectPreset {
+    /// Short identifier, e.g. `snowfall`; the built-in presets use their file stem.
+    pub name: String,
+    /// One sentence for users, shown by `splat-weather effects`.
+    pub description: String,
+    /// MPM material of the emitted particles (supplement §8.3, reference §1.3–1.4).
+    pub material: MaterialSettings,
+    /// Where, how many and how fast particles are emitted (supplement §8.3, reference §1.5).
+    pub emitter: EmitterSettings,
+    /// Gravity in simulation units per second² (supplement §8.3; reference configs `gravity`).
+    pub gravity: Vec3,
+    /// MPM grid cells per side of the unit simulation box (reference `grid_resolution` = 64,
+    /// supplement §8.1: 64³).
+    pub grid_resolution: u32,
+    /// Number of simulation frames (reference `num_simulation_steps` = 500, supplement §8.1).
+    pub frames: u32,
+    /// Simulated seconds per frame (reference `--mpm_step_size` = 4e-3 s; the solver splits
+    /// it into substeps of at most 2e-2·dx).
+    pub frame_dt: f32,
+    /// When a moving particle stops and becomes a collided one (reference §1.6).
+    pub freeze: FreezeSettings,
+    /// Look of active (moving) and collided (settled) particles (reference §2, §6).
+    pub appearance: AppearanceSettings,
+    /// What happens to collided particles (supplement §8.2, reference §2).
+    pub collision: CollisionSettings,
+    /// Text prompt and regulariser weights of the Video-SDS appearance bake (supplement §8.1, §8.4).
+    pub bake: BakeSettings,
+}
+
+impl EffectPreset {
+    /// Number of emission batches over the run: frames 0, interval, 2·interval, … below
+    /// `frames` (reference: 250).
+    pub fn batch_count(&self) -> u64 {
+        u64::from(self.frames).div_ceil(u64::from(self.emitter.interval_frames.max(1)))
+    }
+
+    /// Particles emitted over the whole run (reference: 250k; fog 1.25M).
+    pub fn emitted_particle_count(&self) -> u64 {
+        self.batch_count() * u64::from(self.emitter.particles_per_batch)
+    }
+
+    /// Simulated time of the whole run, seconds (reference: 500 × 4 ms = 2 s).
+    pub fn simulated_seconds(&self) -> f32 {
+        self.frames as f32 * self.frame_dt
+    }
+}
+
+/// Constitutive model of the emitted particles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum MaterialKind {
+    /// Stomakhin et al. 2013 snow: fixed-corotated elasticity with clamped singular values and
+    /// hardening (reference material id 2).
+    Snow,
+    /// Weakly compressible fluid: only the volume ratio J is kept, μ = 0 (reference id 0).
+    Water,
+    /// Drucker–Prager sand, Klár et al. 2016 return mapping (reference id 3).
+    Sand,
+}
+
+impl MaterialKind {
+    /// Lower-case name for messages and listings.
+    pub fn label(self) -> &'static str {
+        match self {
+            MaterialKind::Snow => "snow",
+            MaterialKind::Water => "water",
+            MaterialKind::Sand => "sand",
+        }
+    }
+}
+
+/// Material constants of the emitted particles. The scene particles are always the
+/// stationary material (reference §1.3) and are not configured here.
+///
+/// The snow- and sand-specific constants are present in every preset, as in the reference
+/// solver where they are global constants; each is read only for its own material kind, so
+/// switching `kind` needs no other edit.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MaterialSettings {
+    /// Constitutive model (reference configs `material_type`; fog is water).
+    pub kind: MaterialKind,
+    /// Young's modulus E as a scale of 1e6 Pa: E = 1e6 · this (reference `E_scale`,
+    /// configs `youngs_modulus`; supplement §8.3: 0.14 snow, 0.08 rain, sand and fog).
+    pub youngs_modulus_scale: f32,
+    /// Poisson ratio ν, dimensionless (supplement §8.3: 0.2 snow, 0.45 rain, 0.3 sand and fog).
+    pub poisson_ratio: f32,
+    /// Rest density in kg/m³ (simulation units treated as metres). The reference gives every
+    /// particle the mass `p_rho · dx³` with `p_rho = 1000`, whatever the material.
+    pub density: f32,
+    /// Snow hardening coefficient ξ, dimensionless: the Lamé parameters are scaled by
+    /// exp(ξ(1 − Jp)) (reference solver constant 10, as Stomakhin 2013). Read only for snow.
+    pub hardening: f32,
+    /// Snow critical compression θc, dimensionless: singular values of the elastic deformation
+    /// are clamped below at 1 − θc (reference 2.5e-2). Read only for snow.
+    pub critical_compression: f32,
+    /// Snow critical stretch θs, dimensionless: singular values are clamped above at 1 + θs
+    /// (reference 4.5e-3, taichi_elements' value; Stomakhin 2013 uses 7.5e-3). Read only for snow.
+    pub critical_stretch: f32,
+    /// Drucker–Prager friction angle φ in degrees (reference hard-codes 45°, giving
+    /// α = √(2/3)·2 sinφ/(3 − sinφ) ≈ 0.5036). Read only for sand.
+    pub friction_angle_deg: f32,
+}
+
+/// Where emitted particles are placed in the emitter region.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum EmissionMode {
+    /// Particles are born in a thin slab above the scene and fall into it (snow, rain). The
+    /// reference uses y ∈ [0.80, 0.95]; note that this band can lie inside tall geometry.
+    Top,
+    /// Particles are born throughout the scene volume (fog, and sand in the reference code,
+    /// which picks this branch whenever |initial_velocity.y| < 0.01), y ∈ [0.05, 0.95].
+    Volumetric,
+}
+
+impl EmissionMode {
+    /// Lower-case name for messages and listings.
+    pub fn label(self) -> &'static str {
+        match self {
+            EmissionMode::Top => "top",
+            EmissionMode::Volumetric => "volumetric",
+        }
+    }
+}
+
+/// An axis-aligned box in the normalised simulation box [0, 1]³.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EmissionRegion {
+    /// Lower corner, simulation units.
+    pub min: Vec3,
+    /// Upper corner, simulation units; strictly greater than `min` on every axis.
+    pub max: Vec3,
+}
+
+impl EmissionRegion {
+    /// Edge lengths, simulation units.
+    pub fn size(&self) -> Vec3 {
+        self.max - self.min
+    }
+
+    /// Whether `point` lies inside the box (boundary included).
+    pub fn contains(&self, point: Vec3) -> bool {
+        point.cmpge(self.min).all() && point.cmple(self.max).all()
+    }
+}
+
+/// The particle emitter. A batch is emitted before stepping on every frame `f` with
+/// `f % interval_frames == 0` (reference §1.5: frames 0, 2, …, 498, i.e. 250 batches).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EmitterSettings {
+    /// Top or volumetric emission; informs how the region is meant (see [`EmissionMode`]).
+    pub mode: EmissionMode,
+    /// Box in which positions are drawn uniformly, simulation units. Reference: x, z ∈
+    /// [0.05, 0.95]; y ∈ [0.80, 0.95] for top emission, [0.05, 0.95] for volumetric.
+    pub region: EmissionRegion,
+    /// Particles per batch (reference `num_particles_per_emission`: 1000; fog 5000).
+    pub particles_per_batch: u32,
+    /// Frames between batches (reference `emission_interval` = 2).
+    pub interval_frames: u32,
+    /// Mean initial velocity, simulation units per second (reference `initial_velocity`).
+    pub initial_velocity: Vec3,
+    /// Per-axis half-range v of the velocity perturbation, simulation units per second: each
+    /// particle independently gets `initial_velocity + U(−v, v)` per axis.
+    ///
+    /// This is per particle. The reference code draws the same distribution but passes only
+    /// the *mean over the batch* to the solver, so every particle of a batch shares one
+    /// velocity and the variation is averaged away — a bug we do not reproduce.
+    pub velocity_variation: Vec3,
+}
+
+/// The test that turns an active particle into a collided ("static") one, run once per frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum FreezeRule {
+    /// Frozen when |Δy| over one frame is below the threshold, or when the particle leaves
+    /// the box (y < 0, x or z outside [0, 1]). Reference `update_active_snow_particles`,
+    /// which the reference driver uses for every effect; ours for snow and rain.
+    VerticalDisplacement,
+    /// Frozen when the full displacement ‖Δx‖ over one frame is below the threshold, or when
+    /// the particle leaves the box. Reference `update_active_sand_particles` (not called by
+    /// the reference driver, under whose snow rule wind-driven sand freezes at once).
+    Displacement,
+    /// Never frozen by motion; a particle that leaves the unit box is removed, never snapped
+    /// or accumulated. Our reading of the reference's fog rule, whose own test
+    /// (`x > thr or y < 0 or z > thr`) compares coordinates with a displacement threshold.
+    LeaveBoxOnly,
+}
+
+impl FreezeRule {
+    /// Human-readable form of the test, used in listings.
+    pub fn label(self) -> &'static str {
+        match self {
+            FreezeRule::VerticalDisplacement => "|Δy| per frame < threshold, or out of box",
+            FreezeRule::Displacement => "‖Δx‖ per frame < threshold, or out of box",
+            FreezeRule::LeaveBoxOnly => "never by motion; removed when out of box",
+        }
+    }
+}
+
+/// When a moving particle stops.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FreezeSettings {
+    /// The test (see [`FreezeRule`]).
+    pub rule: FreezeRule,
+    /// Displacement threshold, simulation units **per frame** (not per second): reference
+    /// `active_threshold` = 0.001, i.e. ≈ 0.25 units/s at 4 ms frames. Unused by
+    /// [`FreezeRule::LeaveBoxOnly`].
+    pub threshold: f32,
+}
+
+/// Look of the effect's Gaussians. All effect Gaussians have identity rotation (reference §2),
+/// so a 3-vector scale is along the world axes of the scene.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AppearanceSettings {
+    /// Moving particles.
+    pub active: ActiveAppearance,
+    /// Particles that have collided (frozen) and were snapped onto the surface.
+    pub collided: CollidedAppearance,
+    /// Extra Gaussians drawn near each moving particle (sand only in the reference).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clones: Option<CloneSettings>,
+}
+
+/// Look of moving particles (the paper's A_init^active, supplement §8.4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActiveAppearance {
+    /// Per-axis standard deviation of the Gaussian, scene units (activated, not log). Rain
+    /// uses it as the streak shape, elongated along y.
+    pub scale: Vec3,
+    /// Opacity in [0, 1] once warmed up.
+    pub opacity: f32,
+    /// Linear RGB colour, each channel in [0, 1].
+    pub color: Vec3,
+    /// Opacity ramps as `opacity · min(1, frame / warmup_frames)`; 0 disables the ramp
+    /// (reference snow `WARMUP_FRAMES` = 250; the other renderers have none).
+    pub warmup_frames: u32,
+}
+
+/// Look of collided particles (the paper's A_init^collided, supplement §8.4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CollidedAppearance {
+    /// Per-axis standard deviation, scene units (reference `surface_scale`, 0.005; snow
+    /// 0.015 at commit 602a). For sand, the axis along the surface normal is further
+    /// multiplied by `anisotropy`.
+    pub scale: Vec3,
+    /// Opacity in [0, 1] (reference: snow 1.0, sand 0.7, rain 0 — fallen rain is invisible
+    /// and shows only as wetness).
+    pub opacity: f32,
+    /// Linear RGB colour, each channel in [0, 1]. For rain this is the fallen-rain colour
+    /// (`fallen_colors` in the reference renderer, absent from its config).
+    pub color: Vec3,
+    /// Distance from the closest mesh point along its normal, scene units (reference
+    /// `surface_offset`: 0.001; snow 0.003 at commit 602a).
+    pub surface_offset: f32,
+    /// Factor on the scale along the surface normal; 1 keeps the Gaussian as is, < 1
+    /// flattens it into a thin layer on the surface (supplement §8.2, sand). Applied when
+    /// `collision.flatten` is set.
+    pub anisotropy: f32,
+}
+
+/// Clones of each moving particle (reference sandstorm renderer: one clone per particle at
+/// `pos + U(offset_min, offset_max)` per axis, always positive, scene units).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CloneSettings {
+    /// Clones per moving particle (reference: 1).
+    pub count_per_particle: u32,
+    /// Lower bound of the per-axis offset, scene units (reference 0.001).
+    pub offset_min: f32,
+    /// Upper bound of the per-axis offset, scene units (reference 0.005).
+    pub offset_max: f32,
+    /// Per-axis standard deviation of a clone, scene units (reference `clone_scale`, not in
+    /// its config).
+    pub scale: Vec3,
+    /// Opacity of a clone in [0, 1] (reference `clone_opacity`, not in its config).
+    pub opacity: f32,
+}
+
+/// What happens when a particle collides (supplement §8.2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CollisionSettings {
+    /// Frozen particles are snapped to the closest mesh point (plus the surface offset) and
+    /// stay drawn from the next frame on with the collided appearance (snow, sand; rain too,
+    /// at zero opacity). False: they are dropped (fog).
+    pub accumulate: bool,
+    /// Scale collided Gaussians by `appearance.collided.anisotropy` along the surface normal
+    /// (sand's thin, flat accumulations). The reference flattens world z instead, a bug.
+    pub flatten: bool,
+    /// Surface wetness grid that darkens the scene where rain lands (rain only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wetness: Option<WetnessSettings>,
+}
+
+/// The rain wetness grid (supplement §8.2; reference `WetnessGrid`, present only in the
+/// reference's commented-out code). The grid spans the collision mesh's bounding box.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WetnessSettings {
+    /// Cells per side of the grid over the mesh bounds (reference `wetness_grid_res` = 64).
+    pub resolution: u32,
+    /// Wetness added per collided particle, spread by the kernel (reference intensity 0.5).
+    pub deposit: f32,
+    /// Radius r of the (2r+1)³ Gaussian kernel (σ = r/2), cells (reference call uses 2).
+    pub kernel_radius: u32,
+    /// Factor applied to the whole grid at each decay, in (0, 1] (reference 0.95).
+    pub decay_rate: f32,
+    /// Frames between decays (reference `decay_steps`, not in its config).
+    pub decay_interval_frames: u32,
+    /// Maximum relative darkening: colour · (1 − darkening · wetness), wetness clamped to
+    /// [0, 1] (reference 0.2).
+    pub darkening: f32,
+}
+
+/// Settings of the Video-SDS appearance bake (supplement §8.1, §8.4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BakeSettings {
+    /// Text prompt with a `{scene_description}` placeholder (supplement §8.4).
+    pub prompt_template: String,
+    /// Regulariser weights, each multiplied by the detached |L_SDS| (supplement §8.1).
+    pub regularisation: RegularisationWeights,
+}
+
+/// The text placeholder that [`BakeSettings::prompt`] replaces.
+pub const SCENE_DESCRIPTION_PLACEHOLDER: &str = "{scene_description}";
+
+impl BakeSettings {
+    /// The prompt for one scene, e.g. `prompt("A table with a vase on it in a garden")`.
+    pub fn prompt(&self, scene_description: &str) -> String {
+        self.prompt_template.replace(SCENE_DESCRIPTION_PLACEHOLDER, scene_description)
+    }
+}
+
+/// Regulariser weights of the bake, dimensionless, relative to |L_SDS| (supplement §8.1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RegularisationWeights {
+    /// λ_xyz, position deviation from the simulated trajectory (0.1).
+    pub position: f32,
+    /// λ_vel, velocity deviation (0.1).
+    pub velocity: f32,
+    /// λ_rot, angular velocity (0.1).
+    pub rotation: f32,
+    /// λ_σ^active, opacity drift of active particles (1.0).
+    pub active_opacity: f32,
+    /// λ_S^active, scale drift of active particles (1.0).
+    pub active_scale: f32,
+    /// λ_C^active, colour drift of active particles (35.0).
+    pub active_color: f32,
+    /// λ_σ^collided (35.0).
+    pub collided_opacity: f32,
+    /// λ_S^collided (35.0).
+    pub collided_scale: f32,
+    /// λ_C^collided (35.0).
+    pub collided_color: f32,
+}
+
+/// Maps the Rust name of a preset struct (what RON's errors report) to its dotted path in a
+/// `.weather.ron` file, so that an unknown key is reported as e.g. `appearance.active.foo`.
+pub(crate) fn section_path(struct_name: &str) -> Option<&'static str> {
+    Some(match struct_name {
+        "EffectPreset" => "",
+        "MaterialSettings" => "material",
+        "EmitterSettings" => "emitter",
+        "EmissionRegion" => "emitter.region",
+        "FreezeSettings" => "freeze",
+        "AppearanceSettings" => "appearance",
+        "ActiveAppearance" => "appearance.active",
+        "CollidedAppearance" => "appearance.collided",
+        "CloneSettings" => "appearance.clones",
+        "CollisionSettings" => "collision",
+        "WetnessSettings" => "collision.wetness",
+        "BakeSettings" => "bake",
+        "RegularisationWeights" => "bake.regularisation",
+        _ => return None,
+    })
+}
