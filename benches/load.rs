@@ -59,7 +59,12 @@ fn main() {
     }
     let ours = median(ours);
     println!("file: {} ({mb:.1} MB, {n} Gaussians, SH 3)", path.display());
-    println!("bevy_splat_weather: median {:.1} ms = {:.0} MB/s ({} threads)", ours * 1e3, mb / ours, rayon::current_num_threads());
+    println!(
+        "bevy_splat_weather: median {:.1} ms = {:.0} MB/s ({} threads)",
+        ours * 1e3,
+        mb / ours,
+        rayon::current_num_threads()
+    );
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tools/bench_plyfile.py");
     match Command::new("python3").arg(&script).arg(&path).arg(RUNS.to_string()).output() {
         Ok(out) if out.status.success() => {

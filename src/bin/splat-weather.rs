@@ -99,7 +99,11 @@ fn print_stats(stats: &CloudStats) {
     println!("opacity:      {}", fmt_summary(stats.opacity));
     println!("scale:        {}", fmt_summary(stats.scale));
     println!("|quaternion|: {}", fmt_summary(stats.quat_norm));
-    println!("DC colour:    {}  ({:.1} % of channels in [0, 1])", fmt_summary(stats.dc_color), 100.0 * stats.dc_color_in_unit);
+    println!(
+        "DC colour:    {}  ({:.1} % of channels in [0, 1])",
+        fmt_summary(stats.dc_color),
+        100.0 * stats.dc_color_in_unit
+    );
     println!(
         "non-finite:   {} Gaussians ({} only a saturated ±inf opacity logit, kept)",
         stats.non_finite, stats.saturated_opacity
@@ -166,7 +170,8 @@ fn show_effects(name: Option<&str>, ron: bool) -> Result<()> {
         }
         return Ok(());
     };
-    let preset = if name.ends_with(".ron") { effects::load_preset(Path::new(name))? } else { effects::builtin_preset(name)? };
+    let preset =
+        if name.ends_with(".ron") { effects::load_preset(Path::new(name))? } else { effects::builtin_preset(name)? };
     if ron {
         print!("{}", preset.to_ron_string());
         return Ok(());

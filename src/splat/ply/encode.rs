@@ -9,7 +9,8 @@ use crate::splat::GaussianCloud;
 
 /// The property names in INRIA's order for a cloud of this SH degree.
 pub fn inria_property_names(cloud: &GaussianCloud) -> Vec<String> {
-    let mut names: Vec<String> = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"].map(String::from).into();
+    let mut names: Vec<String> =
+        ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"].map(String::from).into();
     names.extend((0..3 * cloud.rest_coeffs()).map(|k| format!("f_rest_{k}")));
     names.extend(["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"].map(String::from));
     names

@@ -169,7 +169,12 @@ impl PlyHeader {
     /// Byte range of each element's rows in a binary body of a `file_len`-byte file,
     /// checking that every declared count fits in the bytes present. Elements after the
     /// last one needed (`upto`, inclusive) may use list properties and are not checked.
-    pub fn binary_layout(&self, file_len: usize, upto: usize, format: SplatFormat) -> Result<Vec<Range<usize>>, DecodeError> {
+    pub fn binary_layout(
+        &self,
+        file_len: usize,
+        upto: usize,
+        format: SplatFormat,
+    ) -> Result<Vec<Range<usize>>, DecodeError> {
         let mut ranges = Vec::with_capacity(upto + 1);
         let mut offset = self.body_offset;
         for e in self.elements.iter().take(upto + 1) {
@@ -243,9 +248,8 @@ pub fn parse_header(bytes: &[u8], format: SplatFormat) -> Result<PlyHeader, Deco
                 elements.push(PlyElement { name: name.to_string(), count, properties: Vec::new() });
             }
             Some("property") => {
-                let element = elements
-                    .last_mut()
-                    .ok_or_else(|| err(format!("line {line_no}: property before any element")))?;
+                let element =
+                    elements.last_mut().ok_or_else(|| err(format!("line {line_no}: property before any element")))?;
                 let first = words.next().unwrap_or("");
                 let prop = if first == "list" {
                     let ct = words.next().unwrap_or("");
@@ -329,8 +333,11 @@ mod tests {
     fn missing_end_header_and_bad_keywords_are_reported() {
         let e = parse_header(b"ply\nformat ascii 1.0\nelement vertex 1\n", SplatFormat::InriaPly).unwrap_err();
         assert!(e.to_string().contains("ends before `end_header`"), "{e}");
-        let e = parse_header(b"ply\nformat ascii 1.0\nelement vertex 1\nproperty quad x\nend_header\n", SplatFormat::InriaPly)
-            .unwrap_err();
+        let e = parse_header(
+            b"ply\nformat ascii 1.0\nelement vertex 1\nproperty quad x\nend_header\n",
+            SplatFormat::InriaPly,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("line 4") && e.to_string().contains("`quad`"), "{e}");
     }
 }

@@ -20,7 +20,7 @@ use glam::{Quat, Vec3};
 use rayon::prelude::*;
 
 pub use encode::{encode, encode_binary};
-pub use header::{PlyEncoding, PlyElement, PlyHeader, PlyProperty, ScalarType, parse_header};
+pub use header::{PlyElement, PlyEncoding, PlyHeader, PlyProperty, ScalarType, parse_header};
 
 use super::sh::{degree_from_rest_coeffs, sh_rest_coeffs};
 use super::{DecodeError, Decoded, GaussianCloud, SplatFormat};
@@ -71,13 +71,14 @@ impl ColumnMap {
         };
         let mut columns = REQUIRED_PROPERTIES.iter().map(|n| lookup(n)).collect::<Result<Vec<_>, _>>()?;
         let rest_total = vertex.properties.iter().filter(|p| p.name.starts_with("f_rest_")).count();
-        let degree = (rest_total % 3 == 0).then(|| degree_from_rest_coeffs(rest_total / 3)).flatten().ok_or_else(|| {
-            DecodeError::field(
-                FORMAT,
-                "f_rest",
-                format!("{rest_total} `f_rest_*` properties; expected 0, 9, 24 or 45 (SH degree 0–3)"),
-            )
-        })?;
+        let degree =
+            (rest_total % 3 == 0).then(|| degree_from_rest_coeffs(rest_total / 3)).flatten().ok_or_else(|| {
+                DecodeError::field(
+                    FORMAT,
+                    "f_rest",
+                    format!("{rest_total} `f_rest_*` properties; expected 0, 9, 24 or 45 (SH degree 0–3)"),
+                )
+            })?;
         for k in 0..rest_total {
             columns.push(lookup(&format!("f_rest_{k}"))?);
         }

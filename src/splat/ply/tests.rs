@@ -24,10 +24,28 @@ pub(crate) fn build_ply(encoding: PlyEncoding, props: &[(&str, &str)], rows: &[V
         let be = encoding == PlyEncoding::BinaryBigEndian;
         for ((_, ty), v) in props.iter().zip(row) {
             let b: Vec<u8> = match *ty {
-                "float" => if be { (*v as f32).to_be_bytes().to_vec() } else { (*v as f32).to_le_bytes().to_vec() },
-                "double" => if be { v.to_be_bytes().to_vec() } else { v.to_le_bytes().to_vec() },
+                "float" => {
+                    if be {
+                        (*v as f32).to_be_bytes().to_vec()
+                    } else {
+                        (*v as f32).to_le_bytes().to_vec()
+                    }
+                }
+                "double" => {
+                    if be {
+                        v.to_be_bytes().to_vec()
+                    } else {
+                        v.to_le_bytes().to_vec()
+                    }
+                }
                 "uchar" => vec![*v as u8],
-                "int" => if be { (*v as i32).to_be_bytes().to_vec() } else { (*v as i32).to_le_bytes().to_vec() },
+                "int" => {
+                    if be {
+                        (*v as i32).to_be_bytes().to_vec()
+                    } else {
+                        (*v as i32).to_le_bytes().to_vec()
+                    }
+                }
                 other => panic!("test helper: type {other}"),
             };
             bytes.extend_from_slice(&b);
@@ -135,7 +153,15 @@ fn sh_rest_is_channel_major_and_evaluates_to_the_hand_computed_colour() {
     let d = Vec3::new(0.6, 0.0, 0.8);
     let (x, y, z) = (0.6f64, 0.0f64, 0.8f64);
     let coef = |c: usize, k: usize| scale * (100.0 * c as f64 + k as f64 + 1.0);
-    let c3 = [-0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.3731763325901154, -0.4570457994644658, 1.445305721320277, -0.5900435899266435];
+    let c3 = [
+        -0.5900435899266435,
+        2.890611442640554,
+        -0.4570457994644658,
+        0.3731763325901154,
+        -0.4570457994644658,
+        1.445305721320277,
+        -0.5900435899266435,
+    ];
     let cam = Vec3::ZERO;
     let mut c_at = Vec3::ZERO;
     for c in 0..3 {
@@ -210,7 +236,8 @@ fn malformed_files_get_precise_errors() {
     let mut ascii = build_ply(PlyEncoding::Ascii, &BASIC, &basic_rows());
     ascii.truncate(ascii.len() - 10);
     expect_err(&ascii, "ends before this property");
-    let bad_num = String::from_utf8_lossy(&build_ply(PlyEncoding::Ascii, &BASIC, &basic_rows())).replacen("0.25", "0.2.5", 1);
+    let bad_num =
+        String::from_utf8_lossy(&build_ply(PlyEncoding::Ascii, &BASIC, &basic_rows())).replacen("0.25", "0.2.5", 1);
     expect_err(bad_num.as_bytes(), "`0.2.5` is not a number");
 }
 
