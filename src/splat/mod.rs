@@ -22,6 +22,8 @@ pub mod sh;
 pub mod spz;
 
 use std::fmt;
+
+use rayon::prelude::*;
 use std::path::Path;
 
 pub use cloud::{Aabb, CloudStats, GaussianCloud, Summary, logit, sigmoid};
@@ -218,7 +220,7 @@ pub fn apply_non_finite_policy(
         return Ok((cloud, 0));
     }
     let bad = |c: &GaussianCloud, i: usize| !c.is_usable_at(i);
-    let first_bad = (0..cloud.len()).find(|&i| bad(&cloud, i));
+    let first_bad = (0..cloud.len()).into_par_iter().find_first(|&i| bad(&cloud, i));
     let Some(first) = first_bad else { return Ok((cloud, 0)) };
     match policy {
         NonFinitePolicy::Reject => Err(describe_bad_gaussian(&cloud, first, format)),

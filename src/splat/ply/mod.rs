@@ -152,13 +152,15 @@ fn decode_binary(body: &[u8], vertex: &PlyElement, map: &ColumnMap, big_endian: 
     let cols: Vec<(usize, ScalarType)> = map.columns.iter().map(|&(i, ty)| (offsets[i], ty)).collect();
     let rest = map.rest();
 
+    // Zeroed allocations come straight from the OS (no memset pass over ~250 MB for a 1M SH3
+    // file); every element is overwritten below.
     let mut cloud = GaussianCloud {
-        positions: vec![Vec3::ZERO; n],
-        log_scales: vec![Vec3::ZERO; n],
-        rotations: vec![Quat::IDENTITY; n],
+        positions: zeroed_vec3(n),
+        log_scales: zeroed_vec3(n),
+        rotations: vec![Quat::IDENTITY; n], // 16-byte aligned: cannot reuse an f32 allocation
         opacity_logits: vec![0.0; n],
-        sh_dc: vec![Vec3::ZERO; n],
-        sh_rest: vec![Vec3::ZERO; n * rest],
+        sh_dc: zeroed_vec3(n),
+        sh_rest: zeroed_vec3(n * rest),
         sh_degree: map.degree,
     };
     let tasks: Vec<_> = body
@@ -188,6 +190,12 @@ fn decode_binary(body: &[u8], vertex: &PlyElement, map: &ColumnMap, big_endian: 
         }
     });
     cloud
+}
+
+/// `n` zero vectors, allocated zeroed (`Vec3` is three packed f32s, so the cast cannot fail;
+/// the fallback only keeps this panic-free).
+fn zeroed_vec3(n: usize) -> Vec<Vec3> {
+    bytemuck::allocation::try_cast_vec(vec![0.0f32; 3 * n]).unwrap_or_else(|_| vec![Vec3::ZERO; n])
 }
 
 /// Channel-major `f_rest[c * R + k]` → `out[k] = (r, g, b)`.
