@@ -121,11 +121,9 @@ impl Bvh {
         // (node index, range start, range end, depth)
         let mut work = vec![(0usize, 0usize, n, 0usize)];
         while let Some((node, start, end, depth)) = work.pop() {
-            let (min, max) = order[start..end]
-                .iter()
-                .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &t| {
-                    (lo.min(boxes[t as usize].0), hi.max(boxes[t as usize].1))
-                });
+            let (min, max) = order[start..end].iter().fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &t| {
+                (lo.min(boxes[t as usize].0), hi.max(boxes[t as usize].1))
+            });
             nodes[node].min = min;
             nodes[node].max = max;
             let count = end - start;
@@ -244,9 +242,9 @@ fn split_range(
     depth: usize,
 ) -> Option<usize> {
     let count = order.len();
-    let (cmin, cmax) = order
-        .iter()
-        .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &t| (lo.min(centroids[t as usize]), hi.max(centroids[t as usize])));
+    let (cmin, cmax) = order.iter().fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &t| {
+        (lo.min(centroids[t as usize]), hi.max(centroids[t as usize]))
+    });
     let extent = cmax - cmin;
     let median = |order: &mut [u32]| {
         let axis = extent.max_position();

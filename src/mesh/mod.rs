@@ -9,11 +9,22 @@
 //! | [`triangle`] | [`TriangleMesh`] and the exact point–triangle distance that faster queries are tested against |
 //! | [`shapes`] | boxes, cylinders, ellipsoids and heightfield patches as exact triangle meshes |
 //! | [`obj`] | the OBJ writer and a strict reader whose errors name the file and line |
+//! | [`collision`] | [`CollisionMesh`]: BVH closest-point, inside and snap queries; [`load_collision_mesh`] |
+//! | [`bvh`] | the binned-SAH BVH behind it |
+//! | [`gltf`], [`ply_mesh`] | glTF 2.0 and PLY mesh readers used by the loader |
 
+pub mod bvh;
+pub mod collision;
+pub mod gltf;
 pub mod obj;
+pub mod ply_mesh;
 pub mod shapes;
 pub mod triangle;
 
+pub use collision::{
+    ClosestHit, CollisionMesh, CollisionMeshError, LoadedMesh, MeshFormat, SurfaceSnap, load_collision_mesh,
+    read_mesh_file,
+};
 pub use obj::{MeshError, ObjProblem, parse_obj, read_obj};
 pub use shapes::{box_mesh, cylinder, ellipsoid, grid_patch};
 pub use triangle::{TriangleMesh, closest_point_on_segment, closest_point_on_triangle};
