@@ -21,6 +21,7 @@ pub mod effects;
 pub mod mesh;
 pub mod rng;
 pub mod scene;
+pub mod sim;
 pub mod splat;
 
 #[cfg(feature = "plugin")]

@@ -1,0 +1,161 @@
+//! The dense background grid and the precomputed mass of the stationary scene.
+//!
+//! The simulation box is the unit cube `[0, 1]³` (metres) covered by `n³` nodes at
+//! `x_i = i · dx`, `dx = 1/n` (default `n = 64`, the paper's resolution). Node `(i, j, k)` is
+//! stored at `(i · n + j) · n + k` as a [`Vec4`]: after P2G `xyz` is the momentum `(mv)_i` and
+//! `w` the mass `m_i`; after the grid update `xyz` is the velocity `v_i` (Hu et al. 2018).
+//!
+//! **Boundary conditions of the grid update** (as the reference solver, taichi_elements):
+//! * a *sticky ground plane* at height `y = ground`: nodes with `j · dx < ground` get `v = 0`;
+//! * an *open box*: nodes within [`BOUNDARY_CELLS`] of a face (`i < 3` or `i > n − 3` per axis)
+//!   have the outward component of `v` zeroed (a separating slip wall: material can slide along
+//!   it and move away from it, never through it). The walls can be switched off, and then
+//!   particles leave the grid and are reported.
+//!
+//! **Stationary material** (the scene's Gaussians): the reference iterates stationary particles
+//! every substep, but their state never changes (`v = 0`, `C = 0`, `F = I`, so `τ = 0`), so
+//! their whole P2G contribution is `m_i += Σ_p w_ip m_p` with zero momentum. [`StaticMass`]
+//! accumulates that once and the grid update adds it every substep: the same grid, without
+//! iterating the scene.
+
+use glam::{Vec3, Vec4};
+
+use super::kernel::{STENCIL, Stencil};
+
+/// Default grid resolution per axis (the paper's 64³).
+pub const DEFAULT_RESOLUTION: usize = 64;
+/// Width of the open box's wall layer, in cells (the reference's `padding = 3`, which also
+/// keeps every particle's 3-node stencil clear of the grid edge while it is held by the wall).
+pub const BOUNDARY_CELLS: usize = 3;
+
+/// The MPM background grid.
+#[derive(Debug, Clone)]
+pub struct Grid {
+    n: usize,
+    dx: f32,
+    /// `xyz`: momentum after P2G, velocity after the grid update; `w`: mass.
+    pub(super) nodes: Vec<Vec4>,
+}
+
+impl Grid {
+    /// An `n`³ grid of zero nodes.
+    pub fn new(n: usize) -> Self {
+        Self { n, dx: 1.0 / n as f32, nodes: vec![Vec4::ZERO; n * n * n] }
+    }
+
+    /// Nodes per axis.
+    pub fn resolution(&self) -> usize {
+        self.n
+    }
+
+    /// Node spacing `1/n`, metres.
+    pub fn dx(&self) -> f32 {
+        self.dx
+    }
+
+    /// Flat index of node `(i, j, k)`.
+    #[inline]
+    pub fn index(&self, i: usize, j: usize, k: usize) -> usize {
+        (i * self.n + j) * self.n + k
+    }
+
+    /// Every node: `xyz` velocity (momentum between P2G and the grid update), `w` mass.
+    pub fn nodes(&self) -> &[Vec4] {
+        &self.nodes
+    }
+}
+
+/// Boundary conditions applied to grid velocities.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GridBoundary {
+    /// Height of the sticky ground plane, metres (`None`: no plane).
+    pub ground: Option<f32>,
+    /// Whether the open box's walls are on.
+    pub walls: bool,
+}
+
+/// The grid update of one node: `v = (mv)/m + dt g` where the node has mass (including the
+/// stationary mass `static_m`), then the boundary conditions of the module notes.
+#[inline]
+pub fn update_node(
+    node: Vec4,
+    static_m: f32,
+    ijk: [usize; 3],
+    n: usize,
+    dx: f32,
+    dt_g: Vec3,
+    bc: GridBoundary,
+) -> Vec4 {
+    let m = node.w + static_m;
+    if m <= 0.0 {
+        return Vec4::ZERO;
+    }
+    let mut v = node.truncate() / m + dt_g;
+    if let Some(ground) = bc.ground
+        && (ijk[1] as f32) * dx < ground
+    {
+        v = Vec3::ZERO;
+    }
+    if bc.walls {
+        for (axis, &i) in ijk.iter().enumerate() {
+            if (i < BOUNDARY_CELLS && v[axis] < 0.0) || (i > n - BOUNDARY_CELLS && v[axis] > 0.0) {
+                v[axis] = 0.0;
+            }
+        }
+    }
+    v.extend(m)
+}
+
+/// The grid mass of the stationary scene (module notes), built once, added every substep.
+#[derive(Debug, Clone)]
+pub struct StaticMass {
+    n: usize,
+    inv_dx: f32,
+    mass: Vec<f32>,
+    total: f64,
+}
+
+impl StaticMass {
+    /// An empty field on an `n`³ grid.
+    pub fn new(n: usize) -> Self {
+        Self { n, inv_dx: n as f32, mass: vec![0.0; n * n * n], total: 0.0 }
+    }
+
+    /// Adds the P2G mass of one stationary particle of mass `mass` at `x`:
+    /// `m_i += w_ip · mass` on its 27 nodes. Nodes off the grid are skipped (they are never
+    /// simulated); returns the mass that landed on the grid.
+    pub fn add(&mut self, x: Vec3, mass: f32) -> f32 {
+        if !(x.is_finite() && mass.is_finite()) {
+            return 0.0;
+        }
+        let s = Stencil::new(x, self.inv_dx);
+        let n = self.n as i32;
+        let mut landed = 0.0;
+        for ox in 0..STENCIL {
+            let i = s.base[0] + ox as i32;
+            for oy in 0..STENCIL {
+                let j = s.base[1] + oy as i32;
+                for oz in 0..STENCIL {
+                    let k = s.base[2] + oz as i32;
+                    if (0..n).contains(&i) && (0..n).contains(&j) && (0..n).contains(&k) {
+                        let w = s.weight([ox, oy, oz]) * mass;
+                        self.mass[((i * n + j) * n + k) as usize] += w;
+                        landed += w;
+                    }
+                }
+            }
+        }
+        self.total += f64::from(landed);
+        landed
+    }
+
+    /// Mass per node, same layout as [`Grid::nodes`].
+    pub fn mass(&self) -> &[f32] {
+        &self.mass
+    }
+
+    /// Total stationary mass on the grid, kg.
+    pub fn total(&self) -> f64 {
+        self.total
+    }
+}
