@@ -225,7 +225,7 @@ pub enum UpSource {
     Override,
     /// The majority of the camera centres.
     Cameras,
-    /// The bulk of the scene (median point above the plane).
+    /// The bulk of the scene (most points off the plane are above it).
     Bulk,
 }
 
@@ -322,7 +322,7 @@ pub fn fit_ground_plane(points: &[Vec3], opts: &GroundOptions) -> Result<GroundP
         }
     }
     let Some((fit, candidates)) = best else { return Err(SceneError::NoPlane { candidates: 0, iterations: 0 }) };
-    let (normal, up_source) = orient_up(fit.normal, fit.point, &finite, opts);
+    let (normal, up_source) = orient_up(fit.normal, fit.point, &finite, threshold, opts);
     Ok(GroundPlane { normal, point: fit.point, inliers: fit.inliers, candidates, threshold, scene_size, up_source })
 }
 
@@ -363,7 +363,7 @@ pub(crate) fn mean_and_covariance(points: &[Vec3]) -> (Vec3, Mat3) {
 fn check_not_collinear(points: &[Vec3]) -> Result<(), SceneError> {
     let (_, cov) = mean_and_covariance(points);
     let sigma = svd3(cov).sigma;
-    if !(sigma.y > COLLINEAR_RATIO * sigma.x) {
+    if sigma.y.is_nan() || sigma.y <= COLLINEAR_RATIO * sigma.x {
         return Err(SceneError::Collinear { count: points.len() });
     }
     Ok(())
@@ -449,8 +449,9 @@ fn refit(candidates: &[Vec3], fit: Fit, threshold: f32) -> Fit {
     Fit { normal, point: centroid, inliers: count }
 }
 
-/// Orients `normal` up: the override, else the cameras' majority, else the scene's bulk.
-fn orient_up(normal: Vec3, point: Vec3, points: &[Vec3], opts: &GroundOptions) -> (Vec3, UpSource) {
+/// Orients `normal` up: the override, else the cameras' majority, else the majority of the
+/// off-plane points (a tie keeps the fitted sign).
+fn orient_up(normal: Vec3, point: Vec3, points: &[Vec3], threshold: f32, opts: &GroundOptions) -> (Vec3, UpSource) {
     let flip_if = |negative: bool| if negative { -normal } else { normal };
     if let Some(up) = opts.up {
         return (flip_if(normal.dot(up.vector()) < 0.0), UpSource::Override);
@@ -460,14 +461,26 @@ fn orient_up(normal: Vec3, point: Vec3, points: &[Vec3], opts: &GroundOptions) -
         .iter()
         .filter(|c| c.is_finite())
         .map(|c| normal.dot(*c - point))
-        .map(|d| if d > 0.0 { 1 } else if d < 0.0 { -1 } else { 0 })
+        .map(|d| {
+            if d > 0.0 {
+                1
+            } else if d < 0.0 {
+                -1
+            } else {
+                0
+            }
+        })
         .sum();
     if votes != 0 {
         return (flip_if(votes < 0), UpSource::Cameras);
     }
-    let mut heights: Vec<f32> = points.iter().map(|p| normal.dot(*p - point)).collect();
-    let median = quantile(&mut heights, 0.5);
-    (flip_if(median < 0.0), UpSource::Bulk)
+    let off_plane_votes: i64 = points
+        .iter()
+        .map(|p| normal.dot(*p - point))
+        .filter(|d| d.abs() > threshold)
+        .map(|d| if d > 0.0 { 1 } else { -1 })
+        .sum();
+    (flip_if(off_plane_votes < 0), UpSource::Bulk)
 }
 
 #[cfg(test)]

@@ -5,3 +5,5 @@
 pub mod demo;
 
 pub use demo::{DemoPart, DemoScene, DemoSceneOptions, build_demo_scene};
+pub mod frame;
+pub mod ground;
