@@ -28,6 +28,7 @@ pub mod error;
 pub mod format;
 pub mod preset;
 pub mod summary;
+pub mod trajectory;
 mod validate;
 
 #[cfg(test)]
