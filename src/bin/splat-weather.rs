@@ -9,8 +9,14 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 
-use bevy_splat_weather::effects;
+use bevy_splat_weather::effects::{
+    self, EffectPreset,
+    simulation::{SimulationSetup, WeatherSimulation, prepare_scene},
+    trajectory::{TrajectoryFileWriter, TrajectoryFlags, TrajectoryHeader, summarize_trajectory},
+};
+use bevy_splat_weather::mesh::{CollisionMesh, load_collision_mesh};
 use bevy_splat_weather::scene::demo::{DemoSceneOptions, build_demo_scene};
+use bevy_splat_weather::scene::ground::{GroundOptions, UpAxis};
 use bevy_splat_weather::splat::{self, CloudStats, LoadOptions, NonFinitePolicy, SplatFormat, Summary};
 
 #[derive(Parser)]
@@ -45,6 +51,40 @@ enum Command {
         #[arg(long)]
         ron: bool,
     },
+    /// Simulate a weather effect on a scene (MLS-MPM) and write a .wtraj trajectory.
+    Simulate {
+        /// Scene splat file (default: the embedded demo scene, with its exact collision mesh).
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        /// Effect: snowfall, rainfall, sandstorm, fog, or a .weather.ron file.
+        #[arg(long, default_value = "snowfall")]
+        effect: String,
+        /// Collision mesh (.glb, .gltf, .ply, .obj). Without it only the ground plane collides.
+        #[arg(long)]
+        mesh: Option<PathBuf>,
+        /// Number of frames (default: the preset's, 500).
+        #[arg(long)]
+        frames: Option<u32>,
+        /// Emitter seed: the same seed gives a bit-identical trajectory.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// The scene's up axis (+y, -y, +z, ...). Default: the ground plane is searched at both
+        /// ends of the file's y axis (COLMAP/INRIA captures are often y-down); z-up scenes such
+        /// as fox.ply need `--up +z`.
+        #[arg(long)]
+        up: Option<String>,
+        /// Output trajectory.
+        #[arg(long, default_value = "out/simulation.wtraj")]
+        out: PathBuf,
+    },
+    /// Print per-frame counts, frozen totals and speeds of a .wtraj trajectory.
+    SimStats {
+        /// The trajectory file.
+        file: PathBuf,
+        /// Print one line every N frames (the totals always cover all frames).
+        #[arg(long, default_value_t = 25)]
+        every: usize,
+    },
     /// Build the embedded demo scene (ground, bench, tree, rock) as a splat PLY.
     DemoScene {
         /// Output splat file (.ply or .splat).
@@ -69,6 +109,10 @@ fn main() -> ExitCode {
         Command::Info { file: None } => info_demo(),
         Command::Convert { input, output, drop_non_finite } => convert(&input, &output, drop_non_finite),
         Command::Effects { name, ron } => show_effects(name.as_deref(), ron),
+        Command::Simulate { scene, effect, mesh, frames, seed, up, out } => {
+            simulate(scene.as_deref(), &effect, mesh.as_deref(), frames, seed, up.as_deref(), &out)
+        }
+        Command::SimStats { file, every } => sim_stats(&file, every),
         Command::DemoScene { out, mesh_out, seed, gaussians } => demo_scene(&out, mesh_out.as_deref(), seed, gaussians),
     };
     match result {
@@ -205,6 +249,155 @@ fn demo_scene(out: &Path, mesh_out: Option<&Path>, seed: u64, gaussians: usize) 
         );
     }
     println!("done in {:.2} s", started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+fn load_preset_arg(name: &str) -> Result<EffectPreset> {
+    Ok(if name.ends_with(".ron") { effects::load_preset(Path::new(name))? } else { effects::builtin_preset(name)? })
+}
+
+fn simulate(
+    scene: Option<&Path>,
+    effect: &str,
+    mesh_path: Option<&Path>,
+    frames: Option<u32>,
+    seed: u64,
+    up: Option<&str>,
+    out: &Path,
+) -> Result<()> {
+    let started = Instant::now();
+    let mut preset = load_preset_arg(effect)?;
+    if let Some(f) = frames {
+        if f == 0 {
+            bail!("--frames 0: must be at least 1");
+        }
+        preset.frames = f;
+    }
+    let mut up_axis = up.map(|u| u.parse::<UpAxis>()).transpose().map_err(|e| anyhow::anyhow!("--up: {e}"))?;
+    let (cloud, mesh, scene_name) = match scene {
+        Some(path) => {
+            let loaded = splat::read_splat_file(path, LoadOptions { non_finite: NonFinitePolicy::Drop })?;
+            if loaded.dropped > 0 {
+                eprintln!("warning: dropped {} unusable Gaussians", loaded.dropped);
+            }
+            let mesh = mesh_path.map(load_collision_mesh).transpose()?;
+            (loaded.cloud, mesh, path.display().to_string())
+        }
+        None => {
+            let demo = build_demo_scene(&DemoSceneOptions::default());
+            up_axis = up_axis.or(Some(UpAxis::PosY));
+            let mesh = match mesh_path {
+                Some(p) => Some(load_collision_mesh(p)?),
+                None => Some(CollisionMesh::new(demo.mesh).context("demo scene mesh")?),
+            };
+            (demo.cloud, mesh, "embedded demo scene".to_string())
+        }
+    };
+    if mesh.is_none() {
+        println!("no --mesh given: only the ground plane collides (weather falls through the scene's objects)");
+    }
+    let ground_options = GroundOptions { up: up_axis, ..GroundOptions::default() };
+    let prepared = prepare_scene(&cloud, mesh.as_ref(), &ground_options).context("ground plane / simulation box")?;
+    println!("scene:    {scene_name} ({} Gaussians, {} stationary)", cloud.len(), prepared.stationary.len());
+    println!("ground:   {}", prepared.ground);
+    println!(
+        "effect:   {} ({} frames × {} s, {}³ grid, seed {seed})",
+        preset.name, preset.frames, preset.frame_dt, preset.grid_resolution
+    );
+    let mut header = TrajectoryHeader::new(preset.clone(), prepared.frame);
+    header.seed = seed;
+    header.scene_gaussians = cloud.len() as u64;
+    header.flags = TrajectoryFlags { has_wetness: preset.collision.wetness.is_some(), collision_mesh: mesh.is_some() };
+    let mut sim = WeatherSimulation::new(SimulationSetup {
+        preset: &preset,
+        frame: prepared.frame,
+        stationary: &prepared.stationary,
+        mesh,
+        seed,
+    })?;
+    ensure_parent(out)?;
+    let mut writer = TrajectoryFileWriter::create(out, &header)?;
+    let bar = indicatif::ProgressBar::new(u64::from(preset.frames));
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} frame {pos}/{len} {msg} ETA {eta}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let sim_started = Instant::now();
+    for _ in 0..preset.frames {
+        let t = Instant::now();
+        let outcome = sim.step()?;
+        writer.write_frame(&outcome.record)?;
+        let totals = sim.totals();
+        bar.set_message(format!(
+            "live {:>6} frozen {:>7} {:>2} substeps {:>6.1} ms/frame",
+            sim.live(),
+            totals.frozen,
+            outcome.substeps,
+            t.elapsed().as_secs_f64() * 1e3
+        ));
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let sim_secs = sim_started.elapsed().as_secs_f64();
+    writer.finish()?;
+    let bytes = std::fs::metadata(out).map(|m| m.len()).unwrap_or(0);
+    let t = sim.totals();
+    println!(
+        "simulated {} frames in {:.1} s ({:.1} ms/frame): {} emitted, {} frozen on surfaces, {} left the box, {} still moving",
+        preset.frames,
+        sim_secs,
+        sim_secs * 1e3 / f64::from(preset.frames),
+        t.emitted,
+        t.frozen,
+        t.removed,
+        sim.live()
+    );
+    println!(
+        "solver:   {} substeps, {:.2} M particle-substeps/s",
+        t.substeps,
+        t.particle_substeps as f64 / sim_secs.max(1e-9) / 1e6
+    );
+    if let Some(w) = sim.wetness() {
+        println!("wetness:  {} wet cells (> 0.01), total {:.1}", w.wet_cells(0.01), w.total());
+    }
+    println!(
+        "wrote {} ({:.1} MB) in {:.1} s total",
+        out.display(),
+        bytes as f64 / 1e6,
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn sim_stats(file: &Path, every: usize) -> Result<()> {
+    let (header, summary) = summarize_trajectory(file)?;
+    println!(
+        "{}: {} ({} frames planned, seed {}, {}³ grid, {} scene Gaussians)",
+        file.display(),
+        header.preset.name,
+        header.frames_planned,
+        header.seed,
+        header.grid_resolution,
+        header.scene_gaussians
+    );
+    println!("{:>6} {:>8} {:>8} {:>8} {:>10} {:>10}", "frame", "time s", "live", "frozen", "mean |v|", "max |v|");
+    let every = every.max(1);
+    for (k, f) in summary.frames.iter().enumerate() {
+        if k % every == 0 || k + 1 == summary.frames.len() {
+            println!(
+                "{:>6} {:>8.3} {:>8} {:>8} {:>10.4} {:>10.4}",
+                f.frame, f.time, f.live, f.frozen_total, f.mean_speed, f.max_speed
+            );
+        }
+    }
+    println!(
+        "totals: {} frames, {} frozen, peak {} live, mean speed {:.4}, max speed {:.4} (scene units/s)",
+        summary.frames.len(),
+        summary.total_frozen,
+        summary.peak_live,
+        summary.mean_speed,
+        summary.max_speed
+    );
     Ok(())
 }
 

@@ -24,12 +24,16 @@
 //! CLI), [`error`].
 
 pub mod builtin;
+pub mod collision;
+pub mod emitter;
 pub mod error;
 pub mod format;
 pub mod preset;
+pub mod simulation;
 pub mod summary;
 pub mod trajectory;
 mod validate;
+pub mod wetness;
 
 #[cfg(test)]
 mod tests;

@@ -1,0 +1,438 @@
+//! The weather simulation driver: one [`WeatherSimulation`] turns a preset, a scene frame,
+//! the scene's stationary Gaussians and an optional collision mesh into frames of moving
+//! particles and freeze events (the paper's §3.2 physics prior, supplement §8.1–8.3).
+//!
+//! Per frame (`preset.frame_dt` of simulated time):
+//! 1. the emitter releases its batch (every `interval_frames` frames); with a collision mesh,
+//!    spawn points inside the mesh are re-drawn (the reference spawns inside tall geometry);
+//! 2. the MLS-MPM solver steps the frame (CFL substeps; the scene is static grid mass);
+//! 3. every active particle is tested against its position one frame earlier by the
+//!    effect's freeze rule ([`super::collision::freeze_test`]);
+//!    - a particle that **left the box** is removed. (The reference snaps it onto the mesh
+//!      like a landed one, which piles snow along whatever mesh edge is nearest to where it
+//!      flew out; we drop it instead.)
+//!    - a **settled** particle is snapped to the nearer of the collision mesh (closest point,
+//!      pushed outside a closed mesh, + normal × `surface_offset`) and the ground plane,
+//!      frozen, and reported as a [`FreezeEvent`]. A particle that satisfies the rule but is
+//!      farther than [`MAX_SNAP_DISTANCE_CELLS`] cells from every surface has not landed (it
+//!      hovers at the apex of a gust) and stays active. Accumulating effects (snow, sand) add
+//!      the frozen particle's mass to the static grid, so later flakes pile up on earlier
+//!      ones; rain deposits into the [`WetnessGrid`] instead.
+//! 4. the wetness grid dries.
+//!
+//! Output positions, velocities and normals are in **scene space**: the simulation box is
+//! only an internal frame ([`SimFrame`]).
+
+use glam::{Quat, Vec3};
+use rayon::prelude::*;
+
+use super::collision::{FreezeReason, freeze_test};
+use super::emitter::Emitter;
+use super::preset::{EffectPreset, MaterialKind as PresetMaterial};
+use super::trajectory::{FrameRecord, FreezeEvent, WetnessState};
+use super::wetness::WetnessGrid;
+use crate::mesh::CollisionMesh;
+use crate::scene::frame::{SimFrame, SimFrameOptions};
+use crate::scene::ground::{GroundOptions, GroundPlane, SceneError, fit_ground_plane};
+use crate::sim::{MaterialId, MaterialKind, MaterialParams, MaterialSpec, MpmSolver, SimError, SolverConfig};
+use crate::splat::Aabb;
+use crate::splat::GaussianCloud;
+
+/// A particle that meets its freeze rule farther than this many grid cells from every
+/// surface is still in the air (e.g. at the top of an upward gust) and is not frozen. Four
+/// cells is beyond the 3-cell reach of the quadratic B-spline stencil through which the
+/// scene's static mass slows particles, so anything stopped *by* a surface is within it.
+pub const MAX_SNAP_DISTANCE_CELLS: f32 = 4.0;
+
+/// Spawn points inside the collision mesh are re-drawn at most this many times (a point
+/// still inside after that is kept; the solver then pushes it out or it freezes at once).
+const MAX_SPAWN_REDRAWS: usize = 8;
+
+/// The wetness state is written into the trajectory every this many frames (and on the
+/// last frame); in between a reader replays the rain freeze events, which are deterministic.
+pub const WETNESS_SNAPSHOT_INTERVAL: u32 = 10;
+
+/// Errors of the driver.
+#[derive(Debug, thiserror::Error)]
+pub enum SimulationError {
+    /// The solver rejected the setup or failed to step.
+    #[error("simulation: {0}")]
+    Solver(#[from] SimError),
+    /// The setup is inconsistent.
+    #[error("simulation setup: {0}")]
+    Setup(String),
+}
+
+/// What the driver needs.
+pub struct SimulationSetup<'a> {
+    /// The effect.
+    pub preset: &'a EffectPreset,
+    /// Scene space ↔ simulation box.
+    pub frame: SimFrame,
+    /// Scene-space centres of the Gaussians that act as stationary mass (the reference: all
+    /// Gaussians strictly inside the collision mesh's bounds).
+    pub stationary: &'a [Vec3],
+    /// Scene-space collision mesh; `None`: only the ground plane collides.
+    pub mesh: Option<CollisionMesh>,
+    /// Seed of the emitter (the whole run is a function of it).
+    pub seed: u64,
+}
+
+/// The scene prepared for simulation.
+#[derive(Debug, Clone)]
+pub struct PreparedScene {
+    /// The fitted ground plane (scene space).
+    pub ground: GroundPlane,
+    /// Scene ↔ box.
+    pub frame: SimFrame,
+    /// Scene-space centres of the stationary Gaussians (inside the mesh bounds; none
+    /// without a mesh, when only the ground plane collides).
+    pub stationary: Vec<Vec3>,
+}
+
+/// Finds the ground, builds the [`SimFrame`] (over the mesh bounds when there is a mesh, as
+/// the reference does) and selects the stationary Gaussians: every usable Gaussian strictly
+/// inside the collision mesh's bounds.
+pub fn prepare_scene(
+    cloud: &GaussianCloud,
+    mesh: Option<&CollisionMesh>,
+    ground_options: &GroundOptions,
+) -> Result<PreparedScene, SceneError> {
+    let points: Vec<Vec3> = (0..cloud.len()).filter(|&i| cloud.is_usable_at(i)).map(|i| cloud.positions[i]).collect();
+    let ground = fit_ground_plane(&points, ground_options)?;
+    let region = mesh.map(CollisionMesh::bounds);
+    let frame = SimFrame::from_scene(&points, &ground, &SimFrameOptions { region, ..SimFrameOptions::default() })?;
+    let stationary = match region {
+        Some(b) => points.into_iter().filter(|p| p.cmpgt(b.min).all() && p.cmplt(b.max).all()).collect(),
+        None => Vec::new(),
+    };
+    Ok(PreparedScene { ground, frame, stationary })
+}
+
+/// What one frame did.
+#[derive(Debug, Clone)]
+pub struct FrameOutcome {
+    /// The trajectory record (scene space).
+    pub record: FrameRecord,
+    /// Solver substeps this frame.
+    pub substeps: u32,
+    /// Their dt, seconds.
+    pub dt: f32,
+    /// Particles emitted this frame.
+    pub emitted: usize,
+    /// Particles that left the box this frame (removed).
+    pub removed: usize,
+}
+
+/// Totals since the start.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SimulationTotals {
+    /// Particles emitted.
+    pub emitted: u64,
+    /// Particles frozen onto a surface.
+    pub frozen: u64,
+    /// Particles that left the box.
+    pub removed: u64,
+    /// Particle-substeps simulated (particles active when a frame starts × its substeps).
+    pub particle_substeps: u64,
+    /// Substeps simulated.
+    pub substeps: u64,
+}
+
+/// A running weather simulation.
+pub struct WeatherSimulation {
+    preset: EffectPreset,
+    frame: SimFrame,
+    solver: MpmSolver,
+    material: MaterialId,
+    particle_mass: f32,
+    emitter: Emitter,
+    mesh: Option<CollisionMesh>,
+    wetness: Option<WetnessGrid>,
+    /// Position of each solver particle at the end of the previous frame (or its spawn).
+    prev: Vec<Vec3>,
+    frame_index: u32,
+    totals: SimulationTotals,
+}
+
+/// The solver material of a preset.
+pub fn material_spec(preset: &EffectPreset) -> MaterialSpec {
+    let m = &preset.material;
+    let kind = match m.kind {
+        PresetMaterial::Snow => MaterialKind::Snow,
+        PresetMaterial::Water => MaterialKind::Water,
+        PresetMaterial::Sand => MaterialKind::Sand,
+    };
+    MaterialSpec {
+        kind,
+        youngs_modulus_scale: m.youngs_modulus_scale,
+        poisson_ratio: m.poisson_ratio,
+        density: m.density,
+        hardening: m.hardening,
+        critical_compression: m.critical_compression,
+        critical_stretch: m.critical_stretch,
+        friction_angle_deg: m.friction_angle_deg,
+    }
+}
+
+impl WeatherSimulation {
+    /// Sets up the solver (materials, static scene mass, ground plane) and the emitter.
+    pub fn new(setup: SimulationSetup<'_>) -> Result<Self, SimulationError> {
+        let preset = setup.preset.clone();
+        let frame = setup.frame;
+        let config = SolverConfig {
+            resolution: preset.grid_resolution as usize,
+            gravity: preset.gravity,
+            ground_height: Some(frame.ground_height()),
+            walls: true,
+        };
+        let mut solver = MpmSolver::new(config)?;
+        let material = solver.add_material(MaterialParams::new(&material_spec(&preset))?)?;
+        let particle_mass = solver.particle_mass(material)?;
+        if !setup.stationary.is_empty() {
+            let stationary = solver.add_material(MaterialParams::stationary(preset.material.density)?)?;
+            let sim_points: Vec<Vec3> = setup.stationary.iter().map(|&p| frame.to_sim(p)).collect();
+            solver.add_stationary_particles(&sim_points, stationary)?;
+        }
+        let wetness = preset.collision.wetness.as_ref().map(|w| {
+            let bounds = setup.mesh.as_ref().map(CollisionMesh::bounds).unwrap_or_else(|| scene_box(&frame));
+            WetnessGrid::new(bounds, w)
+        });
+        Ok(Self {
+            emitter: Emitter::new(&preset.emitter, setup.seed),
+            preset,
+            frame,
+            solver,
+            material,
+            particle_mass,
+            mesh: setup.mesh,
+            wetness,
+            prev: Vec::new(),
+            frame_index: 0,
+            totals: SimulationTotals::default(),
+        })
+    }
+
+    /// The next frame's index.
+    pub fn frame_index(&self) -> u32 {
+        self.frame_index
+    }
+
+    /// The scene ↔ box transform.
+    pub fn sim_frame(&self) -> &SimFrame {
+        &self.frame
+    }
+
+    /// Totals so far.
+    pub fn totals(&self) -> SimulationTotals {
+        self.totals
+    }
+
+    /// Particles currently moving.
+    pub fn live(&self) -> usize {
+        self.solver.active_count()
+    }
+
+    /// The wetness grid, for effects that have one.
+    pub fn wetness(&self) -> Option<&WetnessGrid> {
+        self.wetness.as_ref()
+    }
+
+    /// The emitter (its intensity and wind may be changed between frames).
+    pub fn emitter_mut(&mut self) -> &mut Emitter {
+        &mut self.emitter
+    }
+
+    /// The solver (read-only), e.g. for tests and diagnostics.
+    pub fn solver(&self) -> &MpmSolver {
+        &self.solver
+    }
+
+    /// Simulates one frame.
+    pub fn step(&mut self) -> Result<FrameOutcome, SimulationError> {
+        let f = self.frame_index;
+        let emitted = self.emit(f)?;
+        let entering = self.solver.active_count() as u64;
+        let report = self.solver.step_frame(self.preset.frame_dt)?;
+        let (freezes, left_box) = self.freeze_and_snap(f)?;
+        let removed = left_box + report.left.len();
+        // Compact (drop frozen and departed particles); `prev` becomes this frame's end.
+        self.solver.remove_inactive();
+        self.prev.clear();
+        self.prev.extend_from_slice(self.solver.positions());
+
+        let wetness = self.wetness.as_mut().and_then(|w| {
+            w.end_frame(f);
+            let last = f + 1 == self.preset.frames;
+            (last || f.is_multiple_of(WETNESS_SNAPSHOT_INTERVAL))
+                .then(|| WetnessState::from_dense(w.resolution, &w.values))
+        });
+
+        self.totals.emitted += emitted as u64;
+        self.totals.frozen += freezes.len() as u64;
+        self.totals.removed += removed as u64;
+        self.totals.substeps += u64::from(report.substeps);
+        self.totals.particle_substeps += entering * u64::from(report.substeps);
+        self.frame_index += 1;
+        let time = f64::from(self.frame_index) * f64::from(self.preset.frame_dt);
+        Ok(FrameOutcome {
+            record: self.record(f, time, freezes, wetness),
+            substeps: report.substeps,
+            dt: report.dt,
+            emitted,
+            removed,
+        })
+    }
+
+    fn emit(&mut self, f: u32) -> Result<usize, SimulationError> {
+        let mut batch = self.emitter.batch(f);
+        if batch.is_empty() {
+            return Ok(0);
+        }
+        if let Some(mesh) = &self.mesh {
+            let frame = self.frame;
+            for p in batch.positions.iter_mut() {
+                for _ in 0..MAX_SPAWN_REDRAWS {
+                    if !mesh.contains(frame.to_scene(*p)) {
+                        break;
+                    }
+                    *p = self.emitter.redraw_position();
+                }
+            }
+        }
+        self.solver.add_particles(&batch.positions, &batch.velocities, self.material)?;
+        self.prev.extend_from_slice(&batch.positions);
+        Ok(batch.len())
+    }
+
+    /// Applies the freeze rule; returns the freeze events and how many particles left the box.
+    fn freeze_and_snap(&mut self, f: u32) -> Result<(Vec<FreezeEvent>, usize), SimulationError> {
+        let rule = self.preset.freeze.rule;
+        let threshold = self.preset.freeze.threshold;
+        let positions = self.solver.positions();
+        let active = self.solver.active();
+        let mut removed = Vec::new();
+        let mut candidates = Vec::new();
+        for (i, (&now, &prev)) in positions.iter().zip(&self.prev).enumerate() {
+            if !active[i] {
+                continue; // the solver already deactivated it: it left the grid
+            }
+            match freeze_test(rule, threshold, prev, now) {
+                Some(FreezeReason::LeftBox) => removed.push(i),
+                Some(FreezeReason::Settled) => candidates.push(i),
+                None => {}
+            }
+        }
+        let snaps: Vec<Option<Snap>> = candidates.par_iter().map(|&i| self.snap(positions[i])).collect();
+        let ids = self.solver.ids().to_vec();
+        let mut events = Vec::new();
+        for (&i, snap) in candidates.iter().zip(snaps) {
+            let Some(snap) = snap else { continue };
+            self.solver.freeze(i)?;
+            if self.preset.collision.accumulate && self.preset.appearance.collided.opacity > 0.0 {
+                self.solver.add_static_mass_at(self.frame.to_sim(snap.position), self.particle_mass);
+            }
+            if let Some(w) = &mut self.wetness {
+                w.deposit(snap.surface);
+            }
+            events.push(FreezeEvent {
+                id: trajectory_id(ids[i]),
+                position: snap.position,
+                normal: snap.normal,
+                frame: f,
+            });
+        }
+        for &i in &removed {
+            self.solver.freeze(i)?;
+        }
+        Ok((events, removed.len()))
+    }
+
+    /// Where a settled particle at `x` (simulation units) lands, or `None` if it is too far
+    /// from every surface to have landed.
+    fn snap(&self, x: Vec3) -> Option<Snap> {
+        let max = MAX_SNAP_DISTANCE_CELLS / self.preset.grid_resolution as f32;
+        let offset = self.preset.appearance.collided.surface_offset;
+        let ground_h = self.frame.ground_height();
+        let ground_distance = (x.y - ground_h).max(0.0);
+        let up = self.frame.up_in_scene();
+        let ground = || {
+            let surface = self.frame.to_scene(Vec3::new(x.x, ground_h, x.z));
+            Snap { surface, position: surface + up * offset, normal: up }
+        };
+        let mesh_snap = self.mesh.as_ref().map(|m| {
+            let s = m.nearest_surface_point_outside(self.frame.to_scene(x), offset);
+            (
+                self.frame.length_to_sim(s.hit.distance),
+                Snap { surface: s.hit.point, position: s.position, normal: s.normal },
+            )
+        });
+        // The mesh wins when it is nearer, unless its snap would put the particle under the
+        // ground (a particle that reached the ground inside an object's footprint).
+        let above_ground = |s: &Snap| self.frame.to_sim(s.position).y >= ground_h;
+        match mesh_snap {
+            Some((d, snap)) if d.is_finite() && d <= ground_distance && above_ground(&snap) => {
+                (d <= max).then_some(snap)
+            }
+            _ => (ground_distance <= max).then(ground),
+        }
+    }
+
+    fn record(&self, f: u32, time: f64, freezes: Vec<FreezeEvent>, wetness: Option<WetnessState>) -> FrameRecord {
+        let frame = &self.frame;
+        let streak = self.preset.appearance.active.scale;
+        let anisotropic = streak.max_element() > 1.5 * streak.min_element();
+        let n = self.solver.active_count();
+        let mut record = FrameRecord {
+            frame: f,
+            time,
+            ids: Vec::with_capacity(n),
+            positions: Vec::with_capacity(n),
+            velocities: Vec::with_capacity(n),
+            rotations: Vec::with_capacity(n),
+            freezes,
+            wetness,
+        };
+        let (x, v, ids, active) =
+            (self.solver.positions(), self.solver.velocities(), self.solver.ids(), self.solver.active());
+        for i in (0..x.len()).filter(|&i| active[i]) {
+            let vel = frame.vector_to_scene(v[i]);
+            record.ids.push(trajectory_id(ids[i]));
+            record.positions.push(frame.to_scene(x[i]));
+            record.velocities.push(vel);
+            // Streak-shaped particles (rain) point their long local y axis along the motion.
+            let dir = vel.normalize_or_zero();
+            record.rotations.push(if anisotropic && dir != Vec3::ZERO {
+                Quat::from_rotation_arc(Vec3::Y, dir)
+            } else {
+                Quat::IDENTITY
+            });
+        }
+        record
+    }
+}
+
+/// Where a frozen particle ends up (scene space).
+#[derive(Debug, Clone, Copy)]
+struct Snap {
+    /// The surface point.
+    surface: Vec3,
+    /// Surface point + normal × offset.
+    position: Vec3,
+    /// Unit surface normal.
+    normal: Vec3,
+}
+
+/// The scene-space box that the unit simulation box covers.
+fn scene_box(frame: &SimFrame) -> Aabb {
+    let corners =
+        (0..8).map(|c| frame.to_scene(Vec3::new((c & 1) as f32, ((c >> 1) & 1) as f32, ((c >> 2) & 1) as f32)));
+    let pts: Vec<Vec3> = corners.collect();
+    Aabb::from_points(&pts).unwrap_or(Aabb { min: Vec3::ZERO, max: Vec3::ONE })
+}
+
+/// Trajectory ids are u32 (4 G particles per run, ~17 000× the paper's snowfall); the
+/// solver counts in u64. Saturates rather than wrapping.
+fn trajectory_id(id: u64) -> u32 {
+    u32::try_from(id).unwrap_or(u32::MAX)
+}

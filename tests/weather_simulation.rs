@@ -1,0 +1,154 @@
+//! The weather driver end to end on small scenes: particles fall, land on the collision
+//! mesh and the ground, freeze by their effect's rule, snap outside the mesh, wet the
+//! surfaces (rain), and the run is a deterministic function of its seed.
+
+use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation};
+use bevy_splat_weather::effects::trajectory::FrameRecord;
+use bevy_splat_weather::effects::{EffectPreset, builtin_preset};
+use bevy_splat_weather::mesh::{CollisionMesh, box_mesh};
+use bevy_splat_weather::scene::frame::SimFrame;
+use glam::{Quat, Vec3};
+
+/// Scene space is simulation space shifted down by 0.05: the scene's ground y = 0 sits at the
+/// box's ground height 0.05.
+fn frame() -> SimFrame {
+    SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::new(0.0, 0.05, 0.0)).expect("frame")
+}
+
+/// A preset made small: 32³ grid, a low emission band right above a box, few particles.
+fn small(name: &str, per_batch: u32) -> EffectPreset {
+    let mut p = builtin_preset(name).expect("preset");
+    p.grid_resolution = 32;
+    p.emitter.particles_per_batch = per_batch;
+    p.emitter.region.min = Vec3::new(0.35, 0.33, 0.35);
+    p.emitter.region.max = Vec3::new(0.65, 0.38, 0.65);
+    p
+}
+
+/// A box standing on the scene's ground: top face at scene y = 0.2 (box y = 0.25); the
+/// emission band (box y 0.33–0.38) lies above it.
+fn block() -> CollisionMesh {
+    CollisionMesh::new(box_mesh(Vec3::new(0.5, 0.1, 0.5), Vec3::new(0.2, 0.1, 0.2), Quat::IDENTITY)).expect("mesh")
+}
+
+/// The scene's Gaussians on the block's surface (as a capture would have them), spaced a
+/// quarter cell apart at 32³: they become the stationary mass that stops the weather.
+fn block_gaussians() -> Vec<Vec3> {
+    let step = 1.0 / 128.0;
+    let mut pts = Vec::new();
+    let n = (0.4 / step) as i32;
+    for a in 0..=n {
+        for b in 0..=n {
+            let (u, v) = (0.3 + a as f32 * step, b as f32 * step);
+            pts.push(Vec3::new(u, 0.2, 0.3 + v * 2.0)); // top
+            if v <= 0.2 {
+                pts.push(Vec3::new(u, v, 0.3));
+                pts.push(Vec3::new(u, v, 0.7));
+                pts.push(Vec3::new(0.3, v, u));
+                pts.push(Vec3::new(0.7, v, u));
+            }
+        }
+    }
+    pts
+}
+
+fn run(
+    preset: &EffectPreset,
+    mesh: Option<CollisionMesh>,
+    frames: u32,
+    seed: u64,
+) -> (Vec<FrameRecord>, WeatherSimulation) {
+    let stationary = if mesh.is_some() { block_gaussians() } else { Vec::new() };
+    let mut sim =
+        WeatherSimulation::new(SimulationSetup { preset, frame: frame(), stationary: &stationary, mesh, seed })
+            .expect("setup");
+    let records = (0..frames).map(|_| sim.step().expect("step").record).collect();
+    (records, sim)
+}
+
+#[test]
+fn snow_lands_on_the_block_top_and_is_snapped_outside_it() {
+    let preset = small("snowfall", 150);
+    let mesh = block();
+    let (records, sim) = run(&preset, Some(mesh.clone()), 70, 1);
+    let freezes: Vec<_> = records.iter().flat_map(|r| r.freezes.iter()).collect();
+    assert!(freezes.len() > 100, "only {} froze", freezes.len());
+    let top = 0.2;
+    for e in &freezes {
+        assert!(!mesh.contains(e.position), "snapped inside the block at {}", e.position);
+        // Emitted above the block's top face, they settle on it (within a cell or two).
+        assert!((e.position.y - top).abs() < 0.05, "froze at {}", e.position);
+        assert!(e.normal.y > 0.9, "normal {}", e.normal);
+        let offset = preset.appearance.collided.surface_offset;
+        assert!((e.position.y - top - offset).abs() < 2.0 / 32.0);
+    }
+    assert_eq!(sim.totals().frozen, freezes.len() as u64);
+    let t = sim.totals();
+    assert_eq!(t.emitted, t.frozen + t.removed + sim.live() as u64, "every particle is accounted for");
+}
+
+#[test]
+fn without_a_mesh_snow_falls_to_the_ground_plane() {
+    let preset = small("snowfall", 100);
+    let (records, _) = run(&preset, None, 90, 2);
+    let freezes: Vec<_> = records.iter().flat_map(|r| r.freezes.iter()).collect();
+    assert!(!freezes.is_empty());
+    for e in &freezes {
+        let want = preset.appearance.collided.surface_offset; // scene ground y = 0
+        assert!((e.position.y - want).abs() < 1e-5 && e.normal == Vec3::Y, "{e:?}");
+    }
+}
+
+#[test]
+fn the_same_seed_gives_identical_frames_and_another_seed_does_not() {
+    let preset = small("snowfall", 80);
+    let a = run(&preset, Some(block()), 30, 7).0;
+    let b = run(&preset, Some(block()), 30, 7).0;
+    assert!(a == b, "same seed, different trajectory");
+    let c = run(&preset, Some(block()), 30, 8).0;
+    assert!(a != c);
+}
+
+#[test]
+fn blowing_sand_is_not_frozen_by_the_snow_rule_and_fog_never_freezes_on_contact() {
+    let mut sand = small("sandstorm", 150);
+    sand.emitter.region.min = Vec3::new(0.1, 0.5, 0.3);
+    sand.emitter.region.max = Vec3::new(0.3, 0.7, 0.7);
+    let (records, _) = run(&sand, None, 5, 3);
+    let frozen: usize = records.iter().map(|r| r.freezes.len()).sum();
+    assert_eq!(frozen, 0, "sand moving at ~1 unit/s froze in its first frames");
+    assert_eq!(records[4].ids.len(), 3 * 150);
+
+    let mut fog = small("fog", 200);
+    fog.emitter.region.min = Vec3::new(0.2, 0.06, 0.2);
+    fog.emitter.region.max = Vec3::new(0.8, 0.4, 0.8);
+    let (records, sim) = run(&fog, Some(block()), 40, 4);
+    let frozen: usize = records.iter().map(|r| r.freezes.len()).sum();
+    assert_eq!(frozen, 0, "fog froze on contact");
+    assert!(sim.live() > 0);
+}
+
+#[test]
+fn rain_is_invisible_when_it_lands_but_wets_the_surface_it_hits() {
+    let preset = small("rainfall", 150);
+    let (records, sim) = run(&preset, Some(block()), 70, 5);
+    let freezes: usize = records.iter().map(|r| r.freezes.len()).sum();
+    assert!(freezes > 100);
+    let w = sim.wetness().expect("rain has a wetness grid");
+    let on_top = w.wetness_at(Vec3::new(0.5, 0.2, 0.5));
+    let far = w.wetness_at(Vec3::new(0.3, 0.0, 0.3));
+    assert!(on_top > 0.0 && on_top > far, "top {on_top}, far {far}");
+    assert!(w.darkening_factor(Vec3::new(0.5, 0.2, 0.5)) < 1.0);
+    assert!(records.iter().any(|r| r.wetness.is_some()), "wetness snapshots are recorded");
+}
+
+#[test]
+fn rain_streaks_point_along_their_velocity() {
+    let preset = small("rainfall", 50);
+    let (records, _) = run(&preset, None, 10, 6);
+    let r = records.last().expect("frames");
+    for (q, v) in r.rotations.iter().zip(&r.velocities) {
+        let dir = v.normalize();
+        assert!((*q * Vec3::Y - dir).length() < 1e-3, "streak axis {} vs velocity {dir}", *q * Vec3::Y);
+    }
+}
