@@ -100,6 +100,23 @@ fn without_a_mesh_snow_falls_to_the_ground_plane() {
 }
 
 #[test]
+fn without_a_mesh_snow_resting_on_the_scene_gaussians_freezes_in_place() {
+    let preset = small("snowfall", 150);
+    let stationary = block_gaussians();
+    let mut sim = WeatherSimulation::new(SimulationSetup {
+        preset: &preset,
+        frame: frame(),
+        stationary: &stationary,
+        mesh: None,
+        seed: 9,
+    })
+    .expect("setup");
+    let freezes: Vec<_> = (0..70).flat_map(|_| sim.step().expect("step").record.freezes).collect();
+    let on_block = freezes.iter().filter(|e| (e.position.y - 0.2).abs() < 0.06).count();
+    assert!(on_block > 50, "{on_block} of {} froze on the block's Gaussians", freezes.len());
+}
+
+#[test]
 fn the_same_seed_gives_identical_frames_and_another_seed_does_not() {
     let preset = small("snowfall", 80);
     let a = run(&preset, Some(block()), 30, 7).0;

@@ -15,7 +15,9 @@
 //!      pushed outside a closed mesh, + normal × `surface_offset`) and the ground plane,
 //!      frozen, and reported as a [`FreezeEvent`]. A particle that satisfies the rule but is
 //!      farther than [`MAX_SNAP_DISTANCE_CELLS`] cells from every surface has not landed (it
-//!      hovers at the apex of a gust) and stays active. Accumulating effects (snow, sand) add
+//!      hovers at the apex of a gust) and stays active — unless it rests on the scene's
+//!      stationary Gaussians (static mass at its node, e.g. a scene simulated without a mesh),
+//!      where it freezes in place. Accumulating effects (snow, sand) add
 //!      the frozen particle's mass to the static grid, so later flakes pile up on earlier
 //!      ones; rain deposits into the [`WetnessGrid`] instead.
 //! 4. the wetness grid dries.
@@ -43,6 +45,12 @@ use crate::splat::GaussianCloud;
 /// cells is beyond the 3-cell reach of the quadratic B-spline stencil through which the
 /// scene's static mass slows particles, so anything stopped *by* a surface is within it.
 pub const MAX_SNAP_DISTANCE_CELLS: f32 = 4.0;
+
+/// A settled particle with no mesh or ground surface nearby counts as resting on the scene's
+/// Gaussians when the static mass at its grid node is at least this fraction of its own mass
+/// (one stationary Gaussian puts 0.125–0.42 of its mass on its nearest node, so this needs a
+/// few scene Gaussians around the particle: a surface, not a lone floater).
+pub const RESTING_STATIC_MASS_FRACTION: f32 = 0.5;
 
 /// Spawn points inside the collision mesh are re-drawn at most this many times (a point
 /// still inside after that is kept; the solver then pushes it out or it freezes at once).
@@ -370,12 +378,20 @@ impl WeatherSimulation {
         // The mesh wins when it is nearer, unless its snap would put the particle under the
         // ground (a particle that reached the ground inside an object's footprint).
         let above_ground = |s: &Snap| self.frame.to_sim(s.position).y >= ground_h;
-        match mesh_snap {
+        let snapped = match mesh_snap {
             Some((d, snap)) if d.is_finite() && d <= ground_distance && above_ground(&snap) => {
                 (d <= max).then_some(snap)
             }
             _ => (ground_distance <= max).then(ground),
-        }
+        };
+        // Without a nearby mesh surface, a particle that settled *on the scene's stationary
+        // Gaussians* (static mass at its node) has landed on the scene: frozen where it is.
+        snapped.or_else(|| {
+            (self.solver.static_mass().mass_near(x) >= RESTING_STATIC_MASS_FRACTION * self.particle_mass).then(|| {
+                let p = self.frame.to_scene(x);
+                Snap { surface: p, position: p, normal: up }
+            })
+        })
     }
 
     fn record(&self, f: u32, time: f64, freezes: Vec<FreezeEvent>, wetness: Option<WetnessState>) -> FrameRecord {

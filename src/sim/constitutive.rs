@@ -26,8 +26,13 @@ use super::svd::{Svd3, svd3, svd3_warm};
 
 /// Lower clamp of the snow plastic volume ratio `Jp`. Hardening multiplies the wave speed by
 /// `√h = exp(ξ(1 − Jp)/2)`, so without a floor a compacted particle could demand an arbitrarily
-/// small time step; 0.6 (taichi's C++ MPM solver) bounds `h ≤ e⁴ ≈ 55`, `c ≤ 7.4 c₀`.
-pub const JP_MIN: f32 = 0.6;
+/// small time step — and one compacted particle sets the step of the whole grid. With 0.9,
+/// hardening saturates at `h = e^{ξ·0.1} = e ≈ 2.7` (`c ≤ 1.65 c₀`: at most 22 substeps per
+/// 4 ms frame at 64³ instead of 13). Snow compacted further still flows plastically; it only
+/// stops stiffening. (taichi's C++ solver uses 0.6, `h ≤ e⁴ ≈ 55`, `c ≤ 7.4 c₀`: up to 96
+/// substeps per frame, which made the paper's 500-frame snowfall on fox.ply 3.7× slower for
+/// flakes that freeze a frame after landing anyway.)
+pub const JP_MIN: f32 = 0.9;
 /// Upper clamp of the snow `Jp` (taichi's C++ solver): bounds the softening of stretched snow
 /// at `h ≥ e⁻¹⁹⁰` and keeps `Jp` finite under repeated tension.
 pub const JP_MAX: f32 = 20.0;
@@ -190,19 +195,25 @@ mod tests {
     fn snow_singular_values_stay_in_the_clamp_and_jp_tracks_the_total_volume() {
         let params = MaterialParams::paper_snow();
         let mut rng = SplitMix64::new(21);
+        let mut checked = 0;
         for _ in 0..500 {
             let f_trial = random_f(&mut rng, 0.04);
-            let jp = rng.range_f32(0.9, 1.1);
+            let jp = rng.range_f32(0.95, 1.1);
             let out = snow(&params, f_trial, jp);
             let sigma = svd3(out.f).sigma;
             for s in sigma.to_array() {
                 assert!((1.0 - 2.5e-2 - 1e-5..=1.0 + 4.5e-3 + 1e-5).contains(&s), "σ = {s}");
             }
-            // Jp · det F_E = det F_total with det F_total = Jp_old · det F_trial.
+            // Jp · det F_E = det F_total with det F_total = Jp_old · det F_trial, while the Jp
+            // clamp is inactive (the clamp deliberately forgets volume beyond it).
             let total = jp * f_trial.determinant();
-            assert!((out.jp * out.f.determinant() - total).abs() < 1e-5 * total.abs(), "volume not conserved");
+            if out.jp > JP_MIN && out.jp < JP_MAX {
+                checked += 1;
+                assert!((out.jp * out.f.determinant() - total).abs() < 1e-5 * total.abs(), "volume not conserved");
+            }
             assert!(max_abs(out.tau - out.tau.transpose()) <= 1e-5 * max_abs(out.tau) + 1e-3, "τ is symmetric");
         }
+        assert!(checked > 400, "only {checked} of 500 cases had an unclamped Jp");
     }
 
     /// The solver's fast path (warm-started SVD carried from step to step) against the robust

@@ -154,6 +154,21 @@ impl StaticMass {
         &self.mass
     }
 
+    /// Stationary mass at the grid node nearest to `x` (0 outside the grid), kg.
+    pub fn mass_near(&self, x: Vec3) -> f32 {
+        let g = x * self.inv_dx;
+        if !g.is_finite() {
+            return 0.0;
+        }
+        let n = self.n as f32;
+        let r = g.round();
+        if r.min_element() < 0.0 || r.max_element() > n - 1.0 {
+            return 0.0;
+        }
+        let (i, j, k) = (r.x as usize, r.y as usize, r.z as usize);
+        self.mass[(i * self.n + j) * self.n + k]
+    }
+
     /// Total stationary mass on the grid, kg.
     pub fn total(&self) -> f64 {
         self.total
