@@ -7,8 +7,10 @@
 //!    within a block) and lists the occupied blocks in increasing order;
 //! 2. **scatter**: each occupied block, in parallel, zeroes its private local buffer and adds
 //!    its particles into it one after another (no shared writes, no atomics);
-//! 3. **gather**: each grid node, in parallel, sums the up to 2³ local buffers that cover it,
-//!    always in the same (block-index) order.
+//! 3. **gather**: each grid node that some local buffer covers, in parallel, sums the up to 2³
+//!    local buffers that cover it, always in the same (block-index) order. The grid is walked
+//!    by 4³-node block regions and only the regions that an occupied block's buffer overlaps
+//!    are computed (at 10–50k particles most of a 64³ grid is empty); the rest stays zero.
 //!
 //! Every sum therefore has a fixed order that does not depend on how rayon splits the work:
 //! results are bit-identical for any thread count. This is the CPU analogue of the gather P2G
@@ -41,6 +43,11 @@ pub struct BlockBins {
     /// Block → its index in `occupied`, or `u32::MAX`.
     slot: Vec<u32>,
     local: Vec<Vec4>,
+    /// Region → whether the last step 3 wrote it (see
+    /// [`gather_occupied_with`](Self::gather_occupied_with)).
+    written: Vec<bool>,
+    /// Scratch for the live regions of the next step 3.
+    live: Vec<bool>,
 }
 
 impl BlockBins {
@@ -48,7 +55,13 @@ impl BlockBins {
     pub fn new(n: usize) -> Self {
         let blocks_per_axis = n.div_ceil(BLOCK);
         let blocks = blocks_per_axis.pow(3);
-        Self { blocks_per_axis, offsets: vec![0; blocks + 1], slot: vec![u32::MAX; blocks], ..Self::default() }
+        Self {
+            blocks_per_axis,
+            offsets: vec![0; blocks + 1],
+            slot: vec![u32::MAX; blocks],
+            written: vec![false; blocks],
+            ..Self::default()
+        }
     }
 
     /// The key of a particle whose stencil base is `base` (all components in `[0, n − 3]`).
@@ -135,20 +148,70 @@ impl BlockBins {
         });
     }
 
-    /// Step 3: `nodes[i] = Σ` of the local buffers covering node `i`, in block order.
-    pub fn gather(&self, nodes: &mut [Vec4], n: usize) {
+    /// Step 3 over the whole grid (the slow reference of
+    /// [`gather_occupied_with`](Self::gather_occupied_with)): `nodes[i] = Σ` of the local
+    /// buffers covering node `i`, in block order.
+    pub fn gather(&mut self, nodes: &mut [Vec4], n: usize) {
         self.gather_with(nodes, n, |sum, _, _| sum);
     }
 
-    /// Step 3 fused with a per-node map: `nodes[i] = node_fn(Σ, i, [x, y, z])` with `Σ` the sum
-    /// of the local buffers covering node `i = (x · n + y) · n + z`, added lower block first
-    /// (the block index order, so the sum never depends on the thread count). Nodes no block
-    /// covers get `node_fn(0, …)`.
+    /// Step 3 fused with a per-node map over the whole grid (the slow reference of
+    /// [`gather_occupied_with`](Self::gather_occupied_with)): every node, covered or not, gets
+    /// `node_fn(Σ, i, [x, y, z])`, nodes no block covers `node_fn(0, …)`.
+    pub fn gather_with<F>(&mut self, nodes: &mut [Vec4], n: usize, node_fn: F)
+    where
+        F: Fn(Vec4, usize, [usize; 3]) -> Vec4 + Sync,
+    {
+        let all = vec![true; self.slot.len()];
+        self.gather_regions(nodes, n, &all, &all, node_fn);
+        self.written = all;
+    }
+
+    /// Step 3 fused with a per-node map, on the nodes that G2P reads: `nodes[i] = node_fn(Σ, i,
+    /// [x, y, z])` with `Σ` the sum of the local buffers covering node `i = (x · n + y) · n + z`,
+    /// added lower block first (the block index order, so the sum never depends on the thread
+    /// count).
     ///
-    /// The grid is walked one 4³-node block region at a time: the up to 2³ buffers covering a
-    /// region (the block itself and its lower neighbours, whose 2-node halo overlaps it) are
-    /// looked up once per region, not per node.
-    pub fn gather_with<F>(&self, nodes: &mut [Vec4], n: usize, node_fn: F)
+    /// Every node lies in exactly one *owner* 4³-node block region, and the buffers covering
+    /// it belong to the owner block and its up to 7 lower neighbours (−1 along any combination
+    /// of axes), whose 2-node halo overlaps the region. Only the regions with an occupied owner
+    /// or lower neighbour are *live*: their union is the union of the occupied blocks' 6³
+    /// buffers, which holds every node of every binned particle's stencil. Live regions are
+    /// written in full; regions live in the previous pass but not in this one are zeroed; the
+    /// rest of the grid is left as it is (zero). A node outside the live regions is therefore
+    /// zero, never a stale value; its `node_fn(0, …)` (e.g. the stationary mass alone) is not
+    /// formed, as no particle reads it.
+    pub fn gather_occupied_with<F>(&mut self, nodes: &mut [Vec4], n: usize, node_fn: F)
+    where
+        F: Fn(Vec4, usize, [usize; 3]) -> Vec4 + Sync,
+    {
+        let nb = self.blocks_per_axis;
+        self.written.resize(self.slot.len(), false);
+        let mut live = std::mem::take(&mut self.live);
+        live.clear();
+        live.resize(self.slot.len(), false);
+        for &b in &self.occupied {
+            let b = b as usize;
+            let (bx, by, bz) = (b / (nb * nb), (b / nb) % nb, b % nb);
+            for x in bx..(bx + 2).min(nb) {
+                for y in by..(by + 2).min(nb) {
+                    for z in bz..(bz + 2).min(nb) {
+                        live[(x * nb + y) * nb + z] = true;
+                    }
+                }
+            }
+        }
+        self.gather_regions(nodes, n, &live, &self.written, node_fn);
+        self.live = std::mem::replace(&mut self.written, live);
+    }
+
+    /// The region walk of step 3: region `r` (a 4³-node block region) gets `node_fn` of its
+    /// sums where `process[r]`, zeros where `!process[r] && clear[r]`, and is skipped otherwise.
+    ///
+    /// The grid is walked one region at a time: the up to 2³ buffers covering a region (the
+    /// block itself and its lower neighbours, whose 2-node halo overlaps it) are looked up once
+    /// per region, not per node.
+    fn gather_regions<F>(&self, nodes: &mut [Vec4], n: usize, process: &[bool], clear: &[bool], node_fn: F)
     where
         F: Fn(Vec4, usize, [usize; 3]) -> Vec4 + Sync,
     {
@@ -161,6 +224,18 @@ impl BlockBins {
                 let (y0, ny) = (by * BLOCK, BLOCK.min(n - by * BLOCK));
                 for bz in 0..nb {
                     let (z0, nz) = (bz * BLOCK, BLOCK.min(n - bz * BLOCK));
+                    let region = (bx * nb + by) * nb + bz;
+                    if !process[region] {
+                        if clear[region] {
+                            for lx in 0..nx {
+                                for ly in 0..ny {
+                                    let row = (lx * n + y0 + ly) * n + z0;
+                                    slab[row..row + nz].fill(Vec4::ZERO);
+                                }
+                            }
+                        }
+                        continue;
+                    }
                     // src[d], d = (δx, δy, δz) as bits 2..0: the buffer of block b − δ.
                     let mut src = [usize::MAX; 8];
                     let mut any = false;
@@ -214,6 +289,13 @@ impl BlockBins {
                 }
             }
         });
+    }
+
+    /// Whether the last step 3 wrote node `[x, y, z]` (its owner region was live).
+    pub fn node_written(&self, ijk: [usize; 3]) -> bool {
+        let nb = self.blocks_per_axis;
+        let b = ijk.map(|c| c / BLOCK);
+        self.written[(b[0] * nb + b[1]) * nb + b[2]]
     }
 
     /// Number of blocks holding at least one particle after the last [`bin`](Self::bin).

@@ -27,9 +27,10 @@
 //! pass is arranged around its memory traffic: G2P reads the grid rows a few particles ahead
 //! (prefetch) and writes each particle's whole P2G input into one 64-byte record; P2G,
 //! which visits particles block by block, prefetches those records; the P2G gather and the
-//! grid update are one pass over the grid. The SVDs of the return mapping are warm-started
-//! from each particle's previous `V` and computed four at a time
-//! ([`svd3_warm_batch`]). None of this changes the physics: the
+//! grid update are one pass over the grid nodes that the occupied blocks cover (the only nodes
+//! G2P reads; the rest of the grid is left zero and its static mass unread). The SVDs of the
+//! return mapping are warm-started from each particle's previous `V` and computed four at a
+//! time ([`svd3_warm_batch`]). None of this changes the physics: the
 //! summation orders are fixed (bit-identical results for any thread count) and the SVD agrees
 //! with the robust one to `f32` rounding.
 
@@ -310,8 +311,25 @@ impl MpmSolver {
         self.collect_left();
         self.bins.bin(&self.particles.key);
         self.p2g_scatter(dt);
-        // The gather of P2G and the grid update in one pass over the grid (the same values as
-        // `p2g` followed by `grid_update`).
+        // The gather of P2G and the grid update in one pass over the nodes that G2P reads, the
+        // union of the occupied blocks' local buffers (the same values there as `p2g` followed
+        // by `grid_update`; every other node is zero).
+        let (n, dx) = (self.n, self.dx);
+        let (dt_g, bc) = (self.config.gravity * dt, self.boundary());
+        let static_mass = self.static_mass.mass();
+        self.bins.gather_occupied_with(&mut self.grid.nodes, n, |sum, i, ijk| {
+            update_node(sum, static_mass[i], ijk, n, dx, dt_g, bc)
+        });
+        self.g2p(dt);
+    }
+
+    /// [`substep`](Self::substep) with the gather and grid update over every grid node (the
+    /// slow reference of the occupied-region pass).
+    #[cfg(test)]
+    pub(super) fn substep_full_grid(&mut self, dt: f32) {
+        self.collect_left();
+        self.bins.bin(&self.particles.key);
+        self.p2g_scatter(dt);
         let (n, dx) = (self.n, self.dx);
         let (dt_g, bc) = (self.config.gravity * dt, self.boundary());
         let static_mass = self.static_mass.mass();
@@ -616,7 +634,8 @@ impl MpmSolver {
     pub fn ids(&self) -> &[u64] {
         &self.particles.id
     }
-    /// The grid after the last substep (node velocities and masses).
+    /// The grid after the last substep (node velocities and masses, the static mass included),
+    /// on the nodes the occupied blocks' local buffers cover; every other node is zero.
     pub fn grid(&self) -> &Grid {
         &self.grid
     }

@@ -201,8 +201,14 @@ fn static_mass_field_is_equivalent_to_iterating_stationary_particles() {
     for step in 0..30 {
         solver.substep(dt);
         let twin_mass = twin_substep(&mut twin, n, dt, gravity, ground);
-        for (a, b) in solver.grid().nodes().iter().zip(&twin_mass) {
-            assert!((f64::from(a.w) - b).abs() <= 1e-5 * b.max(1e-3), "step {step}: node mass {} vs {b}", a.w);
+        // The grid pass writes the nodes the occupied blocks cover (all that G2P reads), and
+        // leaves every other node zero.
+        for (idx, (a, b)) in solver.grid().nodes().iter().zip(&twin_mass).enumerate() {
+            if solver.bins.node_written([idx / (n * n), (idx / n) % n, idx % n]) {
+                assert!((f64::from(a.w) - b).abs() <= 1e-5 * b.max(1e-3), "step {step}: node mass {} vs {b}", a.w);
+            } else {
+                assert_eq!(*a, glam::Vec4::ZERO, "step {step}: node {idx} outside the occupied regions");
+            }
         }
     }
     let moving = &twin[block.len()..];
@@ -218,4 +224,85 @@ fn static_mass_field_is_equivalent_to_iterating_stationary_particles() {
     let expected = block.len() as f64 * f64::from(stationary_params.density) / (n as f64).powi(3);
     assert!((stationary_field - expected).abs() < 1e-6 * expected);
     assert_eq!(STENCIL, 3);
+}
+
+/// A few clusters of snow flying in different directions (some into the walls and the sticky
+/// ground) over a static-mass obstacle: the pass over the occupied blocks' regions must give
+/// the same particles, bit for bit, as the pass over the whole grid, and the same nodes where
+/// it writes (zero elsewhere, never a stale value).
+#[test]
+fn occupied_region_grid_pass_is_bit_identical_to_the_full_grid_pass() {
+    let n = 32;
+    let config =
+        SolverConfig { resolution: n, gravity: Vec3::new(0.0, -9.8, 0.0), ground_height: Some(0.12), walls: true };
+    let mut rng = SplitMix64::new(7);
+    let mut solver = MpmSolver::new(config).unwrap();
+    let snow = solver.add_material(MaterialParams::paper_snow()).unwrap();
+    let rock = solver.add_material(MaterialParams::stationary(1500.0).unwrap()).unwrap();
+    let obstacle = cube(&mut rng, Vec3::new(0.4, 0.1, 0.4), Vec3::new(0.6, 0.25, 0.6), 400);
+    solver.add_stationary_particles(&obstacle, rock).unwrap();
+    let clusters = [
+        (Vec3::new(0.45, 0.35, 0.45), Vec3::new(0.55, 0.42, 0.55), Vec3::new(0.0, -3.0, 0.0)),
+        (Vec3::new(0.1, 0.6, 0.15), Vec3::new(0.18, 0.7, 0.22), Vec3::new(-4.0, 1.0, 0.5)),
+        (Vec3::new(0.7, 0.2, 0.75), Vec3::new(0.8, 0.3, 0.85), Vec3::new(5.0, -2.0, 3.0)),
+        (Vec3::new(0.3, 0.8, 0.7), Vec3::new(0.34, 0.84, 0.74), Vec3::new(2.0, 0.0, -6.0)),
+    ];
+    for (lo, hi, v) in clusters {
+        let x = cube(&mut rng, lo, hi, 150);
+        let vs: Vec<Vec3> = x.iter().map(|_| v + 0.3 * Vec3::new(rng.normal_f32(), rng.normal_f32(), 0.0)).collect();
+        solver.add_particles(&x, &vs, snow).unwrap();
+    }
+    let mut reference = solver.clone();
+    let bits3 = |v: &[Vec3]| v.iter().flat_map(|x| x.to_array().map(f32::to_bits)).collect::<Vec<_>>();
+    let bits33 = |m: &[Mat3]| m.iter().flat_map(|x| x.to_cols_array().map(f32::to_bits)).collect::<Vec<_>>();
+    let dt = 5e-4;
+    let mut blocks_seen = std::collections::BTreeSet::new();
+    for step in 0..60 {
+        solver.substep(dt);
+        reference.substep_full_grid(dt);
+        blocks_seen.insert(solver.occupied_blocks());
+        assert_eq!(bits3(solver.positions()), bits3(reference.positions()), "step {step}: x");
+        assert_eq!(bits3(solver.velocities()), bits3(reference.velocities()), "step {step}: v");
+        assert_eq!(bits33(solver.affine_velocities()), bits33(reference.affine_velocities()), "step {step}: C");
+        assert_eq!(bits33(solver.deformation_gradients()), bits33(reference.deformation_gradients()), "step {step}: F");
+        let jp = |s: &MpmSolver| s.plastic_state().iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(jp(&solver), jp(&reference), "step {step}: Jp");
+        assert_eq!(solver.active(), reference.active(), "step {step}: active");
+        assert_eq!(solver.take_left(), reference.take_left(), "step {step}: left");
+        let (fast, full) = (solver.grid().nodes(), reference.grid().nodes());
+        let mut written = 0;
+        for (idx, (a, b)) in fast.iter().zip(full).enumerate() {
+            if solver.bins.node_written([idx / (n * n), (idx / n) % n, idx % n]) {
+                written += 1;
+                assert_eq!(a.to_array().map(f32::to_bits), b.to_array().map(f32::to_bits), "step {step}: node {idx}");
+            } else {
+                assert_eq!(*a, glam::Vec4::ZERO, "step {step}: stale node {idx}");
+            }
+        }
+        assert!(written < fast.len() / 2, "step {step}: {written} of {} nodes written", fast.len());
+    }
+    assert!(blocks_seen.len() > 3, "the clusters moved across blocks: {blocks_seen:?}");
+    let v_mean = solver.momentum().length();
+    assert!(v_mean.is_finite() && solver.active_count() > 0);
+}
+
+/// Instruction-count workload (run under callgrind, one thread): 20k snow particles in three
+/// falling clusters at 64³, 13 substeps; `MPM_GRID_PASS=full` takes the full-grid pass.
+#[test]
+#[ignore = "benchmark: run in release under callgrind"]
+fn bench_clustered_grid_pass() {
+    let config =
+        SolverConfig { resolution: 64, gravity: Vec3::new(0.0, -9.8, 0.0), ground_height: Some(0.05), walls: true };
+    let mut rng = SplitMix64::new(11);
+    let mut solver = MpmSolver::new(config).unwrap();
+    let snow = solver.add_material(MaterialParams::paper_snow()).unwrap();
+    for lo in [Vec3::new(0.2, 0.5, 0.2), Vec3::new(0.6, 0.3, 0.3), Vec3::new(0.4, 0.7, 0.65)] {
+        let x = cube(&mut rng, lo, lo + Vec3::splat(0.15), 6667);
+        solver.add_particles(&x, &vec![Vec3::new(0.0, -1.0, 0.0); x.len()], snow).unwrap();
+    }
+    let full = std::env::var("MPM_GRID_PASS").is_ok_and(|s| s == "full");
+    for _ in 0..13 {
+        if full { solver.substep_full_grid(4e-3 / 13.0) } else { solver.substep(4e-3 / 13.0) }
+    }
+    eprintln!("full = {full}, occupied blocks {}, momentum {}", solver.occupied_blocks(), solver.momentum());
 }
