@@ -109,29 +109,10 @@ impl BlockBins {
     }
 
     /// Step 2: for every occupied block in parallel, zero its buffer and call
-    /// `particle(p, local, origin)` for its particles in order; `origin` is the block's first
-    /// node, and `local[(x · 6 + y) · 6 + z]` is node `origin + (x, y, z)`.
-    pub fn scatter<F>(&mut self, particle: F)
-    where
-        F: Fn(usize, &mut [Vec4], [i32; 3]) + Sync,
-    {
-        let nb = self.blocks_per_axis;
-        let (offsets, sorted) = (&self.offsets, &self.sorted);
-        self.local.par_chunks_mut(LOCAL_NODES).zip(self.occupied.par_iter()).for_each(|(local, &b)| {
-            local.fill(Vec4::ZERO);
-            let b = b as usize;
-            let origin = [(b / (nb * nb)) * BLOCK, ((b / nb) % nb) * BLOCK, (b % nb) * BLOCK].map(|c| c as i32);
-            for &p in &sorted[offsets[b] as usize..offsets[b + 1] as usize] {
-                particle(p as usize, local, origin);
-            }
-        });
-    }
-
-    /// Step 2 a block at a time: for every occupied block in parallel, zero its buffer and call
     /// `block(particles, ahead, local, origin)` once with the block's particle indices
     /// (ascending) and the up to `lookahead` indices that follow them in the binned order (the
-    /// next blocks' first particles, e.g. to prefetch); `local` and `origin` as in
-    /// [`scatter`](Self::scatter).
+    /// next blocks' first particles, e.g. to prefetch). `origin` is the block's first node, and
+    /// `local[(x · 6 + y) · 6 + z]` is node `origin + (x, y, z)`.
     pub fn scatter_blocks<F>(&mut self, lookahead: usize, block: F)
     where
         F: Fn(&[u32], &[u32], &mut [Vec4], [i32; 3]) + Sync,
