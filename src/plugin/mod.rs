@@ -10,8 +10,11 @@
 //! Later stages (GPU splatting, the live simulation) add their own plugins here.
 
 mod assets;
+mod splats;
 
 use bevy::prelude::*;
+
+pub use splats::{DynamicSplats, SplatCloudInstance};
 
 pub use assets::{
     PresetLoaderError, SplatCloud, SplatCloudLoader, SplatLoaderError, WeatherPreset, WeatherPresetLoader,
