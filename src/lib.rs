@@ -12,6 +12,7 @@
 //! | [`scene`] | scene frame, cameras, and the embedded demo scene |
 //! | [`mesh`] | collision meshes |
 //! | [`effects`] | the four weather presets as data (`.weather.ron`) |
+//! | [`render`] | CPU reference 3DGS rasteriser (colour, alpha, depth maps) and PNG / GIF output |
 //! | `plugin` | the Bevy integration (feature `plugin`, on by default) |
 //!
 //! The core modules use [`glam`] and never import Bevy, so
@@ -19,6 +20,7 @@
 
 pub mod effects;
 pub mod mesh;
+pub mod render;
 pub mod rng;
 pub mod scene;
 pub mod sim;

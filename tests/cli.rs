@@ -82,3 +82,75 @@ fn simulate_writes_a_trajectory_that_sim_stats_reads() {
     let e = fails(&["sim-stats", &bad.to_string_lossy()]);
     assert!(e.contains("bad.wtraj"), "{e}");
 }
+
+/// Decode every frame of a GIF to RGBA.
+fn gif_frames(path: &Path) -> (u16, u16, Vec<Vec<u8>>) {
+    let mut options = gif::DecodeOptions::new();
+    options.set_color_output(gif::ColorOutput::RGBA);
+    let file = std::fs::File::open(path).expect("open gif");
+    let mut decoder = options.read_info(file).expect("gif header");
+    let (w, h) = (decoder.width(), decoder.height());
+    let mut frames = Vec::new();
+    while let Some(frame) = decoder.read_next_frame().expect("gif frame") {
+        frames.push(frame.buffer.to_vec());
+    }
+    (w, h, frames)
+}
+
+fn mean_abs_difference(a: &[u8], b: &[u8]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| f64::from(x.abs_diff(*y))).sum::<f64>() / a.len() as f64
+}
+
+#[test]
+fn demo_writes_a_gif_whose_frames_show_falling_snow() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().to_string_lossy().into_owned();
+    let text = ok(&["demo", "--frames", "120", "--every", "40", "--size", "96x64", "--out", &out]);
+    assert!(text.contains("== summary") && text.contains("GIF:"), "{text}");
+    let gif_path = dir.path().join("snowfall.gif");
+    let (w, h, frames) = gif_frames(&gif_path);
+    assert_eq!((w, h), (96, 64));
+    assert_eq!(frames.len(), 3, "frames 39, 79, 119");
+    for f in [39, 79, 119] {
+        assert!(dir.path().join(format!("snowfall/frame_{f:04}.png")).is_file(), "PNG of frame {f}");
+    }
+    // Snow enters the picture: consecutive frames differ visibly (the camera also orbits), and
+    // the last frame is brighter than the first (white flakes over a dark background).
+    assert!(mean_abs_difference(&frames[0], &frames[2]) > 2.0);
+    let brightness = |f: &[u8]| f.chunks(4).map(|p| f64::from(p[0]) + f64::from(p[1]) + f64::from(p[2])).sum::<f64>();
+    assert!(brightness(&frames[2]) > 1.05 * brightness(&frames[0]), "snow should brighten the picture");
+    let e = fails(&["demo", "--size", "0x10", "--out", &out]);
+    assert!(e.contains("--size"), "{e}");
+}
+
+#[test]
+fn render_writes_frames_of_a_trajectory_and_rejects_bad_ranges() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let traj = dir.path().join("run.wtraj");
+    let traj_s = traj.to_string_lossy().into_owned();
+    ok(&["simulate", "--effect", "rainfall", "--frames", "12", "--out", &traj_s]);
+    let frames_dir = dir.path().join("frames").to_string_lossy().into_owned();
+    let gif = dir.path().join("rain.gif").to_string_lossy().into_owned();
+    let text = ok(&[
+        "render",
+        "--traj",
+        &traj_s,
+        "--frames",
+        "0..12",
+        "--every",
+        "4",
+        "--size",
+        "64x48",
+        "--out",
+        &frames_dir,
+        "--gif",
+        &gif,
+    ]);
+    assert!(text.contains("rendered 3 frames"), "{text}");
+    let (_, _, frames) = gif_frames(Path::new(&gif));
+    assert_eq!(frames.len(), 3);
+    let e = fails(&["render", "--traj", &traj_s, "--frames", "5..2", "--out", &frames_dir]);
+    assert!(e.contains("--frames 5..2"), "{e}");
+    let e = fails(&["render", "--traj", &traj_s, "--frames", "0..40", "--out", &frames_dir]);
+    assert!(e.contains("trajectory ends before frame 12"), "{e}");
+}

@@ -48,12 +48,15 @@ pub struct Emitter {
     pub intensity: f32,
     /// Added to every initial velocity (wind), simulation units per second.
     pub wind: Vec3,
+    /// Upper bound on a batch's size after the intensity factor (the live plugin's particle
+    /// budget in endless mode); `None`: unbounded.
+    pub max_batch: Option<usize>,
 }
 
 impl Emitter {
     /// An emitter whose draws are fixed by `seed`.
     pub fn new(settings: &EmitterSettings, seed: u64) -> Self {
-        Self { settings: settings.clone(), rng: SplitMix64::new(seed), intensity: 1.0, wind: Vec3::ZERO }
+        Self { settings: settings.clone(), rng: SplitMix64::new(seed), intensity: 1.0, wind: Vec3::ZERO, max_batch: None }
     }
 
     /// True when a batch is released before stepping `frame`.
@@ -61,9 +64,10 @@ impl Emitter {
         frame.is_multiple_of(self.settings.interval_frames.max(1))
     }
 
-    /// Particles per batch after the intensity factor.
+    /// Particles per batch after the intensity factor, at most `max_batch`.
     pub fn batch_size(&self) -> usize {
-        (self.settings.particles_per_batch as f32 * self.intensity.max(0.0)).round() as usize
+        let n = (self.settings.particles_per_batch as f32 * self.intensity.max(0.0)).round() as usize;
+        self.max_batch.map_or(n, |cap| n.min(cap))
     }
 
     /// The batch released before stepping `frame` (empty on frames without emission).
@@ -149,5 +153,9 @@ mod tests {
         assert_ne!(a.batch(2), Emitter::new(&p.emitter, 6).batch(2));
         a.intensity = 0.5;
         assert_eq!(a.batch(4).len(), 2500);
+        a.max_batch = Some(300);
+        assert_eq!(a.batch(6).len(), 300, "the cap bounds the scaled batch");
+        a.max_batch = Some(10_000);
+        assert_eq!(a.batch(8).len(), 2500, "a cap above the batch changes nothing");
     }
 }

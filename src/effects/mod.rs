@@ -25,6 +25,7 @@
 
 pub mod builtin;
 pub mod collision;
+pub mod compose;
 pub mod emitter;
 pub mod error;
 pub mod format;

@@ -251,6 +251,28 @@ impl WeatherSimulation {
         &mut self.emitter
     }
 
+    /// Whether frozen particles of this effect stay in the static grid as obstacles
+    /// (accumulating effects whose collided particles are visible: snow, sand).
+    pub fn accumulates_mass(&self) -> bool {
+        self.preset.collision.accumulate && self.preset.appearance.collided.opacity > 0.0
+    }
+
+    /// Takes the static mass of earlier frozen particles back out of the grid (endless mode
+    /// recycles the oldest collided particles): the exact P2G weights that added each one at
+    /// its snapped position are subtracted again, so the pile they formed stops being an
+    /// obstacle. Events of effects that do not accumulate added no mass and remove none.
+    /// Returns the mass removed, kg. The f32 sums leave a residue of the order of one ulp of
+    /// the node masses (a few 1e-7 of them); the grid update treats a node whose total mass is
+    /// not positive as empty.
+    pub fn release_frozen(&mut self, events: &[FreezeEvent]) -> f32 {
+        if !self.accumulates_mass() {
+            return 0.0;
+        }
+        let frame = self.frame;
+        let mass = self.particle_mass;
+        -events.iter().map(|e| self.solver.add_static_mass_at(frame.to_sim(e.position), -mass)).sum::<f32>()
+    }
+
     /// The solver (read-only), e.g. for tests and diagnostics.
     pub fn solver(&self) -> &MpmSolver {
         &self.solver
@@ -337,7 +359,7 @@ impl WeatherSimulation {
         for (&i, snap) in candidates.iter().zip(snaps) {
             let Some(snap) = snap else { continue };
             self.solver.freeze(i)?;
-            if self.preset.collision.accumulate && self.preset.appearance.collided.opacity > 0.0 {
+            if self.accumulates_mass() {
                 self.solver.add_static_mass_at(self.frame.to_sim(snap.position), self.particle_mass);
             }
             if let Some(w) = &mut self.wetness {
@@ -439,8 +461,9 @@ struct Snap {
     normal: Vec3,
 }
 
-/// The scene-space box that the unit simulation box covers.
-fn scene_box(frame: &SimFrame) -> Aabb {
+/// The scene-space box that the unit simulation box covers (the bounds of its eight
+/// corners). Without a collision mesh, the wetness grid spans it.
+pub fn scene_box(frame: &SimFrame) -> Aabb {
     let corners =
         (0..8).map(|c| frame.to_scene(Vec3::new((c & 1) as f32, ((c >> 1) & 1) as f32, ((c >> 2) & 1) as f32)));
     let pts: Vec<Vec3> = corners.collect();
@@ -451,4 +474,54 @@ fn scene_box(frame: &SimFrame) -> Aabb {
 /// solver counts in u64. Saturates rather than wrapping.
 fn trajectory_id(id: u64) -> u32 {
     u32::try_from(id).unwrap_or(u32::MAX)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::effects::builtin_preset;
+
+    /// A 32³ snowfall/rainfall with a low emission band over the bare ground: scene space is
+    /// the box shifted down by its ground height.
+    fn small_run(name: &str, frames: u32) -> (WeatherSimulation, Vec<FreezeEvent>) {
+        let mut preset = builtin_preset(name).expect("preset");
+        preset.grid_resolution = 32;
+        preset.emitter.particles_per_batch = 60;
+        preset.emitter.region.min = Vec3::new(0.3, 0.12, 0.3);
+        preset.emitter.region.max = Vec3::new(0.7, 0.16, 0.7);
+        let frame = SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::new(0.0, 0.05, 0.0)).expect("frame");
+        let mut sim =
+            WeatherSimulation::new(SimulationSetup { preset: &preset, frame, stationary: &[], mesh: None, seed: 3 })
+                .expect("setup");
+        let events = (0..frames).flat_map(|_| sim.step().expect("step").record.freezes).collect();
+        (sim, events)
+    }
+
+    #[test]
+    fn releasing_frozen_snow_takes_exactly_its_static_mass_back_out() {
+        let (mut sim, events) = small_run("snowfall", 60);
+        assert!(events.len() > 50, "only {} froze", events.len());
+        let added = sim.solver().static_mass().total();
+        let expected = events.len() as f64 * f64::from(sim.particle_mass);
+        assert!((added - expected).abs() < 1e-4 * expected, "static mass {added} vs {expected} for the frozen flakes");
+        let (old, new) = events.split_at(events.len() / 2);
+        let removed = sim.release_frozen(old);
+        let want = old.len() as f32 * sim.particle_mass;
+        assert!((removed - want).abs() < 1e-4 * want, "removed {removed}, want {want}");
+        let left = sim.solver().static_mass().total();
+        let want_left = new.len() as f64 * f64::from(sim.particle_mass);
+        assert!((left - want_left).abs() < 1e-4 * expected, "left {left}, want {want_left}");
+        sim.release_frozen(new);
+        let residue = sim.solver().static_mass().mass().iter().fold(0f32, |m, &x| m.max(x.abs()));
+        assert!(residue < 1e-5 * sim.particle_mass, "residue {residue} on a node after releasing every flake");
+    }
+
+    #[test]
+    fn releasing_rain_removes_nothing_because_rain_adds_no_mass() {
+        let (mut sim, events) = small_run("rainfall", 40);
+        assert!(!events.is_empty() && !sim.accumulates_mass());
+        assert_eq!(sim.solver().static_mass().total(), 0.0);
+        assert_eq!(sim.release_frozen(&events), 0.0);
+        assert_eq!(sim.solver().static_mass().total(), 0.0);
+    }
 }

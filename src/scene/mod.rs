@@ -8,4 +8,5 @@ pub mod demo;
 pub use camera::Camera;
 pub use demo::{DemoPart, DemoScene, DemoSceneOptions, build_demo_scene};
 pub mod frame;
+pub use frame::SimFrame;
 pub mod ground;

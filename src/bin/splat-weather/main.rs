@@ -2,6 +2,10 @@
 //!
 //! Every subcommand exits 0 on success and non-zero with a one-line cause otherwise.
 
+mod demo_cmd;
+mod mesh_cmd;
+mod render_cmd;
+
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -11,13 +15,16 @@ use clap::{Parser, Subcommand};
 
 use bevy_splat_weather::effects::{
     self, EffectPreset,
-    simulation::{SimulationSetup, WeatherSimulation, prepare_scene},
+    simulation::{PreparedScene, SimulationSetup, WeatherSimulation, prepare_scene},
     trajectory::{TrajectoryFileWriter, TrajectoryFlags, TrajectoryHeader, summarize_trajectory},
 };
+use bevy_splat_weather::glam::Vec3;
 use bevy_splat_weather::mesh::{CollisionMesh, load_collision_mesh};
 use bevy_splat_weather::scene::demo::{DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::scene::ground::{GroundOptions, UpAxis};
-use bevy_splat_weather::splat::{self, CloudStats, LoadOptions, NonFinitePolicy, SplatFormat, Summary};
+use bevy_splat_weather::splat::{
+    self, Aabb, CloudStats, GaussianCloud, LoadOptions, NonFinitePolicy, SplatFormat, Summary,
+};
 
 #[derive(Parser)]
 #[command(name = "splat-weather", version, about = "Physically simulated weather for 3D Gaussian Splatting scenes")]
@@ -59,7 +66,8 @@ enum Command {
         /// Effect: snowfall, rainfall, sandstorm, fog, or a .weather.ron file.
         #[arg(long, default_value = "snowfall")]
         effect: String,
-        /// Collision mesh (.glb, .gltf, .ply, .obj). Without it only the ground plane collides.
+        /// Collision mesh (.glb, .gltf, .ply, .obj), or `auto`: extract one from the splats (cached
+        /// by the scene's content). Without it only the ground plane collides.
         #[arg(long)]
         mesh: Option<PathBuf>,
         /// Number of frames (default: the preset's, 500).
@@ -77,6 +85,9 @@ enum Command {
         #[arg(long, default_value = "out/simulation.wtraj")]
         out: PathBuf,
     },
+    /// Extract a collision mesh from a splat scene (depth maps → sparse TSDF → marching cubes)
+    /// and write it as .glb or .ply.
+    Mesh(mesh_cmd::MeshArgs),
     /// Print per-frame counts, frozen totals and speeds of a .wtraj trajectory.
     SimStats {
         /// The trajectory file.
@@ -85,6 +96,12 @@ enum Command {
         #[arg(long, default_value_t = 25)]
         every: usize,
     },
+    /// Render a scene (and optionally a weather trajectory) to PNG frames, a GIF and an MP4
+    /// with the CPU reference rasteriser.
+    Render(render_cmd::RenderArgs),
+    /// The main job: simulate a weather effect on the demo scene (or --scene) and render an
+    /// orbit to `out/demo/<effect>.gif` plus PNG frames.
+    Demo(demo_cmd::DemoArgs),
     /// Build the embedded demo scene (ground, bench, tree, rock) as a splat PLY.
     DemoScene {
         /// Output splat file (.ply or .splat).
@@ -110,8 +127,12 @@ fn main() -> ExitCode {
         Command::Convert { input, output, drop_non_finite } => convert(&input, &output, drop_non_finite),
         Command::Effects { name, ron } => show_effects(name.as_deref(), ron),
         Command::Simulate { scene, effect, mesh, frames, seed, up, out } => {
-            simulate(scene.as_deref(), &effect, mesh.as_deref(), frames, seed, up.as_deref(), &out)
+            load_scene(scene.as_deref(), mesh.as_deref(), up.as_deref())
+                .and_then(|loaded| simulate(&loaded, &effect, frames, seed, &out))
         }
+        Command::Render(args) => render_cmd::run(&args).map(|_| ()),
+        Command::Demo(args) => demo_cmd::run(&args),
+        Command::Mesh(args) => mesh_cmd::run(&args),
         Command::SimStats { file, every } => sim_stats(&file, every),
         Command::DemoScene { out, mesh_out, seed, gaussians } => demo_scene(&out, mesh_out.as_deref(), seed, gaussians),
     };
@@ -252,19 +273,74 @@ fn demo_scene(out: &Path, mesh_out: Option<&Path>, seed: u64, gaussians: usize) 
     Ok(())
 }
 
-fn load_preset_arg(name: &str) -> Result<EffectPreset> {
+pub fn load_preset_arg(name: &str) -> Result<EffectPreset> {
     Ok(if name.ends_with(".ron") { effects::load_preset(Path::new(name))? } else { effects::builtin_preset(name)? })
 }
 
-fn simulate(
-    scene: Option<&Path>,
-    effect: &str,
-    mesh_path: Option<&Path>,
-    frames: Option<u32>,
-    seed: u64,
-    up: Option<&str>,
-    out: &Path,
-) -> Result<()> {
+/// A scene loaded for simulation and rendering.
+pub struct LoadedScene {
+    /// The scene's Gaussians.
+    pub cloud: GaussianCloud,
+    /// The collision mesh, when there is one.
+    pub mesh: Option<CollisionMesh>,
+    /// For messages.
+    pub name: String,
+    /// Ground plane, simulation frame and stationary Gaussians.
+    pub prepared: PreparedScene,
+    /// A good orbit (target, radius) when the scene knows one (the demo scene).
+    pub orbit: Option<(Vec3, f32)>,
+    /// Bounds of the rain wetness grid (the collision mesh's, as the simulator uses).
+    pub wetness_bounds: Option<Aabb>,
+}
+
+/// Load a scene file (or the embedded demo scene with its exact mesh), fit its ground and
+/// build the simulation frame.
+pub fn load_scene(scene: Option<&Path>, mesh_path: Option<&Path>, up: Option<&str>) -> Result<LoadedScene> {
+    let mut up_axis = up.map(|u| u.parse::<UpAxis>()).transpose().map_err(|e| anyhow::anyhow!("--up: {e}"))?;
+    let (cloud, mesh, name, orbit) = match scene {
+        Some(path) => {
+            let loaded = splat::read_splat_file(path, LoadOptions { non_finite: NonFinitePolicy::Drop })?;
+            if loaded.dropped > 0 {
+                eprintln!("warning: dropped {} unusable Gaussians", loaded.dropped);
+            }
+            let mesh = match mesh_path {
+                Some(m) if m == Path::new(mesh_cmd::AUTO_MESH) => {
+                    Some(mesh_cmd::auto_mesh(path, &loaded.cloud, None, up_axis.map(UpAxis::vector))?)
+                }
+                m => m.map(load_collision_mesh).transpose()?,
+            };
+            (loaded.cloud, mesh, path.display().to_string(), None)
+        }
+        None => {
+            let demo = build_demo_scene(&DemoSceneOptions::default());
+            up_axis = up_axis.or(Some(UpAxis::PosY));
+            let mesh = match mesh_path {
+                Some(p) if p != Path::new(mesh_cmd::AUTO_MESH) => Some(load_collision_mesh(p)?),
+                _ => Some(CollisionMesh::new(demo.mesh).context("demo scene mesh")?),
+            };
+            let orbit = Some((demo.camera_target, demo.suggested_orbit_radius));
+            (demo.cloud, mesh, "embedded demo scene".to_string(), orbit)
+        }
+    };
+    let ground_options = GroundOptions { up: up_axis, ..GroundOptions::default() };
+    let prepared = prepare_scene(&cloud, mesh.as_ref(), &ground_options).context("ground plane / simulation box")?;
+    let wetness_bounds = mesh.as_ref().map(CollisionMesh::bounds);
+    Ok(LoadedScene { cloud, mesh, name, prepared, orbit, wetness_bounds })
+}
+
+/// The weather simulation of `preset` on a loaded scene.
+pub fn new_simulation(scene: &LoadedScene, preset: &EffectPreset, seed: u64) -> Result<WeatherSimulation> {
+    Ok(WeatherSimulation::new(SimulationSetup {
+        preset,
+        frame: scene.prepared.frame,
+        stationary: &scene.prepared.stationary,
+        mesh: scene.mesh.clone(),
+        seed,
+    })?)
+}
+
+/// `simulate`: run the effect on a loaded scene and write the trajectory.
+pub fn simulate(scene: &LoadedScene, effect: &str, frames: Option<u32>, seed: u64, out: &Path) -> Result<()> {
     let started = Instant::now();
     let mut preset = load_preset_arg(effect)?;
     if let Some(f) = frames {
@@ -273,32 +349,12 @@ fn simulate(
         }
         preset.frames = f;
     }
-    let mut up_axis = up.map(|u| u.parse::<UpAxis>()).transpose().map_err(|e| anyhow::anyhow!("--up: {e}"))?;
-    let (cloud, mesh, scene_name) = match scene {
-        Some(path) => {
-            let loaded = splat::read_splat_file(path, LoadOptions { non_finite: NonFinitePolicy::Drop })?;
-            if loaded.dropped > 0 {
-                eprintln!("warning: dropped {} unusable Gaussians", loaded.dropped);
-            }
-            let mesh = mesh_path.map(load_collision_mesh).transpose()?;
-            (loaded.cloud, mesh, path.display().to_string())
-        }
-        None => {
-            let demo = build_demo_scene(&DemoSceneOptions::default());
-            up_axis = up_axis.or(Some(UpAxis::PosY));
-            let mesh = match mesh_path {
-                Some(p) => Some(load_collision_mesh(p)?),
-                None => Some(CollisionMesh::new(demo.mesh).context("demo scene mesh")?),
-            };
-            (demo.cloud, mesh, "embedded demo scene".to_string())
-        }
-    };
-    if mesh.is_none() {
+    if scene.mesh.is_none() {
         println!("no --mesh given: only the ground plane collides (weather falls through the scene's objects)");
     }
-    let ground_options = GroundOptions { up: up_axis, ..GroundOptions::default() };
-    let prepared = prepare_scene(&cloud, mesh.as_ref(), &ground_options).context("ground plane / simulation box")?;
-    println!("scene:    {scene_name} ({} Gaussians, {} stationary)", cloud.len(), prepared.stationary.len());
+    let prepared = &scene.prepared;
+    let cloud = &scene.cloud;
+    println!("scene:    {} ({} Gaussians, {} stationary)", scene.name, cloud.len(), prepared.stationary.len());
     println!("ground:   {}", prepared.ground);
     println!(
         "effect:   {} ({} frames × {} s, {}³ grid, seed {seed})",
@@ -307,14 +363,9 @@ fn simulate(
     let mut header = TrajectoryHeader::new(preset.clone(), prepared.frame);
     header.seed = seed;
     header.scene_gaussians = cloud.len() as u64;
-    header.flags = TrajectoryFlags { has_wetness: preset.collision.wetness.is_some(), collision_mesh: mesh.is_some() };
-    let mut sim = WeatherSimulation::new(SimulationSetup {
-        preset: &preset,
-        frame: prepared.frame,
-        stationary: &prepared.stationary,
-        mesh,
-        seed,
-    })?;
+    header.flags =
+        TrajectoryFlags { has_wetness: preset.collision.wetness.is_some(), collision_mesh: scene.mesh.is_some() };
+    let mut sim = new_simulation(scene, &preset, seed)?;
     ensure_parent(out)?;
     let mut writer = TrajectoryFileWriter::create(out, &header)?;
     let bar = indicatif::ProgressBar::new(u64::from(preset.frames));
@@ -401,7 +452,7 @@ fn sim_stats(file: &Path, every: usize) -> Result<()> {
     Ok(())
 }
 
-fn ensure_parent(path: &Path) -> Result<()> {
+pub fn ensure_parent(path: &Path) -> Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create directory", dir.display()))?;
     }

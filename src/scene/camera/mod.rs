@@ -6,6 +6,12 @@
 //! Submodules: [`json`] (INRIA `cameras.json`), [`path`] (orbits, keyframed paths, the paper's
 //! evaluation trajectories).
 
+pub mod json;
+pub mod path;
+
+pub use json::{CameraError, NamedCamera, read_cameras, write_cameras};
+pub use path::{CameraPath, EVALUATION_TRAJECTORIES, evaluation_trajectories, orbit, scene_cameras_covering};
+
 use glam::{Affine3A, Mat3, Vec3};
 
 /// Default near plane (metres, camera-space z): INRIA's rasteriser culls Gaussians with

@@ -1,0 +1,168 @@
+//! `demo`, the README's main job: simulate an effect on the embedded demo scene (or a given
+//! scene) and render an orbit of it to a GIF and PNG frames.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Result, bail};
+use clap::Args;
+
+use bevy_splat_weather::effects::compose::FrameComposer;
+use bevy_splat_weather::effects::trajectory::{TrajectoryFileWriter, TrajectoryFlags, TrajectoryHeader};
+use bevy_splat_weather::render::RenderOptions;
+
+use crate::render_cmd::{FrameSink, orbit_around, orbit_cameras, parse_size};
+use crate::{ensure_parent, load_preset_arg, load_scene, new_simulation};
+
+/// Simulated frames of the default demo: 250 frames × 4 ms = 1 s of weather, long enough for
+/// snow emitted at the top of the box to fall (≈ 90 frames) and build up on the bench, and
+/// short enough for the whole job to take a couple of minutes on 2 cores.
+const DEMO_FRAMES: u32 = 250;
+
+/// Arguments of `demo`.
+#[derive(Args, Debug, Clone)]
+pub struct DemoArgs {
+    /// Effect: snowfall, rainfall, sandstorm, fog, or a .weather.ron file.
+    #[arg(long, default_value = "snowfall")]
+    pub effect: String,
+    /// Scene splat file (default: the embedded demo scene with its exact collision mesh).
+    #[arg(long)]
+    pub scene: Option<PathBuf>,
+    /// Collision mesh for --scene (.glb, .gltf, .ply, .obj).
+    #[arg(long)]
+    pub mesh: Option<PathBuf>,
+    /// The scene's up axis (+y, -y, +z, ...).
+    #[arg(long)]
+    pub up: Option<String>,
+    /// Simulated frames (default 250, or the preset's count when smaller).
+    #[arg(long)]
+    pub frames: Option<u32>,
+    /// Render every N-th simulated frame.
+    #[arg(long, default_value_t = 5)]
+    pub every: u32,
+    /// Image size, WIDTHxHEIGHT.
+    #[arg(long, default_value = "480x320")]
+    pub size: String,
+    /// Degrees the camera orbits over the clip.
+    #[arg(long, default_value_t = 60.0)]
+    pub orbit_degrees: f32,
+    /// Emitter seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output folder: `<out>/<effect>.gif` and `<out>/<effect>/frame_*.png`.
+    #[arg(long, default_value = "out/demo")]
+    pub out: PathBuf,
+    /// Also write the simulated trajectory (.wtraj; large: every particle of every frame).
+    #[arg(long)]
+    pub traj: Option<PathBuf>,
+    /// GIF frames per second.
+    #[arg(long, default_value_t = 12)]
+    pub fps: u32,
+}
+
+/// Run the demo: one pass that steps the simulation, composes each selected frame and
+/// rasterises it (no trajectory file unless `--traj` is given: a 250-frame snowfall
+/// trajectory is over a gigabyte).
+pub fn run(args: &DemoArgs) -> Result<()> {
+    let started = Instant::now();
+    let (width, height) = parse_size(&args.size)?;
+    if args.every == 0 {
+        bail!("--every 0: must be at least 1");
+    }
+    let mut preset = load_preset_arg(&args.effect)?;
+    let frames = args.frames.unwrap_or(DEMO_FRAMES.min(preset.frames));
+    if frames == 0 {
+        bail!("--frames 0: must be at least 1");
+    }
+    preset.frames = frames;
+    let stem = preset.name.clone();
+    let scene = load_scene(args.scene.as_deref(), args.mesh.as_deref(), args.up.as_deref())?;
+    println!(
+        "scene:      {} ({} Gaussians, {} stationary)",
+        scene.name,
+        scene.cloud.len(),
+        scene.prepared.stationary.len()
+    );
+    println!(
+        "effect:     {stem} ({frames} frames × {} s, {}³ grid, seed {}), rendering every {} frame(s) at {width}×{height}",
+        preset.frame_dt, preset.grid_resolution, args.seed, args.every
+    );
+    let mut sim = new_simulation(&scene, &preset, args.seed)?;
+    let frame = scene.prepared.frame;
+    let mut composer = FrameComposer::new(&preset, &frame, scene.wetness_bounds, args.seed);
+    let mut writer = match &args.traj {
+        Some(path) => {
+            ensure_parent(path)?;
+            let mut header = TrajectoryHeader::new(preset.clone(), frame);
+            header.seed = args.seed;
+            header.scene_gaussians = scene.cloud.len() as u64;
+            header.flags = TrajectoryFlags {
+                has_wetness: preset.collision.wetness.is_some(),
+                collision_mesh: scene.mesh.is_some(),
+            };
+            Some(TrajectoryFileWriter::create(path, &header)?)
+        }
+        None => None,
+    };
+    // Render the last frame of every group of `every`, so the clip ends on the final frame.
+    let rendered: Vec<u32> = (0..frames).filter(|f| (f + 1) % args.every == 0 || f + 1 == frames).collect();
+    let cameras = match &scene.orbit {
+        Some((target, radius)) => {
+            orbit_around(*target, frame.up_in_scene(), *radius, rendered.len(), args.orbit_degrees, width, height)
+        }
+        None => orbit_cameras(&frame, rendered.len(), args.orbit_degrees, width, height),
+    };
+    let out_dir = args.out.join(&stem);
+    let gif = args.out.join(format!("{stem}.gif"));
+    let options = RenderOptions::default();
+    let mut sink = FrameSink::create(&out_dir, Some(&gif), width, height, args.fps, options, rendered.len())?;
+    let mut sim_secs = 0.0;
+    let mut next = 0;
+    for f in 0..frames {
+        let t = Instant::now();
+        let outcome = sim.step()?;
+        sim_secs += t.elapsed().as_secs_f64();
+        if let Some(w) = writer.as_mut() {
+            w.write_frame(&outcome.record)?;
+        }
+        composer.push(&outcome.record);
+        sink.bar().set_message(format!(
+            "sim frame {}/{frames}, {} live, {} frozen",
+            f + 1,
+            sim.live(),
+            sim.totals().frozen
+        ));
+        if rendered.get(next) == Some(&f) {
+            sink.render_frame(&composer.compose(&scene.cloud), &cameras[next], f)?;
+            next += 1;
+        }
+    }
+    let summary = sink.finish()?;
+    if let Some(w) = writer {
+        w.finish()?;
+    }
+    let totals = sim.totals();
+    println!("== summary");
+    println!("effect:     {stem} on {}", scene.name);
+    println!(
+        "simulation: {frames} frames in {sim_secs:.1} s ({:.0} ms/frame): {} emitted, {} settled on surfaces, {} still falling, {} left the box",
+        sim_secs * 1e3 / f64::from(frames),
+        totals.emitted,
+        totals.frozen,
+        sim.live(),
+        totals.removed
+    );
+    println!(
+        "rendering:  {} frames at {width}×{height}, {:.0} ms/frame (CPU rasteriser), up to {} Gaussians -> {}/",
+        summary.frames,
+        summary.mean_ms,
+        summary.max_gaussians,
+        out_dir.display()
+    );
+    if let Some(p) = &args.traj {
+        println!("trajectory: {}", p.display());
+    }
+    println!("GIF:        {}", gif.display());
+    println!("total:      {:.1} s", started.elapsed().as_secs_f64());
+    Ok(())
+}

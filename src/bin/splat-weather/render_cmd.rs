@@ -1,0 +1,365 @@
+//! `render` and `demo`: the CPU reference rasteriser over a scene and a weather trajectory,
+//! written as PNG frames, a GIF and (when ffmpeg is installed) an MP4.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+
+use bevy_splat_weather::effects::compose::FrameComposer;
+use bevy_splat_weather::effects::trajectory::TrajectoryReader;
+use bevy_splat_weather::glam::Vec3;
+use bevy_splat_weather::render::{GifWriter, RenderOptions, render, write_png};
+use bevy_splat_weather::scene::camera::json::read_cameras;
+use bevy_splat_weather::scene::camera::path::CameraPath;
+use bevy_splat_weather::scene::{Camera, SimFrame};
+use bevy_splat_weather::splat::GaussianCloud;
+
+use crate::{LoadedScene, ensure_parent, load_scene};
+
+/// Vertical field of view of generated orbit cameras (radians): 50°, a normal lens.
+const ORBIT_FOV_Y: f32 = 50.0 * std::f32::consts::PI / 180.0;
+/// Orbit cameras look down on the scene from this elevation above the horizon (radians): 22°.
+const ORBIT_ELEVATION: f32 = 22.0 * std::f32::consts::PI / 180.0;
+/// Largest accepted image side (pixels): larger requests are almost certainly typos and would
+/// allocate gigabytes of frame buffers.
+const MAX_IMAGE_SIDE: u32 = 8192;
+
+/// Arguments of `render`.
+#[derive(Args, Debug, Clone)]
+pub struct RenderArgs {
+    /// Scene splat file (default: the embedded demo scene).
+    #[arg(long)]
+    pub scene: Option<PathBuf>,
+    /// Weather trajectory (.wtraj from `simulate`) to draw over the scene.
+    #[arg(long)]
+    pub traj: Option<PathBuf>,
+    /// The collision mesh the trajectory was simulated with (its bounds place the rain
+    /// wetness grid; the demo scene has its own).
+    #[arg(long)]
+    pub mesh: Option<PathBuf>,
+    /// INRIA cameras.json: the camera moves from the first to the `--path-end`-th camera
+    /// (SLERP rotation, LERP centre), as the paper's render.py does.
+    #[arg(long, conflicts_with = "orbit")]
+    pub cameras: Option<PathBuf>,
+    /// Index of the last camera of the cameras.json path (the paper uses 0 → 10).
+    #[arg(long, default_value_t = 10)]
+    pub path_end: usize,
+    /// Orbit around the scene (the default when no --cameras is given).
+    #[arg(long)]
+    pub orbit: bool,
+    /// Degrees the orbit turns over the rendered frames.
+    #[arg(long, default_value_t = 90.0)]
+    pub orbit_degrees: f32,
+    /// Frames to render, `a..b` (trajectory frame indices, b exclusive). Without a trajectory
+    /// this is the number of orbit frames, `0..N`.
+    #[arg(long)]
+    pub frames: Option<String>,
+    /// Render every N-th frame of the range.
+    #[arg(long, default_value_t = 1)]
+    pub every: u32,
+    /// Image size, WIDTHxHEIGHT.
+    #[arg(long, default_value = "720x480")]
+    pub size: String,
+    /// The scene's up axis (+y, -y, +z, ...), as for `simulate`.
+    #[arg(long)]
+    pub up: Option<String>,
+    /// Output folder for the PNG frames.
+    #[arg(long, default_value = "out/render")]
+    pub out: PathBuf,
+    /// Also write an animated GIF.
+    #[arg(long)]
+    pub gif: Option<PathBuf>,
+    /// Also write an MP4 (needs `ffmpeg` on PATH).
+    #[arg(long)]
+    pub mp4: Option<PathBuf>,
+    /// Frames per second of the GIF / MP4.
+    #[arg(long, default_value_t = 12)]
+    pub fps: u32,
+    /// Background colour as r,g,b in [0, 1].
+    #[arg(long, default_value = "0,0,0")]
+    pub background: String,
+}
+
+/// What a render run produced.
+#[derive(Debug)]
+pub struct RenderSummary {
+    /// PNG frames written.
+    pub frames: usize,
+    /// Mean milliseconds per rendered frame (rasterisation only).
+    pub mean_ms: f64,
+    /// Largest number of Gaussians drawn in one frame.
+    pub max_gaussians: usize,
+}
+
+/// Parse `WIDTHxHEIGHT`.
+pub fn parse_size(s: &str) -> Result<(u32, u32)> {
+    let (w, h) =
+        s.split_once(['x', 'X']).with_context(|| format!("--size {s}: expected WIDTHxHEIGHT, e.g. 720x480"))?;
+    let w: u32 = w.trim().parse().with_context(|| format!("--size {s}: width is not a number"))?;
+    let h: u32 = h.trim().parse().with_context(|| format!("--size {s}: height is not a number"))?;
+    if w == 0 || h == 0 || w > MAX_IMAGE_SIDE || h > MAX_IMAGE_SIDE {
+        bail!("--size {s}: each side must be between 1 and {MAX_IMAGE_SIDE} pixels");
+    }
+    Ok((w, h))
+}
+
+/// Parse `a..b` (b exclusive).
+fn parse_range(s: &str) -> Result<(u32, u32)> {
+    let (a, b) = s.split_once("..").with_context(|| format!("--frames {s}: expected a..b, e.g. 0..100"))?;
+    let a: u32 = a.trim().parse().with_context(|| format!("--frames {s}: start is not a number"))?;
+    let b: u32 = b.trim().parse().with_context(|| format!("--frames {s}: end is not a number"))?;
+    if b <= a {
+        bail!("--frames {s}: the end must be greater than the start");
+    }
+    Ok((a, b))
+}
+
+fn parse_color(s: &str) -> Result<Vec3> {
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|c| c.trim().parse::<f32>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("--background {s}: expected r,g,b"))?;
+    if v.len() != 3 || v.iter().any(|c| !(0.0..=1.0).contains(c)) {
+        bail!("--background {s}: expected three values in [0, 1]");
+    }
+    Ok(Vec3::new(v[0], v[1], v[2]))
+}
+
+/// Orbit cameras around the simulation box: the box centre at a third of its height is the
+/// target; the radius frames the whole unit box.
+pub fn orbit_cameras(frame: &SimFrame, count: usize, degrees: f32, width: u32, height: u32) -> Vec<Camera> {
+    let target = frame.to_scene(Vec3::new(0.5, 0.3, 0.5));
+    orbit_around(target, frame.up_in_scene(), frame.length_to_scene(1.45), count, degrees, width, height)
+}
+
+/// `count` cameras on an arc of `degrees` around `target`, at [`ORBIT_ELEVATION`].
+pub fn orbit_around(
+    target: Vec3,
+    up: Vec3,
+    radius: f32,
+    count: usize,
+    degrees: f32,
+    width: u32,
+    height: u32,
+) -> Vec<Camera> {
+    let up = up.normalize();
+    // Any horizontal reference direction.
+    let reference = if up.x.abs() < 0.9 { Vec3::X } else { Vec3::Z };
+    let east = (reference - up * reference.dot(up)).normalize();
+    let north = up.cross(east);
+    (0..count)
+        .map(|k| {
+            let t = if count > 1 { k as f32 / (count - 1) as f32 } else { 0.0 };
+            let azimuth = (degrees * t).to_radians() + std::f32::consts::FRAC_PI_4;
+            let horizontal = east * azimuth.cos() + north * azimuth.sin();
+            let eye = target + radius * (horizontal * ORBIT_ELEVATION.cos() + up * ORBIT_ELEVATION.sin());
+            Camera::look_at(eye, target, up, width, height, ORBIT_FOV_Y)
+        })
+        .collect()
+}
+
+/// Cameras along the path from camera 0 to camera `end` of a cameras.json.
+fn json_path_cameras(path: &Path, end: usize, count: usize, width: u32, height: u32) -> Result<Vec<Camera>> {
+    let cams = read_cameras(path)?;
+    let first = cams.first().with_context(|| format!("{}: no cameras", path.display()))?;
+    let last = cams.get(end.min(cams.len() - 1)).unwrap_or(first);
+    let keys = vec![first.camera.resized(width, height), last.camera.resized(width, height)];
+    let path = CameraPath::new(keys, vec![0.0, 1.0]).context("camera path")?;
+    Ok((0..count).map(|k| path.at(if count > 1 { k as f32 / (count - 1) as f32 } else { 0.0 })).collect())
+}
+
+/// `render`: load, compose each frame, rasterise, write.
+pub fn run(args: &RenderArgs) -> Result<RenderSummary> {
+    let (width, height) = parse_size(&args.size)?;
+    let background = parse_color(&args.background)?;
+    if args.every == 0 {
+        bail!("--every 0: must be at least 1");
+    }
+    let scene = load_scene(args.scene.as_deref(), args.mesh.as_deref(), args.up.as_deref())?;
+    render_scene(args, &scene, width, height, background)
+}
+
+/// Render `scene` with the options of `args` (the scene is already loaded).
+pub fn render_scene(
+    args: &RenderArgs,
+    scene: &LoadedScene,
+    width: u32,
+    height: u32,
+    background: Vec3,
+) -> Result<RenderSummary> {
+    let started = Instant::now();
+    let mut reader = args.traj.as_deref().map(TrajectoryReader::open).transpose()?;
+    let frame = reader.as_ref().map_or(scene.prepared.frame, |r| r.header().frame);
+    let (first, end) = match (&args.frames, &reader) {
+        (Some(r), _) => parse_range(r)?,
+        (None, Some(r)) => (0, r.header().frames_planned),
+        (None, None) => (0, 1),
+    };
+    let selected: Vec<u32> = (first..end).step_by(args.every as usize).collect();
+    let count = selected.len();
+    let cameras = match &args.cameras {
+        Some(path) => json_path_cameras(path, args.path_end, count, width, height)?,
+        None => match &scene.orbit {
+            Some((target, radius)) => {
+                orbit_around(*target, frame.up_in_scene(), *radius, count, args.orbit_degrees, width, height)
+            }
+            None => orbit_cameras(&frame, count, args.orbit_degrees, width, height),
+        },
+    };
+    let mut composer =
+        reader.as_ref().map(|r| FrameComposer::from_header(r.header(), scene.wetness_bounds)).transpose().context(
+            "the trajectory was simulated with a collision mesh: pass the same --mesh to render its wetness",
+        )?;
+    let options = RenderOptions { background, ..RenderOptions::default() };
+    let mut sink = FrameSink::create(&args.out, args.gif.as_deref(), width, height, args.fps, options, count)?;
+    let mut next_record = 0u32;
+    for (k, &target_frame) in selected.iter().enumerate() {
+        let cloud: GaussianCloud = match (&mut reader, &mut composer) {
+            (Some(reader), Some(composer)) => {
+                while next_record <= target_frame {
+                    let record = reader.next_frame()?.with_context(|| {
+                        format!("trajectory ends before frame {target_frame} (--frames beyond the simulated range)")
+                    })?;
+                    composer.push(&record);
+                    next_record += 1;
+                }
+                composer.compose(&scene.cloud)
+            }
+            _ => scene.cloud.clone(),
+        };
+        sink.render_frame(&cloud, &cameras[k], target_frame)?;
+    }
+    let summary = sink.finish()?;
+    if let Some(mp4) = &args.mp4 {
+        write_mp4(&args.out, &selected, mp4, args.fps)?;
+    }
+    println!(
+        "rendered {count} frames at {width}×{height} in {:.1} s ({:.0} ms/frame rasterisation, up to {} Gaussians) -> {}",
+        started.elapsed().as_secs_f64(),
+        summary.mean_ms,
+        summary.max_gaussians,
+        args.out.display()
+    );
+    if let Some(p) = &args.gif {
+        println!("wrote {}", p.display());
+    }
+    Ok(summary)
+}
+
+/// Rasterises frames and writes them as PNGs (and GIF frames), with a progress bar.
+pub struct FrameSink {
+    out: PathBuf,
+    gif: Option<GifWriter>,
+    width: u32,
+    height: u32,
+    options: RenderOptions,
+    bar: indicatif::ProgressBar,
+    frames: usize,
+    raster_secs: f64,
+    max_gaussians: usize,
+}
+
+impl FrameSink {
+    /// Create the output folder (and the GIF) for `count` frames.
+    pub fn create(
+        out: &Path,
+        gif: Option<&Path>,
+        width: u32,
+        height: u32,
+        fps: u32,
+        options: RenderOptions,
+        count: usize,
+    ) -> Result<Self> {
+        std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create directory", out.display()))?;
+        let gif = match gif {
+            Some(p) => {
+                ensure_parent(p)?;
+                Some(GifWriter::create(p, width, height, fps)?)
+            }
+            None => None,
+        };
+        let bar = indicatif::ProgressBar::new(count as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{bar:30} frame {pos}/{len} {msg} ETA {eta}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        Ok(Self {
+            out: out.to_path_buf(),
+            gif,
+            width,
+            height,
+            options,
+            bar,
+            frames: 0,
+            raster_secs: 0.0,
+            max_gaussians: 0,
+        })
+    }
+
+    /// The progress bar (to show simulation progress between rendered frames).
+    pub fn bar(&self) -> &indicatif::ProgressBar {
+        &self.bar
+    }
+
+    /// Render one frame and write `frame_<index>.png`.
+    pub fn render_frame(&mut self, cloud: &GaussianCloud, camera: &Camera, index: u32) -> Result<()> {
+        self.max_gaussians = self.max_gaussians.max(cloud.len());
+        let t = Instant::now();
+        let image = render(cloud, &camera.resized(self.width, self.height), &self.options);
+        let secs = t.elapsed().as_secs_f64();
+        self.raster_secs += secs;
+        let rgba = image.to_rgba8();
+        write_png(&self.out.join(format!("frame_{index:04}.png")), self.width, self.height, &rgba)?;
+        if let Some(g) = self.gif.as_mut() {
+            g.push_frame(&rgba)?;
+        }
+        self.frames += 1;
+        self.bar.set_message(format!("{} Gaussians, {:.0} ms", cloud.len(), secs * 1e3));
+        self.bar.inc(1);
+        Ok(())
+    }
+
+    /// Close the GIF and report.
+    pub fn finish(self) -> Result<RenderSummary> {
+        self.bar.finish_and_clear();
+        if let Some(g) = self.gif {
+            g.finish()?;
+        }
+        let mean_ms = self.raster_secs * 1e3 / self.frames.max(1) as f64;
+        Ok(RenderSummary { frames: self.frames, mean_ms, max_gaussians: self.max_gaussians })
+    }
+}
+
+/// Encode the PNG frames with ffmpeg (H.264, yuv420p), or explain why not.
+fn write_mp4(dir: &Path, frames: &[u32], out: &Path, fps: u32) -> Result<()> {
+    let list = dir.join("frames.txt");
+    let body: String = frames.iter().map(|f| format!("file 'frame_{f:04}.png'\n")).collect();
+    std::fs::write(&list, body).with_context(|| format!("{}: cannot write", list.display()))?;
+    ensure_parent(out)?;
+    let tmp = out.with_extension("tmp.mp4");
+    let status = std::process::Command::new("ffmpeg")
+        .args(["-y", "-loglevel", "error", "-r", &fps.to_string(), "-f", "concat", "-safe", "0", "-i"])
+        .arg(&list)
+        .args(["-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-pix_fmt", "yuv420p", "-c:v", "libx264"])
+        .arg(&tmp)
+        .status();
+    let _ = std::fs::remove_file(&list);
+    match status {
+        Ok(s) if s.success() => {
+            std::fs::rename(&tmp, out).with_context(|| format!("{}: cannot rename", out.display()))?;
+            println!("wrote {}", out.display());
+            Ok(())
+        }
+        Ok(s) => {
+            let _ = std::fs::remove_file(&tmp);
+            bail!("--mp4 {}: ffmpeg failed ({s})", out.display())
+        }
+        Err(e) => bail!(
+            "--mp4 {}: ffmpeg is not installed or not runnable ({e}); the PNG frames and GIF are written",
+            out.display()
+        ),
+    }
+}

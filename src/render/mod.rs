@@ -1,0 +1,181 @@
+//! CPU reference rasteriser for 3D Gaussian splats (Kerbl et al. 2023, "3D Gaussian Splatting
+//! for Real-Time Radiance Field Rendering"; constants as in INRIA's `diff-gaussian-rasterization`
+//! and nerfstudio's gsplat), plus PNG / GIF output.
+//!
+//! The pipeline, one submodule per stage:
+//!
+//! | stage | where | what |
+//! |---|---|---|
+//! | project | [`project`] | EWA: 3D Gaussian → 2D mean, depth, conic, SH colour, opacity, radius; culling |
+//! | sort + bin | [`raster`] | sort by (depth, index); bin to 16×16 tiles with a count / prefix-sum pass |
+//! | composite | [`raster`] | per pixel, front to back: α = min(0.99, o·e^power), stop at T < 10⁻⁴ |
+//! | write | [`image`] | atomic PNG and NeuQuant-quantised GIF |
+//!
+//! **Pixel convention.** Camera space is COLMAP's (x right, y down, z forward); a camera-space
+//! point projects to the image point u = fx·x/z + cx, v = fy·y/z + cy, and pixel (i, j) (column i,
+//! row j, top-left origin) samples the image point (i + ½, j + ½). INRIA evaluates at integer
+//! pixel coordinates with means from `ndc2Pix` = ((ndc + 1)·W − 1)/2, which is our u − ½, so the
+//! two agree exactly.
+//!
+//! **Outputs** ([`RenderOutput`]), with per-splat weights w_i = α_i T_i: colour C + T_final·bg;
+//! alpha 1 − T_final; expected depth Σ w_i z_i / Σ w_i (0 where Σ w_i = 0; 2DGS's "expected depth"
+//! Σ w z / α); median depth = camera z of the first splat after which T ≤ ½ (0 if T never gets
+//! there). Depths are camera-space z, not ray lengths.
+//!
+//! The renderer is deterministic (the depth sort breaks ties by index) and parallel over tiles.
+//! The GPU compute path mirrors [`project_gaussian`] and the compositing loop line by line;
+//! this module is the truth its tests compare against.
+
+pub mod image;
+pub mod project;
+pub mod raster;
+
+use glam::Vec3;
+use rayon::prelude::*;
+
+use crate::scene::Camera;
+use crate::splat::GaussianCloud;
+
+pub use image::{GifWriter, ImageError, write_png};
+pub use project::{ProjectedGaussian, ProjectionView, project_gaussian};
+pub use raster::{Footprint, MAX_ALPHA, TILE_SIZE, TRANSMITTANCE_THRESHOLD, TileBins, TileGrid};
+
+/// Highest SH degree the renderer evaluates (INRIA 3DGS trains up to degree 3).
+pub const MAX_SH_DEGREE: u8 = 3;
+
+/// How to render.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RenderOptions {
+    /// Colour behind everything, composited as `+ T_final · background`.
+    pub background: Vec3,
+    /// Highest SH degree to evaluate (capped by the cloud's own degree and by 3).
+    pub max_sh_degree: u8,
+}
+
+impl Default for RenderOptions {
+    /// Black background, full SH.
+    fn default() -> Self {
+        Self { background: Vec3::ZERO, max_sh_degree: MAX_SH_DEGREE }
+    }
+}
+
+/// A rendered image and its depth maps, row-major, top row first, `width × height` entries each.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RenderOutput {
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// Linear colour as the splats store it (display-referred), composited over the background.
+    pub color: Vec<Vec3>,
+    /// Accumulated opacity 1 − T_final.
+    pub alpha: Vec<f32>,
+    /// Σ w z / Σ w, camera-space z; 0 where nothing was drawn.
+    pub expected_depth: Vec<f32>,
+    /// Camera z of the first splat after which T ≤ ½; 0 if T never drops to ½.
+    pub median_depth: Vec<f32>,
+}
+
+impl RenderOutput {
+    /// Index of pixel (x, y) in the row-major buffers.
+    pub fn pixel_index(&self, x: u32, y: u32) -> usize {
+        y as usize * self.width as usize + x as usize
+    }
+
+    /// 8-bit RGBA: 3DGS colours are display-referred already, so each channel is written as is,
+    /// clamped to [0, 1], × 255, rounded; alpha is 255 (the colour is already composited).
+    pub fn to_rgba8(&self) -> Vec<u8> {
+        let to_u8 = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+        self.color.iter().flat_map(|c| [to_u8(c.x), to_u8(c.y), to_u8(c.z), 255]).collect()
+    }
+}
+
+/// Renders `cloud` through `camera`. Never fails: culled or invalid Gaussians are skipped, a
+/// camera with zero width or height gives an empty output, and an inconsistent cloud (arrays of
+/// different lengths) renders the Gaussians every array has.
+pub fn render(cloud: &GaussianCloud, camera: &Camera, options: &RenderOptions) -> RenderOutput {
+    let (width, height) = (camera.width, camera.height);
+    if width == 0 || height == 0 {
+        return RenderOutput { width, height, ..RenderOutput::default() };
+    }
+    let view = ProjectionView::new(camera, options.max_sh_degree);
+    let count = complete_gaussians(cloud);
+
+    // Project, then sort front to back; (depth, index) is a total order, so this is deterministic.
+    let mut splats: Vec<ProjectedGaussian> =
+        (0..count).into_par_iter().filter_map(|i| project_gaussian(cloud, i, &view)).collect();
+    splats.par_sort_unstable_by(|a, b| a.depth.total_cmp(&b.depth).then(a.index.cmp(&b.index)));
+
+    let grid = TileGrid::new(width, height);
+    let bins = TileBins::new(&splats, &grid);
+    let tiles: Vec<raster::TilePixels> = (0..grid.tile_count())
+        .into_par_iter()
+        .map(|t| {
+            let (tx, ty) = (t as u32 % grid.tiles_x, t as u32 / grid.tiles_x);
+            raster::composite_tile(&grid, tx, ty, &bins, &splats, options.background)
+        })
+        .collect();
+
+    let n = width as usize * height as usize;
+    let mut out = RenderOutput {
+        width,
+        height,
+        color: vec![Vec3::ZERO; n],
+        alpha: vec![0.0; n],
+        expected_depth: vec![0.0; n],
+        median_depth: vec![0.0; n],
+    };
+    for (t, tile) in tiles.iter().enumerate() {
+        let (x0, y0) = ((t as u32 % grid.tiles_x) * TILE_SIZE, (t as u32 / grid.tiles_x) * TILE_SIZE);
+        let w = TILE_SIZE.min(width - x0) as usize;
+        let h = TILE_SIZE.min(height - y0) as usize;
+        for row in 0..h {
+            let dst = (y0 as usize + row) * width as usize + x0 as usize;
+            let src = row * w;
+            out.color[dst..dst + w].copy_from_slice(&tile.color[src..src + w]);
+            out.alpha[dst..dst + w].copy_from_slice(&tile.alpha[src..src + w]);
+            out.expected_depth[dst..dst + w].copy_from_slice(&tile.expected_depth[src..src + w]);
+            out.median_depth[dst..dst + w].copy_from_slice(&tile.median_depth[src..src + w]);
+        }
+    }
+    out
+}
+
+/// How many leading Gaussians have an entry in every array of `cloud`.
+fn complete_gaussians(cloud: &GaussianCloud) -> usize {
+    let rest = cloud.rest_coeffs();
+    let by_rest = cloud.sh_rest.len().checked_div(rest).unwrap_or(usize::MAX);
+    [cloud.positions.len(), cloud.log_scales.len(), cloud.rotations.len(), cloud.opacity_logits.len()]
+        .into_iter()
+        .chain([cloud.sh_dc.len(), by_rest])
+        .min()
+        .unwrap_or(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rgba8_clamps_scales_and_rounds_each_channel() {
+        let out = RenderOutput {
+            width: 2,
+            height: 1,
+            color: vec![Vec3::new(0.5, -0.2, 1.7), Vec3::new(0.1, 0.999, f32::NAN)],
+            ..RenderOutput::default()
+        };
+        // 0.5·255 = 127.5 → 128; 0.1·255 = 25.5 → 26; 0.999·255 = 254.7 → 255; NaN → 0.
+        assert_eq!(out.to_rgba8(), vec![128, 0, 255, 255, 26, 255, 0, 255]);
+    }
+
+    #[test]
+    fn an_inconsistent_cloud_renders_only_its_complete_gaussians() {
+        let mut cloud = GaussianCloud::with_degree(1);
+        cloud.push(Vec3::new(0.0, 0.0, 2.0), Vec3::splat(-1.0), glam::Quat::IDENTITY, 3.0, Vec3::ONE, &[Vec3::ZERO; 3]);
+        cloud.positions.push(Vec3::new(0.0, 0.0, 1.0)); // no other arrays follow
+        assert_eq!(complete_gaussians(&cloud), 1);
+        let camera = Camera::new(9, 9, 10.0, 10.0, glam::Affine3A::IDENTITY);
+        let out = render(&cloud, &camera, &RenderOptions::default());
+        assert!(out.alpha[out.pixel_index(4, 4)] > 0.9);
+    }
+}
