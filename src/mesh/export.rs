@@ -239,7 +239,8 @@ pub fn glb_bytes(mesh: &TriangleMesh, normals: Option<&[Vec3]>) -> Result<Vec<u8
 pub fn ply_bytes(mesh: &TriangleMesh, normals: Option<&[Vec3]>) -> Result<Vec<u8>, ExportError> {
     check(mesh, normals)?;
     let mut header = String::from("ply\nformat binary_little_endian 1.0\ncomment bevy_splat_weather collision mesh\n");
-    header += &format!("element vertex {}\nproperty float x\nproperty float y\nproperty float z\n", mesh.positions.len());
+    header +=
+        &format!("element vertex {}\nproperty float x\nproperty float y\nproperty float z\n", mesh.positions.len());
     if normals.is_some() {
         header += "property float nx\nproperty float ny\nproperty float nz\n";
     }
@@ -256,9 +257,8 @@ pub fn ply_bytes(mesh: &TriangleMesh, normals: Option<&[Vec3]>) -> Result<Vec<u8
     for t in &mesh.indices {
         out.push(3);
         for &i in t {
-            let i = i32::try_from(i).map_err(|_| ExportError::Unwritable {
-                problem: format!("vertex index {i} does not fit PLY's int"),
-            })?;
+            let i = i32::try_from(i)
+                .map_err(|_| ExportError::Unwritable { problem: format!("vertex index {i} does not fit PLY's int") })?;
             out.extend_from_slice(&i.to_le_bytes());
         }
     }

@@ -113,17 +113,16 @@ fn progress_bar() -> (indicatif::ProgressBar, impl FnMut(Stage, usize, usize)) {
     (bar, update)
 }
 
-fn print_summary(report: &ExtractReport, out: &Path, secs: f64) {
+fn print_summary(report: &ExtractReport, scene_scale: f32, out: &Path, secs: f64) {
     println!(
-        "views:      {} ({} see the scene), {} depth, alpha ≥ threshold, depth ≤ {:.4}",
+        "views:      {} ({} see the scene), {} depth, depths up to {:.4}",
         report.views, report.views_seeing, report.depth_mode, report.depth_trunc
     );
     println!(
-        "grid:       voxel {:.5}, trunc {:.5} (scene units; scene scale {:.4}, ≈ {:.0}³ effective)",
+        "grid:       voxel {:.5}, trunc {:.5} scene units (≈ {:.0}³ effective over the scene's longest side)",
         report.voxel,
         report.trunc,
-        report.scene_scale,
-        report.scene_scale / report.voxel
+        scene_scale / report.voxel
     );
     println!(
         "            {} blocks of 8³, {} voxels observed, {:.1} MiB",
@@ -202,7 +201,7 @@ pub fn run(args: &MeshArgs) -> Result<()> {
     if check.triangle_count() != report.triangles {
         bail!("{}: read back {} triangles, wrote {}", args.out.display(), check.triangle_count(), report.triangles);
     }
-    print_summary(&report, &args.out, started.elapsed().as_secs_f64());
+    print_summary(&report, scene_scale(bounds), &args.out, started.elapsed().as_secs_f64());
     Ok(())
 }
 

@@ -67,9 +67,8 @@ pub fn default_cache_dir() -> PathBuf {
     if let Some(dir) = var(CACHE_DIR_ENV) {
         return dir;
     }
-    let base = var("XDG_CACHE_HOME")
-        .or_else(|| var("HOME").map(|h| h.join(".cache")))
-        .unwrap_or_else(std::env::temp_dir);
+    let base =
+        var("XDG_CACHE_HOME").or_else(|| var("HOME").map(|h| h.join(".cache"))).unwrap_or_else(std::env::temp_dir);
     base.join("bevy_splat_weather").join("meshes")
 }
 

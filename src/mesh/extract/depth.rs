@@ -120,9 +120,8 @@ pub fn mask_grazing(map: &mut DepthMap, camera: &Camera, min_cosine: f32) {
         Vec3::new((x as f32 + 0.5 - camera.cx) / camera.fx * d, (y as f32 + 0.5 - camera.cy) / camera.fy * d, d)
     };
     let depth = &map.depth;
-    let at = |x: i64, y: i64| -> f32 {
-        if x < 0 || y < 0 || x >= w || y >= h { 0.0 } else { depth[(y * w + x) as usize] }
-    };
+    let at =
+        |x: i64, y: i64| -> f32 { if x < 0 || y < 0 || x >= w || y >= h { 0.0 } else { depth[(y * w + x) as usize] } };
     let mask: Vec<bool> = (0..h * w)
         .map(|i| {
             let (x, y) = (i % w, i / w);
@@ -154,9 +153,15 @@ pub fn mask_grazing(map: &mut DepthMap, camera: &Camera, min_cosine: f32) {
     }
 }
 
+/// A depth step between neighbouring pixels larger than this many pixel footprints (`d/fx`)
+/// is a discontinuity: a surface seen at cos θ = 0.1 (the default grazing cut) steps by
+/// tan θ ≈ 10 footprints.
+pub const JUMP_FOOTPRINTS: f32 = 10.0;
+
 /// Masks the pixels within `radius` pixels (Chebyshev) of a silhouette: of a pixel without
-/// depth, or of a neighbour whose depth differs by more than `max_jump` (a depth
-/// discontinuity).
+/// depth, or of a neighbour whose depth differs by more than `max(min_jump,`
+/// [`JUMP_FOOTPRINTS`]` · d / fx)` (a depth discontinuity: steeper than any surface the
+/// grazing mask keeps).
 ///
 /// A splat's silhouette is soft: past the true outline there is a fringe of pixels whose
 /// alpha still reaches the threshold, with the depth of the Gaussians at the outline. Fused,
@@ -164,19 +169,19 @@ pub fn mask_grazing(map: &mut DepthMap, camera: &Camera, min_cosine: f32) {
 /// observe that space (their rays through it end in the background, which is skipped), so
 /// the claim stands and grows fins one truncation long at every edge. Eroding the
 /// silhouettes removes the fringe; the outline is seen face-on from other views.
-pub fn erode_silhouettes(map: &mut DepthMap, radius: u32, max_jump: f32) {
+pub fn erode_silhouettes(map: &mut DepthMap, camera: &Camera, radius: u32, min_jump: f32) {
     if radius == 0 {
         return;
     }
     let (w, h, r) = (map.width as i64, map.height as i64, i64::from(radius));
     let depth = &map.depth;
-    let at = |x: i64, y: i64| -> f32 {
-        if x < 0 || y < 0 || x >= w || y >= h { 0.0 } else { depth[(y * w + x) as usize] }
-    };
+    let at =
+        |x: i64, y: i64| -> f32 { if x < 0 || y < 0 || x >= w || y >= h { 0.0 } else { depth[(y * w + x) as usize] } };
     // A pixel is an edge when a 4-neighbour is empty or far in depth; then dilate the edges.
     let edge: Vec<bool> = (0..h * w)
         .map(|i| {
             let (x, y, d) = (i % w, i / w, depth[i as usize]);
+            let max_jump = min_jump.max(JUMP_FOOTPRINTS * d / camera.fx.min(camera.fy));
             d > 0.0
                 && [(1, 0), (-1, 0), (0, 1), (0, -1)].iter().any(|&(dx, dy)| {
                     let n = at(x + dx, y + dy);
@@ -211,7 +216,14 @@ const FOV_MARGIN: f32 = 1.1;
 /// Cameras that together see every outward-facing surface of the box `bounds`: `ring_views`
 /// per ring at [`RING_ELEVATIONS_DEG`] around `up`, plus `sphere_views` on a Fibonacci
 /// sphere, each `width × height`, looking at the box centre.
-pub fn covering_cameras(bounds: Aabb, up: Vec3, ring_views: u32, sphere_views: u32, width: u32, height: u32) -> Vec<Camera> {
+pub fn covering_cameras(
+    bounds: Aabb,
+    up: Vec3,
+    ring_views: u32,
+    sphere_views: u32,
+    width: u32,
+    height: u32,
+) -> Vec<Camera> {
     let up = up.normalize_or(Vec3::Y);
     let centre = bounds.center();
     let radius = (0.5 * bounds.size().length()).max(f32::MIN_POSITIVE);

@@ -6,6 +6,7 @@
 //! |---|---|---|
 //! | views | [`depth::covering_cameras`] | the training cameras, or generated rings + a sphere of views |
 //! | depth | [`depth::render_depth`] | expected / median depth of the splats; low-alpha pixels masked |
+//! | conditioning | [`condition_depth`] | grazing-angle mask, silhouette erosion (3DGS depth artefacts) |
 //! | fusion | [`tsdf`] | a hash map of 8³ blocks near the surface; Curless–Levoy running mean |
 //! | surface | [`marching_cubes`], [`tables`] | indexed, crack-free marching cubes over observed cells |
 //! | clean-up | [`postprocess`] | weld, drop degenerate triangles and small components, normals |
@@ -25,6 +26,20 @@
 //! way `trunc = 5·voxel`, pixels with alpha < ½ are skipped, `depth_trunc` is 2DGS's
 //! `2·radius` ([`depth::auto_depth_trunc`]), and components are filtered as 2DGS does with
 //! `num_cluster = 50`.
+//!
+//! **Beyond 2DGS**, for depth rendered from 3DGS (centre depths, a 0.3 px² low-pass filter):
+//! pixels seeing their surface at cos θ < 0.1 and pixels within 2 px of a silhouette are
+//! skipped ([`condition_depth`]; both measured on the splat box and sphere of
+//! `tests/mesh_extraction.rs`, where they took the Chamfer p95 of the splat box from 1.8 to 1.0
+//! voxels and of the splat sphere from 1.0 to 0.55). Each view updates the blocks its own
+//! points touch ([`IntegrationScope::Touched`], as Open3D's `VoxelBlockGrid`);
+//! [`IntegrationScope::Frustum`] updates every allocated block in the frustum (Nießner et
+//! al.'s voxel hashing), which carves more free space but costs 2–3× the fusion time on
+//! fox.ply for the same accuracy on the test shapes.
+//!
+//! **Generated views** are a full sphere ([`covering_cameras`]), not
+//! [`crate::scene::camera::path::scene_cameras_covering`]'s upper hemisphere: a closed object
+//! is only closed if its underside is seen too.
 
 pub mod cache;
 pub mod depth;
@@ -39,7 +54,7 @@ use glam::Vec3;
 
 pub use depth::{DepthMap, DepthMode, covering_cameras, render_depth};
 pub use postprocess::{CleanOptions, clean_mesh};
-pub use tsdf::{TsdfError, TsdfVolume};
+pub use tsdf::{IntegrationScope, TsdfError, TsdfVolume};
 
 use crate::mesh::TriangleMesh;
 use crate::scene::Camera;
@@ -119,8 +134,7 @@ pub struct ExtractOptions {
     /// Pixels whose surface is seen at a cosine below this are skipped
     /// ([`depth::mask_grazing`]); 0 keeps them all.
     pub min_view_cosine: f32,
-    /// Pixels this close (pixels) to a silhouette or a depth jump of more than `trunc` are
-    /// skipped ([`depth::erode_silhouettes`]); 0 keeps them.
+    /// Pixels this close (pixels) to a silhouette or a depth jump are skipped ([`depth::erode_silhouettes`]); 0 keeps them.
     pub silhouette_erosion: u32,
     /// Depths beyond this are skipped (in `units`); `None`: 2DGS's `2·radius`.
     pub depth_trunc: Option<f32>,
@@ -141,6 +155,8 @@ pub struct ExtractOptions {
     pub region: Option<Aabb>,
     /// The grid may not grow beyond this many bytes of voxel data.
     pub max_grid_bytes: usize,
+    /// Which blocks each view updates.
+    pub scope: IntegrationScope,
 }
 
 impl Default for ExtractOptions {
@@ -173,6 +189,7 @@ impl ExtractOptions {
             up: Vec3::Y,
             region: None,
             max_grid_bytes: DEFAULT_MAX_GRID_BYTES,
+            scope: IntegrationScope::Touched,
         }
     }
 
@@ -328,7 +345,8 @@ pub struct ExtractReport {
     pub trunc: f32,
     /// Depth truncation, scene units.
     pub depth_trunc: f32,
-    /// Scene units per normalised unit ([`scene_scale`]).
+    /// Scene units per unit of the options: [`scene_scale`] for [`Units::Normalised`], 1 for
+    /// [`Units::Scene`].
     pub scene_scale: f32,
     /// The depth used.
     pub depth_mode: DepthMode,
@@ -401,7 +419,8 @@ pub fn views_for(bounds: Aabb, cameras: &[Camera], opts: &ExtractOptions) -> Vec
             .iter()
             .map(|c| {
                 let s = n as f32 / c.width.max(c.height).max(1) as f32;
-                let (w, h) = (((c.width as f32 * s).round() as u32).max(1), ((c.height as f32 * s).round() as u32).max(1));
+                let (w, h) =
+                    (((c.width as f32 * s).round() as u32).max(1), ((c.height as f32 * s).round() as u32).max(1));
                 c.resized(w, h)
             })
             .collect(),
@@ -423,11 +442,11 @@ pub fn extract_mesh_from_depth_maps(
 }
 
 /// Applies the grazing-angle mask and the silhouette erosion that `opts` ask for to a depth
-/// map seen through `camera`; `trunc` (scene units) is the depth jump that counts as a
-/// silhouette. [`extract_mesh`] and [`extract_mesh_from_depth_maps`] call it on every map.
+/// map seen through `camera`; a depth jump of more than `trunc` (scene units) always counts
+/// as a silhouette. [`extract_mesh`] and [`extract_mesh_from_depth_maps`] call it on every map.
 pub fn condition_depth(map: &mut DepthMap, camera: &Camera, opts: &ExtractOptions, trunc: f32) {
     depth::mask_grazing(map, camera, opts.min_view_cosine);
-    depth::erode_silhouettes(map, opts.silhouette_erosion, trunc);
+    depth::erode_silhouettes(map, camera, opts.silhouette_erosion, trunc);
 }
 
 fn fuse_views(
@@ -447,7 +466,7 @@ fn fuse_views(
         None => depth::auto_depth_trunc(cameras, bounds.center()),
     };
     let max_blocks = (opts.max_grid_bytes / tsdf::BLOCK_BYTES).max(1);
-    let mut volume = TsdfVolume::new(voxel, trunc, opts.region, max_blocks);
+    let mut volume = TsdfVolume::new(voxel, trunc, opts.region, max_blocks).with_scope(opts.scope);
     let mut timings = Timings::default();
     let mut views_seeing = 0;
     progress(Stage::Fuse, 0, cameras.len());

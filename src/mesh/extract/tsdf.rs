@@ -6,13 +6,15 @@
 //! voxels `8b … 8b + 7` on each axis. Memory is [`BLOCK_BYTES`] per block, so it grows with
 //! the observed surface area (× the 2·trunc band), not with the bounding volume.
 //!
-//! **Allocation.** For each valid pixel the surface point `x = C⁻¹(d·K⁻¹(u + ½, v + ½, 1))`
-//! is found, and every block holding a voxel of the box `x ± trunc` (plus one voxel, the far
-//! corner of the marching-cubes cells) is allocated.
+//! **Allocation.** For each valid pixel with depth `d` the ray `x(z) = C⁻¹(z·K⁻¹(u + ½, v + ½, 1))`
+//! is walked from `z = d − trunc − voxel` to `d + trunc + voxel` in steps of at most half a
+//! block, and every block it passes through is allocated: the band of voxels within `trunc` of
+//! the surface along the viewing rays (as Open3D's `DepthTouch`), plus one voxel for the far
+//! corners of the marching-cubes cells. Neighbouring pixels' rays fill the band laterally.
 //!
 //! **Integration** (Curless & Levoy 1996, "A Volumetric Method for Building Complex Models
-//! from Range Images"; Newcombe et al. 2011, KinectFusion). For every allocated block in the
-//! view's frustum and each of its voxels `p` with camera-space `(x, y, z)`:
+//! from Range Images"; Newcombe et al. 2011, KinectFusion). For every block in the view's
+//! [`IntegrationScope`] and each of its voxels `p` with camera-space `(x, y, z)`:
 //!
 //! ```text
 //! pixel (⌊fx·x/z + cx⌋, ⌊fy·y/z + cy⌋);  d = its depth, skipped if invalid
@@ -138,6 +140,19 @@ pub enum TsdfError {
     },
 }
 
+/// Which allocated blocks a view updates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum IntegrationScope {
+    /// Every allocated block in the view's frustum (Nießner et al. 2013): voxels seen in
+    /// free space are carved (pulled towards +1) by every view, which removes floaters and
+    /// the fins of soft silhouettes. Costs O(blocks) per view.
+    Frustum,
+    /// Only the blocks the view's own depth points touch (Open3D's `VoxelBlockGrid`
+    /// `compute_unique_block_coordinates` + `integrate`): O(touched blocks) per view.
+    #[default]
+    Touched,
+}
+
 /// What one view contributed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct IntegrateStats {
@@ -156,6 +171,7 @@ pub struct TsdfVolume {
     trunc: f32,
     region: Option<Aabb>,
     max_blocks: usize,
+    scope: IntegrationScope,
     index: FastMap<IVec3, u32>,
     keys: Vec<IVec3>,
     blocks: Vec<Block>,
@@ -173,7 +189,21 @@ impl TsdfVolume {
     /// When `voxel` or `trunc` is not positive and finite (the caller validates options).
     pub fn new(voxel: f32, trunc: f32, region: Option<Aabb>, max_blocks: usize) -> Self {
         assert!(voxel > 0.0 && voxel.is_finite() && trunc > 0.0 && trunc.is_finite(), "voxel {voxel}, trunc {trunc}");
-        Self { voxel, trunc, region, max_blocks, index: FastMap::default(), keys: Vec::new(), blocks: Vec::new() }
+        Self {
+            voxel,
+            trunc,
+            region,
+            max_blocks,
+            scope: IntegrationScope::default(),
+            index: FastMap::default(),
+            keys: Vec::new(),
+            blocks: Vec::new(),
+        }
+    }
+
+    /// The volume with another [`IntegrationScope`].
+    pub fn with_scope(self, scope: IntegrationScope) -> Self {
+        Self { scope, ..self }
     }
 
     /// Voxel edge, scene units.
@@ -260,7 +290,8 @@ impl TsdfVolume {
 
     /// The surface point of pixel `(x, y)` at depth `d`, in world space.
     fn unproject(camera: &Camera, c2w: &glam::Affine3A, x: u32, y: u32, d: f32) -> Vec3 {
-        let p = Vec3::new((x as f32 + 0.5 - camera.cx) / camera.fx * d, (y as f32 + 0.5 - camera.cy) / camera.fy * d, d);
+        let p =
+            Vec3::new((x as f32 + 0.5 - camera.cx) / camera.fx * d, (y as f32 + 0.5 - camera.cy) / camera.fy * d, d);
         c2w.transform_point3(p)
     }
 
@@ -268,6 +299,8 @@ impl TsdfVolume {
     fn blocks_touched(&self, camera: &Camera, depth: &DepthMap, depth_trunc: f32) -> Result<Vec<IVec3>, TsdfError> {
         let c2w = camera.camera_to_world();
         let (voxel, trunc) = (self.voxel, self.trunc);
+        let block_len = voxel * BLOCK_EDGE as f32;
+        let origin = camera.center();
         let region = self.region.map(|r| Aabb { min: r.min - Vec3::splat(trunc), max: r.max + Vec3::splat(trunc) });
         let rows: Result<Vec<Vec<IVec3>>, TsdfError> = (0..depth.height)
             .into_par_iter()
@@ -286,16 +319,21 @@ impl TsdfVolume {
                     if ratio > MAX_VOXEL_COORD {
                         return Err(TsdfError::OutOfRange { point: p, ratio });
                     }
-                    let lo = ((p - trunc) / voxel).floor().as_ivec3().div_euclid(IVec3::splat(BLOCK_EDGE));
-                    let hi = (((p + trunc) / voxel).floor().as_ivec3() + 1).div_euclid(IVec3::splat(BLOCK_EDGE));
-                    for bz in lo.z..=hi.z {
-                        for by in lo.y..=hi.y {
-                            for bx in lo.x..=hi.x {
-                                let key = IVec3::new(bx, by, bz);
-                                if keys.last() != Some(&key) {
-                                    keys.push(key);
-                                }
-                            }
+                    // Along the ray, z from d − trunc − voxel to d + trunc + voxel, in steps of
+                    // at most half a block (in world length), so no block it crosses is missed.
+                    let ray = c2w.transform_vector3(Vec3::new(
+                        (x as f32 + 0.5 - camera.cx) / camera.fx,
+                        (y as f32 + 0.5 - camera.cy) / camera.fy,
+                        1.0,
+                    ));
+                    let reach = trunc + voxel;
+                    let steps = (2.0 * reach * ray.length() / (0.5 * block_len)).ceil().max(1.0) as u32;
+                    for k in 0..=steps {
+                        let z = d - reach + 2.0 * reach * k as f32 / steps as f32;
+                        let q = origin + ray * z;
+                        let key = (q / voxel).floor().as_ivec3().div_euclid(IVec3::splat(BLOCK_EDGE));
+                        if keys.last() != Some(&key) {
+                            keys.push(key);
                         }
                     }
                 }
@@ -319,21 +357,35 @@ impl TsdfVolume {
         depth: &DepthMap,
         depth_trunc: f32,
     ) -> Result<usize, TsdfError> {
+        Ok(self.allocate_touched(view, camera, depth, depth_trunc)?.0)
+    }
+
+    /// As [`Self::allocate`], also returning the indices of every block the view touches.
+    fn allocate_touched(
+        &mut self,
+        view: usize,
+        camera: &Camera,
+        depth: &DepthMap,
+        depth_trunc: f32,
+    ) -> Result<(usize, Vec<u32>), TsdfError> {
         let keys = self.blocks_touched(camera, depth, depth_trunc)?;
         let mut new = 0;
+        let mut touched = Vec::with_capacity(keys.len());
         for key in keys {
-            if self.index.contains_key(&key) {
+            if let Some(&i) = self.index.get(&key) {
+                touched.push(i);
                 continue;
             }
             if self.blocks.len() >= self.max_blocks {
                 return Err(TsdfError::TooManyBlocks { view, limit: self.max_blocks });
             }
+            touched.push(self.blocks.len() as u32);
             self.index.insert(key, self.blocks.len() as u32);
             self.keys.push(key);
             self.blocks.push(Block::empty());
             new += 1;
         }
-        Ok(new)
+        Ok((new, touched))
     }
 
     /// Fuses one depth map (see the module notes). `view` names the view in errors.
@@ -357,7 +409,9 @@ impl TsdfVolume {
         if valid_pixels == 0 {
             return Ok(IntegrateStats::default());
         }
-        let new_blocks = self.allocate(view, camera, depth, depth_trunc)?;
+        let (new_blocks, touched) = self.allocate_touched(view, camera, depth, depth_trunc)?;
+        let mut in_scope = vec![self.scope == IntegrationScope::Frustum; self.blocks.len()];
+        touched.iter().for_each(|&i| in_scope[i as usize] = true);
         let (voxel, trunc) = (self.voxel, self.trunc);
         let w2c = camera.world_to_camera;
         let rot = glam::Mat3::from(w2c.matrix3);
@@ -368,7 +422,11 @@ impl TsdfVolume {
             .keys
             .par_iter()
             .zip(self.blocks.par_iter_mut())
-            .map(|(&key, block)| {
+            .zip(in_scope.par_iter())
+            .map(|((&key, block), &in_scope)| {
+                if !in_scope {
+                    return 0;
+                }
                 let origin = key.as_vec3() * block_len;
                 let centre = w2c.transform_point3(origin + Vec3::splat(0.5 * (block_len - voxel)));
                 if centre.z + block_radius <= 0.0 || centre.z - block_radius > depth_trunc + trunc {
@@ -377,7 +435,8 @@ impl TsdfVolume {
                 if centre.z - block_radius > 0.0 {
                     // Conservative frustum test on the block's bounding sphere.
                     let z_near = centre.z - block_radius;
-                    let (u, v) = (camera.fx * centre.x / centre.z + camera.cx, camera.fy * centre.y / centre.z + camera.cy);
+                    let (u, v) =
+                        (camera.fx * centre.x / centre.z + camera.cx, camera.fy * centre.y / centre.z + camera.cy);
                     let (mx, my) = (camera.fx * block_radius / z_near, camera.fy * block_radius / z_near);
                     if u + mx < 0.0 || u - mx > w || v + my < 0.0 || v - my > h {
                         return 0;
@@ -393,8 +452,9 @@ impl TsdfVolume {
                             if p.z <= 0.0 {
                                 continue;
                             }
-                            let u = camera.fx * p.x / p.z + camera.cx;
-                            let v = camera.fy * p.y / p.z + camera.cy;
+                            let inv_z = 1.0 / p.z;
+                            let u = camera.fx * p.x * inv_z + camera.cx;
+                            let v = camera.fy * p.y * inv_z + camera.cy;
                             if !(u >= 0.0 && v >= 0.0 && u < w && v < h) {
                                 continue;
                             }
@@ -425,4 +485,66 @@ impl TsdfVolume {
 #[inline]
 pub fn is_valid_depth(d: f32, depth_trunc: f32) -> bool {
     d > 0.0 && d <= depth_trunc && d.is_finite()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A camera at the origin looking along +z at a wall at depth `wall` filling the image.
+    fn wall_view(wall: f32) -> (Camera, DepthMap) {
+        let cam = Camera::look_at(Vec3::ZERO, Vec3::Z, Vec3::NEG_Y, 32, 32, 1.0);
+        let depth = DepthMap { width: 32, height: 32, depth: vec![wall; 32 * 32] };
+        (cam, depth)
+    }
+
+    #[test]
+    fn a_wall_gives_the_truncated_projective_distance() {
+        let (voxel, trunc, wall) = (0.01, 0.05, 1.0);
+        let mut vol = TsdfVolume::new(voxel, trunc, None, usize::MAX);
+        let (cam, depth) = wall_view(wall);
+        for pass in 1..=2 {
+            let stats = vol.integrate(0, &cam, &depth, 10.0).expect("integrate");
+            assert_eq!(stats.valid_pixels, 32 * 32);
+            assert_eq!(stats.new_blocks == 0, pass == 2, "the second pass allocates nothing");
+            for k in 90..=110 {
+                let v = IVec3::new(0, 0, k);
+                let z = k as f32 * voxel;
+                let sdf = wall - z;
+                match vol.sample(v) {
+                    Some((f, w)) if sdf >= -trunc => {
+                        assert_eq!(w, pass as f32, "voxel {k}: one observation per pass");
+                        assert!((f - sdf.min(trunc)).abs() < 1e-5, "voxel {k}: {f} vs {sdf}");
+                    }
+                    Some((_, w)) => assert_eq!(w, 0.0, "voxel {k} is occluded by more than trunc"),
+                    None => assert!(sdf < -trunc || sdf > trunc, "voxel {k} near the wall has a block"),
+                }
+            }
+        }
+        // Blocks lie only in the band the wall's points reach.
+        let block_len = voxel * BLOCK_EDGE as f32;
+        for key in vol.block_keys() {
+            let (z0, z1) = (key.z as f32 * block_len, (key.z + 1) as f32 * block_len);
+            assert!(z1 >= wall - trunc - voxel && z0 <= wall + trunc + voxel, "block {key} far from the wall");
+        }
+        assert!(vol.memory_bytes() >= vol.block_count() * BLOCK_BYTES);
+    }
+
+    #[test]
+    fn invalid_pixels_and_mismatched_maps() {
+        let mut vol = TsdfVolume::new(0.01, 0.05, None, usize::MAX);
+        let (cam, mut depth) = wall_view(1.0);
+        depth.depth.iter_mut().for_each(|d| *d = f32::NAN);
+        depth.depth[0] = -1.0;
+        depth.depth[1] = 20.0; // beyond depth_trunc
+        assert_eq!(vol.integrate(0, &cam, &depth, 10.0).expect("integrate").valid_pixels, 0);
+        assert_eq!(vol.block_count(), 0);
+        let small = DepthMap { width: 8, height: 8, depth: vec![1.0; 64] };
+        let err = vol.integrate(3, &cam, &small, 10.0).expect_err("size");
+        assert!(err.to_string().contains("view 3: depth map is 8×8 but the camera is 32×32"), "{err}");
+        // A region keeps points outside it from allocating anything.
+        let mut clipped = TsdfVolume::new(0.01, 0.05, Some(Aabb { min: Vec3::splat(5.0), max: Vec3::splat(6.0) }), 10);
+        let (cam, depth) = wall_view(1.0);
+        assert_eq!(clipped.integrate(0, &cam, &depth, 10.0).expect("clipped").new_blocks, 0);
+    }
 }
