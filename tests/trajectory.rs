@@ -341,6 +341,10 @@ enum Mutation {
 }
 
 fn apply(bytes: &mut Vec<u8>, m: &Mutation) {
+    // A file truncated to nothing has no byte to flip or set; inserting still works.
+    if bytes.is_empty() && !matches!(m, Mutation::Insert { .. }) {
+        return;
+    }
     let n = bytes.len().max(1);
     match *m {
         Mutation::Flip { at, bit } => bytes[at % n] ^= 1 << (bit % 8),

@@ -56,7 +56,13 @@ pub struct Emitter {
 impl Emitter {
     /// An emitter whose draws are fixed by `seed`.
     pub fn new(settings: &EmitterSettings, seed: u64) -> Self {
-        Self { settings: settings.clone(), rng: SplitMix64::new(seed), intensity: 1.0, wind: Vec3::ZERO, max_batch: None }
+        Self {
+            settings: settings.clone(),
+            rng: SplitMix64::new(seed),
+            intensity: 1.0,
+            wind: Vec3::ZERO,
+            max_batch: None,
+        }
     }
 
     /// True when a batch is released before stepping `frame`.

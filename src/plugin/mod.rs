@@ -6,15 +6,29 @@
 //! |---|---|
 //! | [`SplatAssetPlugin`] | the [`SplatCloud`] asset and its loader for every readable splat format |
 //! | [`WeatherPresetPlugin`] | the [`WeatherPreset`] asset and its `.weather.ron` loader |
+//! | [`SplatRenderPlugin`] | GPU splatting: every visible cloud drawn by every 3D camera, depth-sorted together |
+//! | [`WeatherPlugin`] | live [`WeatherEffect`]s: the [`CollisionMeshAsset`] loader, fixed-tick simulation into [`DynamicSplats`] |
 //!
 //! Later stages (GPU splatting, the live simulation) add their own plugins here.
 
 mod assets;
+mod render;
 mod splats;
+mod weather;
 
 use bevy::prelude::*;
 
+pub use render::{
+    DRAW_SPAN, GpuRadixSort, PROJECT_SORT_SPAN, RadixSortBuffers, SortMode, SplatRenderPlugin, SplatRenderSettings,
+    bevy_camera_for, camera_from_bevy, camera_from_view_matrices,
+};
 pub use splats::{DynamicSplats, SplatCloudInstance};
+pub use weather::{
+    CollisionMeshAsset, CollisionMeshLoader, CollisionMeshLoaderError, DEFAULT_BOX_FRAME, DEFAULT_PARTICLE_BUDGET,
+    EndlessSettings, MOVING_SHARE_WHEN_ACCUMULATING, RECYCLE_SLACK_DIVISOR, SCENE_REFRESH_FRAMES, SIM_MS_SMOOTHING,
+    WeatherEffect, WeatherEffectState, WeatherParticles, WeatherPlugin, WeatherScene, WeatherSettings, WeatherStats,
+    WeatherSystems,
+};
 
 pub use assets::{
     PresetLoaderError, SplatCloud, SplatCloudLoader, SplatLoaderError, WeatherPreset, WeatherPresetLoader,
@@ -26,7 +40,7 @@ pub struct SplatWeatherPlugin;
 
 impl Plugin for SplatWeatherPlugin {
     fn build(&self, app: &mut App) {
-        app.add_plugins((SplatAssetPlugin, WeatherPresetPlugin));
+        app.add_plugins((SplatAssetPlugin, WeatherPresetPlugin, WeatherPlugin::default(), SplatRenderPlugin));
     }
 }
 

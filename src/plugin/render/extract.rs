@@ -1,0 +1,97 @@
+//! Main world → render world: which clouds are visible where, the Gaussians of changed
+//! [`DynamicSplats`], the renderer settings and each camera's far plane.
+//!
+//! Asset clouds ([`SplatCloudInstance`]) reach the GPU through Bevy's render-asset machinery
+//! ([`super::gpu_cloud::GpuSplatCloud`]: uploaded once per asset, again whenever the asset
+//! changes, shared by every instance). Dynamic clouds are packed here when their component
+//! changed (`Ref::is_changed`, which includes being added) and uploaded in `Render`.
+
+use bevy::camera::Projection;
+use bevy::math::Affine3A;
+use bevy::platform::collections::{HashMap, HashSet};
+use bevy::prelude::*;
+use bevy::render::Extract;
+use bevy::render::renderer::RenderDevice;
+use bevy::render::sync_world::RenderEntity;
+
+use super::SplatRenderSettings;
+use super::gpu_cloud::{PackedCloud, pack_for_device};
+use crate::plugin::{DynamicSplats, SplatCloud, SplatCloudInstance};
+
+/// Where an instance's Gaussians live on the GPU.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum CloudSource {
+    /// A [`SplatCloud`] asset (the render asset of that id).
+    Asset(AssetId<SplatCloud>),
+    /// The [`DynamicSplats`] of this main-world entity.
+    Dynamic(Entity),
+}
+
+/// One visible cloud this frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExtractedInstance {
+    /// Its Gaussians.
+    pub source: CloudSource,
+    /// The entity's `GlobalTransform`: cloud-local → world.
+    pub world_from_local: Affine3A,
+}
+
+/// Everything the render world needs from the main world this frame.
+#[derive(Resource, Debug, Default)]
+pub struct ExtractedSplats {
+    /// Visible clouds, in a stable order (by main-world entity) so the concatenated splat
+    /// buffer, and with it the draw order of equal depths, does not change between frames.
+    pub instances: Vec<ExtractedInstance>,
+    /// Dynamic clouds whose component changed, packed for upload.
+    pub dynamic_uploads: Vec<(Entity, PackedCloud)>,
+    /// Every entity that has [`DynamicSplats`] (visible or not); GPU copies of others are freed.
+    pub dynamic_live: HashSet<Entity>,
+    /// The renderer settings.
+    pub settings: SplatRenderSettings,
+    /// Far plane of each perspective camera, by render-world entity.
+    pub camera_far: HashMap<Entity, f32>,
+}
+
+/// Copies this frame's splat state into the render world.
+#[expect(clippy::type_complexity, reason = "a Bevy system's queries")]
+pub fn extract_splats(
+    mut out: ResMut<ExtractedSplats>,
+    device: Res<RenderDevice>,
+    settings: Extract<Option<Res<SplatRenderSettings>>>,
+    instances: Extract<Query<(Entity, &SplatCloudInstance, &GlobalTransform, &InheritedVisibility)>>,
+    dynamics: Extract<Query<(Entity, Ref<DynamicSplats>, &GlobalTransform, &InheritedVisibility)>>,
+    cameras: Extract<Query<(RenderEntity, &Projection)>>,
+) {
+    let out = &mut *out;
+    out.settings = settings.as_deref().copied().unwrap_or_default();
+    out.instances.clear();
+    out.dynamic_uploads.clear();
+    out.dynamic_live.clear();
+    out.camera_far.clear();
+
+    let mut visible: Vec<(Entity, ExtractedInstance)> = Vec::new();
+    for (entity, instance, transform, visibility) in &instances {
+        if visibility.get() {
+            let source = CloudSource::Asset(instance.0.id());
+            visible.push((entity, ExtractedInstance { source, world_from_local: transform.affine() }));
+        }
+    }
+    for (entity, splats, transform, visibility) in &dynamics {
+        out.dynamic_live.insert(entity);
+        if splats.is_changed() {
+            out.dynamic_uploads.push((entity, pack_for_device(&splats.cloud, &device)));
+        }
+        if visibility.get() {
+            let source = CloudSource::Dynamic(entity);
+            visible.push((entity, ExtractedInstance { source, world_from_local: transform.affine() }));
+        }
+    }
+    visible.sort_by_key(|(entity, _)| *entity);
+    out.instances.extend(visible.into_iter().map(|(_, instance)| instance));
+
+    for (render_entity, projection) in &cameras {
+        if let Projection::Perspective(p) = projection {
+            out.camera_far.insert(render_entity, p.far);
+        }
+    }
+}

@@ -1,0 +1,235 @@
+//! The live weather simulation in a Bevy app.
+//!
+//! Spawn a [`WeatherEffect`] (a preset handle, optionally the scene's splat cloud and its
+//! collision mesh) and [`WeatherPlugin`] does the rest:
+//!
+//! 1. **build** (`Update`, [`WeatherSystems::Build`]): once the preset, scene and mesh
+//!    assets are loaded, the scene is prepared ([`prepare_scene`]: ground plane, simulation
+//!    box, stationary Gaussians — cached until the scene, mesh or up axis change) and a
+//!    [`WeatherSimulation`] with its [`FrameComposer`] is built. `Time<Fixed>` is set to the
+//!    preset's `frame_dt`, so one fixed tick is one simulated frame;
+//! 2. **step** (`FixedUpdate`, [`WeatherSystems::Step`]): every effect simulates one frame
+//!    per fixed tick, at most [`WeatherPlugin::max_steps_per_update`] per app update (a
+//!    simulation slower than real time runs in slow motion instead of piling up ticks);
+//! 3. **publish** (`Update`, [`WeatherSystems::Publish`]): after a step, the composer's
+//!    Gaussians go into the [`DynamicSplats`] of a child entity ([`WeatherParticles`]); the
+//!    render side uploads them through change detection. [`WeatherStats`] on the effect
+//!    entity reports live and frozen particles, drawn Gaussians and the simulation's
+//!    milliseconds per step.
+//!
+//! **Coordinates**: the scene's Gaussians, the mesh and the weather are in the effect
+//! entity's local space (the scene's own coordinates); children inherit its `Transform`.
+//! Without a scene, the weather falls in a unit box centred on the entity's origin with the
+//! ground at y = 0 ([`DEFAULT_BOX_FRAME`]).
+//!
+//! **Hot reload**: a modified `.weather.ron` rebuilds the simulation with the new preset
+//! (the prepared scene is kept). An edit that fails to load leaves the last good preset in
+//! `Assets` and the effect running on it; the loader's error is logged and kept in
+//! [`WeatherStats::last_error`] until a good edit loads.
+//!
+//! **Endless mode** ([`EndlessSettings`]): emission goes on past the preset's frame count
+//! within a fixed budget of drawn Gaussians. Before each frame the batch is capped so the
+//! moving particles' Gaussians (`per` = 1 + clones each) fill at most their share of the
+//! budget ([`MOVING_SHARE_WHEN_ACCUMULATING`] when collided particles are drawn, all of it
+//! otherwise) and, when
+//! `per · (live + batch) + collided > budget`, the oldest collided particles are recycled
+//! to `budget / `[`RECYCLE_SLACK_DIVISOR`] below what fits: dropped from the drawn set and
+//! their static mass taken back out of the grid, so the pile they formed stops being an
+//! obstacle. A frame can only lower the count (a freeze turns `per` moving Gaussians into at
+//! most one collided one), so `drawn ≤ budget` after every frame. Without endless mode the
+//! effect stops after the preset's `frames` and its last frame stays drawn.
+
+mod mesh_asset;
+mod run;
+mod systems;
+
+use bevy::prelude::*;
+
+pub use mesh_asset::{CollisionMeshAsset, CollisionMeshLoader, CollisionMeshLoaderError};
+pub use run::{MOVING_SHARE_WHEN_ACCUMULATING, RECYCLE_SLACK_DIVISOR};
+pub use systems::SCENE_REFRESH_FRAMES;
+
+use super::assets::{SplatCloud, WeatherPreset};
+use crate::scene::ground::UpAxis;
+#[cfg(doc)]
+use crate::{
+    effects::compose::FrameComposer,
+    effects::simulation::{WeatherSimulation, prepare_scene},
+    plugin::DynamicSplats,
+};
+
+/// Drawn-Gaussian budget of [`EndlessSettings::default`]: a little below the 250k particles
+/// of the reference's full 500-frame snowfall, a size the paper's renderer draws in real time.
+pub const DEFAULT_PARTICLE_BUDGET: usize = 200_000;
+
+/// The simulation frame of an effect without a scene (scene space = the unit simulation box
+/// shifted so its ground, at box height [`crate::scene::frame::GROUND_HEIGHT`], is at y = 0
+/// and its x/z centre at the origin): `(rotation, origin, scale, translation)` of
+/// [`crate::scene::frame::SimFrame::from_parts`].
+pub const DEFAULT_BOX_FRAME: (Quat, Vec3, f32, Vec3) =
+    (Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::new(0.5, crate::scene::frame::GROUND_HEIGHT, 0.5));
+
+/// A live weather effect on a scene.
+#[derive(Component, Debug, Clone)]
+#[require(Transform, Visibility, WeatherStats, WeatherEffectState)]
+pub struct WeatherEffect {
+    /// The effect (`.weather.ron`).
+    pub preset: Handle<WeatherPreset>,
+    /// The scene's Gaussians: they give the ground plane and the simulation box, and those
+    /// inside the mesh bounds are the stationary mass. `None`: an empty unit box.
+    pub scene: Option<Handle<SplatCloud>>,
+    /// The scene's collision mesh (scene space); `None`: only the ground plane collides.
+    pub mesh: Option<Handle<CollisionMeshAsset>>,
+    /// The scene's up axis when known (the ground fit finds it otherwise).
+    pub up: Option<UpAxis>,
+    /// Seed of the emitter (and of the clone offsets).
+    pub seed: u64,
+    /// Keep emitting past the preset's frames within a particle budget.
+    pub endless: Option<EndlessSettings>,
+    /// Factor on the preset's particles per batch (0 stops emission), applied live.
+    pub intensity: f32,
+    /// Wind added to every emitted particle's initial velocity, scene units per second,
+    /// applied live (particles already in the air keep their velocity).
+    pub wind: Vec3,
+    /// Also draw the scene: a child with the scene's [`SplatCloudInstance`](crate::plugin::SplatCloudInstance),
+    /// or, for an effect that wets surfaces (rain), a [`DynamicSplats`] child with the
+    /// darkened scene. Leave it off when the scene is drawn by another entity.
+    pub draw_scene: bool,
+}
+
+impl WeatherEffect {
+    /// An effect with default settings: no scene or mesh, seed 0, finite, intensity 1, no wind.
+    pub fn new(preset: Handle<WeatherPreset>) -> Self {
+        Self {
+            preset,
+            scene: None,
+            mesh: None,
+            up: None,
+            seed: 0,
+            endless: None,
+            intensity: 1.0,
+            wind: Vec3::ZERO,
+            draw_scene: false,
+        }
+    }
+}
+
+/// Endless mode's settings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EndlessSettings {
+    /// Most weather Gaussians drawn at once (moving particles, their clones and collided
+    /// particles).
+    pub particle_budget: usize,
+}
+
+impl Default for EndlessSettings {
+    fn default() -> Self {
+        Self { particle_budget: DEFAULT_PARTICLE_BUDGET }
+    }
+}
+
+/// What a [`WeatherEffect`] is doing (on the effect entity).
+#[derive(Component, Debug, Clone, Default, PartialEq)]
+pub struct WeatherStats {
+    /// Name of the preset running (empty before the first build).
+    pub preset: String,
+    /// Whether a simulation is built and stepping.
+    pub running: bool,
+    /// A finite run has simulated all of its preset's frames.
+    pub finished: bool,
+    /// Times the simulation was (re)built: the first build, hot reloads, effect changes.
+    pub builds: u32,
+    /// Frames simulated since the last build.
+    pub frame: u32,
+    /// Particles moving now.
+    pub live: usize,
+    /// Particles frozen onto a surface since the last build.
+    pub frozen: u64,
+    /// Particles emitted since the last build.
+    pub emitted: u64,
+    /// Collided Gaussians drawn now.
+    pub collided: usize,
+    /// Collided particles recycled by endless mode since the last build.
+    pub recycled: u64,
+    /// Weather Gaussians in the [`WeatherParticles`] child now.
+    pub particles_drawn: usize,
+    /// Solver substeps of the last frame.
+    pub substeps: u32,
+    /// Wall-clock milliseconds of the last simulated frame.
+    pub sim_ms: f32,
+    /// Exponential moving average of `sim_ms` (weight [`SIM_MS_SMOOTHING`] on the newest).
+    pub sim_ms_mean: f32,
+    /// The last error: a preset edit that failed to load (the effect keeps its last good
+    /// preset), a scene that could not be prepared, a solver failure. Cleared by the next
+    /// successful build.
+    pub last_error: Option<String>,
+}
+
+/// Weight of the newest frame in [`WeatherStats::sim_ms_mean`] (≈ a 10-frame average).
+pub const SIM_MS_SMOOTHING: f32 = 0.1;
+
+/// Marks the child entity whose [`DynamicSplats`] hold an effect's weather Gaussians.
+#[derive(Component, Debug, Clone, Copy, Default)]
+pub struct WeatherParticles;
+
+/// Marks the child entity that draws an effect's scene (with [`WeatherEffect::draw_scene`]).
+#[derive(Component, Debug, Clone, Copy, Default)]
+pub struct WeatherScene;
+
+/// The running simulation of an effect (internal; read [`WeatherStats`]).
+#[derive(Component, Default)]
+pub struct WeatherEffectState(systems::EffectState);
+
+/// System sets of the live weather, to order other systems against.
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum WeatherSystems {
+    /// `Update`: reacts to effect and asset changes, builds simulations.
+    Build,
+    /// `FixedUpdate`: simulates one frame per effect.
+    Step,
+    /// `Update`, after `Build`: writes the new Gaussians into the children.
+    Publish,
+}
+
+/// The live weather: [`CollisionMeshAsset`] and its loader, and the [`WeatherEffect`] systems.
+#[derive(Debug, Clone)]
+pub struct WeatherPlugin {
+    /// Most simulated frames per app update (per rendered frame). At the presets' 4 ms
+    /// frames, 4 keeps a 60 fps app in real time when a frame simulates in under ~4 ms;
+    /// slower simulations run in slow motion.
+    pub max_steps_per_update: u32,
+    /// Set `Time<Fixed>`'s timestep to the preset's `frame_dt` when an effect is built.
+    pub drive_fixed_timestep: bool,
+}
+
+impl Default for WeatherPlugin {
+    fn default() -> Self {
+        Self { max_steps_per_update: 4, drive_fixed_timestep: true }
+    }
+}
+
+/// [`WeatherPlugin`]'s settings, as a resource (may be changed at run time).
+#[derive(Resource, Debug, Clone)]
+pub struct WeatherSettings {
+    /// See [`WeatherPlugin::max_steps_per_update`].
+    pub max_steps_per_update: u32,
+    /// See [`WeatherPlugin::drive_fixed_timestep`].
+    pub drive_fixed_timestep: bool,
+}
+
+impl Plugin for WeatherPlugin {
+    fn build(&self, app: &mut App) {
+        app.init_asset::<CollisionMeshAsset>()
+            .register_asset_loader(CollisionMeshLoader)
+            .insert_resource(WeatherSettings {
+                max_steps_per_update: self.max_steps_per_update,
+                drive_fixed_timestep: self.drive_fixed_timestep,
+            })
+            .init_resource::<systems::StepsThisUpdate>()
+            .configure_sets(Update, WeatherSystems::Publish.after(WeatherSystems::Build))
+            .add_systems(First, systems::reset_step_count)
+            .add_systems(Update, (systems::track_changes, systems::build_effects).chain().in_set(WeatherSystems::Build))
+            .add_systems(FixedUpdate, systems::step_effects.in_set(WeatherSystems::Step))
+            .add_systems(Update, systems::publish.in_set(WeatherSystems::Publish));
+    }
+}

@@ -1,0 +1,192 @@
+//! One live weather effect without the ECS: a [`WeatherSimulation`] stepped frame by frame,
+//! a [`FrameComposer`] fed with every record, and — in endless mode — the particle budget.
+//!
+//! **Endless mode** keeps emitting past the preset's `frames` while the drawn set stays
+//! within `particle_budget` Gaussians. Drawn per frame: `per` Gaussians per moving particle
+//! (itself plus `clones.count_per_particle`) and one per visible collided particle. Before
+//! each frame:
+//! 1. the emitter's batch is capped so the moving particles' Gaussians stay within their
+//!    share of the budget: [`MOVING_SHARE_WHEN_ACCUMULATING`] of it for effects whose collided
+//!    particles are drawn (snow, sand), all of it otherwise (rain, fog): `live ≤ ⌊share /
+//!    per⌋`;
+//! 2. if `per · (live + batch) + collided > budget`, the oldest collided particles are
+//!    recycled: dropped from the drawn set (the composer is rebuilt from the kept ones and
+//!    the current wetness grid) and their static mass is taken back out of the grid
+//!    ([`WeatherSimulation::release_frozen`]), so the pile they formed stops being an
+//!    obstacle. [`RECYCLE_SLACK_DIVISOR`] sets how far below the budget it recycles to.
+//!
+//! The frame then can only lower the count (a freeze turns `per` moving Gaussians into at
+//! most one collided one, a particle leaving the box removes `per`), so after every frame
+//! `drawn ≤ budget`.
+
+use std::collections::VecDeque;
+
+use glam::Vec3;
+
+use crate::effects::EffectPreset;
+use crate::effects::compose::FrameComposer;
+use crate::effects::simulation::{FrameOutcome, SimulationError, SimulationSetup, SimulationTotals, WeatherSimulation};
+use crate::effects::trajectory::{FrameRecord, FreezeEvent, WetnessState};
+use crate::mesh::CollisionMesh;
+use crate::scene::frame::SimFrame;
+use crate::splat::{Aabb, GaussianCloud};
+
+/// Recycling frees `budget / RECYCLE_SLACK_DIVISOR` Gaussians more than it must: each
+/// recycling rebuilds the composer's collided set (O(budget)), so this bounds rebuilds to one
+/// per eighth of a budget of newly collided particles (at the reference snowfall's ~500
+/// freezes per frame and a 200k budget: one every 50 frames).
+pub const RECYCLE_SLACK_DIVISOR: usize = 8;
+
+/// Share of the budget that moving particles may fill when collided ones are drawn too: half,
+/// so a budget too small for the falling snow still leaves half of it to the settled snow
+/// (with the reference snowfall — ~500 flakes per frame falling ~85 frames — the moving ones
+/// need ~42k, below half of [`super::DEFAULT_PARTICLE_BUDGET`]).
+pub const MOVING_SHARE_WHEN_ACCUMULATING: f32 = 0.5;
+
+/// A running effect (see the module notes).
+pub(super) struct WeatherRun {
+    sim: WeatherSimulation,
+    composer: FrameComposer,
+    preset: EffectPreset,
+    seed: u64,
+    wetness_bounds: Option<Aabb>,
+    /// Endless mode's budget of drawn Gaussians; `None`: the preset's `frames`, then stop.
+    budget: Option<usize>,
+    /// Gaussians drawn per moving particle.
+    per_active: usize,
+    /// Visible collided particles, oldest first (endless mode only), in the composer's order.
+    collided: VecDeque<FreezeEvent>,
+    recycled: u64,
+}
+
+impl WeatherRun {
+    /// Sets up the simulation and the composer for `preset` on a scene: its frame and
+    /// stationary Gaussians (scene space, e.g. from [`crate::effects::simulation::prepare_scene`]).
+    pub fn new(
+        preset: &EffectPreset,
+        frame: SimFrame,
+        stationary: &[Vec3],
+        mesh: Option<CollisionMesh>,
+        seed: u64,
+        budget: Option<usize>,
+    ) -> Result<Self, SimulationError> {
+        let wetness_bounds = mesh.as_ref().map(CollisionMesh::bounds);
+        let sim = WeatherSimulation::new(SimulationSetup { preset, frame, stationary, mesh, seed })?;
+        let composer = FrameComposer::new(preset, &frame, wetness_bounds, seed);
+        let per_active = 1 + preset.appearance.clones.as_ref().map_or(0, |c| c.count_per_particle as usize);
+        Ok(Self {
+            sim,
+            composer,
+            preset: preset.clone(),
+            seed,
+            wetness_bounds,
+            budget,
+            per_active,
+            collided: VecDeque::new(),
+            recycled: 0,
+        })
+    }
+
+    /// Sets the emission intensity (factor on particles per batch) and the wind, scene units
+    /// per second, both taking effect from the next batch.
+    pub fn set_controls(&mut self, intensity: f32, wind_scene: Vec3) {
+        let wind = self.sim.sim_frame().vector_to_sim(wind_scene);
+        let emitter = self.sim.emitter_mut();
+        emitter.intensity = if intensity.is_finite() { intensity.max(0.0) } else { 1.0 };
+        emitter.wind = if wind.is_finite() { wind } else { Vec3::ZERO };
+    }
+
+    /// True once a finite run has simulated the preset's `frames` (never in endless mode).
+    pub fn finished(&self) -> bool {
+        self.budget.is_none() && self.sim.frame_index() >= self.preset.frames
+    }
+
+    /// Frames simulated so far.
+    pub fn frames_done(&self) -> u32 {
+        self.sim.frame_index()
+    }
+
+    /// Particles moving now.
+    pub fn live(&self) -> usize {
+        self.sim.live()
+    }
+
+    /// Totals of the simulation since it was built.
+    pub fn totals(&self) -> SimulationTotals {
+        self.sim.totals()
+    }
+
+    /// Collided Gaussians drawn now.
+    pub fn collided_drawn(&self) -> usize {
+        self.composer.collided_count()
+    }
+
+    /// Collided particles recycled since the start (endless mode).
+    pub fn recycled(&self) -> u64 {
+        self.recycled
+    }
+
+    /// Whether the effect darkens the scene (rain's wetness).
+    pub fn has_wetness(&self) -> bool {
+        self.composer.wetness().is_some()
+    }
+
+    /// The weather's Gaussians of the current frame, scene space.
+    pub fn weather_gaussians(&self) -> GaussianCloud {
+        self.composer.weather_gaussians()
+    }
+
+    /// The scene darkened by the current wetness.
+    pub fn darkened_scene(&self, scene: &GaussianCloud) -> GaussianCloud {
+        self.composer.darkened_scene(scene)
+    }
+
+    /// Simulates one frame (endless mode: within the budget, see the module notes).
+    pub fn step(&mut self) -> Result<FrameOutcome, SimulationError> {
+        if let Some(budget) = self.budget {
+            self.make_room(budget);
+        }
+        let outcome = self.sim.step()?;
+        if self.budget.is_some() && self.sim.accumulates_mass() {
+            // The composer draws exactly the finite events of an accumulating, visible effect.
+            let drawn = outcome.record.freezes.iter().filter(|e| e.position.is_finite() && e.normal.is_finite());
+            self.collided.extend(drawn);
+        }
+        self.composer.push(&outcome.record);
+        Ok(outcome)
+    }
+
+    /// Caps the coming batch and recycles collided particles so the frame stays in budget.
+    fn make_room(&mut self, budget: usize) {
+        let f = self.sim.frame_index();
+        let live = self.sim.live();
+        let share = if self.sim.accumulates_mass() { MOVING_SHARE_WHEN_ACCUMULATING } else { 1.0 };
+        let max_live = (budget as f32 * share) as usize / self.per_active;
+        let emitter = self.sim.emitter_mut();
+        emitter.max_batch = Some(max_live.saturating_sub(live));
+        let batch = if emitter.emits_at(f) { emitter.batch_size() } else { 0 };
+        let room = budget.saturating_sub((live + batch) * self.per_active);
+        if self.collided.len() <= room {
+            return;
+        }
+        let keep = room.saturating_sub(budget / RECYCLE_SLACK_DIVISOR);
+        let dropped: Vec<FreezeEvent> = self.collided.drain(..self.collided.len() - keep).collect();
+        self.sim.release_frozen(&dropped);
+        self.recycled += dropped.len() as u64;
+        self.rebuild_composer();
+    }
+
+    /// A fresh composer holding the kept collided particles and the current wetness grid
+    /// (the record's snapshot replaces the grid its own deposits touched).
+    fn rebuild_composer(&mut self) {
+        let mut fresh = FrameComposer::new(&self.preset, self.sim.sim_frame(), self.wetness_bounds, self.seed);
+        let record = FrameRecord {
+            frame: self.composer.frame(),
+            freezes: self.collided.iter().copied().collect(),
+            wetness: self.composer.wetness().map(|g| WetnessState::from_dense(g.resolution, &g.values)),
+            ..FrameRecord::default()
+        };
+        fresh.push(&record);
+        self.composer = fresh;
+    }
+}

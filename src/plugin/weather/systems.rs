@@ -1,0 +1,417 @@
+//! The ECS side of [`WeatherEffect`]: change tracking, building, fixed-tick stepping and
+//! publishing into the children's splats (see the module notes of `plugin::weather`).
+
+use std::time::{Duration, Instant};
+
+use bevy::asset::{AssetLoadError, AssetLoadFailedEvent};
+use bevy::ecs::system::SystemParam;
+use bevy::prelude::*;
+
+use super::run::WeatherRun;
+use super::{
+    CollisionMeshAsset, CollisionMeshLoaderError, DEFAULT_BOX_FRAME, SIM_MS_SMOOTHING, WeatherEffect,
+    WeatherEffectState, WeatherParticles, WeatherScene, WeatherSettings, WeatherStats,
+};
+use crate::effects::simulation::{WETNESS_SNAPSHOT_INTERVAL, prepare_scene};
+use crate::mesh::CollisionMesh;
+use crate::plugin::{
+    DynamicSplats, PresetLoaderError, SplatCloud, SplatCloudInstance, SplatLoaderError, WeatherPreset,
+};
+use crate::scene::frame::SimFrame;
+use crate::scene::ground::{GroundOptions, SceneError, UpAxis};
+use crate::splat::GaussianCloud;
+
+/// The darkened scene of a wetting effect is rewritten every this many simulated frames: the
+/// wetness changes slowly (it is snapshotted at the same interval) and a scene re-upload is
+/// the size of the whole capture.
+pub const SCENE_REFRESH_FRAMES: u32 = WETNESS_SNAPSHOT_INTERVAL;
+
+/// Fixed ticks that have simulated this app update.
+#[derive(Resource, Debug, Default)]
+pub(super) struct StepsThisUpdate(u32);
+
+/// What a run was built from; a change of any of it rebuilds.
+#[derive(Debug, Clone, PartialEq)]
+struct BuildKey {
+    preset: AssetId<WeatherPreset>,
+    scene: SceneKey,
+    seed: u64,
+    budget: Option<usize>,
+}
+
+/// What the prepared scene depends on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct SceneKey {
+    scene: Option<AssetId<SplatCloud>>,
+    mesh: Option<AssetId<CollisionMeshAsset>>,
+    up: Option<UpAxis>,
+}
+
+impl BuildKey {
+    fn of(effect: &WeatherEffect) -> Self {
+        Self {
+            preset: effect.preset.id(),
+            scene: SceneKey {
+                scene: effect.scene.as_ref().map(Handle::id),
+                mesh: effect.mesh.as_ref().map(Handle::id),
+                up: effect.up,
+            },
+            seed: effect.seed,
+            budget: effect.endless.map(|e| e.particle_budget),
+        }
+    }
+}
+
+/// How the scene child draws the scene.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum SceneDraw {
+    /// The asset as it is.
+    Instance,
+    /// A darkened copy (wetting effects).
+    Darkened,
+}
+
+/// A scene made ready for simulation (cached across preset changes).
+struct Prepared {
+    key: SceneKey,
+    frame: SimFrame,
+    stationary: Vec<Vec3>,
+    mesh: Option<CollisionMesh>,
+}
+
+/// The internal state behind [`WeatherEffectState`].
+#[derive(Default)]
+pub(super) struct EffectState {
+    run: Option<WeatherRun>,
+    /// Key of `run`, or of the build that failed (not retried until something changes).
+    built: Option<BuildKey>,
+    prepared: Option<Prepared>,
+    /// The preset asset changed (hot reload): build again.
+    rebuild: bool,
+    /// The scene or mesh asset changed: prepare and build again.
+    reprepare: bool,
+    particles: Option<Entity>,
+    scene_child: Option<(Entity, SceneDraw)>,
+    /// Stepped (or built) since the last publish.
+    fresh: bool,
+    /// Frame at which the darkened scene was last written.
+    scene_frame: Option<u32>,
+}
+
+pub(super) fn reset_step_count(mut steps: ResMut<StepsThisUpdate>) {
+    steps.0 = 0;
+}
+
+/// The asset messages [`track_changes`] reacts to.
+#[derive(SystemParam)]
+pub(super) struct AssetMessages<'w, 's> {
+    presets: MessageReader<'w, 's, AssetEvent<WeatherPreset>>,
+    preset_failures: MessageReader<'w, 's, AssetLoadFailedEvent<WeatherPreset>>,
+    scenes: MessageReader<'w, 's, AssetEvent<SplatCloud>>,
+    scene_failures: MessageReader<'w, 's, AssetLoadFailedEvent<SplatCloud>>,
+    meshes: MessageReader<'w, 's, AssetEvent<CollisionMeshAsset>>,
+    mesh_failures: MessageReader<'w, 's, AssetLoadFailedEvent<CollisionMeshAsset>>,
+}
+
+/// Marks effects for rebuilding on asset changes, surfaces load failures, and cleans up
+/// after removed effects.
+pub(super) fn track_changes(
+    mut commands: Commands,
+    mut effects: Query<(Entity, &WeatherEffect, &mut WeatherEffectState, &mut WeatherStats)>,
+    mut messages: AssetMessages,
+    mut removed: RemovedComponents<WeatherEffect>,
+    orphans: Query<&WeatherEffectState, Without<WeatherEffect>>,
+) {
+    let AssetMessages { presets, preset_failures, scenes, scene_failures, meshes, mesh_failures } = &mut messages;
+    for event in presets.read() {
+        if let AssetEvent::Modified { id } = event {
+            effects.iter_mut().filter(|(_, e, ..)| e.preset.id() == *id).for_each(|(.., mut s, _)| s.0.rebuild = true);
+        }
+    }
+    for event in scenes.read() {
+        if let AssetEvent::Modified { id } = event {
+            let uses = |e: &WeatherEffect| e.scene.as_ref().is_some_and(|h| h.id() == *id);
+            effects.iter_mut().filter(|(_, e, ..)| uses(e)).for_each(|(.., mut s, _)| s.0.reprepare = true);
+        }
+    }
+    for event in meshes.read() {
+        if let AssetEvent::Modified { id } = event {
+            let uses = |e: &WeatherEffect| e.mesh.as_ref().is_some_and(|h| h.id() == *id);
+            effects.iter_mut().filter(|(_, e, ..)| uses(e)).for_each(|(.., mut s, _)| s.0.reprepare = true);
+        }
+    }
+    for failure in preset_failures.read() {
+        for (entity, _, state, mut stats) in effects.iter_mut().filter(|(_, e, ..)| e.preset.id() == failure.id) {
+            let keeps = if state.0.run.is_some() { "; it keeps running with the last good preset" } else { "" };
+            let message = describe_load_error(&failure.error);
+            warn!("weather effect {entity}: preset failed to load{keeps}: {message}");
+            stats.last_error = Some(message);
+        }
+    }
+    let scene_or_mesh_failures = scene_failures
+        .read()
+        .map(|f| (f.id.untyped(), describe_load_error(&f.error)))
+        .chain(mesh_failures.read().map(|f| (f.id.untyped(), describe_load_error(&f.error))));
+    for (id, error) in scene_or_mesh_failures {
+        for (entity, effect, _, mut stats) in effects.iter_mut() {
+            let scene = effect.scene.as_ref().is_some_and(|h| h.id().untyped() == id);
+            let mesh = effect.mesh.as_ref().is_some_and(|h| h.id().untyped() == id);
+            if scene || mesh {
+                warn!("weather effect {entity}: {error}");
+                stats.last_error = Some(error.clone());
+            }
+        }
+    }
+    for entity in removed.read() {
+        let Ok(state) = orphans.get(entity) else { continue };
+        let children = state.0.particles.into_iter().chain(state.0.scene_child.map(|(e, _)| e));
+        for child in children {
+            if let Ok(mut c) = commands.get_entity(child) {
+                c.try_despawn();
+            }
+        }
+        if let Ok(mut e) = commands.get_entity(entity) {
+            e.try_remove::<WeatherEffectState>();
+        }
+    }
+}
+
+/// The message of a failed load: our loaders' own errors (which name the file, field and
+/// problem) without Bevy's wrapping and backtrace; other failures as Bevy words them.
+fn describe_load_error(error: &AssetLoadError) -> String {
+    if let AssetLoadError::AssetLoaderError(e) = error {
+        let inner = e.error();
+        let ours = (inner.downcast_ref::<PresetLoaderError>().map(ToString::to_string))
+            .or_else(|| inner.downcast_ref::<SplatLoaderError>().map(ToString::to_string))
+            .or_else(|| inner.downcast_ref::<CollisionMeshLoaderError>().map(ToString::to_string));
+        if let Some(message) = ours {
+            return message;
+        }
+    }
+    error.to_string()
+}
+
+/// Builds (or rebuilds) the simulation of every effect whose inputs changed and are loaded.
+pub(super) fn build_effects(
+    mut commands: Commands,
+    settings: Res<WeatherSettings>,
+    mut fixed: ResMut<Time<Fixed>>,
+    presets: Res<Assets<WeatherPreset>>,
+    scenes: Res<Assets<SplatCloud>>,
+    meshes: Res<Assets<CollisionMeshAsset>>,
+    mut effects: Query<(Entity, &WeatherEffect, &mut WeatherEffectState, &mut WeatherStats)>,
+) {
+    for (entity, effect, mut state, mut stats) in &mut effects {
+        let state = &mut state.0;
+        let key = BuildKey::of(effect);
+        if state.built.as_ref() == Some(&key) && !state.rebuild && !state.reprepare {
+            continue;
+        }
+        // Wait for every asset (a failed load is reported by `track_changes`).
+        let Some(preset) = presets.get(&effect.preset) else { continue };
+        let scene = match &effect.scene {
+            Some(h) => match scenes.get(h) {
+                Some(s) => Some(s),
+                None => continue,
+            },
+            None => None,
+        };
+        let mesh = match &effect.mesh {
+            Some(h) => match meshes.get(h) {
+                Some(m) => Some(&m.0),
+                None => continue,
+            },
+            None => None,
+        };
+        state.rebuild = false;
+        if std::mem::take(&mut state.reprepare) || state.prepared.as_ref().is_none_or(|p| p.key != key.scene) {
+            state.prepared = match prepare(key.scene, scene, mesh, effect.up) {
+                Ok(p) => Some(p),
+                Err(e) => {
+                    fail(entity, state, &mut stats, key, format!("cannot prepare the scene: {e}"));
+                    continue;
+                }
+            };
+        }
+        let Some(prepared) = &state.prepared else { continue };
+        let preset = &preset.0;
+        match WeatherRun::new(
+            preset,
+            prepared.frame,
+            &prepared.stationary,
+            prepared.mesh.clone(),
+            effect.seed,
+            key.budget,
+        ) {
+            Ok(run) => {
+                info!(
+                    "weather effect {entity}: {} on a {}³ grid, {} stationary Gaussians{}",
+                    preset.name,
+                    preset.grid_resolution,
+                    prepared.stationary.len(),
+                    key.budget.map(|b| format!(", endless within {b} Gaussians")).unwrap_or_default()
+                );
+                if settings.drive_fixed_timestep && preset.frame_dt.is_finite() && preset.frame_dt > 0.0 {
+                    fixed.set_timestep(Duration::from_secs_f32(preset.frame_dt));
+                }
+                *stats = WeatherStats {
+                    preset: preset.name.clone(),
+                    running: true,
+                    builds: stats.builds + 1,
+                    particles_drawn: stats.particles_drawn,
+                    ..WeatherStats::default()
+                };
+                state.run = Some(run);
+                state.built = Some(key);
+                state.fresh = true;
+                state.scene_frame = None;
+                if state.particles.is_none() {
+                    state.particles = Some(commands.spawn(particles_child(entity, default())).id());
+                }
+            }
+            Err(e) => fail(entity, state, &mut stats, key, format!("cannot build the simulation: {e}")),
+        }
+    }
+}
+
+/// Records a failed build: no run until the effect or its assets change.
+fn fail(entity: Entity, state: &mut EffectState, stats: &mut WeatherStats, key: BuildKey, message: String) {
+    error!("weather effect {entity}: {message}");
+    state.run = None;
+    state.built = Some(key);
+    stats.running = false;
+    stats.last_error = Some(message);
+}
+
+/// The simulation frame and stationary Gaussians of a scene (ground fit, box, the Gaussians
+/// inside the mesh bounds); without a scene, the unit box of [`DEFAULT_BOX_FRAME`] with the
+/// mesh (if any) as it is.
+fn prepare(
+    key: SceneKey,
+    scene: Option<&SplatCloud>,
+    mesh: Option<&CollisionMesh>,
+    up: Option<UpAxis>,
+) -> Result<Prepared, SceneError> {
+    let (frame, stationary) = match scene {
+        Some(scene) => {
+            let p = prepare_scene(&scene.cloud, mesh, &GroundOptions { up, ..GroundOptions::default() })?;
+            (p.frame, p.stationary)
+        }
+        None => {
+            let (rotation, origin, scale, translation) = DEFAULT_BOX_FRAME;
+            (SimFrame::from_parts(rotation, origin, scale, translation)?, Vec::new())
+        }
+    };
+    Ok(Prepared { key, frame, stationary, mesh: mesh.cloned() })
+}
+
+/// The components of an effect's particles child.
+fn particles_child(parent: Entity, cloud: GaussianCloud) -> impl Bundle {
+    (Name::new("weather particles"), WeatherParticles, DynamicSplats { cloud }, ChildOf(parent))
+}
+
+/// Simulates one frame of every running effect (at most `max_steps_per_update` per update).
+pub(super) fn step_effects(
+    settings: Res<WeatherSettings>,
+    mut steps: ResMut<StepsThisUpdate>,
+    mut effects: Query<(Entity, &WeatherEffect, &mut WeatherEffectState, &mut WeatherStats)>,
+) {
+    if steps.0 >= settings.max_steps_per_update {
+        return;
+    }
+    steps.0 += 1;
+    for (entity, effect, mut state, mut stats) in &mut effects {
+        let state = &mut state.0;
+        let Some(run) = state.run.as_mut() else { continue };
+        if run.finished() {
+            stats.finished = true;
+            continue;
+        }
+        run.set_controls(effect.intensity, effect.wind);
+        let started = Instant::now();
+        match run.step() {
+            Ok(step) => {
+                let ms = started.elapsed().as_secs_f32() * 1e3;
+                let totals = run.totals();
+                stats.sim_ms_mean =
+                    if stats.frame == 0 { ms } else { stats.sim_ms_mean + SIM_MS_SMOOTHING * (ms - stats.sim_ms_mean) };
+                stats.sim_ms = ms;
+                stats.frame = run.frames_done();
+                stats.live = run.live();
+                stats.frozen = totals.frozen;
+                stats.emitted = totals.emitted;
+                stats.collided = run.collided_drawn();
+                stats.recycled = run.recycled();
+                stats.substeps = step.substeps;
+                stats.finished = run.finished();
+                state.fresh = true;
+            }
+            Err(e) => {
+                error!("weather effect {entity}: simulation failed: {e}");
+                state.run = None;
+                stats.running = false;
+                stats.last_error = Some(format!("simulation failed: {e}"));
+            }
+        }
+    }
+}
+
+/// Writes the newest Gaussians into the effect's children (and keeps the scene child in
+/// step with `draw_scene` and the effect's wetness).
+pub(super) fn publish(
+    mut commands: Commands,
+    scenes: Res<Assets<SplatCloud>>,
+    mut effects: Query<(Entity, &WeatherEffect, &mut WeatherEffectState, &mut WeatherStats)>,
+    mut splats: Query<&mut DynamicSplats>,
+) {
+    for (entity, effect, mut state, mut stats) in &mut effects {
+        let state = &mut state.0;
+        let Some(run) = state.run.as_ref() else { continue };
+        if state.fresh {
+            state.fresh = false;
+            let cloud = run.weather_gaussians();
+            stats.particles_drawn = cloud.len();
+            match state.particles.map(|c| splats.get_mut(c)) {
+                Some(Ok(mut s)) => s.cloud = cloud,
+                // The child was despawned (or lost its splats): a new one.
+                _ => {
+                    if let Some(old) = state.particles
+                        && let Ok(mut c) = commands.get_entity(old)
+                    {
+                        c.try_despawn();
+                    }
+                    state.particles = Some(commands.spawn(particles_child(entity, cloud)).id());
+                }
+            }
+        }
+        let handle = effect.scene.as_ref().filter(|_| effect.draw_scene);
+        let wanted = handle.map(|_| if run.has_wetness() { SceneDraw::Darkened } else { SceneDraw::Instance });
+        if state.scene_child.map(|(_, d)| d) != wanted {
+            if let Some((child, _)) = state.scene_child.take()
+                && let Ok(mut c) = commands.get_entity(child)
+            {
+                c.try_despawn();
+            }
+            if let (Some(h), Some(draw)) = (handle, wanted) {
+                let mut child = commands.spawn((Name::new("weather scene"), WeatherScene, ChildOf(entity)));
+                match draw {
+                    SceneDraw::Instance => child.insert(SplatCloudInstance(h.clone())),
+                    SceneDraw::Darkened => child.insert(DynamicSplats::default()),
+                };
+                state.scene_child = Some((child.id(), draw));
+                state.scene_frame = None;
+            }
+        }
+        if let (Some((child, SceneDraw::Darkened)), Some(h)) = (state.scene_child, handle) {
+            let frame = run.frames_done();
+            let due = state.scene_frame.is_none_or(|f| frame >= f + SCENE_REFRESH_FRAMES);
+            if due
+                && let Some(scene) = scenes.get(h)
+                && let Ok(mut s) = splats.get_mut(child)
+            {
+                s.cloud = run.darkened_scene(&scene.cloud);
+                state.scene_frame = Some(frame);
+            }
+        }
+    }
+}

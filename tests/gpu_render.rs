@@ -1,0 +1,444 @@
+//! GPU splatting through Bevy (`SplatRenderPlugin`), checked against the CPU reference
+//! rasteriser `render::render` on the same camera: headless apps render into an `Rgba8Unorm`
+//! image that is read back and compared by PSNR.
+//!
+//! The GPU path differs from the CPU in two documented ways only: it composites back to front
+//! without the CPU's early stop at transmittance 10⁻⁴, and it evaluates each splat inside its
+//! 3σ square where the CPU evaluates every pixel of the 16×16 tiles the square touches. Both
+//! change a pixel by at most a few 8-bit steps, so the renders must agree to ≥ 40 dB PSNR.
+//! (Measured on lavapipe: 54–56 dB on the demo scene and fox.ply; 43 dB on the dense SH-3
+//! kacy scene, because lavapipe rounds towards zero when it blends into the HDR `Rgba16Float`
+//! texture — a CPU emulation of round-towards-zero f16 blending gives the same 43.2 dB and the
+//! same −1.5-level bias, round-to-nearest f16 gives 58 dB.)
+//!
+//! Needs a GPU adapter (Mesa lavapipe is enough). Without one the tests skip with a message,
+//! and fail under `CI=true`.
+#![cfg(feature = "plugin")]
+
+mod common;
+
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use bevy::app::TerminalCtrlCHandlerPlugin;
+use bevy::asset::RenderAssetUsages;
+use bevy::camera::{Hdr, RenderTarget};
+use bevy::core_pipeline::tonemapping::{DebandDither, Tonemapping};
+use bevy::log::LogPlugin;
+use bevy::prelude::*;
+use bevy::render::gpu_readback::{Readback, ReadbackComplete};
+use bevy::render::pipelined_rendering::PipelinedRenderingPlugin;
+use bevy::render::render_resource::{Extent3d, TextureDimension, TextureFormat, TextureUsages};
+use bevy::render::renderer::{RenderDevice, RenderQueue};
+use bevy::render::view::Msaa;
+use bevy::render::{RenderApp, RenderPlugin};
+use bevy::window::ExitCondition;
+use bevy_splat_weather::plugin::{
+    DynamicSplats, GpuRadixSort, SortMode, SplatAssetPlugin, SplatCloud, SplatCloudInstance, SplatRenderPlugin,
+    SplatRenderSettings, bevy_camera_for, camera_from_bevy,
+};
+use bevy_splat_weather::render::{RenderOptions, render};
+use bevy_splat_weather::rng::SplitMix64;
+use bevy_splat_weather::scene::{Camera as PinholeCamera, DemoSceneOptions, build_demo_scene};
+use bevy_splat_weather::splat::{self, GaussianCloud, LoadOptions, SplatFormat, rgb_to_sh_dc};
+
+/// Small images keep lavapipe and the CPU reference fast.
+const WIDTH: u32 = 128;
+const HEIGHT: u32 = 96;
+/// Agreement required between GPU and CPU renders.
+const MIN_PSNR_DB: f64 = 40.0;
+/// Frames after a change whose readbacks may still show the old state (the copy is mapped at
+/// the end of one frame and delivered during the next).
+const STALE_FRAMES: usize = 3;
+/// Most frames to wait for a render to settle.
+const MAX_FRAMES: usize = 60;
+
+/// One GPU app at a time: lavapipe shares two cores between all of them.
+static GPU_LOCK: Mutex<()> = Mutex::new(());
+
+/// A headless app rendering one camera into a read-back image.
+struct Gpu {
+    app: App,
+    latest: Arc<Mutex<Option<Vec<u8>>>>,
+    camera: Entity,
+    _lock: MutexGuard<'static, ()>,
+}
+
+/// The headless app, or `None` (after saying why) when there is no GPU adapter.
+fn gpu(hdr: bool) -> Option<Gpu> {
+    gpu_with(hdr, Msaa::Off)
+}
+
+fn gpu_with(hdr: bool, msaa: Msaa) -> Option<Gpu> {
+    let lock = GPU_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let built = catch_unwind(AssertUnwindSafe(|| {
+        let mut app = App::new();
+        app.add_plugins(
+            DefaultPlugins
+                .set(WindowPlugin { primary_window: None, exit_condition: ExitCondition::DontExit, ..default() })
+                .set(RenderPlugin { synchronous_pipeline_compilation: true, ..default() })
+                .disable::<PipelinedRenderingPlugin>()
+                .disable::<LogPlugin>()
+                .disable::<TerminalCtrlCHandlerPlugin>(),
+        )
+        .add_plugins((SplatAssetPlugin, SplatRenderPlugin));
+        app.finish();
+        app.cleanup();
+        app
+    }));
+    let mut app = match built {
+        Ok(app) => app,
+        Err(panic) => {
+            let why = panic
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| panic.downcast_ref::<&str>().map(|s| (*s).to_owned()))
+                .unwrap_or_default();
+            assert!(
+                !common::in_ci(),
+                "CI=true but no GPU adapter could be created ({why}); install mesa-vulkan-drivers"
+            );
+            eprintln!("skipping: no GPU adapter ({why})");
+            return None;
+        }
+    };
+
+    let mut target = Image::new_uninit(
+        Extent3d { width: WIDTH, height: HEIGHT, depth_or_array_layers: 1 },
+        TextureDimension::D2,
+        TextureFormat::Rgba8Unorm,
+        RenderAssetUsages::RENDER_WORLD,
+    );
+    target.texture_descriptor.usage |= TextureUsages::RENDER_ATTACHMENT | TextureUsages::COPY_SRC;
+    let image = app.world_mut().resource_mut::<Assets<Image>>().add(target);
+    let mut camera = app.world_mut().spawn((
+        Camera3d::default(),
+        Camera { clear_color: ClearColorConfig::Custom(Color::BLACK), ..default() },
+        RenderTarget::Image(image.clone().into()),
+        Tonemapping::None,
+        DebandDither::Disabled,
+        msaa,
+    ));
+    if hdr {
+        camera.insert(Hdr);
+    }
+    let camera = camera.id();
+    let latest = Arc::new(Mutex::new(None));
+    let sink = latest.clone();
+    app.world_mut().spawn(Readback::texture(image.clone())).observe(move |done: On<ReadbackComplete>| {
+        *sink.lock().unwrap_or_else(|e| e.into_inner()) = Some(done.data.clone());
+    });
+    Some(Gpu { app, latest, camera, _lock: lock })
+}
+
+impl Gpu {
+    /// Points the Bevy camera where `camera` looks (through `bevy_camera_for`) and returns the
+    /// pinhole camera the Bevy camera is converted back to (`camera_from_bevy`).
+    fn look(&mut self, camera: &PinholeCamera) -> PinholeCamera {
+        let (transform, projection) = bevy_camera_for(camera);
+        let back = camera_from_bevy(&GlobalTransform::from(transform), &projection, UVec2::new(WIDTH, HEIGHT));
+        self.app.world_mut().entity_mut(self.camera).insert((transform, Projection::Perspective(projection)));
+        back
+    }
+
+    fn sort(&mut self, sort: SortMode) {
+        self.app.world_mut().resource_mut::<SplatRenderSettings>().sort = sort;
+    }
+
+    fn add_cloud(&mut self, cloud: GaussianCloud, transform: Transform) -> Entity {
+        let handle = self
+            .app
+            .world_mut()
+            .resource_mut::<Assets<SplatCloud>>()
+            .add(SplatCloud { cloud, format: SplatFormat::InriaPly });
+        self.app.world_mut().spawn((SplatCloudInstance(handle), transform)).id()
+    }
+
+    /// Runs frames until the read-back image is the same twice in a row (after discarding the
+    /// frames that may still show the previous state); RGBA8, tightly packed rows.
+    fn frame(&mut self) -> Vec<u8> {
+        let mut previous: Option<Vec<u8>> = None;
+        for n in 0..MAX_FRAMES {
+            self.app.update();
+            let Some(data) = self.latest.lock().unwrap_or_else(|e| e.into_inner()).take() else { continue };
+            if n < STALE_FRAMES {
+                continue;
+            }
+            let data = unpad_rows(data);
+            if previous.as_ref() == Some(&data) {
+                return data;
+            }
+            previous = Some(data);
+        }
+        panic!("the GPU image did not settle within {MAX_FRAMES} frames");
+    }
+
+    fn render_device(&self) -> (RenderDevice, RenderQueue) {
+        let world = self.app.sub_app(RenderApp).world();
+        (world.resource::<RenderDevice>().clone(), world.resource::<RenderQueue>().clone())
+    }
+}
+
+/// Strips wgpu's 256-byte row alignment from a texture readback.
+fn unpad_rows(data: Vec<u8>) -> Vec<u8> {
+    let row = WIDTH as usize * 4;
+    let padded = row.div_ceil(256) * 256;
+    if data.len() == row * HEIGHT as usize {
+        return data;
+    }
+    assert_eq!(data.len(), padded * HEIGHT as usize, "unexpected readback size");
+    data.chunks(padded).flat_map(|r| r[..row].to_vec()).collect()
+}
+
+/// PSNR of the RGB channels, dB (∞ for identical images).
+fn psnr(a: &[u8], b: &[u8]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let (mut se, mut n) = (0.0f64, 0usize);
+    for (pa, pb) in a.chunks(4).zip(b.chunks(4)) {
+        for c in 0..3 {
+            let d = f64::from(pa[c]) - f64::from(pb[c]);
+            se += d * d;
+            n += 1;
+        }
+    }
+    let mse = se / n as f64;
+    if mse == 0.0 { f64::INFINITY } else { 10.0 * (255.0f64 * 255.0 / mse).log10() }
+}
+
+/// Fraction of pixels with any channel above 8/255 (so a comparison is not of two black images).
+fn coverage(rgba: &[u8]) -> f64 {
+    rgba.chunks(4).filter(|p| p[..3].iter().any(|&c| c > 8)).count() as f64 / (rgba.len() / 4) as f64
+}
+
+fn cpu(cloud: &GaussianCloud, camera: &PinholeCamera) -> Vec<u8> {
+    render(cloud, camera, &RenderOptions::default()).to_rgba8()
+}
+
+/// Renders `cloud` on the GPU and the CPU from each camera and checks they agree.
+fn assert_parity(gpu: &mut Gpu, cloud: &GaussianCloud, cameras: &[PinholeCamera], what: &str) {
+    for (k, camera) in cameras.iter().enumerate() {
+        let pinhole = gpu.look(camera);
+        let got = gpu.frame();
+        let want = cpu(cloud, &pinhole);
+        let db = psnr(&got, &want);
+        eprintln!("{what}, view {k}: PSNR {db:.1} dB, coverage {:.2}", coverage(&want));
+        assert!(coverage(&want) > 0.1, "{what}, view {k}: the CPU image is nearly empty; bad camera");
+        assert!(db >= MIN_PSNR_DB, "{what}, view {k}: GPU vs CPU PSNR {db:.1} dB < {MIN_PSNR_DB} dB");
+    }
+}
+
+fn orbit(target: Vec3, radius: f32, up: Vec3, angles: &[f32], lift: f32) -> Vec<PinholeCamera> {
+    let side = if up.z.abs() > 0.5 { Vec3::X } else { Vec3::Z };
+    let other = up.cross(side);
+    angles
+        .iter()
+        .map(|&a| {
+            let eye = target + radius * (side * a.cos() + other * a.sin()) + up * lift;
+            PinholeCamera::look_at(eye, target, up, WIDTH, HEIGHT, 0.9)
+        })
+        .collect()
+}
+
+fn demo() -> (GaussianCloud, Vec<PinholeCamera>) {
+    let scene = build_demo_scene(&DemoSceneOptions { target_gaussians: 20_000, ..DemoSceneOptions::default() });
+    let cameras = orbit(scene.camera_target, scene.suggested_orbit_radius, Vec3::Y, &[0.3, 2.2, 4.4], 1.8);
+    (scene.cloud, cameras)
+}
+
+#[test]
+fn demo_scene_matches_the_cpu_reference_with_both_sorts() {
+    let Some(mut gpu) = gpu(true) else { return };
+    let (cloud, cameras) = demo();
+    gpu.add_cloud(cloud.clone(), Transform::IDENTITY);
+    for sort in [SortMode::Gpu, SortMode::Cpu] {
+        gpu.sort(sort);
+        assert_parity(&mut gpu, &cloud, &cameras, &format!("demo scene, {sort:?} sort"));
+    }
+}
+
+#[test]
+fn fox_matches_the_cpu_reference() {
+    let Some(path) = common::testdata("splats/fox.ply") else { return };
+    let fox = splat::read_splat_file(&path, LoadOptions::default()).expect("fox.ply loads").cloud;
+    let Some(mut gpu) = gpu(true) else { return };
+    gpu.add_cloud(fox.clone(), Transform::IDENTITY);
+    // z-up, centred on the z axis about 1.25 high.
+    let cameras = orbit(Vec3::new(0.0, 0.0, 1.2), 4.0, Vec3::Z, &[0.5, 3.0], 1.0);
+    assert_parity(&mut gpu, &fox, &cameras, "fox.ply");
+}
+
+#[test]
+fn sh_degree_3_file_matches_the_cpu_reference() {
+    let Some(path) = common::testdata("splats/kacy_iter7000.ply") else { return };
+    let kacy = splat::read_splat_file(&path, LoadOptions::default()).expect("kacy loads").cloud;
+    assert_eq!(kacy.sh_degree, 3);
+    let Some(mut gpu) = gpu(true) else { return };
+    gpu.add_cloud(kacy.clone(), Transform::IDENTITY);
+    // Frame the cloud by robust statistics: the per-axis median centre and median distance.
+    let median = |mut v: Vec<f32>| {
+        v.sort_by(f32::total_cmp);
+        v[v.len() / 2]
+    };
+    let p = &kacy.positions;
+    let centre = Vec3::new(
+        median(p.iter().map(|q| q.x).collect()),
+        median(p.iter().map(|q| q.y).collect()),
+        median(p.iter().map(|q| q.z).collect()),
+    );
+    let radius = median(p.iter().map(|q| q.distance(centre)).collect());
+    let cameras = orbit(centre, 1.5 * radius, Vec3::NEG_Y, &[0.0, 2.5], 0.2 * radius);
+    assert_parity(&mut gpu, &kacy, &cameras, "kacy_iter7000.ply (SH 3)");
+}
+
+/// `cloud`'s Gaussians `range` expressed in the local frame of `transform` (rigid + uniform
+/// scale; SH degree 0, so colours need no rotation).
+fn to_local(cloud: &GaussianCloud, range: std::ops::Range<usize>, transform: &Transform) -> GaussianCloud {
+    let inverse = transform.compute_affine().inverse();
+    let mut out = GaussianCloud::with_degree(cloud.sh_degree);
+    for i in range {
+        out.push(
+            inverse.transform_point3(cloud.positions[i]),
+            cloud.log_scales[i] - Vec3::splat(transform.scale.x.ln()),
+            transform.rotation.inverse() * cloud.rotations[i],
+            cloud.opacity_logits[i],
+            cloud.sh_dc[i],
+            cloud.rest(i),
+        );
+    }
+    out
+}
+
+#[test]
+fn a_scene_split_into_two_transformed_entities_renders_like_one_cloud() {
+    let Some(mut gpu) = gpu(true) else { return };
+    let (cloud, cameras) = demo();
+    assert_eq!(cloud.sh_degree, 0);
+    // Every other Gaussian in each half, so the halves interleave in depth everywhere.
+    let mut even = cloud.clone();
+    even.retain_indices(|i| i % 2 == 0);
+    let mut odd = cloud.clone();
+    odd.retain_indices(|i| i % 2 == 1);
+    let transform = Transform {
+        translation: Vec3::new(0.7, -0.2, 1.1),
+        rotation: Quat::from_euler(EulerRot::YXZ, 0.8, -0.3, 0.2),
+        scale: Vec3::splat(1.7),
+    };
+    let n = odd.len();
+    gpu.add_cloud(even, Transform::IDENTITY);
+    gpu.add_cloud(to_local(&odd, 0..n, &transform), transform);
+    assert_parity(&mut gpu, &cloud, &cameras[..2], "demo scene in two entities");
+}
+
+/// A few large Gaussians in a row in front of a camera looking down −z from (0, 0, 6).
+fn blobs(seed: u64, n: usize) -> GaussianCloud {
+    let mut rng = SplitMix64::new(seed);
+    let mut cloud = GaussianCloud::with_degree(0);
+    for _ in 0..n {
+        let p = Vec3::new(rng.normal_f32(), rng.normal_f32(), rng.normal_f32()) * 0.6;
+        let colour = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32());
+        let q = Quat::from_xyzw(rng.normal_f32(), rng.normal_f32(), rng.normal_f32(), rng.normal_f32() + 2.0);
+        cloud.push(p, Vec3::new(-1.6, -2.2, -1.9), q, 1.5, rgb_to_sh_dc(colour), &[]);
+    }
+    cloud
+}
+
+fn front_camera() -> PinholeCamera {
+    PinholeCamera::look_at(Vec3::new(0.0, 0.0, 6.0), Vec3::ZERO, Vec3::Y, WIDTH, HEIGHT, 0.7)
+}
+
+#[test]
+fn dynamic_splats_are_re_uploaded_when_the_cloud_changes() {
+    let Some(mut gpu) = gpu(true) else { return };
+    let camera = gpu.look(&front_camera());
+    let (a, b) = (blobs(1, 60), blobs(2, 90));
+    let entity = gpu.app.world_mut().spawn(DynamicSplats { cloud: a.clone() }).id();
+    let first = gpu.frame();
+    let db = psnr(&first, &cpu(&a, &camera));
+    assert!(db >= MIN_PSNR_DB, "first cloud: PSNR {db:.1} dB");
+    gpu.app.world_mut().entity_mut(entity).insert(DynamicSplats { cloud: b.clone() });
+    let second = gpu.frame();
+    assert!(psnr(&first, &second) < 30.0, "the image did not change with the cloud");
+    let db = psnr(&second, &cpu(&b, &camera));
+    assert!(db >= MIN_PSNR_DB, "changed cloud: PSNR {db:.1} dB");
+    // In-place mutation (the weather plugin's way) is detected too.
+    gpu.app.world_mut().get_mut::<DynamicSplats>(entity).expect("component").cloud = a.clone();
+    let third = gpu.frame();
+    assert!(psnr(&third, &first) >= MIN_PSNR_DB, "mutating back to the first cloud restores its image");
+}
+
+#[test]
+fn an_opaque_mesh_hides_splats_behind_it_and_not_in_front() {
+    let Some(mut gpu) = gpu(true) else { return };
+    gpu.look(&front_camera());
+    // One opaque red splat at the origin, 6 m from the camera: σ = 0.8 m ≈ 17 px.
+    let mut splat = GaussianCloud::with_degree(0);
+    splat.push(Vec3::ZERO, Vec3::splat(0.8f32.ln()), Quat::IDENTITY, 8.0, rgb_to_sh_dc(Vec3::X), &[]);
+    gpu.add_cloud(splat, Transform::IDENTITY);
+    let world = gpu.app.world_mut();
+    let mesh = world.resource_mut::<Assets<Mesh>>().add(Cuboid::new(0.6, 0.6, 0.1));
+    let material = world.resource_mut::<Assets<StandardMaterial>>().add(StandardMaterial {
+        base_color: Color::linear_rgb(0.0, 1.0, 0.0),
+        unlit: true,
+        ..default()
+    });
+    let cube = world.spawn((Mesh3d(mesh), MeshMaterial3d(material), Transform::from_xyz(0.0, 0.0, 2.0))).id();
+    let centre = |rgba: &[u8]| {
+        let i = ((HEIGHT / 2) * WIDTH + WIDTH / 2) as usize * 4;
+        [rgba[i], rgba[i + 1], rgba[i + 2]]
+    };
+
+    let hidden = gpu.frame();
+    assert_eq!(centre(&hidden), [0, 255, 0], "the cube in front hides the splat");
+    // Around the cube (half-width ≈ 10 px on screen) the splat still shows.
+    let side = ((HEIGHT / 2) * WIDTH + WIDTH / 2 + 14) as usize * 4;
+    assert!(hidden[side] > 100 && hidden[side + 1] == 0, "splat beside the cube: {:?}", &hidden[side..side + 3]);
+
+    gpu.app.world_mut().entity_mut(cube).insert(Transform::from_xyz(0.0, 0.0, -2.0));
+    let visible = gpu.frame();
+    let [r, g, _] = centre(&visible);
+    assert!(r > 200 && g < 40, "the splat in front of the cube covers it: {:?}", centre(&visible));
+}
+
+#[test]
+fn a_non_hdr_camera_renders_close_to_the_cpu_reference() {
+    // The Rgba8UnormSrgb main texture re-quantises to 8 bits (sRGB-encoded) after every blend;
+    // on the demo scene that still stays within the same bar (47.6 dB measured on lavapipe).
+    let Some(mut gpu) = gpu(false) else { return };
+    let (cloud, cameras) = demo();
+    gpu.add_cloud(cloud.clone(), Transform::IDENTITY);
+    let pinhole = gpu.look(&cameras[0]);
+    let db = psnr(&gpu.frame(), &cpu(&cloud, &pinhole));
+    eprintln!("non-HDR demo scene: PSNR {db:.1} dB");
+    assert!(db >= MIN_PSNR_DB, "non-HDR GPU vs CPU PSNR {db:.1} dB");
+}
+
+#[test]
+fn a_multisampled_camera_renders_the_same_splats() {
+    // The draw pipeline follows the view's sample count; a fragment is shaded once per pixel
+    // at its centre, so only the few partly covered quad-edge pixels (alpha ≈ 1/255) change.
+    let Some(mut gpu) = gpu_with(true, Msaa::Sample4) else { return };
+    let (cloud, cameras) = demo();
+    gpu.add_cloud(cloud.clone(), Transform::IDENTITY);
+    assert_parity(&mut gpu, &cloud, &cameras[..1], "demo scene, 4× MSAA");
+}
+
+#[test]
+fn radix_sort_matches_a_cpu_sort_of_random_keys() {
+    let Some(gpu) = gpu(true) else { return };
+    let (device, queue) = gpu.render_device();
+    let sort = GpuRadixSort::new(&device);
+    let mut rng = SplitMix64::new(42);
+    for n in [0usize, 1, 255, 257, 4096, 100_003] {
+        // Half the keys from a tiny range, so there are many ties to test stability.
+        let keys: Vec<u32> = (0..n)
+            .map(|i| if i % 2 == 0 { (rng.next_u64() >> 32) as u32 } else { (rng.next_u64() % 7) as u32 })
+            .collect();
+        let values: Vec<u32> = (0..n as u32).collect();
+        let (got_keys, got_values) = sort.sort_blocking(&device, &queue, &keys, &values).expect("GPU sort");
+        let mut want: Vec<(u32, u32)> = keys.iter().copied().zip(values.iter().copied()).collect();
+        want.sort_by_key(|(k, _)| *k); // stable
+        let (want_keys, want_values): (Vec<u32>, Vec<u32>) = want.into_iter().unzip();
+        assert_eq!(got_keys, want_keys, "{n} keys");
+        assert_eq!(got_values, want_values, "{n} values: the sort must be stable");
+    }
+}

@@ -1,0 +1,343 @@
+//! The live weather plugin in a headless app: a `WeatherEffect` steps its simulation once per
+//! fixed tick and draws exactly what the core simulation and composer give for the same
+//! frames; intensity scales the batches and wind drifts new flakes by the ballistic amount;
+//! hot reload swaps in good preset edits and survives broken ones; endless mode keeps snowing
+//! within its particle budget; collision meshes load as assets.
+#![cfg(feature = "plugin")]
+
+use std::path::Path;
+use std::time::Duration;
+
+use bevy::asset::AssetPlugin;
+use bevy::prelude::*;
+use bevy::time::TimeUpdateStrategy;
+use bevy_splat_weather::effects::compose::FrameComposer;
+use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation, prepare_scene};
+use bevy_splat_weather::effects::{EffectPreset, builtin_preset};
+use bevy_splat_weather::mesh::{CollisionMesh, box_mesh};
+use bevy_splat_weather::plugin::DynamicSplats;
+use bevy_splat_weather::plugin::{
+    CollisionMeshAsset, EndlessSettings, SplatAssetPlugin, SplatCloud, WeatherEffect, WeatherParticles, WeatherPlugin,
+    WeatherPreset, WeatherPresetPlugin, WeatherStats,
+};
+use bevy_splat_weather::scene::ground::GroundOptions;
+use bevy_splat_weather::splat::{GaussianCloud, SplatFormat, rgb_to_sh_dc};
+
+/// Upper bound on app updates while waiting for something (a load, a reload, N frames).
+const MAX_UPDATES: usize = 5_000;
+
+/// A headless app with the asset, preset and weather plugins (no renderer), whose every
+/// update advances time by one 4 ms preset frame, so each update runs one fixed tick.
+fn app(root: &Path) -> App {
+    let mut app = App::new();
+    app.add_plugins((
+        MinimalPlugins,
+        AssetPlugin {
+            file_path: root.to_string_lossy().into_owned(),
+            watch_for_changes_override: Some(false),
+            ..Default::default()
+        },
+        SplatAssetPlugin,
+        WeatherPresetPlugin,
+        WeatherPlugin::default(),
+    ));
+    app.insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_millis(4)));
+    app.finish();
+    app.cleanup();
+    app
+}
+
+/// Updates until `done` holds (sleeping briefly so asset tasks progress); panics after
+/// [`MAX_UPDATES`].
+fn run_until(app: &mut App, what: &str, mut done: impl FnMut(&mut App) -> bool) {
+    for _ in 0..MAX_UPDATES {
+        app.update();
+        if done(app) {
+            return;
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    panic!("gave up waiting for {what}");
+}
+
+fn stats(app: &App, e: Entity) -> WeatherStats {
+    app.world().get::<WeatherStats>(e).expect("stats").clone()
+}
+
+/// The weather Gaussians drawn by `effect`'s particles child.
+fn drawn(app: &mut App, effect: Entity) -> GaussianCloud {
+    let world = app.world_mut();
+    let mut q = world.query_filtered::<(&DynamicSplats, &ChildOf), With<WeatherParticles>>();
+    let clouds: Vec<GaussianCloud> =
+        q.iter(world).filter(|(_, c)| c.parent() == effect).map(|(s, _)| s.cloud.clone()).collect();
+    assert_eq!(clouds.len(), 1, "one particles child");
+    clouds.into_iter().next().expect("child")
+}
+
+/// Snowfall made small: 32³ grid, `per_batch` particles in a band at box height 0.30–0.35
+/// over the middle of the box, `frames` frames.
+fn small_snow(per_batch: u32, frames: u32) -> EffectPreset {
+    let mut p = builtin_preset("snowfall").expect("snowfall");
+    p.grid_resolution = 32;
+    p.frames = frames;
+    p.emitter.particles_per_batch = per_batch;
+    p.emitter.region.min = Vec3::new(0.3, 0.30, 0.3);
+    p.emitter.region.max = Vec3::new(0.7, 0.35, 0.7);
+    p
+}
+
+/// A 1 m ground patch at y = 0 with a 0.4 × 0.2 × 0.4 block on it: Gaussians on both
+/// surfaces, and the collision mesh of the block plus a thin ground slab. The mesh's block is
+/// 5 mm taller than its Gaussians (as a mesh fitted to a capture is never exact), so the top's
+/// Gaussians lie strictly inside the mesh bounds and become the stationary mass snow lands on.
+fn block_scene() -> (GaussianCloud, CollisionMesh) {
+    let mut cloud = GaussianCloud::with_degree(0);
+    let mut add = |p: Vec3| cloud.push(p, Vec3::splat(-5.0), Quat::IDENTITY, 2.0, Vec3::new(0.1, 0.2, 0.0), &[]);
+    let n = 64;
+    for i in 1..n {
+        for k in 1..n {
+            let (x, z) = (i as f32 / n as f32, k as f32 / n as f32);
+            let on_block = (0.3..=0.7).contains(&x) && (0.3..=0.7).contains(&z);
+            add(Vec3::new(x, if on_block { 0.2 } else { 0.0 }, z));
+        }
+    }
+    let mut mesh = box_mesh(Vec3::new(0.5, 0.1025, 0.5), Vec3::new(0.2, 0.1025, 0.2), Quat::IDENTITY);
+    mesh.append(&box_mesh(Vec3::new(0.5, -0.01, 0.5), Vec3::new(0.5, 0.01, 0.5), Quat::IDENTITY));
+    (cloud, CollisionMesh::new(mesh).expect("mesh"))
+}
+
+fn mean_height(cloud: &GaussianCloud) -> f32 {
+    cloud.positions.iter().map(|p| p.y).sum::<f32>() / cloud.len().max(1) as f32
+}
+
+#[test]
+fn snow_effect_falls_and_draws_exactly_what_the_core_simulation_gives() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let preset = small_snow(40, 40);
+    std::fs::write(dir.path().join("snow.weather.ron"), preset.to_ron_string()).expect("write");
+    let (cloud, mesh) = block_scene();
+    let mut app = app(dir.path());
+    let preset_handle: Handle<WeatherPreset> = app.world().resource::<AssetServer>().load("snow.weather.ron");
+    let scene = app
+        .world_mut()
+        .resource_mut::<Assets<SplatCloud>>()
+        .add(SplatCloud { cloud: cloud.clone(), format: SplatFormat::InriaPly });
+    let mesh_handle =
+        app.world_mut().resource_mut::<Assets<CollisionMeshAsset>>().add(CollisionMeshAsset(mesh.clone()));
+    let seed = 11;
+    let effect = app
+        .world_mut()
+        .spawn(WeatherEffect { scene: Some(scene), mesh: Some(mesh_handle), seed, ..WeatherEffect::new(preset_handle) })
+        .id();
+
+    // While it snows, the drawn weather grows and sinks.
+    let mut history: Vec<(u32, usize, f32)> = Vec::new();
+    run_until(&mut app, "the run to finish", |app| {
+        let s = stats(app, effect);
+        if s.frame > 0 && history.last().is_none_or(|&(f, ..)| f != s.frame) {
+            let d = drawn(app, effect);
+            history.push((s.frame, d.len(), mean_height(&d)));
+        }
+        s.finished
+    });
+    let s = stats(&app, effect);
+    assert!(s.running && s.last_error.is_none(), "{s:?}");
+    assert_eq!((s.frame, s.builds), (40, 1), "a finite effect stops after its preset's frames");
+    assert!(s.frozen > 0 && s.collided as u64 == s.frozen, "{s:?}");
+    let early = history.iter().find(|h| h.0 >= 5).expect("frame 5");
+    let late = history.iter().find(|h| h.0 >= 25).expect("frame 25");
+    assert!(late.1 > early.1, "the drawn count grows: {early:?} → {late:?}");
+    assert!(late.2 < early.2 - 0.01, "the weather falls: mean height {early:?} → {late:?}");
+
+    // The same frames straight from the core: prepare, simulate, compose.
+    let prepared = prepare_scene(&cloud, Some(&mesh), &GroundOptions::default()).expect("prepare");
+    let mut sim = WeatherSimulation::new(SimulationSetup {
+        preset: &preset,
+        frame: prepared.frame,
+        stationary: &prepared.stationary,
+        mesh: Some(mesh.clone()),
+        seed,
+    })
+    .expect("sim");
+    let mut composer = FrameComposer::new(&preset, &prepared.frame, Some(mesh.bounds()), seed);
+    for _ in 0..40 {
+        composer.push(&sim.step().expect("step").record);
+    }
+    let want = composer.weather_gaussians();
+    let got = drawn(&mut app, effect);
+    assert_eq!(got.len(), s.particles_drawn);
+    assert!(got == want, "the plugin drew {} Gaussians, the core gives {}", got.len(), want.len());
+    assert_eq!(s.live, sim.live());
+    assert!(s.sim_ms > 0.0 && s.sim_ms_mean > 0.0 && s.substeps > 0);
+}
+
+/// Loads the preset file `name`, spawns an effect on it (no scene) and runs `frames` frames.
+fn start_effect(app: &mut App, name: &str, frames: u32) -> Entity {
+    let handle: Handle<WeatherPreset> = app.world().resource::<AssetServer>().load(name.to_owned());
+    let effect = app.world_mut().spawn(WeatherEffect { seed: 5, ..WeatherEffect::new(handle) }).id();
+    run_until(app, "the first frames", |app| stats(app, effect).frame >= frames);
+    effect
+}
+
+/// Every drawn Gaussian has the colour `rgb` (snowfall's active and collided colours agree).
+fn all_coloured(cloud: &GaussianCloud, rgb: Vec3) -> bool {
+    let want = rgb_to_sh_dc(rgb);
+    !cloud.is_empty() && cloud.sh_dc.iter().all(|c| c.abs_diff_eq(want, 1e-5))
+}
+
+#[test]
+fn a_broken_preset_edit_keeps_the_effect_running_on_the_last_good_preset() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("snow.weather.ron");
+    let preset = small_snow(30, 1_000);
+    std::fs::write(&path, preset.to_ron_string()).expect("write");
+    let mut app = app(dir.path());
+    let effect = start_effect(&mut app, "snow.weather.ron", 10);
+    let colour = preset.appearance.active.color;
+    assert!(all_coloured(&drawn(&mut app, effect), colour));
+
+    let broken = preset.to_ron_string().replace("poisson_ratio: 0.2", "poisson_ratio: 0.7");
+    std::fs::write(&path, broken).expect("write");
+    app.world().resource::<AssetServer>().reload("snow.weather.ron");
+    run_until(&mut app, "the reload to fail", |app| stats(app, effect).last_error.is_some());
+    let before = stats(&app, effect);
+    let error = before.last_error.clone().expect("error");
+    assert!(error.contains("snow.weather.ron") && error.contains("material.poisson_ratio"), "{error}");
+
+    run_until(&mut app, "more frames", |app| stats(app, effect).frame >= before.frame + 20);
+    let after = stats(&app, effect);
+    assert_eq!(after.builds, 1, "the broken edit did not rebuild the simulation");
+    assert!(after.running && after.frame >= before.frame + 20 && after.emitted > before.emitted, "{after:?}");
+    assert_eq!(after.last_error.as_deref(), Some(error.as_str()), "the error stays visible");
+    assert!(!error.contains('\n'), "the loader's message, without Bevy's backtrace: {error}");
+    assert!(all_coloured(&drawn(&mut app, effect), colour), "still drawn with the last good preset");
+    let assets = app.world().resource::<Assets<WeatherPreset>>();
+    assert_eq!(assets.iter().next().map(|(_, p)| &p.0), Some(&preset), "the last good preset stays loaded");
+}
+
+#[test]
+fn a_valid_preset_edit_rebuilds_the_effect_with_the_new_parameters() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("snow.weather.ron");
+    let mut preset = small_snow(30, 1_000);
+    std::fs::write(&path, preset.to_ron_string()).expect("write");
+    let mut app = app(dir.path());
+    let effect = start_effect(&mut app, "snow.weather.ron", 30);
+    assert!(all_coloured(&drawn(&mut app, effect), preset.appearance.active.color));
+
+    let red = Vec3::new(0.9, 0.2, 0.1);
+    preset.appearance.active.color = red;
+    preset.appearance.collided.color = red;
+    preset.appearance.active.warmup_frames = 0;
+    std::fs::write(&path, preset.to_ron_string()).expect("write");
+    app.world().resource::<AssetServer>().reload("snow.weather.ron");
+    run_until(&mut app, "the rebuild", |app| stats(app, effect).builds == 2);
+    run_until(&mut app, "frames of the new preset", |app| stats(app, effect).frame >= 5);
+    let s = stats(&app, effect);
+    assert!(s.running && s.last_error.is_none() && s.frame < 30, "restarted: {s:?}");
+    assert!(all_coloured(&drawn(&mut app, effect), red), "drawn in the edited colour");
+}
+
+#[test]
+fn intensity_scales_the_batches_and_wind_carries_new_flakes_ballistically() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut preset = small_snow(30, 1_000);
+    preset.appearance.active.warmup_frames = 0;
+    preset.emitter.velocity_variation = Vec3::ZERO;
+    std::fs::write(dir.path().join("snow.weather.ron"), preset.to_ron_string()).expect("write");
+    let mut app = app(dir.path());
+    let handle: Handle<WeatherPreset> = app.world().resource::<AssetServer>().load("snow.weather.ron");
+    // Two effects with the same seed (the same spawn points), one in a wind along +x.
+    let wind = 2.0;
+    let half = WeatherEffect { intensity: 0.5, seed: 3, ..WeatherEffect::new(handle) };
+    let calm = app.world_mut().spawn(half.clone()).id();
+    let windy = app.world_mut().spawn(WeatherEffect { wind: Vec3::new(wind, 0.0, 0.0), ..half }).id();
+    run_until(&mut app, "12 frames", |app| stats(app, windy).frame >= 12);
+    let s = stats(&app, windy);
+    assert_eq!(stats(&app, calm).frame, s.frame, "both step on the same ticks");
+    let batches = u64::from(s.frame.div_ceil(preset.emitter.interval_frames));
+    assert_eq!(s.emitted, batches * 15, "half of 30 per batch: {s:?}");
+    assert_eq!(s.frozen, 0, "nothing has landed yet");
+    // A flake emitted before frame e has drifted wind · (frame − e) · frame_dt by now.
+    let dt = preset.frame_dt;
+    let ages: Vec<f32> = (0..s.frame).step_by(2).map(|e| (s.frame - e) as f32 * dt).collect();
+    let want = wind * ages.iter().sum::<f32>() / ages.len() as f32;
+    let (a, b) = (drawn(&mut app, windy), drawn(&mut app, calm));
+    assert_eq!(a.len(), b.len());
+    let drift = a.positions.iter().zip(&b.positions).map(|(p, q)| p.x - q.x).sum::<f32>() / a.len() as f32;
+    assert!((drift - want).abs() < 0.01 * want, "mean drift {drift}, ballistic {want}");
+}
+
+#[test]
+fn endless_mode_keeps_snowing_within_its_particle_budget() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut preset = small_snow(60, 20);
+    preset.appearance.active.warmup_frames = 0; // every moving flake is drawn from frame 0
+    std::fs::write(dir.path().join("snow.weather.ron"), preset.to_ron_string()).expect("write");
+    let mut app = app(dir.path());
+    let handle: Handle<WeatherPreset> = app.world().resource::<AssetServer>().load("snow.weather.ron");
+    let budget = 700;
+    let effect = app
+        .world_mut()
+        .spawn(WeatherEffect {
+            endless: Some(EndlessSettings { particle_budget: budget }),
+            ..WeatherEffect::new(handle)
+        })
+        .id();
+    let (mut max_drawn, mut max_live, mut last_frame, mut emitted_at_100) = (0, 0, 0, 0);
+    run_until(&mut app, "200 frames", |app| {
+        let s = stats(app, effect);
+        if s.frame != last_frame {
+            last_frame = s.frame;
+            let n = drawn(app, effect).len();
+            assert_eq!(n, s.particles_drawn);
+            assert!(n <= budget, "frame {}: {n} Gaussians drawn, budget {budget}", s.frame);
+            assert_eq!(n, s.live + s.collided, "snow has no clones");
+            max_drawn = max_drawn.max(n);
+            max_live = max_live.max(s.live);
+            if s.frame <= 100 {
+                emitted_at_100 = s.emitted;
+            }
+        }
+        s.frame >= 200
+    });
+    let s = stats(&app, effect);
+    assert!(!s.finished, "endless runs past the preset's {} frames", preset.frames);
+    assert!(s.recycled > 0, "the oldest collided snow was recycled: {s:?}");
+    assert!(s.emitted > emitted_at_100 + 600, "emission continues: {emitted_at_100} → {}", s.emitted);
+    assert!(max_drawn > budget * 3 / 4, "the budget is used: at most {max_drawn} drawn");
+    assert!(max_live <= budget / 2, "moving snow keeps to half the budget: {max_live}");
+    assert!(s.collided > 0, "settled snow stays drawn");
+    assert_eq!(s.frozen, s.recycled + s.collided as u64, "collided = frozen − recycled (none left the box)");
+}
+
+#[test]
+fn collision_meshes_load_from_files_and_from_bevy_meshes() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let block = box_mesh(Vec3::new(0.0, 0.5, 0.0), Vec3::new(1.0, 0.5, 2.0), Quat::IDENTITY);
+    block.write_obj(&dir.path().join("block.obj")).expect("obj");
+    std::fs::write(dir.path().join("bad.obj"), "v 0 0 0\nv 1 0 0\nf 1 2 7\n").expect("write");
+    let mut app = app(dir.path());
+    let server = app.world().resource::<AssetServer>().clone();
+    let good: Handle<CollisionMeshAsset> = server.load("block.obj");
+    let bad: Handle<CollisionMeshAsset> = server.load("bad.obj");
+    run_until(&mut app, "the meshes to load", |_| {
+        server.is_loaded(&good) && matches!(server.load_state(&bad), bevy::asset::LoadState::Failed(_))
+    });
+    let meshes = app.world().resource::<Assets<CollisionMeshAsset>>();
+    let loaded = meshes.get(&good).expect("loaded");
+    assert_eq!(loaded.0.triangle_count(), 12);
+    let b = loaded.0.bounds();
+    assert!(b.min.abs_diff_eq(Vec3::new(-1.0, 0.0, -2.0), 1e-6) && b.max.abs_diff_eq(Vec3::new(1.0, 1.0, 2.0), 1e-6));
+    let bevy::asset::LoadState::Failed(e) = server.load_state(&bad) else { unreachable!() };
+    assert!(e.to_string().contains("bad.obj"), "{e}");
+
+    let cuboid = Mesh::from(Cuboid::new(2.0, 1.0, 4.0));
+    let from_bevy = CollisionMeshAsset::from_mesh(&cuboid, "cuboid").expect("bevy mesh");
+    let b = from_bevy.0.bounds();
+    assert!(b.min.abs_diff_eq(Vec3::new(-1.0, -0.5, -2.0), 1e-6) && b.max.abs_diff_eq(Vec3::new(1.0, 0.5, 2.0), 1e-6));
+    assert!(from_bevy.0.contains(Vec3::ZERO) && !from_bevy.0.contains(Vec3::new(0.0, 0.6, 0.0)));
+    let lines = Mesh::new(bevy::mesh::PrimitiveTopology::LineList, Default::default());
+    let e = CollisionMeshAsset::from_mesh(&lines, "lines").expect_err("no triangles");
+    assert!(e.to_string().contains("lines") && e.to_string().contains("TriangleList"), "{e}");
+}
