@@ -438,3 +438,66 @@ fn a_few_floaters_do_not_set_the_normalised_units() {
     assert!(b.min.cmpge(Vec3::splat(-1.0)).all() && b.max.cmple(Vec3::splat(1.0)).all(), "{b:?}");
     assert!(b.size().min_element() > 1.9, "{b:?}: the 0.5 % quantiles still span the sphere");
 }
+
+/// Snow falling over a splat block settles on the block's top with the extracted mesh (the
+/// purpose of `--mesh auto`), and falls through it to the ground without a mesh (the scene's
+/// Gaussians are stationary mass only inside a mesh's bounds).
+#[test]
+fn snow_settles_on_the_extracted_mesh_of_a_splat_block() {
+    use bevy_splat_weather::effects::builtin_preset;
+    use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation, prepare_scene};
+    use bevy_splat_weather::scene::ground::{GroundOptions, UpAxis};
+
+    let top = 0.4;
+    let mut cloud = splat_box(Vec3::new(-0.3, 0.0, -0.3), Vec3::new(0.3, top, 0.3), 0.025);
+    let ground: Vec<(Vec3, Vec3)> = (0..=80)
+        .flat_map(|i| {
+            (0..=80).map(move |j| (Vec3::new(-1.0 + i as f32 * 0.025, 0.0, -1.0 + j as f32 * 0.025), Vec3::Y))
+        })
+        .collect();
+    let ground = splat_surface(&ground, 0.02);
+    for i in 0..ground.len() {
+        cloud.push(
+            ground.positions[i],
+            ground.log_scales[i],
+            ground.rotations[i],
+            ground.opacity_logits[i],
+            ground.sh_dc[i],
+            &[],
+        );
+    }
+    let report = extract_mesh(&cloud, &[], &options(64), &mut no_progress()).expect("extract");
+    let mesh = CollisionMesh::new(report.mesh).expect("collision mesh");
+
+    let mut preset = builtin_preset("snowfall").expect("preset");
+    preset.grid_resolution = 32;
+    preset.emitter.particles_per_batch = 100;
+    // Above the block's footprint (x, z in [-0.3, 0.3] map to about [0.35, 0.65] in the box).
+    preset.emitter.region.min = Vec3::new(0.42, 0.42, 0.42);
+    preset.emitter.region.max = Vec3::new(0.58, 0.47, 0.58);
+    let ground_options = GroundOptions { up: Some(UpAxis::PosY), ..GroundOptions::default() };
+    let freezes_with = |mesh: Option<&CollisionMesh>, frames: u32| {
+        let prepared = prepare_scene(&cloud, mesh, &ground_options).expect("prepare");
+        let mut sim = WeatherSimulation::new(SimulationSetup {
+            preset: &preset,
+            frame: prepared.frame,
+            stationary: &prepared.stationary,
+            mesh: mesh.cloned(),
+            seed: 3,
+        })
+        .expect("simulation");
+        let mut heights = Vec::new();
+        for _ in 0..frames {
+            heights.extend(sim.step().expect("step").record.freezes.iter().map(|e| e.position.y));
+        }
+        heights
+    };
+    let on_mesh = freezes_with(Some(&mesh), 70);
+    assert!(on_mesh.len() > 100, "only {} froze", on_mesh.len());
+    let on_top = on_mesh.iter().filter(|&&y| (y - top).abs() < 0.06).count();
+    assert!(on_top * 10 >= on_mesh.len() * 9, "{on_top} of {} settled on the block top", on_mesh.len());
+    // Without the mesh the snow has twice as far to fall.
+    let no_mesh = freezes_with(None, 130);
+    assert!(!no_mesh.is_empty());
+    assert!(no_mesh.iter().all(|&y| y < 0.05), "without a mesh the snow reaches the ground");
+}
