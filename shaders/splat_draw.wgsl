@@ -19,34 +19,12 @@
 //! C = Σ cᵢ αᵢ Πⱼ<ᵢ (1 − αⱼ) + T·background (`crate::render::raster`), without its early stop at
 //! transmittance 1e-4.
 
-struct View {
-    world_to_camera: mat4x4<f32>,
-    camera_center: vec4<f32>,
-    focal: vec4<f32>,
-    image: vec4<f32>,
-    limits: vec4<f32>,
-    clip_z: vec4<f32>,
-    clip_w: vec4<f32>,
-    viewport: vec4<f32>,
-    max_sh_degree: u32,
-    total: u32,
-    _pad0: u32,
-    _pad1: u32,
-}
 
-struct Splat {
-    center_radius: vec4<f32>,
-    conic_opacity: vec4<f32>,
-    color: vec4<f32>,
-}
 
 @group(0) @binding(0) var<uniform> view: View;
 @group(0) @binding(1) var<storage, read> splats: array<Splat>;
 @group(0) @binding(2) var<storage, read> order: array<u32>;
 
-// gsplat `Common.h`: alphas below 1/255 are invisible in 8 bits; one splat never reaches 1.
-const ALPHA_THRESHOLD: f32 = 0.003921569;
-const MAX_ALPHA: f32 = 0.99;
 
 struct VertexOut {
     @builtin(position) position: vec4<f32>,

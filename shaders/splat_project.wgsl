@@ -23,25 +23,6 @@
 //! reverse index order makes the stable sort place equal depths in *descending* index order,
 //! so, drawn back to front, the lower index ends up in front — the CPU's (depth, index) order.
 
-struct View {
-    world_to_camera: mat4x4<f32>,
-    camera_center: vec4<f32>,
-    // fx, fy, cx, cy
-    focal: vec4<f32>,
-    // width, height, near, far
-    image: vec4<f32>,
-    // lim_x_neg, lim_x_pos, lim_y_neg, lim_y_pos
-    limits: vec4<f32>,
-    // rows 2 and 3 of Bevy's clip_from_view (reverse-z depth of the splat centre)
-    clip_z: vec4<f32>,
-    clip_w: vec4<f32>,
-    // viewport origin in the target, pixels
-    viewport: vec4<f32>,
-    max_sh_degree: u32,
-    total: u32,
-    _pad0: u32,
-    _pad1: u32,
-}
 
 struct Cloud {
     world_from_local: mat4x4<f32>,
@@ -61,13 +42,6 @@ struct Gaussian {
     cov_b: vec4<f32>,
 }
 
-struct Splat {
-    // u, v, quad half-size in pixels (0 = culled), reverse-z NDC depth
-    center_radius: vec4<f32>,
-    // conic A, B, C, opacity
-    conic_opacity: vec4<f32>,
-    color: vec4<f32>,
-}
 
 @group(0) @binding(0) var<uniform> view: View;
 @group(0) @binding(1) var<storage, read_write> splats: array<Splat>;
@@ -79,7 +53,6 @@ struct Splat {
 @group(1) @binding(2) var<storage, read> sh: array<f32>;
 
 const LOW_PASS_VARIANCE: f32 = 0.3;
-const ALPHA_THRESHOLD: f32 = 0.003921569;
 const RADIUS_SIGMAS: f32 = 3.0;
 const EIGEN_DISCRIMINANT_FLOOR: f32 = 0.1;
 const CULLED_KEY: u32 = 0xffffffffu;

@@ -27,8 +27,10 @@ use bevy::render::renderer::RenderDevice;
 use super::radix::GpuRadixSort;
 use super::view::{CloudParams, ViewParams};
 
-const PROJECT_SHADER: &str = include_str!("../../../shaders/splat_project.wgsl");
-const DRAW_SHADER: &str = include_str!("../../../shaders/splat_draw.wgsl");
+const PROJECT_SHADER: &str =
+    concat!(include_str!("../../../shaders/splat_common.wgsl"), include_str!("../../../shaders/splat_project.wgsl"));
+const DRAW_SHADER: &str =
+    concat!(include_str!("../../../shaders/splat_common.wgsl"), include_str!("../../../shaders/splat_draw.wgsl"));
 
 /// Every pipeline and layout of the splat renderer (a render-world resource).
 #[derive(Resource)]
