@@ -72,6 +72,17 @@ fn counts_are_active_plus_clones_plus_accumulated_collided() {
     assert_eq!((c.frame(), c.collided_count()), (1, 5));
     assert_eq!(c.weather_gaussians().len(), 4 * (1 + clones) + 5);
 
+    // Recycling drops the oldest collided Gaussians first: the three of frame 0 (z 0.2..0.4 at
+    // x 0.2) go, the two of frame 1 (x 0.4) stay.
+    let before = c.weather_gaussians();
+    assert_eq!(c.drop_oldest_collided(3), 3);
+    let after = c.weather_gaussians();
+    assert_eq!(after.len(), before.len() - 3);
+    let collided_x: Vec<f32> = after.positions[after.len() - 2..].iter().map(|p| p.x).collect();
+    assert!(collided_x.iter().all(|&x| (x - 0.4).abs() < 0.01), "{collided_x:?}");
+    assert_eq!(c.drop_oldest_collided(10), 2, "never more than there are");
+    assert_eq!(c.collided_count(), 0);
+
     // Fog does not accumulate; fallen rain has opacity 0 and is not emitted.
     for name in ["fog", "rainfall"] {
         let p = preset(name);

@@ -155,6 +155,16 @@ impl FrameComposer {
         self.collided.len()
     }
 
+    /// Drops the `n` oldest collided Gaussians (endless mode recycles settled particles; they
+    /// are stored in the order their freeze events arrived). Returns how many were dropped.
+    pub fn drop_oldest_collided(&mut self, n: usize) -> usize {
+        let n = n.min(self.collided.len());
+        if n > 0 {
+            self.collided.retain_indices(|i| i >= n);
+        }
+        n
+    }
+
     /// The wetness grid as of the current frame, for effects that have one.
     pub fn wetness(&self) -> Option<&WetnessGrid> {
         self.wetness.as_ref()

@@ -10,8 +10,8 @@
 //!    particles are drawn (snow, sand), all of it otherwise (rain, fog): `live ≤ ⌊share /
 //!    per⌋`;
 //! 2. if `per · (live + batch) + collided > budget`, the oldest collided particles are
-//!    recycled: dropped from the drawn set (the composer is rebuilt from the kept ones and
-//!    the current wetness grid) and their static mass is taken back out of the grid
+//!    recycled: dropped from the drawn set ([`FrameComposer::drop_oldest_collided`]) and
+//!    their static mass is taken back out of the grid
 //!    ([`WeatherSimulation::release_frozen`]), so the pile they formed stops being an
 //!    obstacle. [`RECYCLE_SLACK_DIVISOR`] sets how far below the budget it recycles to.
 //!
@@ -26,10 +26,10 @@ use glam::Vec3;
 use crate::effects::EffectPreset;
 use crate::effects::compose::FrameComposer;
 use crate::effects::simulation::{FrameOutcome, SimulationError, SimulationSetup, SimulationTotals, WeatherSimulation};
-use crate::effects::trajectory::{FrameRecord, FreezeEvent, WetnessState};
+use crate::effects::trajectory::FreezeEvent;
 use crate::mesh::CollisionMesh;
 use crate::scene::frame::SimFrame;
-use crate::splat::{Aabb, GaussianCloud};
+use crate::splat::GaussianCloud;
 
 /// Recycling frees `budget / RECYCLE_SLACK_DIVISOR` Gaussians more than it must: each
 /// recycling rebuilds the composer's collided set (O(budget)), so this bounds rebuilds to one
@@ -48,8 +48,6 @@ pub(super) struct WeatherRun {
     sim: WeatherSimulation,
     composer: FrameComposer,
     preset: EffectPreset,
-    seed: u64,
-    wetness_bounds: Option<Aabb>,
     /// Endless mode's budget of drawn Gaussians; `None`: the preset's `frames`, then stop.
     budget: Option<usize>,
     /// Gaussians drawn per moving particle.
@@ -74,17 +72,7 @@ impl WeatherRun {
         let sim = WeatherSimulation::new(SimulationSetup { preset, frame, stationary, mesh, seed })?;
         let composer = FrameComposer::new(preset, &frame, wetness_bounds, seed);
         let per_active = 1 + preset.appearance.clones.as_ref().map_or(0, |c| c.count_per_particle as usize);
-        Ok(Self {
-            sim,
-            composer,
-            preset: preset.clone(),
-            seed,
-            wetness_bounds,
-            budget,
-            per_active,
-            collided: VecDeque::new(),
-            recycled: 0,
-        })
+        Ok(Self { sim, composer, preset: preset.clone(), budget, per_active, collided: VecDeque::new(), recycled: 0 })
     }
 
     /// Sets the emission intensity (factor on particles per batch) and the wind, scene units
@@ -173,20 +161,6 @@ impl WeatherRun {
         let dropped: Vec<FreezeEvent> = self.collided.drain(..self.collided.len() - keep).collect();
         self.sim.release_frozen(&dropped);
         self.recycled += dropped.len() as u64;
-        self.rebuild_composer();
-    }
-
-    /// A fresh composer holding the kept collided particles and the current wetness grid
-    /// (the record's snapshot replaces the grid its own deposits touched).
-    fn rebuild_composer(&mut self) {
-        let mut fresh = FrameComposer::new(&self.preset, self.sim.sim_frame(), self.wetness_bounds, self.seed);
-        let record = FrameRecord {
-            frame: self.composer.frame(),
-            freezes: self.collided.iter().copied().collect(),
-            wetness: self.composer.wetness().map(|g| WetnessState::from_dense(g.resolution, &g.values)),
-            ..FrameRecord::default()
-        };
-        fresh.push(&record);
-        self.composer = fresh;
+        self.composer.drop_oldest_collided(dropped.len());
     }
 }
