@@ -101,17 +101,9 @@ fn scene(args: &Args) -> anyhow::Result<(GaussianCloud, Vec3, f32, Vec3)> {
         bail!("{}: no Gaussians", path.display());
     }
     // Robust framing: per-axis median centre, four times the median distance from it.
-    let median = |mut v: Vec<f32>| {
-        v.sort_by(f32::total_cmp);
-        v[v.len() / 2]
-    };
-    let p = &cloud.positions;
-    let centre = Vec3::new(
-        median(p.iter().map(|q| q.x).collect()),
-        median(p.iter().map(|q| q.y).collect()),
-        median(p.iter().map(|q| q.z).collect()),
-    );
-    let radius = 4.0 * median(p.iter().map(|q| q.distance(centre)).collect());
+    let (centre, median_distance) =
+        cloud.median_center_and_distance().with_context(|| format!("{}: no finite centre", path.display()))?;
+    let radius = 4.0 * median_distance;
     Ok((cloud, centre, radius.max(0.5), up))
 }
 

@@ -275,17 +275,7 @@ fn sh_degree_3_file_matches_the_cpu_reference() {
     let Some(mut gpu) = gpu(true) else { return };
     gpu.add_cloud(kacy.clone(), Transform::IDENTITY);
     // Frame the cloud by robust statistics: the per-axis median centre and median distance.
-    let median = |mut v: Vec<f32>| {
-        v.sort_by(f32::total_cmp);
-        v[v.len() / 2]
-    };
-    let p = &kacy.positions;
-    let centre = Vec3::new(
-        median(p.iter().map(|q| q.x).collect()),
-        median(p.iter().map(|q| q.y).collect()),
-        median(p.iter().map(|q| q.z).collect()),
-    );
-    let radius = median(p.iter().map(|q| q.distance(centre)).collect());
+    let (centre, radius) = kacy.median_center_and_distance().expect("finite centres");
     let cameras = orbit(centre, 1.5 * radius, Vec3::NEG_Y, &[0.0, 2.5], 0.2 * radius);
     assert_parity(&mut gpu, &kacy, &cameras, "kacy_iter7000.ply (SH 3)");
 }

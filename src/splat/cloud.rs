@@ -328,6 +328,26 @@ impl GaussianCloud {
         Aabb::from_points(&self.positions)
     }
 
+    /// Robust framing of the cloud: the per-axis median of the finite centres and the median
+    /// distance of those centres from it (insensitive to a few far floaters, unlike the
+    /// bounds). `None` without a finite centre.
+    pub fn median_center_and_distance(&self) -> Option<(Vec3, f32)> {
+        let finite: Vec<Vec3> = self.positions.iter().copied().filter(|p| p.is_finite()).collect();
+        if finite.is_empty() {
+            return None;
+        }
+        let median = |mut v: Vec<f32>| {
+            v.sort_by(f32::total_cmp);
+            v[v.len() / 2]
+        };
+        let center = Vec3::new(
+            median(finite.iter().map(|q| q.x).collect()),
+            median(finite.iter().map(|q| q.y).collect()),
+            median(finite.iter().map(|q| q.z).collect()),
+        );
+        Some((center, median(finite.iter().map(|q| q.distance(center)).collect())))
+    }
+
     /// The statistics `splat-weather info` prints.
     pub fn stats(&self) -> CloudStats {
         let n = self.len();
@@ -356,6 +376,22 @@ impl GaussianCloud {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn median_framing_ignores_floaters_and_non_finite_centres() {
+        let mut c = GaussianCloud::with_degree(0);
+        assert_eq!(c.median_center_and_distance(), None);
+        for x in [-1.0, 1.0, 3.0] {
+            c.push(Vec3::new(x, 2.0, 0.0), Vec3::ZERO, glam::Quat::IDENTITY, 0.0, Vec3::ZERO, &[]);
+        }
+        c.push(Vec3::splat(1.0e6), Vec3::ZERO, glam::Quat::IDENTITY, 0.0, Vec3::ZERO, &[]);
+        c.push(Vec3::splat(f32::NAN), Vec3::ZERO, glam::Quat::IDENTITY, 0.0, Vec3::ZERO, &[]);
+        // Finite x: -1, 1, 3, 1e6 → median (upper) 3; y: 2, 2, 2, 1e6 → 2; z: 0, 0, 0, 1e6 → 0.
+        let (center, dist) = c.median_center_and_distance().expect("finite centres");
+        assert_eq!(center, Vec3::new(3.0, 2.0, 0.0));
+        // Distances 4, 2, 0, huge → upper median 4.
+        assert_eq!(dist, 4.0);
+    }
 
     fn two() -> GaussianCloud {
         let mut c = GaussianCloud::with_degree(1);
