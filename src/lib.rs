@@ -18,7 +18,10 @@
 //! The core modules use [`glam`] and never import Bevy, so
 //! `cargo test --no-default-features` checks them without compiling the engine.
 
+pub mod bake;
+pub mod dynamics;
 pub mod effects;
+pub mod hash;
 pub mod mesh;
 pub mod render;
 pub mod rng;

@@ -21,6 +21,12 @@ impl SplitMix64 {
         Self { state: seed }
     }
 
+    /// The generator's whole state: `SplitMix64::new(g.state())` continues exactly where `g`
+    /// is (for checkpoints).
+    pub fn state(&self) -> u64 {
+        self.state
+    }
+
     /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
         self.state = self.state.wrapping_add(GOLDEN_GAMMA);

@@ -40,14 +40,13 @@
 use glam::{Quat, Vec3};
 use rayon::prelude::*;
 
-use super::collision::{CollidedGaussian, collided_gaussian};
-use super::preset::EffectPreset;
+use super::collision::collided_gaussian;
+use super::preset::{CloneSettings, EffectPreset};
 use super::simulation::scene_box;
 use super::trajectory::{FrameRecord, TrajectoryHeader};
 use super::wetness::WetnessGrid;
 use crate::rng::SplitMix64;
 use crate::scene::frame::SimFrame;
-use crate::splat::sh::sh_rest_coeffs;
 use crate::splat::{Aabb, GaussianCloud, SH_C0, logit, rgb_to_sh_dc};
 
 /// Errors of [`FrameComposer::from_header`].
@@ -71,9 +70,92 @@ pub struct FrameComposer {
     frame: u32,
     /// Active particles of the current frame: (id, position, rotation), finite only.
     active: Vec<(u32, Vec3, Quat)>,
-    /// Collided Gaussians so far, encoded (SH degree 0).
-    collided: GaussianCloud,
+    /// Collided Gaussians so far (visible ones), in the order their freezes arrived.
+    collided: Vec<WeatherSplat>,
     wetness: Option<WetnessGrid>,
+}
+
+/// One weather Gaussian in activated form: what [`FrameComposer`] draws and the neural
+/// dynamics refine.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WeatherSplat {
+    /// Scene-space centre.
+    pub position: Vec3,
+    /// Natural-log standard deviations, scene units.
+    pub log_scale: Vec3,
+    /// Orientation.
+    pub rotation: Quat,
+    /// Opacity in [0, 1] (warm-up included).
+    pub opacity: f32,
+    /// Linear RGB in [0, 1].
+    pub color: Vec3,
+}
+
+/// Which particle a drawn weather Gaussian shows, in drawing order ([`weather_sources`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WeatherSource {
+    /// Active particle `i` of the frame.
+    Active(usize),
+    /// Clone `k` of active particle `i`.
+    Clone(usize, u32),
+    /// Collided particle `j` (in freeze order).
+    Collided(usize),
+}
+
+/// The drawing order of a frame with `active` moving and `collided` settled particles: the
+/// active particles (when their warmed-up opacity is above zero), then each one's clones
+/// (likewise), then every collided particle. One order for the physics-only frames and the
+/// baked ones, so that both draw the same Gaussians in the same places.
+pub fn weather_sources(preset: &EffectPreset, frame: u32, active: usize, collided: usize) -> Vec<WeatherSource> {
+    let a = &preset.appearance;
+    let ramp = warmup_ramp(a.active.warmup_frames, frame);
+    let clones = a.clones.as_ref().filter(|c| c.opacity * ramp > 0.0).map_or(0, |c| c.count_per_particle);
+    let mut out = Vec::with_capacity(active * (1 + clones as usize) + collided);
+    if a.active.opacity * ramp > 0.0 {
+        out.extend((0..active).map(WeatherSource::Active));
+    }
+    for i in 0..active {
+        out.extend((0..clones).map(|k| WeatherSource::Clone(i, k)));
+    }
+    out.extend((0..collided).map(WeatherSource::Collided));
+    out
+}
+
+/// The key of the clone-offset streams of a run with `seed`.
+pub fn clone_key(seed: u64) -> u64 {
+    SplitMix64::new(seed).next_u64()
+}
+
+/// Scene-space offset of clone `k` of particle `id`: `U(offset_min, offset_max)` per axis from
+/// a stream keyed by (`key`, id, k), so a clone travels rigidly with its particle.
+pub fn clone_offset(key: u64, settings: &CloneSettings, id: u32, k: u32) -> Vec3 {
+    let mut rng = SplitMix64::new(key ^ (u64::from(id) << 32 | u64::from(k)));
+    Vec3::new(
+        rng.range_f32(settings.offset_min, settings.offset_max),
+        rng.range_f32(settings.offset_min, settings.offset_max),
+        rng.range_f32(settings.offset_min, settings.offset_max),
+    )
+}
+
+/// The opacity factor `min(1, frame / warmup)` (1 when `warmup` is 0).
+pub fn warmup_ramp(warmup: u32, frame: u32) -> f32 {
+    match warmup {
+        0 => 1.0,
+        w => (frame as f32 / w as f32).min(1.0),
+    }
+}
+
+/// Appends splats to an SH-degree-0 cloud (see the module notes' encoding).
+pub fn encode_splats(splats: impl IntoIterator<Item = WeatherSplat>, capacity: usize) -> GaussianCloud {
+    let mut cloud = GaussianCloud::with_capacity(0, capacity);
+    for s in splats {
+        cloud.positions.push(s.position);
+        cloud.log_scales.push(s.log_scale);
+        cloud.rotations.push(s.rotation);
+        cloud.opacity_logits.push(logit(s.opacity));
+        cloud.sh_dc.push(rgb_to_sh_dc(s.color));
+    }
+    cloud
 }
 
 impl FrameComposer {
@@ -90,10 +172,10 @@ impl FrameComposer {
         });
         Self {
             preset: preset.clone(),
-            clone_key: SplitMix64::new(seed).next_u64(),
+            clone_key: clone_key(seed),
             frame: 0,
             active: Vec::new(),
-            collided: GaussianCloud::with_degree(0),
+            collided: Vec::new(),
             wetness,
         }
     }
@@ -124,9 +206,14 @@ impl FrameComposer {
         let visible = self.preset.collision.accumulate && collided.opacity > 0.0;
         for e in record.freezes.iter().filter(|e| e.position.is_finite() && e.normal.is_finite()) {
             if visible {
-                let g =
-                    CollidedGaussian { position: e.position, ..collided_gaussian(&self.preset, e.position, e.normal) };
-                push_gaussian(&mut self.collided, g.position, g.scale, g.rotation, g.opacity, g.color);
+                let g = collided_gaussian(&self.preset, e.position, e.normal);
+                self.collided.push(WeatherSplat {
+                    position: e.position,
+                    log_scale: g.scale.ln(),
+                    rotation: g.rotation,
+                    opacity: g.opacity,
+                    color: g.color,
+                });
             }
             if let Some(grid) = &mut self.wetness {
                 grid.deposit(e.position - e.normal.normalize_or_zero() * offset);
@@ -159,10 +246,72 @@ impl FrameComposer {
     /// are stored in the order their freeze events arrived). Returns how many were dropped.
     pub fn drop_oldest_collided(&mut self, n: usize) -> usize {
         let n = n.min(self.collided.len());
-        if n > 0 {
-            self.collided.retain_indices(|i| i >= n);
-        }
+        self.collided.drain(..n);
         n
+    }
+
+    /// The effect.
+    pub fn preset(&self) -> &EffectPreset {
+        &self.preset
+    }
+
+    /// Active particles of the current frame: (id, scene position, rotation).
+    pub fn active(&self) -> &[(u32, Vec3, Quat)] {
+        &self.active
+    }
+
+    /// Collided Gaussians so far, oldest first, as the physics draws them.
+    pub fn collided(&self) -> &[WeatherSplat] {
+        &self.collided
+    }
+
+    /// The drawing order of the current frame ([`weather_sources`]).
+    pub fn sources(&self) -> Vec<WeatherSource> {
+        weather_sources(&self.preset, self.frame, self.active.len(), self.collided.len())
+    }
+
+    /// Scene-space offset of clone `k` of particle `id` (a function of the seed, the id and
+    /// `k`: a clone travels rigidly with its particle).
+    pub fn clone_offset(&self, id: u32, k: u32) -> Vec3 {
+        match self.preset.appearance.clones.as_ref() {
+            Some(c) => clone_offset(self.clone_key, c, id, k),
+            None => Vec3::ZERO,
+        }
+    }
+
+    /// The key of the clone offsets (a function of the run's seed).
+    pub fn clone_key(&self) -> u64 {
+        self.clone_key
+    }
+
+    /// How the physics draws `source` in the current frame.
+    pub fn physics_splat(&self, source: WeatherSource) -> WeatherSplat {
+        let a = &self.preset.appearance;
+        let ramp = self.warmup_factor();
+        match source {
+            WeatherSource::Active(i) => {
+                let (_, p, q) = self.active[i];
+                WeatherSplat {
+                    position: p,
+                    log_scale: a.active.scale.ln(),
+                    rotation: q,
+                    opacity: a.active.opacity * ramp,
+                    color: a.active.color,
+                }
+            }
+            WeatherSource::Clone(i, k) => {
+                let (id, p, q) = self.active[i];
+                let c = a.clones.as_ref().expect("clone sources exist only with clone settings");
+                WeatherSplat {
+                    position: p + self.clone_offset(id, k),
+                    log_scale: c.scale.ln(),
+                    rotation: q,
+                    opacity: c.opacity * ramp,
+                    color: a.active.color,
+                }
+            }
+            WeatherSource::Collided(j) => self.collided[j],
+        }
     }
 
     /// The wetness grid as of the current frame, for effects that have one.
@@ -172,98 +321,55 @@ impl FrameComposer {
 
     /// Opacity factor of the active particles at the current frame: `min(1, t / warmup)`.
     pub fn warmup_factor(&self) -> f32 {
-        match self.preset.appearance.active.warmup_frames {
-            0 => 1.0,
-            w => (self.frame as f32 / w as f32).min(1.0),
-        }
+        warmup_ramp(self.preset.appearance.active.warmup_frames, self.frame)
     }
 
-    /// The weather's Gaussians of the current frame (SH degree 0): active particles, their
-    /// clones, then all collided Gaussians so far.
+    /// The weather's Gaussians of the current frame (SH degree 0), in [`weather_sources`]
+    /// order: active particles, their clones, then all collided Gaussians so far.
     pub fn weather_gaussians(&self) -> GaussianCloud {
-        let a = &self.preset.appearance;
-        let ramp = self.warmup_factor();
-        let opacity = a.active.opacity * ramp;
-        let clones = a.clones.as_ref().filter(|c| c.opacity * ramp > 0.0);
-        let per = 1 + clones.map_or(0, |c| c.count_per_particle as usize);
-        let mut out = GaussianCloud::with_capacity(0, self.active.len() * per + self.collided.len());
-        if opacity > 0.0 {
-            for &(_, p, q) in &self.active {
-                push_gaussian(&mut out, p, a.active.scale, q, opacity, a.active.color);
-            }
-        }
-        if let Some(c) = clones {
-            for &(id, p, q) in &self.active {
-                for k in 0..c.count_per_particle {
-                    let mut rng = SplitMix64::new(self.clone_key ^ (u64::from(id) << 32 | u64::from(k)));
-                    let d = Vec3::new(
-                        rng.range_f32(c.offset_min, c.offset_max),
-                        rng.range_f32(c.offset_min, c.offset_max),
-                        rng.range_f32(c.offset_min, c.offset_max),
-                    );
-                    push_gaussian(&mut out, p + d, c.scale, q, c.opacity * ramp, a.active.color);
-                }
-            }
-        }
-        append(&mut out, &self.collided);
-        out
+        let sources = self.sources();
+        let n = sources.len();
+        encode_splats(sources.into_iter().map(|s| self.physics_splat(s)), n)
     }
 
     /// The scene with the current wetness darkening applied (a copy of it when dry or when
     /// the effect has no wetness).
     pub fn darkened_scene(&self, scene: &GaussianCloud) -> GaussianCloud {
-        let mut out = scene.clone();
-        let Some(grid) = self.wetness.as_ref().filter(|g| g.values.iter().any(|&v| v != 0.0)) else {
-            return out;
-        };
-        let factors: Vec<f32> = scene.positions.par_iter().map(|&p| grid.darkening_factor(p)).collect();
-        let rest = scene.rest_coeffs();
-        let half = Vec3::splat(0.5);
-        for (i, &f) in factors.iter().enumerate().filter(|(_, f)| **f != 1.0) {
-            out.sh_dc[i] = (f * (half + SH_C0 * scene.sh_dc[i]) - half) / SH_C0;
-            if let Some(coeffs) = out.sh_rest.get_mut(i * rest..(i + 1) * rest) {
-                coeffs.iter_mut().for_each(|c| *c *= f);
-            }
+        match self.wetness.as_ref() {
+            Some(grid) => darken_scene(scene, grid),
+            None => scene.clone(),
         }
-        out
     }
 
     /// Everything to draw this frame: the darkened scene followed by the weather Gaussians,
     /// at the scene's SH degree (weather Gaussians get zero higher-order coefficients).
     pub fn compose(&self, scene: &GaussianCloud) -> GaussianCloud {
+        self.compose_with(scene, &self.weather_gaussians())
+    }
+
+    /// The darkened scene followed by `weather` (e.g. a baked effect's Gaussians).
+    pub fn compose_with(&self, scene: &GaussianCloud, weather: &GaussianCloud) -> GaussianCloud {
         let mut out = self.darkened_scene(scene);
-        append(&mut out, &self.weather_gaussians());
+        out.append(weather);
         out
     }
 }
 
-/// Appends one Gaussian given its activated parameters (scale, opacity, linear RGB).
-fn push_gaussian(cloud: &mut GaussianCloud, p: Vec3, scale: Vec3, q: Quat, opacity: f32, rgb: Vec3) {
-    cloud.positions.push(p);
-    cloud.log_scales.push(scale.ln());
-    cloud.rotations.push(q);
-    cloud.opacity_logits.push(logit(opacity));
-    cloud.sh_dc.push(rgb_to_sh_dc(rgb));
-    let rest = sh_rest_coeffs(cloud.sh_degree);
-    cloud.sh_rest.resize(cloud.sh_rest.len() + rest, Vec3::ZERO);
-}
-
-/// Appends `src` (SH degree ≤ `dst`'s) to `dst`, padding higher SH coefficients with zeros.
-fn append(dst: &mut GaussianCloud, src: &GaussianCloud) {
-    let (dk, sk) = (dst.rest_coeffs(), src.rest_coeffs());
-    dst.positions.extend_from_slice(&src.positions);
-    dst.log_scales.extend_from_slice(&src.log_scales);
-    dst.rotations.extend_from_slice(&src.rotations);
-    dst.opacity_logits.extend_from_slice(&src.opacity_logits);
-    dst.sh_dc.extend_from_slice(&src.sh_dc);
-    if sk == dk {
-        dst.sh_rest.extend_from_slice(&src.sh_rest);
-        return;
+/// `scene` darkened by the wetness of `grid` (a copy when the grid is dry; see the module
+/// notes for the colour scaling).
+pub fn darken_scene(scene: &GaussianCloud, grid: &WetnessGrid) -> GaussianCloud {
+    let mut out = scene.clone();
+    if grid.values.iter().all(|&v| v == 0.0) {
+        return out;
     }
-    dst.sh_rest.reserve(src.len() * dk);
-    for i in 0..src.len() {
-        let own = &src.sh_rest[i * sk..(i + 1) * sk];
-        dst.sh_rest.extend(own.iter().take(dk).copied());
-        dst.sh_rest.extend(std::iter::repeat_n(Vec3::ZERO, dk.saturating_sub(sk)));
+    let factors: Vec<f32> = scene.positions.par_iter().map(|&p| grid.darkening_factor(p)).collect();
+    let rest = scene.rest_coeffs();
+    let half = Vec3::splat(0.5);
+    for (i, &f) in factors.iter().enumerate().filter(|(_, f)| **f != 1.0) {
+        out.sh_dc[i] = (f * (half + SH_C0 * scene.sh_dc[i]) - half) / SH_C0;
+        if let Some(coeffs) = out.sh_rest.get_mut(i * rest..(i + 1) * rest) {
+            coeffs.iter_mut().for_each(|c| *c *= f);
+        }
     }
+    out
 }

@@ -11,6 +11,9 @@
 //! | composite | [`raster`] | per pixel, front to back: α = min(0.99, o·e^power), stop at T < 10⁻⁴ |
 //! | write | [`image`] | atomic PNG and NeuQuant-quantised GIF |
 //!
+//! [`diff`] is the differentiable twin for the bake: the same forward over a fixed scene and
+//! a changing set of weather Gaussians, and its exact backward for the weather.
+//!
 //! **Pixel convention.** Camera space is COLMAP's (x right, y down, z forward); a camera-space
 //! point projects to the image point u = fx·x/z + cx, v = fy·y/z + cy, and pixel (i, j) (column i,
 //! row j, top-left origin) samples the image point (i + ½, j + ½). INRIA evaluates at integer
@@ -26,6 +29,7 @@
 //! The GPU compute path mirrors [`project_gaussian`] and the compositing loop line by line;
 //! this module is the truth its tests compare against.
 
+pub mod diff;
 pub mod image;
 pub mod project;
 pub mod raster;
@@ -85,9 +89,15 @@ impl RenderOutput {
     /// 8-bit RGBA: 3DGS colours are display-referred already, so each channel is written as is,
     /// clamped to [0, 1], × 255, rounded; alpha is 255 (the colour is already composited).
     pub fn to_rgba8(&self) -> Vec<u8> {
-        let to_u8 = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
-        self.color.iter().flat_map(|c| [to_u8(c.x), to_u8(c.y), to_u8(c.z), 255]).collect()
+        rgba8_from_colors(&self.color)
     }
+}
+
+/// 8-bit RGBA of display-referred colours: each channel clamped to [0, 1], × 255, rounded;
+/// alpha 255.
+pub fn rgba8_from_colors(colors: &[Vec3]) -> Vec<u8> {
+    let to_u8 = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+    colors.iter().flat_map(|c| [to_u8(c.x), to_u8(c.y), to_u8(c.z), 255]).collect()
 }
 
 /// Renders `cloud` through `camera`. Never fails: culled or invalid Gaussians are skipped, a
@@ -142,7 +152,7 @@ pub fn render(cloud: &GaussianCloud, camera: &Camera, options: &RenderOptions) -
 }
 
 /// How many leading Gaussians have an entry in every array of `cloud`.
-fn complete_gaussians(cloud: &GaussianCloud) -> usize {
+pub(crate) fn complete_gaussians(cloud: &GaussianCloud) -> usize {
     let rest = cloud.rest_coeffs();
     let by_rest = cloud.sh_rest.len().checked_div(rest).unwrap_or(usize::MAX);
     [cloud.positions.len(), cloud.log_scales.len(), cloud.rotations.len(), cloud.opacity_logits.len()]

@@ -97,7 +97,7 @@ const FOOTPRINT_SLACK: f32 = 1e-3;
 
 /// Margin (in units of `power`, i.e. a factor e^−0.001 on alpha) by which the cheap pre-test
 /// `power < ln(1/(255·opacity))` is made conservative; float rounding of exp is ~10⁻⁷.
-const POWER_SKIP_MARGIN: f32 = 1e-3;
+pub(crate) const POWER_SKIP_MARGIN: f32 = 1e-3;
 
 /// Inclusive pixel ranges `x0..=x1`, `y0..=y1` (inside the image) outside which a splat's alpha
 /// is below [`ALPHA_THRESHOLD`] everywhere.
@@ -119,10 +119,16 @@ impl TileGrid {
     /// α ≥ 1/255 needs power ≥ −q/2 with q = 2 ln(opacity·255), i.e. dᵀΣ⁻¹d ≤ q, whose bounding
     /// box has half-widths √(q Σxx), √(q Σyy); pixel i is sampled at i + ½.
     pub fn footprint(&self, g: &ProjectedGaussian) -> Option<Footprint> {
+        self.footprint_at(g, ALPHA_THRESHOLD)
+    }
+
+    /// The pixels where `opacity · e^power ≥ threshold` can hold (the footprint of
+    /// [`TileGrid::footprint`] for another alpha threshold), or `None` when there are none.
+    pub fn footprint_at(&self, g: &ProjectedGaussian, threshold: f32) -> Option<Footprint> {
         if self.width == 0 || self.height == 0 {
             return None;
         }
-        let q = 2.0 * (g.opacity / ALPHA_THRESHOLD).ln().max(0.0);
+        let q = 2.0 * (g.opacity / threshold).ln().max(0.0);
         let Vec3 { x: a, y: b, z: c } = g.conic;
         let det = a * c - b * b;
         let half = |var: f32| (q * var).sqrt() * (1.0 + FOOTPRINT_SLACK) + FOOTPRINT_SLACK;
@@ -158,12 +164,31 @@ impl TileBins {
     /// Bins `splats` (already in front-to-back order) into `grid`'s tiles: those the square
     /// touches ([`TileGrid::tile_rect`]) that also meet the footprint.
     pub fn new(splats: &[ProjectedGaussian], grid: &TileGrid) -> Self {
-        let footprints: Vec<Option<Footprint>> = splats.par_iter().map(|g| grid.footprint(g)).collect();
+        Self::build(splats, grid, |g| grid.footprint(g), |g| grid.tile_rect(g))
+    }
+
+    /// Bins `splats` into the tiles that their footprint at `threshold` touches, with no
+    /// 3σ-square restriction: the binning of the differentiable renderer's smooth-cutoff mode,
+    /// whose alpha falls to zero continuously at `threshold` ([`crate::render::diff`]).
+    pub fn by_footprint(splats: &[ProjectedGaussian], grid: &TileGrid, threshold: f32) -> Self {
+        let whole = [0, grid.tiles_x.saturating_sub(1), 0, grid.tiles_y.saturating_sub(1)];
+        let any = grid.tile_count() > 0;
+        Self::build(splats, grid, |g| grid.footprint_at(g, threshold), |_| any.then_some(whole))
+    }
+
+    /// Bins each splat into the tiles of `rect` (inclusive tile ranges) that its `footprint` meets.
+    fn build(
+        splats: &[ProjectedGaussian],
+        grid: &TileGrid,
+        footprint: impl Fn(&ProjectedGaussian) -> Option<Footprint> + Sync,
+        rect: impl Fn(&ProjectedGaussian) -> Option<[u32; 4]> + Sync,
+    ) -> Self {
+        let footprints: Vec<Option<Footprint>> = splats.par_iter().map(&footprint).collect();
         let rects: Vec<Option<[u32; 4]>> = splats
             .par_iter()
             .zip(&footprints)
             .map(|(g, f)| {
-                let [x0, x1, y0, y1] = grid.tile_rect(g)?;
+                let [x0, x1, y0, y1] = rect(g)?;
                 let f = (*f)?;
                 let r = [
                     x0.max(f.x0 / TILE_SIZE),

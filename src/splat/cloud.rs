@@ -196,6 +196,28 @@ impl GaussianCloud {
         self.sh_rest.extend_from_slice(rest);
     }
 
+    /// Appends the Gaussians of `src` after this cloud's. `src` has at most this cloud's SH
+    /// degree; its missing higher coefficients are zero.
+    pub fn append(&mut self, src: &GaussianCloud) {
+        let (dk, sk) = (self.rest_coeffs(), src.rest_coeffs());
+        debug_assert!(sk <= dk, "append: source SH degree above the destination's");
+        self.positions.extend_from_slice(&src.positions);
+        self.log_scales.extend_from_slice(&src.log_scales);
+        self.rotations.extend_from_slice(&src.rotations);
+        self.opacity_logits.extend_from_slice(&src.opacity_logits);
+        self.sh_dc.extend_from_slice(&src.sh_dc);
+        if sk == dk {
+            self.sh_rest.extend_from_slice(&src.sh_rest);
+            return;
+        }
+        self.sh_rest.reserve(src.len() * dk);
+        for i in 0..src.len() {
+            let own = &src.sh_rest[i * sk..(i + 1) * sk];
+            self.sh_rest.extend(own.iter().take(dk).copied());
+            self.sh_rest.extend(std::iter::repeat_n(Vec3::ZERO, dk.saturating_sub(sk)));
+        }
+    }
+
     /// Checks that every array has the length the Gaussian count implies.
     pub fn is_consistent(&self) -> bool {
         let n = self.len();

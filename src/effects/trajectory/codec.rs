@@ -9,10 +9,8 @@ use super::{FrameRecord, FreezeEvent, MAX_WETNESS_RESOLUTION, TrajectoryFlags, T
 use crate::effects::preset::EffectPreset;
 use crate::scene::frame::SimFrame;
 
-/// FNV-1a 64 offset basis (Fowler–Noll–Vo, IETF draft-eastlake-fnv).
-const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
-/// FNV-1a 64 prime.
-const FNV_PRIME: u64 = 0x0000_0100_0000_01b3;
+pub use crate::hash::fnv1a64;
+pub(crate) use crate::hash::{FNV_OFFSET, fnv1a64_update};
 
 /// Bytes per active particle: id u32 + position f32×3 + velocity f32×3 + rotation f32×4.
 pub(crate) const PARTICLE_BYTES: u64 = 4 + 12 + 12 + 16;
@@ -20,20 +18,6 @@ pub(crate) const PARTICLE_BYTES: u64 = 4 + 12 + 12 + 16;
 pub(crate) const FREEZE_BYTES: u64 = 4 + 12 + 12 + 4;
 /// Bytes per sparse wetness cell: cell u32 + value f32.
 pub(crate) const WETNESS_CELL_BYTES: u64 = 8;
-
-/// FNV-1a 64 of `bytes`, continuing from `state` (start with [`fnv1a64`]).
-pub(crate) fn fnv1a64_update(mut state: u64, bytes: &[u8]) -> u64 {
-    for &b in bytes {
-        state ^= u64::from(b);
-        state = state.wrapping_mul(FNV_PRIME);
-    }
-    state
-}
-
-/// FNV-1a 64 of `bytes`: the `.wtraj` record checksum (over tag ‖ length ‖ payload).
-pub fn fnv1a64(bytes: &[u8]) -> u64 {
-    fnv1a64_update(FNV_OFFSET, bytes)
-}
 
 /// The checksum of a record.
 pub(crate) fn record_checksum(tag: [u8; 4], payload: &[u8]) -> u64 {

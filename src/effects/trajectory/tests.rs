@@ -31,13 +31,6 @@ fn frame(i: u32) -> FrameRecord {
 }
 
 #[test]
-fn fnv1a64_matches_published_vectors() {
-    assert_eq!(fnv1a64(b""), 0xcbf2_9ce4_8422_2325);
-    assert_eq!(fnv1a64(b"a"), 0xaf63_dc4c_8601_ec8c);
-    assert_eq!(fnv1a64(b"foobar"), 0x8594_4171_f739_67e8);
-}
-
-#[test]
 fn flags_round_trip_and_reject_unknown_bits() {
     for (w, m) in [(false, false), (true, false), (false, true), (true, true)] {
         let f = TrajectoryFlags { has_wetness: w, collision_mesh: m };

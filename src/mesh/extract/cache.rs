@@ -1,7 +1,7 @@
 //! A cache of extracted meshes keyed by what determines them: the scene file's bytes, the
 //! cameras and the extraction options.
 //!
-//! The key is FNV-1a 64 ([`crate::effects::trajectory::fnv1a64`]) of the text
+//! The key is FNV-1a 64 ([`crate::hash::fnv1a64`]) of the text
 //! `v{CACHE_VERSION} scene {fnv1a64(file bytes)} options {opts:?} cameras {cameras:?}`. Rust
 //! prints an `f32` with the shortest digits that read back to the same bits, so equal
 //! options always give equal text. [`CACHE_VERSION`] is bumped whenever the pipeline's output
@@ -11,7 +11,7 @@
 use std::path::{Path, PathBuf};
 
 use super::{ExtractError, ExtractOptions, ExtractReport, Stage, extract_mesh};
-use crate::effects::trajectory::fnv1a64;
+use crate::hash::fnv1a64;
 use crate::mesh::export::{ExportError, write_mesh};
 use crate::mesh::{CollisionMesh, CollisionMeshError, load_collision_mesh};
 use crate::scene::Camera;

@@ -1,0 +1,295 @@
+//! One training clip, forward and backward: the authors' `optimize.py` step.
+//!
+//! **Forward.** The clip starts at t₀ − 1 from the simulation (positions and rotations as
+//! simulated, velocities v^sim = p_{t₀−1} − p_{t₀−2}, the preset appearance) and is stepped
+//! frame by frame through t₀ … t₀ + F − 1: particles seen in the previous frame are stepped
+//! by their network, particles that appear (emitted, or just collided) start fresh. Each
+//! frame's weather is drawn and rendered over the scene from the clip's one camera.
+//!
+//! **Backward.** With the guidance's ∂L/∂image per frame and the regulariser weights, each
+//! frame: rasteriser backward → ∂L/∂(drawn Gaussians) → ∂L/∂states → network backward.
+//! Detached (the authors' default) each frame's gradient ends at its own step; through time
+//! it is carried to the previous frame's states and on to t₀.
+
+use glam::Vec3;
+use std::collections::HashMap;
+use std::time::Instant;
+
+use super::run::TrainingRun;
+use crate::dynamics::draw::{FrameStates, StateGrads, draw_weather, draw_weather_backward, drawn_grad};
+use crate::dynamics::model::{DynamicsGrad, NeuralDynamics};
+use crate::dynamics::recurrence::{
+    ActiveState, ActiveStateGrad, ActiveTape, AppearanceDelta, CollidedState, CollidedTape, Recurrence, StepLosses,
+    StepWeights,
+};
+use crate::effects::EffectPreset;
+use crate::effects::compose::{WeatherSource, clone_offset, encode_splats, weather_sources};
+use crate::render::diff::{DiffError, DiffFrame, DiffRasterizer};
+use crate::splat::GaussianCloud;
+
+/// One frame of a clip's forward pass.
+pub(crate) struct FrameForward {
+    t: u32,
+    tape: ActiveTape,
+    ctape: CollidedTape,
+    /// The frame's active states, in the frame's order.
+    active: Vec<ActiveState>,
+    ids: Vec<u32>,
+    /// Frame-order index of each tape row.
+    stepped: Vec<usize>,
+    /// Previous-frame index each tape row came from.
+    came_from: Vec<usize>,
+    collided: Vec<CollidedState>,
+    sources: Vec<WeatherSource>,
+    weather: GaussianCloud,
+    render: Option<DiffFrame>,
+}
+
+impl FrameForward {
+    /// The rendered image, when one was rendered.
+    pub fn image(&self) -> Option<&[Vec3]> {
+        self.render.as_ref().map(|r| r.image.color.as_slice())
+    }
+
+    /// Mean ‖x − p^sim‖ of the frame's active particles, scene units, and their count.
+    pub fn drift(&self, recurrence: &Recurrence) -> (f64, usize) {
+        let n = self.active.len();
+        let sum: f64 = self.active.iter().map(|s| f64::from(recurrence.frame.vector_to_scene(s.offset).length())).sum();
+        (if n > 0 { sum / n as f64 } else { 0.0 }, n)
+    }
+}
+
+/// Timings of a forward pass, seconds.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct ForwardTimes {
+    pub networks: f64,
+    pub render: f64,
+}
+
+/// Timings of a backward pass, seconds.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct BackwardTimes {
+    pub render: f64,
+    pub networks: f64,
+}
+
+/// What a clip's forward pass needs besides the networks.
+pub(crate) struct ClipContext<'a> {
+    pub run: &'a TrainingRun,
+    pub preset: &'a EffectPreset,
+    pub recurrence: &'a Recurrence,
+    /// The rasteriser of the clip's camera; `None` renders nothing.
+    pub rasterizer: Option<&'a DiffRasterizer>,
+    pub keep_hidden: bool,
+}
+
+/// The states at `t` − 1 that a clip starting at `t` (≥ 1) starts from.
+fn start_states(
+    run: &TrainingRun,
+    recurrence: &Recurrence,
+    t: u32,
+) -> (Vec<ActiveState>, Vec<u32>, Vec<CollidedState>) {
+    let f = &run.frames[(t - 1) as usize];
+    let before: HashMap<u32, Vec3> = match t.checked_sub(2) {
+        Some(b) => {
+            let fb = &run.frames[b as usize];
+            fb.ids.iter().copied().zip(fb.positions.iter().copied()).collect()
+        }
+        None => HashMap::new(),
+    };
+    let active = f
+        .ids
+        .iter()
+        .zip(&f.positions)
+        .enumerate()
+        .map(|(k, (id, &p))| {
+            let v = before.get(id).map_or(Vec3::ZERO, |&pb| recurrence.frame.vector_to_sim(p - pb));
+            ActiveState::fresh(p, f.rotation(k), v)
+        })
+        .collect();
+    let collided = run.collided[..f.collided]
+        .iter()
+        .map(|s| CollidedState { position: s.position, rotation: s.rotation, delta: AppearanceDelta::default() })
+        .collect();
+    (active, f.ids.clone(), collided)
+}
+
+/// Runs the clip `t0 .. t0 + frames` forward.
+pub(crate) fn forward(
+    ctx: &ClipContext<'_>,
+    dynamics: &NeuralDynamics,
+    t0: u32,
+    frames: u32,
+) -> Result<(Vec<FrameForward>, ForwardTimes), DiffError> {
+    let mut times = ForwardTimes::default();
+    let (mut active, mut ids, mut collided) = start_states(ctx.run, ctx.recurrence, t0);
+    let clones = ctx.preset.appearance.clones.clone();
+    let key = ctx.run.clone_key;
+    let offset = move |id: u32, k: u32| clones.as_ref().map_or(Vec3::ZERO, |c| clone_offset(key, c, id, k));
+    let mut out = Vec::with_capacity(frames as usize);
+    for t in t0..t0 + frames {
+        let started = Instant::now();
+        let f = &ctx.run.frames[t as usize];
+        let previous: HashMap<u32, usize> = ids.iter().enumerate().map(|(k, &id)| (id, k)).collect();
+        let (mut stepped, mut came_from, mut rows, mut sim) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for (k, (id, &p)) in f.ids.iter().zip(&f.positions).enumerate() {
+            if let Some(&j) = previous.get(id) {
+                stepped.push(k);
+                came_from.push(j);
+                rows.push(active[j]);
+                sim.push((p, f.rotation(k)));
+            }
+        }
+        let tape = ctx.recurrence.step_active(dynamics, t, rows, &sim, ctx.keep_hidden);
+        let mut now: Vec<ActiveState> =
+            f.positions.iter().enumerate().map(|(k, &p)| ActiveState::fresh(p, f.rotation(k), Vec3::ZERO)).collect();
+        for (&k, s) in stepped.iter().zip(&tape.next) {
+            now[k] = *s;
+        }
+        let ctape = ctx.recurrence.step_collided(dynamics, t, std::mem::take(&mut collided), ctx.keep_hidden);
+        let mut now_collided = ctape.next.clone();
+        let born = &ctx.run.collided[now_collided.len().min(f.collided)..f.collided];
+        now_collided.extend(born.iter().map(|s| CollidedState {
+            position: s.position,
+            rotation: s.rotation,
+            delta: AppearanceDelta::default(),
+        }));
+        let sources = weather_sources(ctx.preset, t, now.len(), now_collided.len());
+        let states = FrameStates { frame: t, active: &now, ids: &f.ids, collided: &now_collided };
+        let splats = draw_weather(ctx.recurrence, dynamics, &states, &sources, &offset);
+        let weather = encode_splats(splats, sources.len());
+        times.networks += started.elapsed().as_secs_f64();
+        let started = Instant::now();
+        let render = ctx.rasterizer.map(|r| r.forward(&weather)).transpose()?;
+        times.render += started.elapsed().as_secs_f64();
+        active = now.clone();
+        ids = f.ids.clone();
+        collided = now_collided.clone();
+        out.push(FrameForward {
+            t,
+            tape,
+            ctape,
+            active: now,
+            ids: f.ids.clone(),
+            stepped,
+            came_from,
+            collided: now_collided,
+            sources,
+            weather,
+            render,
+        });
+    }
+    Ok((out, times))
+}
+
+/// The regulariser values of a clip, averaged over its frames.
+pub(crate) fn clip_losses(
+    frames: &[FrameForward],
+    recurrence: &Recurrence,
+    dynamics: &NeuralDynamics,
+) -> (StepLosses, StepLosses) {
+    let (mut a, mut c) = (StepLosses::default(), StepLosses::default());
+    let n = frames.len().max(1) as f64;
+    for f in frames {
+        let (la, lc) = (f.tape.losses(recurrence, dynamics), f.ctape.losses());
+        a.position += la.position / n;
+        a.velocity += la.velocity / n;
+        a.rotation += la.rotation / n;
+        a.opacity += la.opacity / n;
+        a.scale += la.scale / n;
+        a.color += la.color / n;
+        c.opacity += lc.opacity / n;
+        c.scale += lc.scale / n;
+        c.color += lc.color / n;
+    }
+    if let Some(shared) = dynamics.shared.as_ref() {
+        // The shared ablation's deltas are its per-step changes: ‖δ‖² every frame.
+        let sq = |d: &[f32]| d.iter().map(|v| f64::from(*v) * f64::from(*v)).sum::<f64>();
+        a.opacity = sq(&shared[0].delta[..1]);
+        a.scale = sq(&shared[0].delta[1..4]);
+        a.color = sq(&shared[0].delta[4..7]);
+        c.opacity = sq(&shared[1].delta[..1]);
+        c.scale = sq(&shared[1].delta[1..4]);
+        c.color = sq(&shared[1].delta[4..7]);
+    }
+    (a, c)
+}
+
+/// Backward through the clip: `image_grads[k]` is ∂L/∂image of frame k (empty: none),
+/// `weights` the regulariser weights per class (already × factor ÷ F).
+pub(crate) fn backward(
+    ctx: &ClipContext<'_>,
+    dynamics: &NeuralDynamics,
+    frames: &[FrameForward],
+    image_grads: &[Vec<Vec3>],
+    weights: (&StepWeights, &StepWeights),
+    through_time: bool,
+) -> Result<(DynamicsGrad, BackwardTimes), DiffError> {
+    let mut times = BackwardTimes::default();
+    let mut grad = dynamics.zero_grad();
+    let mut carry_active: Vec<ActiveStateGrad> = Vec::new();
+    let mut carry_collided: Vec<AppearanceDelta> = Vec::new();
+    for (k, f) in frames.iter().enumerate().rev() {
+        let started = Instant::now();
+        let drawn = match (&f.render, ctx.rasterizer, image_grads.get(k).filter(|g| !g.is_empty())) {
+            (Some(render), Some(r), Some(g)) => {
+                let w = r.backward(render, &f.weather, g)?;
+                (0..f.sources.len()).map(|i| drawn_grad(&w, i)).collect()
+            }
+            _ => vec![Default::default(); f.sources.len()],
+        };
+        times.render += started.elapsed().as_secs_f64();
+        let started = Instant::now();
+        let states = FrameStates { frame: f.t, active: &f.active, ids: &f.ids, collided: &f.collided };
+        let mut sg: StateGrads = draw_weather_backward(ctx.recurrence, dynamics, &states, &f.sources, &drawn);
+        for (a, c) in sg.active.iter_mut().zip(&carry_active) {
+            a.offset += c.offset;
+            a.velocity += c.velocity;
+            a.spin += c.spin;
+            a.delta = add(a.delta, c.delta);
+        }
+        for (a, c) in sg.collided.iter_mut().zip(&carry_collided) {
+            *a = add(*a, *c);
+        }
+        let d_rows: Vec<ActiveStateGrad> = f.stepped.iter().map(|&i| sg.active[i]).collect();
+        let (ga, prev_a) = f.tape.backward(ctx.recurrence, dynamics, &d_rows, weights.0, through_time);
+        let stepped_collided = f.ctape.next.len();
+        let (gc, prev_c) = f.ctape.backward(dynamics, &sg.collided[..stepped_collided], weights.1, through_time);
+        grad.active.add(&ga);
+        grad.collided.add(&gc);
+        if let (Some(g), Some(shared)) = (grad.shared.as_mut(), dynamics.shared.as_ref()) {
+            for class in 0..2 {
+                let w = if class == 0 { weights.0 } else { weights.1 };
+                let reg = [w.opacity, w.scale, w.scale, w.scale, w.color, w.color, w.color];
+                let d = sg.shared[class];
+                let direct =
+                    [d.opacity_logit, d.log_scale.x, d.log_scale.y, d.log_scale.z, d.color.x, d.color.y, d.color.z];
+                for i in 0..7 {
+                    g[class].delta[i] += direct[i] + 2.0 * reg[i] * shared[class].delta[i];
+                }
+            }
+        }
+        if through_time {
+            let previous_len = if k > 0 { frames[k - 1].active.len() } else { 0 };
+            carry_active = vec![ActiveStateGrad::default(); previous_len];
+            if let Some(prev) = prev_a {
+                for (r, g) in prev.into_iter().enumerate() {
+                    if let Some(slot) = carry_active.get_mut(f.came_from[r]) {
+                        *slot = g;
+                    }
+                }
+            }
+            carry_collided = prev_c.unwrap_or_default();
+        }
+        times.networks += started.elapsed().as_secs_f64();
+    }
+    Ok((grad, times))
+}
+
+fn add(a: AppearanceDelta, b: AppearanceDelta) -> AppearanceDelta {
+    AppearanceDelta {
+        opacity_logit: a.opacity_logit + b.opacity_logit,
+        log_scale: a.log_scale + b.log_scale,
+        color: a.color + b.color,
+    }
+}

@@ -1,0 +1,149 @@
+//! The weather Gaussians of one frame from the particles' states, and the way back: the
+//! rasteriser's gradients of those Gaussians → gradients of the states.
+//!
+//! The drawing order is [`weather_sources`](crate::effects::compose::weather_sources)'s
+//! (active particles, their clones, the collided ones), the same as the physics-only
+//! composer's, so a baked frame and a physics frame draw the same Gaussians in the same
+//! slots. A clone moves with its particle and shares its deltas, so its gradient is added
+//! to its particle's.
+
+use glam::Vec3;
+use rayon::prelude::*;
+
+use super::model::{NeuralDynamics, ParticleClass};
+use super::recurrence::{ActiveState, ActiveStateGrad, AppearanceDelta, CollidedState, DrawnGrad, Recurrence};
+use crate::effects::compose::{WeatherSource, WeatherSplat};
+use crate::render::diff::WeatherGradients;
+
+/// One frame's particles as the networks hold them.
+#[derive(Debug, Clone, Copy)]
+pub struct FrameStates<'a> {
+    /// Frame index.
+    pub frame: u32,
+    /// Active particles, in the frame's order.
+    pub active: &'a [ActiveState],
+    /// Their ids (for clone offsets).
+    pub ids: &'a [u32],
+    /// Collided particles, oldest first.
+    pub collided: &'a [CollidedState],
+}
+
+/// The shared appearances of the *fixed appearance* ablation, as deltas (active, collided).
+fn shared(dynamics: &NeuralDynamics) -> Option<[AppearanceDelta; 2]> {
+    dynamics.shared.as_ref().map(|s| {
+        s.clone().map(|a| AppearanceDelta {
+            opacity_logit: a.delta[0],
+            log_scale: Vec3::from_slice(&a.delta[1..4]),
+            color: Vec3::from_slice(&a.delta[4..7]),
+        })
+    })
+}
+
+/// The Gaussians of `sources` for the frame's states; `clone_offset(id, k)` places clones.
+pub fn draw_weather(
+    recurrence: &Recurrence,
+    dynamics: &NeuralDynamics,
+    states: &FrameStates<'_>,
+    sources: &[WeatherSource],
+    clone_offset: &(dyn Fn(u32, u32) -> Vec3 + Sync),
+) -> Vec<WeatherSplat> {
+    let shared = shared(dynamics);
+    let (sa, sc) = (shared.map(|s| s[0]), shared.map(|s| s[1]));
+    let t = states.frame;
+    sources
+        .par_iter()
+        .map(|src| match *src {
+            WeatherSource::Active(i) => recurrence.draw_active(&states.active[i], t, sa),
+            WeatherSource::Clone(i, k) => {
+                recurrence.draw_clone(&states.active[i], t, clone_offset(states.ids[i], k), sa)
+            }
+            WeatherSource::Collided(j) => recurrence.draw_collided(&states.collided[j], sc),
+        })
+        .collect()
+}
+
+/// The drawn gradient of Gaussian `i` from the rasteriser's gradients (activated opacity and
+/// RGB colour, the stored quaternion).
+pub fn drawn_grad(g: &WeatherGradients, i: usize) -> DrawnGrad {
+    DrawnGrad {
+        position: g.position[i],
+        log_scale: g.log_scale[i],
+        rotation: g.rotation[i],
+        opacity: g.opacity[i],
+        color: g.color[i],
+    }
+}
+
+/// Gradients of a frame's states from the gradients of its drawn Gaussians.
+#[derive(Debug, Clone, Default)]
+pub struct StateGrads {
+    /// Per active particle.
+    pub active: Vec<ActiveStateGrad>,
+    /// Per collided particle.
+    pub collided: Vec<AppearanceDelta>,
+    /// The shared appearances (active, collided) of the ablation.
+    pub shared: [AppearanceDelta; 2],
+}
+
+/// ∂L/∂states from ∂L/∂(each drawn Gaussian) (`grads[s]` for `sources[s]`).
+pub fn draw_weather_backward(
+    recurrence: &Recurrence,
+    dynamics: &NeuralDynamics,
+    states: &FrameStates<'_>,
+    sources: &[WeatherSource],
+    grads: &[DrawnGrad],
+) -> StateGrads {
+    let shared = shared(dynamics);
+    let t = states.frame;
+    let mut out = StateGrads {
+        active: vec![ActiveStateGrad::default(); states.active.len()],
+        collided: vec![AppearanceDelta::default(); states.collided.len()],
+        shared: Default::default(),
+    };
+    for (src, g) in sources.iter().zip(grads) {
+        if *g == DrawnGrad::default() {
+            continue;
+        }
+        match *src {
+            WeatherSource::Active(i) | WeatherSource::Clone(i, _) => {
+                let s = &states.active[i];
+                let mut sg = match src {
+                    WeatherSource::Active(_) => recurrence.draw_active_backward(s, t, g),
+                    _ => recurrence.draw_clone_backward(s, t, g),
+                };
+                if let Some(sh) = shared {
+                    let d = match src {
+                        WeatherSource::Active(_) => {
+                            recurrence.draw_shared_backward(ParticleClass::Active, &sh[0], t, g)
+                        }
+                        _ => recurrence.draw_clone_shared_backward(&sh[0], t, g),
+                    };
+                    out.shared[0] = add(out.shared[0], d);
+                    sg.delta = AppearanceDelta::default();
+                }
+                let a = &mut out.active[i];
+                a.offset += sg.offset;
+                a.spin += sg.spin;
+                a.delta = add(a.delta, sg.delta);
+            }
+            WeatherSource::Collided(j) => match shared {
+                Some(sh) => {
+                    out.shared[1] =
+                        add(out.shared[1], recurrence.draw_shared_backward(ParticleClass::Collided, &sh[1], t, g))
+                }
+                None => {
+                    out.collided[j] = add(out.collided[j], recurrence.draw_collided_backward(&states.collided[j], g))
+                }
+            },
+        }
+    }
+    out
+}
+
+fn add(a: AppearanceDelta, b: AppearanceDelta) -> AppearanceDelta {
+    AppearanceDelta {
+        opacity_logit: a.opacity_logit + b.opacity_logit,
+        log_scale: a.log_scale + b.log_scale,
+        color: a.color + b.color,
+    }
+}

@@ -1,0 +1,149 @@
+//! Playing baked networks over a simulated run: a stage after the simulation step, fed the
+//! same [`FrameComposer`] the physics-only frames come from.
+//!
+//! As the paper renders, the recurrence runs from the first frame over the whole run: each
+//! particle starts from the preset's appearance when it appears (emitted, or collided) and
+//! is stepped by its class's network every later frame it is seen in. Call
+//! [`BakedPlayback::advance`] after every [`FrameComposer::push`], then draw with
+//! [`BakedPlayback::weather_gaussians`]. With untrained (zero-head) networks the result
+//! equals [`FrameComposer::weather_gaussians`] bit for bit.
+
+use std::collections::HashMap;
+
+use glam::Vec3;
+
+use super::draw::{FrameStates, draw_weather};
+use super::model::NeuralDynamics;
+use super::recurrence::{ActiveState, AppearanceDelta, CollidedState, Recurrence};
+use crate::effects::compose::{FrameComposer, clone_offset, encode_splats};
+use crate::effects::preset::CloneSettings;
+use crate::scene::frame::SimFrame;
+use crate::splat::GaussianCloud;
+
+/// A baked effect being played frame by frame.
+#[derive(Debug, Clone)]
+pub struct BakedPlayback {
+    dynamics: NeuralDynamics,
+    recurrence: Recurrence,
+    clone_key: u64,
+    clones: Option<CloneSettings>,
+    /// Frame of the states (None before the first advance).
+    frame: Option<u32>,
+    ids: Vec<u32>,
+    active: Vec<ActiveState>,
+    collided: Vec<CollidedState>,
+}
+
+impl BakedPlayback {
+    /// Plays `dynamics` over the frames `composer` is fed (its preset, its clone key) in the
+    /// box `frame`.
+    pub fn new(dynamics: NeuralDynamics, composer: &FrameComposer, frame: SimFrame) -> Self {
+        let preset = composer.preset();
+        Self {
+            dynamics,
+            recurrence: Recurrence::for_preset(preset, frame),
+            clone_key: composer.clone_key(),
+            clones: preset.appearance.clones.clone(),
+            frame: None,
+            ids: Vec::new(),
+            active: Vec::new(),
+            collided: Vec::new(),
+        }
+    }
+
+    /// The networks.
+    pub fn dynamics(&self) -> &NeuralDynamics {
+        &self.dynamics
+    }
+
+    /// Steps every particle to the composer's current frame.
+    pub fn advance(&mut self, composer: &FrameComposer) {
+        let t = composer.frame();
+        let continuing = self.frame.is_some_and(|f| f + 1 == t);
+        let previous: HashMap<u32, usize> =
+            if continuing { self.ids.iter().enumerate().map(|(k, &id)| (id, k)).collect() } else { HashMap::new() };
+        let frame_active = composer.active();
+        // Particles seen last frame are stepped; new ones start fresh.
+        let mut stepped_at = Vec::new();
+        let mut prev = Vec::new();
+        let mut sim = Vec::new();
+        for (k, &(id, p, q)) in frame_active.iter().enumerate() {
+            if let Some(&j) = previous.get(&id) {
+                stepped_at.push(k);
+                prev.push(self.active[j]);
+                sim.push((p, q));
+            }
+        }
+        let tape = self.recurrence.step_active(&self.dynamics, t, prev, &sim, false);
+        let mut next: Vec<ActiveState> =
+            frame_active.iter().map(|&(_, p, q)| ActiveState::fresh(p, q, Vec3::ZERO)).collect();
+        for (k, s) in stepped_at.into_iter().zip(tape.next) {
+            next[k] = s;
+        }
+        self.ids = frame_active.iter().map(|&(id, ..)| id).collect();
+        self.active = next;
+
+        let drawn = composer.collided();
+        let old = if continuing { self.collided.len().min(drawn.len()) } else { 0 };
+        let prev: Vec<CollidedState> = self.collided.drain(..).take(old).collect();
+        let mut collided = self.recurrence.step_collided(&self.dynamics, t, prev, false).next;
+        collided.extend(drawn[old..].iter().map(|s| CollidedState {
+            position: s.position,
+            rotation: s.rotation,
+            delta: AppearanceDelta::default(),
+        }));
+        self.collided = collided;
+        self.frame = Some(t);
+    }
+
+    /// Drops the `n` oldest collided particles (endless mode, in step with
+    /// [`FrameComposer::drop_oldest_collided`]).
+    pub fn drop_oldest_collided(&mut self, n: usize) {
+        let n = n.min(self.collided.len());
+        self.collided.drain(..n);
+    }
+
+    /// The baked weather Gaussians of the current frame (the composer's drawing order).
+    pub fn weather_gaussians(&self, composer: &FrameComposer) -> GaussianCloud {
+        let sources = composer.sources();
+        let states = FrameStates {
+            frame: composer.frame(),
+            active: &self.active,
+            ids: &self.ids,
+            collided: &self.collided[..self.collided.len().min(composer.collided().len())],
+        };
+        let key = self.clone_key;
+        let clones = self.clones.clone();
+        let offset = move |id: u32, k: u32| clones.as_ref().map_or(Vec3::ZERO, |c| clone_offset(key, c, id, k));
+        let splats = draw_weather(&self.recurrence, &self.dynamics, &states, &sources, &offset);
+        let n = splats.len();
+        encode_splats(splats, n)
+    }
+
+    /// Mean distance between the drawn and the simulated positions of the active particles
+    /// this frame, scene units, and how many there are (the paper's Avg. Drift, Eq. 9, for
+    /// one frame).
+    pub fn drift(&self) -> (f64, usize) {
+        let n = self.active.len();
+        if n == 0 {
+            return (0.0, 0);
+        }
+        let total: f64 =
+            self.active.iter().map(|s| f64::from(self.recurrence.frame.vector_to_scene(s.offset).length())).sum();
+        (total / n as f64, n)
+    }
+
+    /// The rotation corrections are all the identity and the appearance deltas zero (an
+    /// untrained or motion-free bake).
+    pub fn is_physics(&self) -> bool {
+        self.active
+            .iter()
+            .all(|s| s.offset == Vec3::ZERO && s.spin == glam::Vec4::W && s.delta == AppearanceDelta::default())
+            && self.collided.iter().all(|s| s.delta == AppearanceDelta::default())
+    }
+
+    /// The state of active particle `k` of the current frame (tests and reports).
+    pub fn active_state(&self, k: usize) -> Option<&ActiveState> {
+        self.active.get(k)
+    }
+}
