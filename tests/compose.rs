@@ -2,24 +2,21 @@
 //! they look (warm-up ramp, collided shape, sand flattened along the normal), and how rain's
 //! wetness darkens the scene — on hand-built records and on a real short simulation.
 
+mod common;
+
+use common::weather::{block, block_gaussians, frame, small};
+
 use bevy_splat_weather::effects::collision::collided_gaussian;
 use bevy_splat_weather::effects::compose::{ComposeError, FrameComposer};
 use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation};
 use bevy_splat_weather::effects::trajectory::{FrameRecord, FreezeEvent, TrajectoryHeader};
 use bevy_splat_weather::effects::{EffectPreset, builtin_preset};
-use bevy_splat_weather::mesh::{CollisionMesh, box_mesh};
 use bevy_splat_weather::rng::SplitMix64;
-use bevy_splat_weather::scene::frame::SimFrame;
 use bevy_splat_weather::splat::{GaussianCloud, sigmoid};
 use glam::{Quat, Vec3};
 
 fn preset(name: &str) -> EffectPreset {
     builtin_preset(name).expect("built-in preset")
-}
-
-/// Scene space is the box shifted down by 0.05 (scene ground y = 0 at box height 0.05).
-fn frame() -> SimFrame {
-    SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::new(0.0, 0.05, 0.0)).expect("frame")
 }
 
 /// A record with `n` active particles (ids `first..first+n`) and the given freezes.
@@ -274,37 +271,6 @@ fn from_header_needs_the_mesh_bounds_only_for_mesh_wetness() {
 }
 
 // --- a real short simulation -----------------------------------------------------------
-
-fn small(name: &str, per_batch: u32) -> EffectPreset {
-    let mut p = preset(name);
-    p.grid_resolution = 32;
-    p.emitter.particles_per_batch = per_batch;
-    p.emitter.region.min = Vec3::new(0.35, 0.33, 0.35);
-    p.emitter.region.max = Vec3::new(0.65, 0.38, 0.65);
-    p
-}
-
-fn block() -> CollisionMesh {
-    CollisionMesh::new(box_mesh(Vec3::new(0.5, 0.1, 0.5), Vec3::new(0.2, 0.1, 0.2), Quat::IDENTITY)).expect("mesh")
-}
-
-/// The scene's Gaussians on the block's top and sides, a quarter cell apart at 32³: the
-/// stationary mass that stops the weather on the block.
-fn block_gaussians() -> Vec<Vec3> {
-    let step = 1.0 / 128.0;
-    let n = (0.4 / step) as i32;
-    let mut pts = Vec::new();
-    for a in 0..=n {
-        for b in 0..=n {
-            let (u, v) = (0.3 + a as f32 * step, b as f32 * step);
-            pts.push(Vec3::new(u, 0.2, 0.3 + v * 2.0));
-            if v <= 0.2 {
-                pts.extend([Vec3::new(u, v, 0.3), Vec3::new(u, v, 0.7), Vec3::new(0.3, v, u), Vec3::new(0.7, v, u)]);
-            }
-        }
-    }
-    pts
-}
 
 fn simulation(preset: &EffectPreset, seed: u64) -> WeatherSimulation {
     let stationary = block_gaussians();

@@ -341,3 +341,79 @@ fn collision_meshes_load_from_files_and_from_bevy_meshes() {
     let e = CollisionMeshAsset::from_mesh(&lines, "lines").expect_err("no triangles");
     assert!(e.to_string().contains("lines") && e.to_string().contains("TriangleList"), "{e}");
 }
+
+#[test]
+fn a_baked_effect_plays_its_networks_after_every_step() {
+    use bevy_splat_weather::bake::BakedEffect;
+    use bevy_splat_weather::bake::asset::{BakeMetadata, FinalLosses};
+    use bevy_splat_weather::dynamics::{BakedPlayback, DynamicsConfig, NeuralDynamics};
+    use bevy_splat_weather::hash::{cloud_hash, hex};
+    use bevy_splat_weather::plugin::BakedWeather;
+
+    let dir = tempfile::tempdir().expect("tempdir");
+    let preset = small_snow(40, 30);
+    let (cloud, mesh) = block_scene();
+    // Networks that visibly act: every flake drifts along +x and turns bluer each frame.
+    let mut dynamics = NeuralDynamics::new(DynamicsConfig::default(), 3);
+    dynamics.active.mlp.motion_head.as_mut().expect("motion head").bias[..3].copy_from_slice(&[0.3, 0.0, 0.0]);
+    dynamics.active.mlp.appearance_head.bias[4..7].copy_from_slice(&[-0.01, -0.01, 0.0]);
+    let metadata = BakeMetadata {
+        scene_hash: hex(cloud_hash(&cloud)),
+        scene_gaussians: cloud.len() as u64,
+        trajectory_hash: "0".into(),
+        trajectory_seed: 0,
+        trajectory_frames: 30,
+        steps: 7,
+        guidance: "test".into(),
+        weighting: bevy_splat_weather::bake::Weighting::Adaptive,
+        through_time: false,
+        clip_frames: 9,
+        size: (720, 480),
+        seed: 0,
+        final_losses: FinalLosses::default(),
+        avg_drift: None,
+        created: "2026-12-16T00:00:00Z".into(),
+        software: "test".into(),
+    };
+    let baked = BakedEffect::new(preset.clone(), dynamics.clone(), metadata);
+    baked.save(&dir.path().join("snow.baked.ron")).expect("save");
+
+    let mut app = app(dir.path());
+    let handle: Handle<BakedWeather> = app.world().resource::<AssetServer>().load("snow.baked.ron");
+    let scene = app
+        .world_mut()
+        .resource_mut::<Assets<SplatCloud>>()
+        .add(SplatCloud { cloud: cloud.clone(), format: SplatFormat::InriaPly });
+    let mesh_handle =
+        app.world_mut().resource_mut::<Assets<CollisionMeshAsset>>().add(CollisionMeshAsset(mesh.clone()));
+    let seed = 4;
+    let effect = app
+        .world_mut()
+        .spawn(WeatherEffect { scene: Some(scene), mesh: Some(mesh_handle), seed, ..WeatherEffect::baked(handle) })
+        .id();
+    run_until(&mut app, "the baked run to finish", |app| stats(app, effect).finished);
+    let s = stats(&app, effect);
+    assert_eq!(s.baked.as_deref(), Some("7 steps, test"), "{s:?}");
+    assert!(s.last_error.is_none(), "{s:?}");
+
+    // The same frames from the core: simulate, compose, play the networks.
+    let prepared = prepare_scene(&cloud, Some(&mesh), &GroundOptions::default()).expect("prepare");
+    let mut sim = WeatherSimulation::new(SimulationSetup {
+        preset: &preset,
+        frame: prepared.frame,
+        stationary: &prepared.stationary,
+        mesh: Some(mesh.clone()),
+        seed,
+    })
+    .expect("sim");
+    let mut composer = FrameComposer::new(&preset, &prepared.frame, Some(mesh.bounds()), seed);
+    let mut playback = BakedPlayback::new(dynamics, &composer, prepared.frame);
+    for _ in 0..30 {
+        composer.push(&sim.step().expect("step").record);
+        playback.advance(&composer);
+    }
+    let want = playback.weather_gaussians(&composer);
+    let got = drawn(&mut app, effect);
+    assert!(got == want, "the plugin drew {} Gaussians, the core's baked playback {}", got.len(), want.len());
+    assert!(got != composer.weather_gaussians(), "the networks changed the weather");
+}

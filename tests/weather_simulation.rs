@@ -2,55 +2,15 @@
 //! mesh and the ground, freeze by their effect's rule, snap outside the mesh, wet the
 //! surfaces (rain), and the run is a deterministic function of its seed.
 
+mod common;
+
+use common::weather::{block, block_gaussians, frame, small};
+
+use bevy_splat_weather::effects::EffectPreset;
 use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation};
 use bevy_splat_weather::effects::trajectory::FrameRecord;
-use bevy_splat_weather::effects::{EffectPreset, builtin_preset};
-use bevy_splat_weather::mesh::{CollisionMesh, box_mesh};
-use bevy_splat_weather::scene::frame::SimFrame;
-use glam::{Quat, Vec3};
-
-/// Scene space is simulation space shifted down by 0.05: the scene's ground y = 0 sits at the
-/// box's ground height 0.05.
-fn frame() -> SimFrame {
-    SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::new(0.0, 0.05, 0.0)).expect("frame")
-}
-
-/// A preset made small: 32³ grid, a low emission band right above a box, few particles.
-fn small(name: &str, per_batch: u32) -> EffectPreset {
-    let mut p = builtin_preset(name).expect("preset");
-    p.grid_resolution = 32;
-    p.emitter.particles_per_batch = per_batch;
-    p.emitter.region.min = Vec3::new(0.35, 0.33, 0.35);
-    p.emitter.region.max = Vec3::new(0.65, 0.38, 0.65);
-    p
-}
-
-/// A box standing on the scene's ground: top face at scene y = 0.2 (box y = 0.25); the
-/// emission band (box y 0.33–0.38) lies above it.
-fn block() -> CollisionMesh {
-    CollisionMesh::new(box_mesh(Vec3::new(0.5, 0.1, 0.5), Vec3::new(0.2, 0.1, 0.2), Quat::IDENTITY)).expect("mesh")
-}
-
-/// The scene's Gaussians on the block's surface (as a capture would have them), spaced a
-/// quarter cell apart at 32³: they become the stationary mass that stops the weather.
-fn block_gaussians() -> Vec<Vec3> {
-    let step = 1.0 / 128.0;
-    let mut pts = Vec::new();
-    let n = (0.4 / step) as i32;
-    for a in 0..=n {
-        for b in 0..=n {
-            let (u, v) = (0.3 + a as f32 * step, b as f32 * step);
-            pts.push(Vec3::new(u, 0.2, 0.3 + v * 2.0)); // top
-            if v <= 0.2 {
-                pts.push(Vec3::new(u, v, 0.3));
-                pts.push(Vec3::new(u, v, 0.7));
-                pts.push(Vec3::new(0.3, v, u));
-                pts.push(Vec3::new(0.7, v, u));
-            }
-        }
-    }
-    pts
-}
+use bevy_splat_weather::mesh::CollisionMesh;
+use glam::Vec3;
 
 fn run(
     preset: &EffectPreset,

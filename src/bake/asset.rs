@@ -412,9 +412,12 @@ fn validate_dynamics(d: &NeuralDynamics, source: &str) -> Result<(), BakedError>
     }
 }
 
-/// The current time as UTC ISO 8601 (`2026-12-16T09:30:00Z`).
+/// The current time as UTC ISO 8601 (`2026-12-16T09:30:00Z`), or the time in
+/// `SOURCE_DATE_EPOCH` (seconds since 1970, the reproducible-builds convention) when it is
+/// set, so that the same bake can be made to write the same bytes.
 pub fn utc_now() -> String {
-    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let secs = std::env::var("SOURCE_DATE_EPOCH").ok().and_then(|s| s.trim().parse::<u64>().ok()).unwrap_or(now);
     let days = (secs / 86_400) as i64;
     let rem = secs % 86_400;
     // Howard Hinnant's civil-from-days.

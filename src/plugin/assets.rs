@@ -5,6 +5,7 @@ use bevy::asset::io::Reader;
 use bevy::asset::{AssetLoader, LoadContext};
 use bevy::prelude::*;
 
+use crate::bake::{BakedEffect, BakedError};
 use crate::effects::{EffectPreset, PresetError};
 use crate::splat::{DecodeError, DecodeOrUnknown, GaussianCloud, LoadOptions, SplatFormat, decode_bytes};
 
@@ -131,5 +132,59 @@ impl AssetLoader for WeatherPresetLoader {
 
     fn extensions(&self) -> &[&str] {
         &["weather.ron"]
+    }
+}
+
+/// A baked effect (preset + trained networks) loaded from a `.baked.ron` asset.
+#[derive(Asset, TypePath, Debug, Clone, PartialEq)]
+pub struct BakedWeather(pub BakedEffect);
+
+/// Loads and validates `.baked.ron` baked effects.
+#[derive(Debug, Default, TypePath)]
+pub struct BakedWeatherLoader;
+
+/// Why a baked effect asset failed to load.
+#[derive(Debug, thiserror::Error)]
+pub enum BakedLoaderError {
+    /// The asset source could not be read.
+    #[error("{path}: cannot read: {source}")]
+    Io {
+        /// Asset path.
+        path: String,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file is not UTF-8.
+    #[error("{path}: not UTF-8 text")]
+    NotText {
+        /// Asset path.
+        path: String,
+    },
+    /// Parsing or validation failed (the message names the file, the field and the problem).
+    #[error(transparent)]
+    Baked(#[from] BakedError),
+}
+
+impl AssetLoader for BakedWeatherLoader {
+    type Asset = BakedWeather;
+    type Settings = ();
+    type Error = BakedLoaderError;
+
+    async fn load(
+        &self,
+        reader: &mut dyn Reader,
+        _settings: &(),
+        load_context: &mut LoadContext<'_>,
+    ) -> Result<BakedWeather, BakedLoaderError> {
+        let path = load_context.path().to_string();
+        let mut bytes = Vec::new();
+        reader.read_to_end(&mut bytes).await.map_err(|source| BakedLoaderError::Io { path: path.clone(), source })?;
+        let text = String::from_utf8(bytes).map_err(|_| BakedLoaderError::NotText { path: path.clone() })?;
+        Ok(BakedWeather(BakedEffect::from_ron_str(&text, &path)?))
+    }
+
+    fn extensions(&self) -> &[&str] {
+        &[crate::bake::BAKED_EXTENSION]
     }
 }

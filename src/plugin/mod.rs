@@ -5,7 +5,7 @@
 //! | plugin | what it adds |
 //! |---|---|
 //! | [`SplatAssetPlugin`] | the [`SplatCloud`] asset and its loader for every readable splat format |
-//! | [`WeatherPresetPlugin`] | the [`WeatherPreset`] asset and its `.weather.ron` loader |
+//! | [`WeatherPresetPlugin`] | the [`WeatherPreset`] and [`BakedWeather`] assets and their `.weather.ron` / `.baked.ron` loaders |
 //! | [`SplatRenderPlugin`] | GPU splatting: every visible cloud drawn by every 3D camera, depth-sorted together |
 //! | [`WeatherPlugin`] | live [`WeatherEffect`]s: the [`CollisionMeshAsset`] loader, fixed-tick simulation into [`DynamicSplats`] |
 //!
@@ -31,7 +31,8 @@ pub use weather::{
 };
 
 pub use assets::{
-    PresetLoaderError, SplatCloud, SplatCloudLoader, SplatLoaderError, WeatherPreset, WeatherPresetLoader,
+    BakedLoaderError, BakedWeather, BakedWeatherLoader, PresetLoaderError, SplatCloud, SplatCloudLoader,
+    SplatLoaderError, WeatherPreset, WeatherPresetLoader,
 };
 
 /// Everything bevy_splat_weather adds to an app.
@@ -54,12 +55,16 @@ impl Plugin for SplatAssetPlugin {
     }
 }
 
-/// Registers [`WeatherPreset`] and its `.weather.ron` loader.
+/// Registers [`WeatherPreset`] and [`BakedWeather`] with their `.weather.ron` and
+/// `.baked.ron` loaders.
 #[derive(Debug, Default)]
 pub struct WeatherPresetPlugin;
 
 impl Plugin for WeatherPresetPlugin {
     fn build(&self, app: &mut App) {
-        app.init_asset::<WeatherPreset>().register_asset_loader(WeatherPresetLoader);
+        app.init_asset::<WeatherPreset>()
+            .register_asset_loader(WeatherPresetLoader)
+            .init_asset::<BakedWeather>()
+            .register_asset_loader(BakedWeatherLoader);
     }
 }

@@ -9,6 +9,8 @@
 
 use std::path::{Component, Path, PathBuf};
 
+pub mod weather;
+
 /// Environment variable that overrides the test-data folder.
 pub const TESTDATA_ENV: &str = "SPLAT_WEATHER_TESTDATA";
 

@@ -7,11 +7,13 @@ use std::time::Instant;
 use anyhow::{Result, bail};
 use clap::Args;
 
+use bevy_splat_weather::bake::BakedEffect;
+use bevy_splat_weather::dynamics::BakedPlayback;
 use bevy_splat_weather::effects::compose::FrameComposer;
 use bevy_splat_weather::effects::trajectory::{TrajectoryFileWriter, TrajectoryFlags, TrajectoryHeader};
 use bevy_splat_weather::render::RenderOptions;
 
-use crate::render_cmd::{FrameSink, orbit_around, orbit_cameras, parse_size};
+use crate::render_cmd::{FrameSink, load_baked, orbit_around, orbit_cameras, parse_size};
 use crate::{ensure_parent, load_preset_arg, load_scene, new_simulation};
 
 /// Simulated frames of the default demo: 250 frames × 4 ms = 1 s of weather, long enough for
@@ -58,6 +60,12 @@ pub struct DemoArgs {
     /// GIF frames per second.
     #[arg(long, default_value_t = 12)]
     pub fps: u32,
+    /// Play a baked effect (.baked.ron from `bake`; its preset replaces --effect).
+    #[arg(long)]
+    pub baked: Option<PathBuf>,
+    /// Play the baked effect even on another scene than the one it was baked on.
+    #[arg(long)]
+    pub allow_other_scene: bool,
 }
 
 /// Run the demo: one pass that steps the simulation, composes each selected frame and
@@ -69,13 +77,16 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     if args.every == 0 {
         bail!("--every 0: must be at least 1");
     }
-    let mut preset = load_preset_arg(&args.effect)?;
+    let mut preset = match &args.baked {
+        Some(path) => BakedEffect::load(path)?.preset,
+        None => load_preset_arg(&args.effect)?,
+    };
     let frames = args.frames.unwrap_or(DEMO_FRAMES.min(preset.frames));
     if frames == 0 {
         bail!("--frames 0: must be at least 1");
     }
     preset.frames = frames;
-    let stem = preset.name.clone();
+    let stem = if args.baked.is_some() { format!("{}-baked", preset.name) } else { preset.name.clone() };
     let scene = load_scene(args.scene.as_deref(), args.mesh.as_deref(), args.up.as_deref())?;
     println!(
         "scene:      {} ({} Gaussians, {} stationary)",
@@ -90,6 +101,14 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let mut sim = new_simulation(&scene, &preset, args.seed)?;
     let frame = scene.prepared.frame;
     let mut composer = FrameComposer::new(&preset, &frame, scene.wetness_bounds, args.seed);
+    let mut playback = match &args.baked {
+        Some(path) => {
+            let header = TrajectoryHeader::new(preset.clone(), frame);
+            let baked = load_baked(path, &header, &scene.cloud, args.allow_other_scene)?;
+            Some(BakedPlayback::new(baked.dynamics, &composer, frame))
+        }
+        None => None,
+    };
     let mut writer = match &args.traj {
         Some(path) => {
             ensure_parent(path)?;
@@ -126,6 +145,9 @@ pub fn run(args: &DemoArgs) -> Result<()> {
             w.write_frame(&outcome.record)?;
         }
         composer.push(&outcome.record);
+        if let Some(p) = playback.as_mut() {
+            p.advance(&composer);
+        }
         sink.bar().set_message(format!(
             "sim frame {}/{frames}, {} live, {} frozen",
             f + 1,
@@ -133,7 +155,11 @@ pub fn run(args: &DemoArgs) -> Result<()> {
             sim.totals().frozen
         ));
         if rendered.get(next) == Some(&f) {
-            sink.render_frame(&composer.compose(&scene.cloud), &cameras[next], f)?;
+            let cloud = match &playback {
+                Some(p) => composer.compose_with(&scene.cloud, &p.weather_gaussians(&composer)),
+                None => composer.compose(&scene.cloud),
+            };
+            sink.render_frame(&cloud, &cameras[next], f)?;
             next += 1;
         }
     }

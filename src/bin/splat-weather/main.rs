@@ -2,6 +2,7 @@
 //!
 //! Every subcommand exits 0 on success and non-zero with a one-line cause otherwise.
 
+mod bake_cmd;
 mod demo_cmd;
 mod mesh_cmd;
 mod render_cmd;
@@ -102,6 +103,9 @@ enum Command {
     /// The main job: simulate a weather effect on the demo scene (or --scene) and render an
     /// orbit to `out/demo/<effect>.gif` plus PNG frames.
     Demo(demo_cmd::DemoArgs),
+    /// Train the neural dynamics of a simulated effect (a .wtraj) against a guidance and write
+    /// a .baked.ron, with checkpoints, --resume, a progress line and a report.
+    Bake(Box<bake_cmd::BakeArgs>),
     /// Build the embedded demo scene (ground, bench, tree, rock) as a splat PLY.
     DemoScene {
         /// Output splat file (.ply or .splat).
@@ -132,6 +136,7 @@ fn main() -> ExitCode {
         }
         Command::Render(args) => render_cmd::run(&args).map(|_| ()),
         Command::Demo(args) => demo_cmd::run(&args),
+        Command::Bake(args) => bake_cmd::run(&args),
         Command::Mesh(args) => mesh_cmd::run(&args),
         Command::SimStats { file, every } => sim_stats(&file, every),
         Command::DemoScene { out, mesh_out, seed, gaussians } => demo_scene(&out, mesh_out.as_deref(), seed, gaussians),

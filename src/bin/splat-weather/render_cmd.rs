@@ -7,11 +7,14 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 
+use bevy_splat_weather::bake::BakedEffect;
+use bevy_splat_weather::dynamics::BakedPlayback;
 use bevy_splat_weather::effects::compose::FrameComposer;
-use bevy_splat_weather::effects::trajectory::TrajectoryReader;
+use bevy_splat_weather::effects::trajectory::{TrajectoryHeader, TrajectoryReader};
 use bevy_splat_weather::glam::Vec3;
+use bevy_splat_weather::hash::{cloud_hash, hex};
 use bevy_splat_weather::render::{GifWriter, RenderOptions, render, write_png};
-use bevy_splat_weather::scene::camera::json::read_cameras;
+use bevy_splat_weather::scene::camera::json::{NamedCamera, read_cameras, write_cameras};
 use bevy_splat_weather::scene::camera::path::CameraPath;
 use bevy_splat_weather::scene::{Camera, SimFrame};
 use bevy_splat_weather::splat::GaussianCloud;
@@ -80,6 +83,13 @@ pub struct RenderArgs {
     /// Background colour as r,g,b in [0, 1].
     #[arg(long, default_value = "0,0,0")]
     pub background: String,
+    /// Play a baked effect (.baked.ron from `bake`) over the trajectory: its networks refine
+    /// the weather's motion and appearance from frame 0 on.
+    #[arg(long, requires = "traj")]
+    pub baked: Option<PathBuf>,
+    /// Play the baked effect even on another scene than the one it was baked on.
+    #[arg(long)]
+    pub allow_other_scene: bool,
 }
 
 /// What a render run produced.
@@ -213,6 +223,13 @@ pub fn render_scene(
         reader.as_ref().map(|r| FrameComposer::from_header(r.header(), scene.wetness_bounds)).transpose().context(
             "the trajectory was simulated with a collision mesh: pass the same --mesh to render its wetness",
         )?;
+    let mut playback = match (&args.baked, &reader, &composer) {
+        (Some(path), Some(reader), Some(composer)) => {
+            let baked = load_baked(path, reader.header(), &scene.cloud, args.allow_other_scene)?;
+            Some(BakedPlayback::new(baked.dynamics, composer, reader.header().frame))
+        }
+        _ => None,
+    };
     let options = RenderOptions { background, ..RenderOptions::default() };
     let mut sink = FrameSink::create(&args.out, args.gif.as_deref(), width, height, args.fps, options, count)?;
     let mut next_record = 0u32;
@@ -224,9 +241,15 @@ pub fn render_scene(
                         format!("trajectory ends before frame {target_frame} (--frames beyond the simulated range)")
                     })?;
                     composer.push(&record);
+                    if let Some(p) = playback.as_mut() {
+                        p.advance(composer);
+                    }
                     next_record += 1;
                 }
-                composer.compose(&scene.cloud)
+                match &playback {
+                    Some(p) => composer.compose_with(&scene.cloud, &p.weather_gaussians(composer)),
+                    None => composer.compose(&scene.cloud),
+                }
             }
             _ => scene.cloud.clone(),
         };
@@ -249,6 +272,54 @@ pub fn render_scene(
     Ok(summary)
 }
 
+/// Loads a baked effect and checks it against the run it will play over: the trajectory must
+/// simulate the same effect, and the scene must be the one the effect was baked on (unless
+/// `allow_other_scene`). A different run of the same effect is expected (the networks
+/// generalise over particles) and only noted.
+pub fn load_baked(
+    path: &Path,
+    header: &TrajectoryHeader,
+    scene: &GaussianCloud,
+    allow_other_scene: bool,
+) -> Result<BakedEffect> {
+    let baked = BakedEffect::load(path)?;
+    // The run's length may differ (a demo shows part of a run); everything else must match.
+    let mut same_length = header.preset.clone();
+    same_length.frames = baked.preset.frames;
+    if baked.preset.to_ron_string() != same_length.to_ron_string() {
+        bail!(
+            "{}: baked for the effect `{}` with other settings than the trajectory's `{}`: simulate with the baked \
+             preset (splat-weather effects {} --ron) or bake this trajectory",
+            path.display(),
+            baked.preset.name,
+            header.preset.name,
+            path.display()
+        );
+    }
+    let hash = hex(cloud_hash(scene));
+    if hash != baked.metadata.scene_hash {
+        let message = format!(
+            "{}: baked on another scene (content hash {}, {} Gaussians; this scene {hash}, {} Gaussians)",
+            path.display(),
+            baked.metadata.scene_hash,
+            baked.metadata.scene_gaussians,
+            scene.len()
+        );
+        if !allow_other_scene {
+            bail!("{message}; pass --allow-other-scene to play it anyway");
+        }
+        eprintln!("warning: {message}");
+    }
+    println!(
+        "baked:    {} ({} steps, guidance {}, Avg. Drift {})",
+        path.display(),
+        baked.metadata.steps,
+        baked.metadata.guidance,
+        baked.metadata.avg_drift.map_or_else(|| "n/a".into(), |d| format!("{d:.3e}"))
+    );
+    Ok(baked)
+}
+
 /// Rasterises frames and writes them as PNGs (and GIF frames), with a progress bar.
 pub struct FrameSink {
     out: PathBuf,
@@ -260,6 +331,8 @@ pub struct FrameSink {
     frames: usize,
     raster_secs: f64,
     max_gaussians: usize,
+    /// The camera of every frame written, for `cameras.json`.
+    cameras: Vec<NamedCamera>,
 }
 
 impl FrameSink {
@@ -296,6 +369,7 @@ impl FrameSink {
             frames: 0,
             raster_secs: 0.0,
             max_gaussians: 0,
+            cameras: Vec::new(),
         })
     }
 
@@ -308,11 +382,14 @@ impl FrameSink {
     pub fn render_frame(&mut self, cloud: &GaussianCloud, camera: &Camera, index: u32) -> Result<()> {
         self.max_gaussians = self.max_gaussians.max(cloud.len());
         let t = Instant::now();
-        let image = render(cloud, &camera.resized(self.width, self.height), &self.options);
+        let camera = camera.resized(self.width, self.height);
+        let image = render(cloud, &camera, &self.options);
         let secs = t.elapsed().as_secs_f64();
         self.raster_secs += secs;
         let rgba = image.to_rgba8();
-        write_png(&self.out.join(format!("frame_{index:04}.png")), self.width, self.height, &rgba)?;
+        let name = format!("frame_{index:04}");
+        write_png(&self.out.join(format!("{name}.png")), self.width, self.height, &rgba)?;
+        self.cameras.push(NamedCamera::new(self.cameras.len() as u32, name, camera));
         if let Some(g) = self.gif.as_mut() {
             g.push_frame(&rgba)?;
         }
@@ -322,9 +399,11 @@ impl FrameSink {
         Ok(())
     }
 
-    /// Close the GIF and report.
+    /// Close the GIF, write `cameras.json` (the camera of every frame, named after it) and
+    /// report.
     pub fn finish(self) -> Result<RenderSummary> {
         self.bar.finish_and_clear();
+        write_cameras(self.out.join("cameras.json"), &self.cameras)?;
         if let Some(g) = self.gif {
             g.finish()?;
         }

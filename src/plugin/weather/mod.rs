@@ -10,7 +10,10 @@
 //!    preset's `frame_dt`, so one fixed tick is one simulated frame;
 //! 2. **step** (`FixedUpdate`, [`WeatherSystems::Step`]): every effect simulates one frame
 //!    per fixed tick, at most [`WeatherPlugin::max_steps_per_update`] per app update (a
-//!    simulation slower than real time runs in slow motion instead of piling up ticks);
+//!    simulation slower than real time runs in slow motion instead of piling up ticks). An
+//!    effect with a baked effect ([`WeatherEffect::baked`]) runs its networks' inference
+//!    right after each step ([`crate::dynamics::BakedPlayback`], on the CPU), from the first
+//!    frame on, as the paper renders;
 //! 3. **publish** (`Update`, [`WeatherSystems::Publish`]): after a step, the composer's
 //!    Gaussians go into the [`DynamicSplats`] of a child entity ([`WeatherParticles`]); the
 //!    render side uploads them through change detection. [`WeatherStats`] on the effect
@@ -49,7 +52,7 @@ pub use mesh_asset::{CollisionMeshAsset, CollisionMeshLoader, CollisionMeshLoade
 pub use run::{MOVING_SHARE_WHEN_ACCUMULATING, RECYCLE_SLACK_DIVISOR};
 pub use systems::SCENE_REFRESH_FRAMES;
 
-use super::assets::{SplatCloud, WeatherPreset};
+use super::assets::{BakedWeather, SplatCloud, WeatherPreset};
 use crate::scene::ground::UpAxis;
 #[cfg(doc)]
 use crate::{
@@ -73,8 +76,12 @@ pub const DEFAULT_BOX_FRAME: (Quat, Vec3, f32, Vec3) =
 #[derive(Component, Debug, Clone)]
 #[require(Transform, Visibility, WeatherStats, WeatherEffectState)]
 pub struct WeatherEffect {
-    /// The effect (`.weather.ron`).
+    /// The effect (`.weather.ron`). Unused when `baked` is set: a baked effect brings its
+    /// own preset.
     pub preset: Handle<WeatherPreset>,
+    /// A baked effect (`.baked.ron` from `splat-weather bake`): its preset is simulated and
+    /// its networks refine every frame right after the simulation step.
+    pub baked: Option<Handle<BakedWeather>>,
     /// The scene's Gaussians: they give the ground plane and the simulation box, and those
     /// inside the mesh bounds are the stationary mass. `None`: an empty unit box.
     pub scene: Option<Handle<SplatCloud>>,
@@ -102,6 +109,7 @@ impl WeatherEffect {
     pub fn new(preset: Handle<WeatherPreset>) -> Self {
         Self {
             preset,
+            baked: None,
             scene: None,
             mesh: None,
             up: None,
@@ -111,6 +119,13 @@ impl WeatherEffect {
             wind: Vec3::ZERO,
             draw_scene: false,
         }
+    }
+}
+
+impl WeatherEffect {
+    /// An effect playing a baked effect (its preset and networks), default settings otherwise.
+    pub fn baked(baked: Handle<BakedWeather>) -> Self {
+        Self { baked: Some(baked), ..Self::new(Handle::default()) }
     }
 }
 
@@ -133,6 +148,8 @@ impl Default for EndlessSettings {
 pub struct WeatherStats {
     /// Name of the preset running (empty before the first build).
     pub preset: String,
+    /// The baked effect being played, as `steps, guidance` (None: physics only).
+    pub baked: Option<String>,
     /// Whether a simulation is built and stepping.
     pub running: bool,
     /// A finite run has simulated all of its preset's frames.

@@ -23,6 +23,7 @@ use std::collections::VecDeque;
 
 use glam::Vec3;
 
+use crate::dynamics::{BakedPlayback, NeuralDynamics};
 use crate::effects::EffectPreset;
 use crate::effects::compose::FrameComposer;
 use crate::effects::simulation::{FrameOutcome, SimulationError, SimulationSetup, SimulationTotals, WeatherSimulation};
@@ -55,6 +56,8 @@ pub(super) struct WeatherRun {
     /// Visible collided particles, oldest first (endless mode only), in the composer's order.
     collided: VecDeque<FreezeEvent>,
     recycled: u64,
+    /// The baked networks' inference, after every step (baked effects only).
+    playback: Option<BakedPlayback>,
 }
 
 impl WeatherRun {
@@ -67,12 +70,23 @@ impl WeatherRun {
         mesh: Option<CollisionMesh>,
         seed: u64,
         budget: Option<usize>,
+        dynamics: Option<NeuralDynamics>,
     ) -> Result<Self, SimulationError> {
         let wetness_bounds = mesh.as_ref().map(CollisionMesh::bounds);
         let sim = WeatherSimulation::new(SimulationSetup { preset, frame, stationary, mesh, seed })?;
         let composer = FrameComposer::new(preset, &frame, wetness_bounds, seed);
         let per_active = 1 + preset.appearance.clones.as_ref().map_or(0, |c| c.count_per_particle as usize);
-        Ok(Self { sim, composer, preset: preset.clone(), budget, per_active, collided: VecDeque::new(), recycled: 0 })
+        let playback = dynamics.map(|d| BakedPlayback::new(d, &composer, frame));
+        Ok(Self {
+            sim,
+            composer,
+            preset: preset.clone(),
+            budget,
+            per_active,
+            collided: VecDeque::new(),
+            recycled: 0,
+            playback,
+        })
     }
 
     /// Sets the emission intensity (factor on particles per batch) and the wind, scene units
@@ -121,7 +135,10 @@ impl WeatherRun {
 
     /// The weather's Gaussians of the current frame, scene space.
     pub fn weather_gaussians(&self) -> GaussianCloud {
-        self.composer.weather_gaussians()
+        match &self.playback {
+            Some(p) => p.weather_gaussians(&self.composer),
+            None => self.composer.weather_gaussians(),
+        }
     }
 
     /// The scene darkened by the current wetness.
@@ -141,6 +158,9 @@ impl WeatherRun {
             self.collided.extend(drawn);
         }
         self.composer.push(&outcome.record);
+        if let Some(p) = self.playback.as_mut() {
+            p.advance(&self.composer);
+        }
         Ok(outcome)
     }
 
@@ -162,5 +182,8 @@ impl WeatherRun {
         self.sim.release_frozen(&dropped);
         self.recycled += dropped.len() as u64;
         self.composer.drop_oldest_collided(dropped.len());
+        if let Some(p) = self.playback.as_mut() {
+            p.drop_oldest_collided(dropped.len());
+        }
     }
 }

@@ -15,7 +15,8 @@ use super::{
 use crate::effects::simulation::{WETNESS_SNAPSHOT_INTERVAL, prepare_scene};
 use crate::mesh::CollisionMesh;
 use crate::plugin::{
-    DynamicSplats, PresetLoaderError, SplatCloud, SplatCloudInstance, SplatLoaderError, WeatherPreset,
+    BakedLoaderError, BakedWeather, DynamicSplats, PresetLoaderError, SplatCloud, SplatCloudInstance, SplatLoaderError,
+    WeatherPreset,
 };
 use crate::scene::frame::SimFrame;
 use crate::scene::ground::{GroundOptions, SceneError, UpAxis};
@@ -34,6 +35,7 @@ pub(super) struct StepsThisUpdate(u32);
 #[derive(Debug, Clone, PartialEq)]
 struct BuildKey {
     preset: AssetId<WeatherPreset>,
+    baked: Option<AssetId<BakedWeather>>,
     scene: SceneKey,
     seed: u64,
     budget: Option<usize>,
@@ -51,6 +53,7 @@ impl BuildKey {
     fn of(effect: &WeatherEffect) -> Self {
         Self {
             preset: effect.preset.id(),
+            baked: effect.baked.as_ref().map(Handle::id),
             scene: SceneKey {
                 scene: effect.scene.as_ref().map(Handle::id),
                 mesh: effect.mesh.as_ref().map(Handle::id),
@@ -107,6 +110,8 @@ pub(super) fn reset_step_count(mut steps: ResMut<StepsThisUpdate>) {
 pub(super) struct AssetMessages<'w, 's> {
     presets: MessageReader<'w, 's, AssetEvent<WeatherPreset>>,
     preset_failures: MessageReader<'w, 's, AssetLoadFailedEvent<WeatherPreset>>,
+    baked: MessageReader<'w, 's, AssetEvent<BakedWeather>>,
+    baked_failures: MessageReader<'w, 's, AssetLoadFailedEvent<BakedWeather>>,
     scenes: MessageReader<'w, 's, AssetEvent<SplatCloud>>,
     scene_failures: MessageReader<'w, 's, AssetLoadFailedEvent<SplatCloud>>,
     meshes: MessageReader<'w, 's, AssetEvent<CollisionMeshAsset>>,
@@ -122,10 +127,34 @@ pub(super) fn track_changes(
     mut removed: RemovedComponents<WeatherEffect>,
     orphans: Query<&WeatherEffectState, Without<WeatherEffect>>,
 ) {
-    let AssetMessages { presets, preset_failures, scenes, scene_failures, meshes, mesh_failures } = &mut messages;
+    let AssetMessages {
+        presets,
+        preset_failures,
+        baked,
+        baked_failures,
+        scenes,
+        scene_failures,
+        meshes,
+        mesh_failures,
+    } = &mut messages;
     for event in presets.read() {
         if let AssetEvent::Modified { id } = event {
             effects.iter_mut().filter(|(_, e, ..)| e.preset.id() == *id).for_each(|(.., mut s, _)| s.0.rebuild = true);
+        }
+    }
+    for event in baked.read() {
+        if let AssetEvent::Modified { id } = event {
+            let uses = |e: &WeatherEffect| e.baked.as_ref().is_some_and(|h| h.id() == *id);
+            effects.iter_mut().filter(|(_, e, ..)| uses(e)).for_each(|(.., mut s, _)| s.0.rebuild = true);
+        }
+    }
+    for failure in baked_failures.read() {
+        let uses = |e: &WeatherEffect| e.baked.as_ref().is_some_and(|h| h.id() == failure.id);
+        for (entity, _, state, mut stats) in effects.iter_mut().filter(|(_, e, ..)| uses(e)) {
+            let keeps = if state.0.run.is_some() { "; it keeps running with the last good one" } else { "" };
+            let message = describe_load_error(&failure.error);
+            warn!("weather effect {entity}: baked effect failed to load{keeps}: {message}");
+            stats.last_error = Some(message);
         }
     }
     for event in scenes.read() {
@@ -182,6 +211,7 @@ fn describe_load_error(error: &AssetLoadError) -> String {
     if let AssetLoadError::AssetLoaderError(e) = error {
         let inner = e.error();
         let ours = (inner.downcast_ref::<PresetLoaderError>().map(ToString::to_string))
+            .or_else(|| inner.downcast_ref::<BakedLoaderError>().map(ToString::to_string))
             .or_else(|| inner.downcast_ref::<SplatLoaderError>().map(ToString::to_string))
             .or_else(|| inner.downcast_ref::<CollisionMeshLoaderError>().map(ToString::to_string));
         if let Some(message) = ours {
@@ -191,16 +221,24 @@ fn describe_load_error(error: &AssetLoadError) -> String {
     error.to_string()
 }
 
+/// The assets an effect is built from.
+#[derive(SystemParam)]
+pub(super) struct EffectAssets<'w> {
+    presets: Res<'w, Assets<WeatherPreset>>,
+    baked: Res<'w, Assets<BakedWeather>>,
+    scenes: Res<'w, Assets<SplatCloud>>,
+    meshes: Res<'w, Assets<CollisionMeshAsset>>,
+}
+
 /// Builds (or rebuilds) the simulation of every effect whose inputs changed and are loaded.
 pub(super) fn build_effects(
     mut commands: Commands,
     settings: Res<WeatherSettings>,
     mut fixed: ResMut<Time<Fixed>>,
-    presets: Res<Assets<WeatherPreset>>,
-    scenes: Res<Assets<SplatCloud>>,
-    meshes: Res<Assets<CollisionMeshAsset>>,
+    assets: EffectAssets,
     mut effects: Query<(Entity, &WeatherEffect, &mut WeatherEffectState, &mut WeatherStats)>,
 ) {
+    let EffectAssets { presets, baked, scenes, meshes } = &assets;
     for (entity, effect, mut state, mut stats) in &mut effects {
         let state = &mut state.0;
         let key = BuildKey::of(effect);
@@ -208,7 +246,20 @@ pub(super) fn build_effects(
             continue;
         }
         // Wait for every asset (a failed load is reported by `track_changes`).
-        let Some(preset) = presets.get(&effect.preset) else { continue };
+        let baked_effect = match &effect.baked {
+            Some(h) => match baked.get(h) {
+                Some(b) => Some(&b.0),
+                None => continue,
+            },
+            None => None,
+        };
+        let preset = match baked_effect {
+            Some(b) => &b.preset,
+            None => match presets.get(&effect.preset) {
+                Some(p) => &p.0,
+                None => continue,
+            },
+        };
         let scene = match &effect.scene {
             Some(h) => match scenes.get(h) {
                 Some(s) => Some(s),
@@ -234,7 +285,16 @@ pub(super) fn build_effects(
             };
         }
         let Some(prepared) = &state.prepared else { continue };
-        let preset = &preset.0;
+        if let (Some(b), Some(scene)) = (baked_effect, scene) {
+            let hash = crate::hash::hex(crate::hash::cloud_hash(&scene.cloud));
+            if hash != b.metadata.scene_hash {
+                warn!(
+                    "weather effect {entity}: the baked effect was baked on another scene (content hash {}, this one {hash}); \
+                     playing it anyway",
+                    b.metadata.scene_hash
+                );
+            }
+        }
         match WeatherRun::new(
             preset,
             prepared.frame,
@@ -242,6 +302,7 @@ pub(super) fn build_effects(
             prepared.mesh.clone(),
             effect.seed,
             key.budget,
+            baked_effect.map(|b| b.dynamics.clone()),
         ) {
             Ok(run) => {
                 info!(
@@ -256,6 +317,7 @@ pub(super) fn build_effects(
                 }
                 *stats = WeatherStats {
                     preset: preset.name.clone(),
+                    baked: baked_effect.map(|b| format!("{} steps, {}", b.metadata.steps, b.metadata.guidance)),
                     running: true,
                     builds: stats.builds + 1,
                     particles_drawn: stats.particles_drawn,

@@ -1,0 +1,92 @@
+//! A small weather scene shared by the simulation, composition and bake tests: a 0.4 × 0.2
+//! × 0.4 block on the ground of the unit box, its Gaussians (the stationary mass, and a
+//! scene to render), and presets made small enough for debug-build tests.
+
+use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation};
+use bevy_splat_weather::effects::trajectory::{FrameRecord, TrajectoryFlags, TrajectoryHeader};
+use bevy_splat_weather::effects::{EffectPreset, builtin_preset};
+use bevy_splat_weather::mesh::{CollisionMesh, box_mesh};
+use bevy_splat_weather::scene::frame::SimFrame;
+use bevy_splat_weather::splat::{GaussianCloud, logit, rgb_to_sh_dc};
+use glam::{Quat, Vec3};
+
+/// Scene space is simulation space shifted down by 0.05: the scene's ground y = 0 sits at the
+/// box's ground height 0.05.
+pub fn frame() -> SimFrame {
+    SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::new(0.0, 0.05, 0.0)).expect("frame")
+}
+
+/// A preset made small: 32³ grid, a low emission band right above the block, few particles.
+pub fn small(name: &str, per_batch: u32) -> EffectPreset {
+    let mut p = builtin_preset(name).expect("preset");
+    p.grid_resolution = 32;
+    p.emitter.particles_per_batch = per_batch;
+    p.emitter.region.min = Vec3::new(0.35, 0.33, 0.35);
+    p.emitter.region.max = Vec3::new(0.65, 0.38, 0.65);
+    p
+}
+
+/// A box standing on the scene's ground: top face at scene y = 0.2 (box y = 0.25); the
+/// emission band (box y 0.33–0.38) lies above it.
+pub fn block() -> CollisionMesh {
+    CollisionMesh::new(box_mesh(Vec3::new(0.5, 0.1, 0.5), Vec3::new(0.2, 0.1, 0.2), Quat::IDENTITY)).expect("mesh")
+}
+
+/// The scene's Gaussians on the block's surface (as a capture would have them), spaced a
+/// quarter cell apart at 32³: they become the stationary mass that stops the weather.
+pub fn block_gaussians() -> Vec<Vec3> {
+    let step = 1.0 / 128.0;
+    let mut pts = Vec::new();
+    let n = (0.4 / step) as i32;
+    for a in 0..=n {
+        for b in 0..=n {
+            let (u, v) = (0.3 + a as f32 * step, b as f32 * step);
+            pts.push(Vec3::new(u, 0.2, 0.3 + v * 2.0)); // top
+            if v <= 0.2 {
+                pts.push(Vec3::new(u, v, 0.3));
+                pts.push(Vec3::new(u, v, 0.7));
+                pts.push(Vec3::new(0.3, v, u));
+                pts.push(Vec3::new(0.7, v, u));
+            }
+        }
+    }
+    pts
+}
+
+/// A scene to render: the block's Gaussians (slate blue) and a ground patch (dark green),
+/// small opaque splats.
+pub fn block_scene_cloud() -> GaussianCloud {
+    let mut cloud = GaussianCloud::with_degree(0);
+    let mut add = |p: Vec3, rgb: Vec3| {
+        cloud.push(p, Vec3::splat(0.006f32.ln()), Quat::IDENTITY, logit(0.95), rgb_to_sh_dc(rgb), &[])
+    };
+    for p in block_gaussians().into_iter().step_by(3) {
+        add(p, Vec3::new(0.25, 0.3, 0.45));
+    }
+    let n = 80;
+    for i in 0..=n {
+        for k in 0..=n {
+            add(Vec3::new(i as f32 / n as f32, 0.0, k as f32 / n as f32), Vec3::new(0.15, 0.3, 0.12));
+        }
+    }
+    cloud
+}
+
+/// `frames` frames of `preset` over the block, as a trajectory header and its records.
+pub fn simulate(preset: &EffectPreset, frames: u32, seed: u64) -> (TrajectoryHeader, Vec<FrameRecord>) {
+    let stationary = block_gaussians();
+    let mut sim = WeatherSimulation::new(SimulationSetup {
+        preset,
+        frame: frame(),
+        stationary: &stationary,
+        mesh: Some(block()),
+        seed,
+    })
+    .expect("setup");
+    let records = (0..frames).map(|_| sim.step().expect("step").record).collect();
+    let mut header = TrajectoryHeader::new(preset.clone(), frame());
+    header.seed = seed;
+    header.frames_planned = frames;
+    header.flags = TrajectoryFlags { has_wetness: preset.collision.wetness.is_some(), collision_mesh: true };
+    (header, records)
+}
