@@ -67,7 +67,7 @@ fn batched_gradient_is_the_sum_of_per_row_gradients() {
     let mut rng = SplitMix64::new(12);
     let mut mlp = Mlp::new(11, 24, true, &mut rng);
     randomise(&mut mlp, &mut rng, 0.4);
-    let rows = 2500; // three chunks of 1024
+    let rows = 9000; // three chunks of 4096
     let input: Vec<f32> = (0..rows * 11).map(|_| rng.range_f32(-1.0, 1.0)).collect();
     let wa: Vec<f32> = (0..rows * 7).map(|_| rng.range_f32(-1.0, 1.0)).collect();
     let wm: Vec<f32> = (0..rows * 6).map(|_| rng.range_f32(-1.0, 1.0)).collect();

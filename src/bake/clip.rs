@@ -12,11 +12,10 @@
 //! it is carried to the previous frame's states and on to t₀.
 
 use glam::Vec3;
-use std::collections::HashMap;
 use std::time::Instant;
 
 use super::run::TrainingRun;
-use crate::dynamics::draw::{FrameStates, StateGrads, draw_weather, draw_weather_backward, drawn_grad};
+use crate::dynamics::draw::{FrameStates, StateGrads, draw_weather, draw_weather_backward, drawn_grad, match_ids};
 use crate::dynamics::model::{DynamicsGrad, NeuralDynamics};
 use crate::dynamics::recurrence::{
     ActiveState, ActiveStateGrad, ActiveTape, AppearanceDelta, CollidedState, CollidedTape, Recurrence, StepLosses,
@@ -90,20 +89,18 @@ fn start_states(
     t: u32,
 ) -> (Vec<ActiveState>, Vec<u32>, Vec<CollidedState>) {
     let f = &run.frames[(t - 1) as usize];
-    let before: HashMap<u32, Vec3> = match t.checked_sub(2) {
-        Some(b) => {
-            let fb = &run.frames[b as usize];
-            fb.ids.iter().copied().zip(fb.positions.iter().copied()).collect()
-        }
-        None => HashMap::new(),
-    };
+    let before = t.checked_sub(2).map(|b| &run.frames[b as usize]);
+    let matched = before.map(|fb| match_ids(&fb.ids, &f.ids)).unwrap_or_else(|| vec![None; f.ids.len()]);
     let active = f
-        .ids
+        .positions
         .iter()
-        .zip(&f.positions)
+        .zip(&matched)
         .enumerate()
-        .map(|(k, (id, &p))| {
-            let v = before.get(id).map_or(Vec3::ZERO, |&pb| recurrence.frame.vector_to_sim(p - pb));
+        .map(|(k, (&p, m))| {
+            let v = match (before, m) {
+                (Some(fb), Some(j)) => recurrence.frame.vector_to_sim(p - fb.positions[*j]),
+                _ => Vec3::ZERO,
+            };
             ActiveState::fresh(p, f.rotation(k), v)
         })
         .collect();
@@ -130,10 +127,10 @@ pub(crate) fn forward(
     for t in t0..t0 + frames {
         let started = Instant::now();
         let f = &ctx.run.frames[t as usize];
-        let previous: HashMap<u32, usize> = ids.iter().enumerate().map(|(k, &id)| (id, k)).collect();
+        let previous = match_ids(&ids, &f.ids);
         let (mut stepped, mut came_from, mut rows, mut sim) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        for (k, (id, &p)) in f.ids.iter().zip(&f.positions).enumerate() {
-            if let Some(&j) = previous.get(id) {
+        for (k, (m, &p)) in previous.iter().zip(&f.positions).enumerate() {
+            if let Some(j) = *m {
                 stepped.push(k);
                 came_from.push(j);
                 rows.push(active[j]);

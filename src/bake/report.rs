@@ -188,12 +188,13 @@ pub fn write_losses(
     line_plot(&dir.join("loss.png"), "bake losses", "step", "loss", &series)?;
     let mut csv = String::from(
         "step,view,first_frame,lr,guidance,factor,total,L_xyz,L_vel,L_rot,L_opacity_active,L_scale_active,L_color_active,\
-         L_opacity_collided,L_scale_collided,L_color_collided,drift,seconds\n",
+         L_opacity_collided,L_scale_collided,L_color_collided,drift,seconds,scene_s,forward_networks_s,\
+         forward_render_s,guidance_s,backward_render_s,backward_networks_s,adam_s\n",
     );
     for r in history {
         let _ = writeln!(
             csv,
-            "{},{},{},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:.3}",
+            "{},{},{},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4}",
             r.step,
             r.view,
             r.first_frame,
@@ -211,7 +212,14 @@ pub fn write_losses(
             r.collided.scale,
             r.collided.color,
             r.drift,
-            r.timings.total
+            r.timings.total,
+            r.timings.scene,
+            r.timings.forward_networks,
+            r.timings.forward_render,
+            r.timings.guidance,
+            r.timings.backward_render,
+            r.timings.backward_networks,
+            r.timings.adam
         );
     }
     write_text(&dir.join("loss.csv"), &csv)

@@ -85,6 +85,27 @@ pub struct StateGrads {
     pub shared: [AppearanceDelta; 2],
 }
 
+/// For each id of `now`, its index in `before` (a particle seen in the previous frame), or
+/// `None` (a new one). Runs as a merge when both lists ascend (the simulation keeps
+/// particles in emission order), else through a hash map.
+pub fn match_ids(before: &[u32], now: &[u32]) -> Vec<Option<usize>> {
+    let ascending = |v: &[u32]| v.windows(2).all(|w| w[0] < w[1]);
+    if ascending(before) && ascending(now) {
+        let mut j = 0;
+        return now
+            .iter()
+            .map(|id| {
+                while j < before.len() && before[j] < *id {
+                    j += 1;
+                }
+                (j < before.len() && before[j] == *id).then_some(j)
+            })
+            .collect();
+    }
+    let index: std::collections::HashMap<u32, usize> = before.iter().enumerate().map(|(k, &id)| (id, k)).collect();
+    now.iter().map(|id| index.get(id).copied()).collect()
+}
+
 /// ∂L/∂states from ∂L/∂(each drawn Gaussian) (`grads[s]` for `sources[s]`).
 pub fn draw_weather_backward(
     recurrence: &Recurrence,
@@ -145,5 +166,21 @@ fn add(a: AppearanceDelta, b: AppearanceDelta) -> AppearanceDelta {
         opacity_logit: a.opacity_logit + b.opacity_logit,
         log_scale: a.log_scale + b.log_scale,
         color: a.color + b.color,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::match_ids;
+
+    #[test]
+    fn ids_match_by_merge_and_by_hash_alike() {
+        let before = [2, 3, 5, 8, 13, 21];
+        let now = [1, 3, 8, 9, 21, 22];
+        let want = vec![None, Some(1), Some(3), None, Some(5), None];
+        assert_eq!(match_ids(&before, &now), want);
+        let shuffled = [21, 3, 13, 2, 8, 5];
+        let by_hash = match_ids(&shuffled, &now);
+        assert_eq!(by_hash, vec![None, Some(1), Some(4), None, Some(0), None]);
     }
 }

@@ -19,9 +19,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::rng::SplitMix64;
 
-/// Rows per parallel chunk: large enough for efficient GEMM blocks, small enough that the
-/// partial weight gradients (one network's worth per chunk) stay a few MB.
-pub const CHUNK_ROWS: usize = 1024;
+/// Rows per parallel chunk: large enough that the GEMM's packing of the weights is paid
+/// rarely (at 1024 rows it took ~10 % of the time), small enough that the partial weight
+/// gradients (one network's worth per chunk) stay a few MB and two cores stay busy.
+pub const CHUNK_ROWS: usize = 4096;
 
 /// Width of the appearance head: Δσ̃ (1), Δs̃ (3), Δc (3).
 pub const APPEARANCE_OUTPUTS: usize = 7;

@@ -8,11 +8,9 @@
 //! [`BakedPlayback::weather_gaussians`]. With untrained (zero-head) networks the result
 //! equals [`FrameComposer::weather_gaussians`] bit for bit.
 
-use std::collections::HashMap;
-
 use glam::Vec3;
 
-use super::draw::{FrameStates, draw_weather};
+use super::draw::{FrameStates, draw_weather, match_ids};
 use super::model::NeuralDynamics;
 use super::recurrence::{ActiveState, AppearanceDelta, CollidedState, Recurrence};
 use crate::effects::compose::{FrameComposer, clone_offset, encode_splats};
@@ -60,15 +58,15 @@ impl BakedPlayback {
     pub fn advance(&mut self, composer: &FrameComposer) {
         let t = composer.frame();
         let continuing = self.frame.is_some_and(|f| f + 1 == t);
-        let previous: HashMap<u32, usize> =
-            if continuing { self.ids.iter().enumerate().map(|(k, &id)| (id, k)).collect() } else { HashMap::new() };
         let frame_active = composer.active();
+        let now_ids: Vec<u32> = frame_active.iter().map(|&(id, ..)| id).collect();
+        let previous = if continuing { match_ids(&self.ids, &now_ids) } else { vec![None; now_ids.len()] };
         // Particles seen last frame are stepped; new ones start fresh.
         let mut stepped_at = Vec::new();
         let mut prev = Vec::new();
         let mut sim = Vec::new();
-        for (k, &(id, p, q)) in frame_active.iter().enumerate() {
-            if let Some(&j) = previous.get(&id) {
+        for (k, (&(_, p, q), m)) in frame_active.iter().zip(&previous).enumerate() {
+            if let Some(j) = *m {
                 stepped_at.push(k);
                 prev.push(self.active[j]);
                 sim.push((p, q));
@@ -80,7 +78,7 @@ impl BakedPlayback {
         for (k, s) in stepped_at.into_iter().zip(tape.next) {
             next[k] = s;
         }
-        self.ids = frame_active.iter().map(|&(id, ..)| id).collect();
+        self.ids = now_ids;
         self.active = next;
 
         let drawn = composer.collided();

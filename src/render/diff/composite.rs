@@ -152,94 +152,130 @@ pub(crate) fn build_scene_cache(scene: &Layer, grid: &TileGrid, cutoff: Cutoff) 
     SceneCache { tiles }
 }
 
-/// What the merged walk hands its visitor.
-#[derive(Debug, Clone, Copy)]
-enum Hit {
-    /// A cached scene contribution.
-    Scene { alpha: f32, color: Vec3 },
-    /// Weather splat `slot` of the tile list, with its colour.
-    Weather { slot: usize, hit: AlphaHit, color: Vec3 },
+/// Per-pixel compositing state of one tile: the transmittance, whether the pixel stopped,
+/// and how far its cached scene stream has been blended.
+struct PixelState {
+    transmittance: [f32; TILE_PIXELS],
+    done: [bool; TILE_PIXELS],
+    cursor: [u32; TILE_PIXELS],
 }
 
-/// Everything a tile's walk reads.
-struct TileInputs<'a> {
-    cutoff: Cutoff,
-    scene: &'a Layer,
-    cache: &'a TileCache,
-    weather: &'a Layer,
-    weather_list: &'a [u32],
-}
-
-impl TileInputs<'_> {
-    /// The next weather splat from `cursor` on that is drawn at pixel (x, y).
-    #[inline(always)]
-    fn next_weather(&self, cursor: &mut usize, x: u32, y: u32, p: Vec2) -> Option<(Hit, f32, f32)> {
-        while *cursor < self.weather_list.len() {
-            let slot = *cursor;
-            *cursor += 1;
-            let s = self.weather_list[slot] as usize;
-            let Some(f) = self.weather.bins.footprints[s] else { continue };
-            if x < f.x0 || x > f.x1 || y < f.y0 || y > f.y1 {
-                continue;
-            }
-            if let Some(hit) = alpha_at(&self.weather.alpha[s], p, self.cutoff) {
-                let g = &self.weather.splats[s];
-                return Some((Hit::Weather { slot, hit, color: g.color }, hit.alpha, g.depth));
-            }
-        }
-        None
+impl PixelState {
+    fn new(cache: &TileCache, n: usize) -> Self {
+        let mut cursor = [0u32; TILE_PIXELS];
+        cursor[..n].copy_from_slice(&cache.offsets[..n]);
+        Self { transmittance: [1.0; TILE_PIXELS], done: [false; TILE_PIXELS], cursor }
     }
 
-    /// Walks local pixel k front to back, calling `visit(hit, T before it)` for every splat
-    /// blended; returns the final transmittance.
+    /// Blends pixel k's scene entries up to `depth` (all when infinite), calling
+    /// `blend(alpha, colour, T before)` for each; stops the pixel where the rules say so.
+    /// Returns false when the pixel is done.
     #[inline(always)]
-    fn walk(&self, rect: &TileRect, k: usize, mut visit: impl FnMut(Hit, f32)) -> f32 {
-        let (x, y) = rect.pixel(k);
-        let p = rect.sample(k);
-        let entries = &self.cache.entries[self.cache.offsets[k] as usize..self.cache.offsets[k + 1] as usize];
-        let mut cursor = 0usize;
-        let mut pending = self.next_weather(&mut cursor, x, y, p);
-        let mut transmittance = 1.0f32;
-        // Blends one splat; false when the pixel stops before it.
-        let mut blend = |hit: Hit, alpha: f32, transmittance: &mut f32| -> bool {
-            let test_t = *transmittance * (1.0 - alpha);
-            if stops(self.cutoff, test_t) {
+    fn advance(
+        &mut self,
+        k: usize,
+        depth: f32,
+        cutoff: Cutoff,
+        scene: &Layer,
+        cache: &TileCache,
+        mut blend: impl FnMut(f32, Vec3, f32),
+    ) -> bool {
+        let end = cache.offsets[k + 1];
+        while self.cursor[k] < end {
+            let e = cache.entries[self.cursor[k] as usize];
+            if e.depth > depth {
+                return true;
+            }
+            let t = self.transmittance[k];
+            let test_t = t * (1.0 - e.alpha);
+            if stops(cutoff, test_t) {
+                self.done[k] = true;
                 return false;
             }
-            visit(hit, *transmittance);
-            *transmittance = test_t;
-            true
-        };
-        for e in entries {
-            while let Some((hit, alpha, depth)) = pending {
-                if depth >= e.depth {
-                    break;
-                }
-                if !blend(hit, alpha, &mut transmittance) {
-                    return transmittance;
-                }
-                pending = self.next_weather(&mut cursor, x, y, p);
-            }
-            let color = self.scene.splats[e.splat as usize].color;
-            if !blend(Hit::Scene { alpha: e.alpha, color }, e.alpha, &mut transmittance) {
-                return transmittance;
-            }
+            blend(e.alpha, scene.splats[e.splat as usize].color, t);
+            self.transmittance[k] = test_t;
+            self.cursor[k] += 1;
         }
-        let stop_depth = match self.cache.terminator[k] {
-            NO_TERMINATOR => f32::INFINITY,
-            _ => self.cache.terminator_depth[k],
-        };
-        while let Some((hit, alpha, depth)) = pending {
-            if depth >= stop_depth {
-                break;
-            }
-            if !blend(hit, alpha, &mut transmittance) {
-                return transmittance;
-            }
-            pending = self.next_weather(&mut cursor, x, y, p);
+        // The scene alone stops the pixel at its terminator; it lies at or in front of `depth`.
+        if cache.terminator[k] != NO_TERMINATOR && cache.terminator_depth[k] <= depth {
+            self.done[k] = true;
+            return false;
         }
-        transmittance
+        true
     }
+}
+
+/// Pixels per tile.
+const TILE_PIXELS: usize = (TILE_SIZE * TILE_SIZE) as usize;
+
+/// A splat blended at a pixel, handed to [`walk_tile`]'s visitor.
+#[derive(Clone, Copy)]
+enum Blended<'a> {
+    /// A cached scene contribution.
+    Scene { alpha: f32, color: Vec3 },
+    /// Weather splat `slot` of the tile's list.
+    Weather { slot: usize, hit: &'a AlphaHit, color: Vec3 },
+}
+
+/// Walks one tile **splat-major**: for each of the tile's weather splats in depth order, for
+/// each pixel of its footprint where it is drawn, the pixel's scene stream is first advanced
+/// to the splat's depth (ties to the scene), then the splat is blended. Each pixel thus sees
+/// exactly the reference's (depth, index) order — the same operations in the same order, so
+/// the same bits — while every weather splat visits only its own footprint. `visit(k, splat,
+/// T before it)` is called for every splat blended at local pixel k; returns the state after
+/// the last splat (the scene streams run to their end).
+#[inline(always)]
+fn walk_tile(
+    rect: &TileRect,
+    cutoff: Cutoff,
+    scene: &Layer,
+    cache: &TileCache,
+    weather: &Layer,
+    list: &[u32],
+    mut visit: impl FnMut(usize, Blended<'_>, f32),
+) -> PixelState {
+    let n = rect.w * rect.h;
+    let mut st = PixelState::new(cache, n);
+    for (slot, &s) in list.iter().enumerate() {
+        let Some(f) = weather.bins.footprints[s as usize] else { continue };
+        let g = &weather.splats[s as usize];
+        let a = &weather.alpha[s as usize];
+        let (x0, x1) = (f.x0.max(rect.x0), f.x1.min(rect.x0 + rect.w as u32 - 1));
+        let (y0, y1) = (f.y0.max(rect.y0), f.y1.min(rect.y0 + rect.h as u32 - 1));
+        if x0 > x1 || y0 > y1 {
+            continue;
+        }
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                let k = (y - rect.y0) as usize * rect.w + (x - rect.x0) as usize;
+                if st.done[k] {
+                    continue;
+                }
+                let p = Vec2::new(x as f32 + 0.5, y as f32 + 0.5);
+                let Some(hit) = alpha_at(a, p, cutoff) else { continue };
+                let scene_blend = |alpha, color, t| visit(k, Blended::Scene { alpha, color }, t);
+                if !st.advance(k, g.depth, cutoff, scene, cache, scene_blend) {
+                    continue;
+                }
+                let t = st.transmittance[k];
+                let test_t = t * (1.0 - hit.alpha);
+                if stops(cutoff, test_t) {
+                    st.done[k] = true;
+                    continue;
+                }
+                visit(k, Blended::Weather { slot, hit: &hit, color: g.color }, t);
+                st.transmittance[k] = test_t;
+            }
+        }
+    }
+    for k in 0..n {
+        if !st.done[k] {
+            st.advance(k, f32::INFINITY, cutoff, scene, cache, |alpha, color, t| {
+                visit(k, Blended::Scene { alpha, color }, t);
+            });
+        }
+    }
+    st
 }
 
 /// Composites every tile: colour (C + T·bg) and alpha (1 − T), row-major over the image.
@@ -255,23 +291,18 @@ pub(crate) fn forward(
         .into_par_iter()
         .map(|t| {
             let rect = TileRect::of(grid, t);
-            let inputs =
-                TileInputs { cutoff, scene, cache: &cache.tiles[t], weather, weather_list: weather.bins.tile(t) };
             let n = rect.w * rect.h;
-            let (mut color, mut alpha) = (Vec::with_capacity(n), Vec::with_capacity(n));
-            for k in 0..n {
-                let mut c = Vec3::ZERO;
-                let t_final = inputs.walk(&rect, k, |hit, t| {
-                    let (a, col) = match hit {
-                        Hit::Scene { alpha, color } => (alpha, color),
-                        Hit::Weather { hit, color, .. } => (hit.alpha, color),
-                    };
-                    let weight = a * t;
-                    c += weight * col;
-                });
-                color.push(c + t_final * background);
-                alpha.push(1.0 - t_final);
-            }
+            let mut c = [Vec3::ZERO; TILE_PIXELS];
+            let st = walk_tile(&rect, cutoff, scene, &cache.tiles[t], weather, weather.bins.tile(t), |k, b, t| {
+                let (alpha, col) = match b {
+                    Blended::Scene { alpha, color } => (alpha, color),
+                    Blended::Weather { hit, color, .. } => (hit.alpha, color),
+                };
+                let weight = alpha * t;
+                c[k] += weight * col;
+            });
+            let color = (0..n).map(|k| c[k] + st.transmittance[k] * background).collect();
+            let alpha = (0..n).map(|k| 1.0 - st.transmittance[k]).collect();
             (color, alpha)
         })
         .collect();
@@ -335,40 +366,44 @@ pub(crate) fn backward(
             return;
         }
         let rect = TileRect::of(grid, t);
-        let inputs = TileInputs { cutoff, scene, cache: &cache.tiles[t], weather, weather_list: weather.bins.tile(t) };
-        for k in 0..rect.w * rect.h {
+        let n = rect.w * rect.h;
+        let mut g = [Vec3::ZERO; TILE_PIXELS];
+        let mut c_out = [Vec3::ZERO; TILE_PIXELS];
+        for k in 0..n {
             let (x, y) = rect.pixel(k);
             let idx = y as usize * grid.width as usize + x as usize;
-            let g = grad[idx];
-            if g == Vec3::ZERO {
-                continue;
-            }
-            let c_out = color_out[idx];
-            let mut acc = Vec3::ZERO;
-            inputs.walk(&rect, k, |hit, t| match hit {
-                Hit::Scene { alpha, color } => {
-                    let weight = alpha * t;
-                    acc += weight * color;
-                }
-                Hit::Weather { slot, hit, color } => {
-                    let sp = &weather.alpha[inputs.weather_list[slot] as usize];
-                    let weight = hit.alpha * t;
-                    acc += weight * color;
-                    let behind = c_out - acc;
-                    let d_alpha = g.dot(t * color - behind / (1.0 - hit.alpha));
-                    let d_raw = d_alpha * hit.dalpha_draw;
-                    let raw = sp.opacity * hit.gauss;
-                    let d_power = d_raw * raw;
-                    let Vec3 { x: ca, y: cb, z: cc } = sp.conic;
-                    let d = hit.d;
-                    let o = &mut out[slot];
-                    o.color += weight * g;
-                    o.opacity += d_raw * hit.gauss;
-                    o.conic += Vec3::new(-0.5 * d.x * d.x, -d.x * d.y, -0.5 * d.y * d.y) * d_power;
-                    o.mean += Vec2::new(-(ca * d.x + cb * d.y), -(cc * d.y + cb * d.x)) * d_power;
-                }
-            });
+            g[k] = grad[idx];
+            c_out[k] = color_out[idx];
         }
+        let mut acc = [Vec3::ZERO; TILE_PIXELS];
+        let list = weather.bins.tile(t);
+        walk_tile(&rect, cutoff, scene, &cache.tiles[t], weather, list, |k, b, t| match b {
+            Blended::Scene { alpha, color } => {
+                let weight = alpha * t;
+                acc[k] += weight * color;
+            }
+            Blended::Weather { slot, hit, color } => {
+                let weight = hit.alpha * t;
+                acc[k] += weight * color;
+                let gk = g[k];
+                if gk == Vec3::ZERO {
+                    return;
+                }
+                let sp = &weather.alpha[list[slot] as usize];
+                let behind = c_out[k] - acc[k];
+                let d_alpha = gk.dot(t * color - behind / (1.0 - hit.alpha));
+                let d_raw = d_alpha * hit.dalpha_draw;
+                let raw = sp.opacity * hit.gauss;
+                let d_power = d_raw * raw;
+                let Vec3 { x: ca, y: cb, z: cc } = sp.conic;
+                let d = hit.d;
+                let o = &mut out[slot];
+                o.color += weight * gk;
+                o.opacity += d_raw * hit.gauss;
+                o.conic += Vec3::new(-0.5 * d.x * d.x, -d.x * d.y, -0.5 * d.y * d.y) * d_power;
+                o.mean += Vec2::new(-(ca * d.x + cb * d.y), -(cc * d.y + cb * d.x)) * d_power;
+            }
+        });
     });
     let mut grads = vec![ScreenGrad::default(); weather.splats.len()];
     for (slot, &s) in slots.iter().zip(&weather.bins.entries) {
