@@ -229,10 +229,10 @@ fn bake_scene(root: &Path, scene: &BenchScene, frames: u32, steps: u32, width: u
     );
 }
 
-/// The same MLP forward and backward as `Mlp`, written as plain loops (the "hand-written"
-/// alternative the GEMM crate was measured against): per chunk of rows, out[r][o] = Σ_i x[r][i] w[o][i].
+/// The MLP layer's product written as a plain loop (the "hand-written" candidate):
+/// out[r][o] = b[o] + Σ_i x[r][i] w[o][i], with w transposed so the inner loop runs over
+/// contiguous outputs (auto-vectorised for the baseline x86-64 target).
 fn naive_linear(x: &[f32], w: &[f32], b: &[f32], rows: usize, nin: usize, nout: usize, out: &mut [f32]) {
-    // [in][out] layout so the inner loop runs over contiguous outputs (auto-vectorised).
     let mut wt = vec![0.0f32; nin * nout];
     for o in 0..nout {
         for i in 0..nin {
@@ -251,18 +251,63 @@ fn naive_linear(x: &[f32], w: &[f32], b: &[f32], rows: usize, nin: usize, nout: 
     }
 }
 
+/// The machine's f32 FMA peak: ten independent 8-lane FMA chains per thread (enough to
+/// hide the FMA latency on two pipes), on one thread and on all.
+#[cfg(target_arch = "x86_64")]
+fn fma_peak() -> Option<(f64, f64)> {
+    use std::arch::x86_64::*;
+    if !(std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")) {
+        return None;
+    }
+    #[target_feature(enable = "avx2,fma")]
+    fn chains(iters: usize) -> f32 {
+        let mut a = [_mm256_set1_ps(1.0); 10];
+        let (b, c) = (_mm256_set1_ps(0.999_999), _mm256_set1_ps(1e-7));
+        for _ in 0..iters {
+            for x in a.iter_mut() {
+                *x = _mm256_fmadd_ps(*x, b, c);
+            }
+        }
+        let mut s = [0.0f32; 8];
+        let t = a.iter().fold(_mm256_setzero_ps(), |t, x| _mm256_add_ps(t, *x));
+        // SAFETY: `s` holds 8 floats.
+        unsafe { _mm256_storeu_ps(s.as_mut_ptr(), t) };
+        s[0]
+    }
+    let iters = 100_000_000usize;
+    let run = |threads: usize| {
+        let t = Instant::now();
+        let r: f32 = (0..threads)
+            .into_par_iter()
+            .map(|_| {
+                // SAFETY: AVX2 and FMA checked above.
+                unsafe { chains(iters) }
+            })
+            .sum();
+        std::hint::black_box(r);
+        threads as f64 * iters as f64 * 160.0 / t.elapsed().as_secs_f64() / 1e9
+    };
+    Some((run(1), run(rayon::current_num_threads())))
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn fma_peak() -> Option<(f64, f64)> {
+    None
+}
+
+/// The two GEMM candidates on the MLP's dominant product (rows × 128 · 128 × 128, chunks of
+/// 4096 rows in parallel as `Mlp` runs them) against the machine's FMA peak, then the whole
+/// MLP forward and backward.
 fn gemm_comparison() {
     let rows = env_or("BSW_BENCH_ROWS", 150_000usize);
+    let chunk = bevy_splat_weather::dynamics::mlp::CHUNK_ROWS;
     let mut rng = SplitMix64::new(1);
-    let mut mlp = Mlp::new(47, 128, true, &mut rng);
-    for t in mlp.tensors_mut() {
-        t.iter_mut().for_each(|v| *v = rng.range_f32(-0.1, 0.1));
-    }
-    let input: Vec<f32> = (0..rows * 47).map(|_| rng.range_f32(-1.0, 1.0)).collect();
-    let da: Vec<f32> = (0..rows * 7).map(|_| rng.range_f32(-1.0, 1.0)).collect();
-    let dm: Vec<f32> = (0..rows * 6).map(|_| rng.range_f32(-1.0, 1.0)).collect();
+    let x: Vec<f32> = (0..rows * 128).map(|_| rng.range_f32(-1.0, 1.0)).collect();
+    let w: Vec<f32> = (0..128 * 128).map(|_| rng.range_f32(-0.1, 0.1)).collect();
+    let bias = vec![0.01f32; 128];
+    let mut out = vec![0.0f32; rows * 128];
     let best = |f: &mut dyn FnMut()| {
-        (0..3)
+        (0..5)
             .map(|_| {
                 let t = Instant::now();
                 f();
@@ -270,6 +315,54 @@ fn gemm_comparison() {
             })
             .fold(f64::INFINITY, f64::min)
     };
+    let flops = 2.0 * rows as f64 * 128.0 * 128.0;
+    let crate_mm = best(&mut || {
+        out.par_chunks_mut(chunk * 128).zip(x.par_chunks(chunk * 128)).for_each(|(o, xc)| {
+            let n = xc.len() / 128;
+            // SAFETY: n × 128 · 128 × 128 into n × 128, all inside the slices.
+            unsafe {
+                matrixmultiply::sgemm(
+                    n,
+                    128,
+                    128,
+                    1.0,
+                    xc.as_ptr(),
+                    128,
+                    1,
+                    w.as_ptr(),
+                    1,
+                    128,
+                    0.0,
+                    o.as_mut_ptr(),
+                    128,
+                    1,
+                );
+            }
+        });
+    });
+    let naive = best(&mut || {
+        out.par_chunks_mut(chunk * 128).zip(x.par_chunks(chunk * 128)).for_each(|(o, xc)| {
+            naive_linear(xc, &w, &bias, xc.len() / 128, 128, 128, o);
+        });
+    });
+    if let Some((one, all)) = fma_peak() {
+        println!("f32 FMA peak: {one:.1} GFLOP/s on 1 thread, {all:.1} on {}", rayon::current_num_threads());
+    }
+    println!(
+        "GEMM {rows}×128·128×128 ({chunk}-row chunks): matrixmultiply {:.0} ms = {:.1} GFLOP/s; plain loop {:.0} ms = {:.1} GFLOP/s ({:.2}× slower)",
+        crate_mm * 1e3,
+        flops / crate_mm / 1e9,
+        naive * 1e3,
+        flops / naive / 1e9,
+        naive / crate_mm
+    );
+    let mut mlp = Mlp::new(47, 128, true, &mut rng);
+    for t in mlp.tensors_mut() {
+        t.iter_mut().for_each(|v| *v = rng.range_f32(-0.1, 0.1));
+    }
+    let input: Vec<f32> = (0..rows * 47).map(|_| rng.range_f32(-1.0, 1.0)).collect();
+    let da: Vec<f32> = (0..rows * 7).map(|_| rng.range_f32(-1.0, 1.0)).collect();
+    let dm: Vec<f32> = (0..rows * 6).map(|_| rng.range_f32(-1.0, 1.0)).collect();
     let forward = best(&mut || {
         std::hint::black_box(mlp.forward(input.clone(), rows));
     });
@@ -277,32 +370,13 @@ fn gemm_comparison() {
     let backward = best(&mut || {
         std::hint::black_box(mlp.backward(&acts, &da, &dm, false));
     });
-    let l = &mlp.backbone;
-    let naive = best(&mut || {
-        let chunk = 1024;
-        input.par_chunks(chunk * 47).for_each(|x| {
-            let n = x.len() / 47;
-            let mut h1 = vec![0.0; n * 128];
-            naive_linear(x, &l[0].weight, &l[0].bias, n, 47, 128, &mut h1);
-            h1.iter_mut().for_each(|v| *v = v.max(0.0));
-            let mut h2 = vec![0.0; n * 128];
-            naive_linear(&h1, &l[1].weight, &l[1].bias, n, 128, 128, &mut h2);
-            h2.iter_mut().for_each(|v| *v = v.max(0.0));
-            let mut y = vec![0.0; n * 7];
-            naive_linear(&h2, &mlp.appearance_head.weight, &mlp.appearance_head.bias, n, 128, 7, &mut y);
-            std::hint::black_box(y);
-        });
-    });
-    let flops = 2.0 * rows as f64 * (47.0 * 128.0 + 128.0 * 128.0 + 128.0 * 13.0);
+    let mlp_flops = 2.0 * rows as f64 * (47.0 * 128.0 + 128.0 * 128.0 + 128.0 * 13.0);
     println!(
-        "MLP 47→128→128→13 over {rows} rows: forward {:.0} ms ({:.1} GFLOP/s), backward (weights) {:.0} ms; \
-         hand-written loop forward {:.0} ms ({:.1} GFLOP/s): matrixmultiply is {:.2}× faster",
+        "MLP 47→128→128→13 over {rows} rows: forward {:.0} ms ({:.1} GFLOP/s), backward {:.0} ms ({:.1} GFLOP/s for its ~2× FLOPs)",
         forward * 1e3,
-        flops / forward / 1e9,
+        mlp_flops / forward / 1e9,
         backward * 1e3,
-        naive * 1e3,
-        flops / naive / 1e9,
-        naive / forward
+        (2.0 * mlp_flops - 2.0 * rows as f64 * 47.0 * 128.0) / backward / 1e9
     );
 }
 
@@ -315,7 +389,7 @@ fn main() {
     let scenes: String = env_or("BSW_BENCH_SCENES", "demo,fox".to_string());
     println!("threads: {}", rayon::current_num_threads());
     gemm_comparison();
-    for name in scenes.split(',') {
+    for name in scenes.split(',').filter(|n| !n.trim().is_empty()) {
         let scene = match name.trim() {
             "demo" => Some(demo()),
             "fox" => fox(&root),
