@@ -8,11 +8,15 @@
 //!
 //! | module | stage |
 //! |---|---|
+//! | [`hash`] | FNV-1a content hashes shared by every stage |
 //! | [`splat`] | Gaussian data and the file formats users have (INRIA PLY, compressed PLY, `.splat`, `.spz`) |
 //! | [`scene`] | scene frame, cameras, and the embedded demo scene |
-//! | [`mesh`] | collision meshes |
-//! | [`effects`] | the four weather presets as data (`.weather.ron`) |
-//! | [`render`] | CPU reference 3DGS rasteriser (colour, alpha, depth maps) and PNG / GIF output |
+//! | [`mesh`] | collision meshes: loaders, BVH queries, extraction from the splats |
+//! | [`sim`] | the MLS-MPM solver |
+//! | [`effects`] | the four weather presets (`.weather.ron`), emitters, the simulation driver, `.wtraj`, frame composition |
+//! | [`render`] | CPU reference 3DGS rasteriser (colour, alpha, depth maps), its differentiable twin, PNG / GIF output |
+//! | [`dynamics`] | the neural dynamics: MLPs, embeddings, the recurrence and its backward, playing a baked effect |
+//! | [`bake`] | the bake: training the networks against a guidance, `.baked.ron` assets, reports |
 //! | `plugin` | the Bevy integration (feature `plugin`, on by default) |
 //!
 //! The core modules use [`glam`] and never import Bevy, so
