@@ -8,7 +8,7 @@ use bevy_splat_weather::dynamics::{
     ActiveState, AppearanceDelta, BaseAppearance, CollidedState, DrawnGrad, DynamicsConfig, NeuralDynamics, Recurrence,
     StepWeights,
 };
-use bevy_splat_weather::effects::compose::WeatherSplat;
+use bevy_splat_weather::effects::look::WeatherSplat;
 use bevy_splat_weather::glam::{Quat, Vec3, Vec4};
 use bevy_splat_weather::rng::SplitMix64;
 use bevy_splat_weather::scene::frame::SimFrame;
@@ -119,15 +119,48 @@ fn recurrence() -> Recurrence {
     Recurrence {
         frame,
         frame_dt: 0.004,
-        warmup_frames: 250,
         active: BaseAppearance {
             opacity: 0.8,
             log_scale: Vec3::splat(0.009f32.ln()),
             color: Vec3::new(0.5, 0.45, 0.55),
         },
         collided: BaseAppearance { opacity: 0.7, log_scale: Vec3::new(-4.0, -4.2, -5.0), color: Vec3::splat(0.5) },
-        clone: None,
     }
+}
+
+/// The warm-up of the tests' physics look.
+fn ramp(t: u32) -> f32 {
+    (t as f32 / 250.0).min(1.0)
+}
+
+/// How the physics draws an active state's particle at frame t.
+fn phys_active(r: &Recurrence, s: &ActiveState, t: u32) -> WeatherSplat {
+    WeatherSplat {
+        position: s.sim_position,
+        log_scale: r.active.log_scale,
+        rotation: s.sim_rotation,
+        opacity: r.active.opacity * ramp(t),
+        color: r.active.color,
+    }
+}
+
+/// How the physics draws a collided particle.
+fn phys_collided(r: &Recurrence, s: &CollidedState) -> WeatherSplat {
+    WeatherSplat {
+        position: s.position,
+        log_scale: r.collided.log_scale,
+        rotation: s.rotation,
+        opacity: r.collided.opacity,
+        color: r.collided.color,
+    }
+}
+
+fn draw_active(r: &Recurrence, s: &ActiveState, t: u32) -> WeatherSplat {
+    r.draw(&phys_active(r, s, t), s.offset, s.spin, &s.delta)
+}
+
+fn draw_collided(r: &Recurrence, s: &CollidedState) -> WeatherSplat {
+    r.draw(&phys_collided(r, s), Vec3::ZERO, Vec4::W, &s.delta)
 }
 
 /// Particles following smooth simulated paths with a slowly turning simulated rotation.
@@ -200,12 +233,12 @@ impl Clip {
             let tape = r.step_active(d, t, active, &sim, true);
             let ctape = r.step_collided(d, t, collided, true);
             for (i, s) in tape.next.iter().enumerate() {
-                total += dot(&self.weights[k as usize][i], &r.draw_active(s, t, None));
+                total += dot(&self.weights[k as usize][i], &draw_active(r, s, t));
             }
             for (j, s) in ctape.next.iter().enumerate() {
-                total += dot(&self.collided_weights[k as usize][j], &r.draw_collided(s, None));
+                total += dot(&self.collided_weights[k as usize][j], &draw_collided(r, s));
             }
-            let (l, c) = (tape.losses(r, d), ctape.losses());
+            let (l, c) = (tape.losses(d), ctape.losses());
             let w = &self.reg;
             total += f64::from(w.position) * l.position
                 + f64::from(w.velocity) * l.velocity
@@ -239,7 +272,11 @@ impl Clip {
             let t = self.t0 + k as u32;
             let d_next: Vec<_> = (0..self.n)
                 .map(|i| {
-                    let mut g = r.draw_active_backward(&tape.next[i], t, &self.weights[k][i]);
+                    let s = &tape.next[i];
+                    let (offset, spin, delta) =
+                        r.draw_backward(&phys_active(r, s, t), s.spin, &s.delta, &self.weights[k][i]);
+                    let mut g =
+                        bevy_splat_weather::dynamics::ActiveStateGrad { offset, spin, delta, ..Default::default() };
                     let c: bevy_splat_weather::dynamics::ActiveStateGrad = carry_a[i];
                     g.offset += c.offset;
                     g.velocity += c.velocity;
@@ -253,7 +290,9 @@ impl Clip {
             let (ga, prev_a) = tape.backward(r, d, &d_next, &self.reg, through_time);
             let dc_next: Vec<AppearanceDelta> = (0..self.n)
                 .map(|j| {
-                    let g = r.draw_collided_backward(&ctape.next[j], &self.collided_weights[k][j]);
+                    let s = &ctape.next[j];
+                    let (_, _, g) =
+                        r.draw_backward(&phys_collided(r, s), Vec4::W, &s.delta, &self.collided_weights[k][j]);
                     AppearanceDelta {
                         opacity_logit: g.opacity_logit + carry_c[j].opacity_logit,
                         log_scale: g.log_scale + carry_c[j].log_scale,
@@ -348,17 +387,17 @@ fn zero_heads_reproduce_the_simulation_exactly() {
         let sim: Vec<(Vec3, Quat)> = (0..4).map(|i| sim_at(i, t)).collect();
         let tape = r.step_active(&d, t, active, &sim, false);
         for (i, s) in tape.next.iter().enumerate() {
-            let drawn = r.draw_active(s, t, None);
+            let drawn = draw_active(&r, s, t);
             assert_eq!(drawn.position, sim[i].0);
             assert_eq!(drawn.rotation, sim[i].1);
-            assert_eq!(drawn.opacity, 0.8 * r.ramp(t));
+            assert_eq!(drawn.opacity, 0.8 * ramp(t));
             assert_eq!(drawn.log_scale, r.active.log_scale);
             assert_eq!(drawn.color, r.active.color);
             assert_eq!(s.velocity, r.frame.vector_to_sim(sim[i].0 - sim_at(i, t - 1).0), "v = v^sim");
         }
         let ctape = r.step_collided(&d, t, collided, false);
         for s in &ctape.next {
-            assert_eq!(r.draw_collided(s, None).opacity, 0.7);
+            assert_eq!(draw_collided(&r, s).opacity, 0.7);
         }
         active = tape.next;
         collided = ctape.next;

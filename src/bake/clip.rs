@@ -22,7 +22,7 @@ use crate::dynamics::recurrence::{
     StepWeights,
 };
 use crate::effects::EffectPreset;
-use crate::effects::compose::{WeatherSource, clone_offset, encode_splats, weather_sources};
+use crate::effects::look::{ActiveParticle, FrameParticles, WeatherSource, encode_splats};
 use crate::render::diff::{DiffError, DiffFrame, DiffRasterizer};
 use crate::splat::GaussianCloud;
 
@@ -33,7 +33,8 @@ pub(crate) struct FrameForward {
     ctape: CollidedTape,
     /// The frame's active states, in the frame's order.
     active: Vec<ActiveState>,
-    ids: Vec<u32>,
+    /// The frame's active particles as simulated.
+    particles: Vec<ActiveParticle>,
     /// Frame-order index of each tape row.
     stepped: Vec<usize>,
     /// Previous-frame index each tape row came from.
@@ -45,6 +46,17 @@ pub(crate) struct FrameForward {
 }
 
 impl FrameForward {
+    /// The physics' view of the frame's particles.
+    fn physics<'a>(&'a self, ctx: &'a ClipContext<'_>) -> FrameParticles<'a> {
+        FrameParticles {
+            preset: ctx.preset,
+            frame: self.t,
+            clone_key: ctx.run.clone_key,
+            active: &self.particles,
+            collided: &ctx.run.collided[..self.collided.len()],
+        }
+    }
+
     /// The rendered image, when one was rendered.
     pub fn image(&self) -> Option<&[Vec3]> {
         self.render.as_ref().map(|r| r.image.color.as_slice())
@@ -120,9 +132,6 @@ pub(crate) fn forward(
 ) -> Result<(Vec<FrameForward>, ForwardTimes), DiffError> {
     let mut times = ForwardTimes::default();
     let (mut active, mut ids, mut collided) = start_states(ctx.run, ctx.recurrence, t0);
-    let clones = ctx.preset.appearance.clones.clone();
-    let key = ctx.run.clone_key;
-    let offset = move |id: u32, k: u32| clones.as_ref().map_or(Vec3::ZERO, |c| clone_offset(key, c, id, k));
     let mut out = Vec::with_capacity(frames as usize);
     for t in t0..t0 + frames {
         let started = Instant::now();
@@ -151,9 +160,19 @@ pub(crate) fn forward(
             rotation: s.rotation,
             delta: AppearanceDelta::default(),
         }));
-        let sources = weather_sources(ctx.preset, t, now.len(), now_collided.len());
-        let states = FrameStates { frame: t, active: &now, ids: &f.ids, collided: &now_collided };
-        let splats = draw_weather(ctx.recurrence, dynamics, &states, &sources, &offset);
+        let particles: Vec<ActiveParticle> = (0..f.ids.len())
+            .map(|k| ActiveParticle { id: f.ids[k], position: f.positions[k], rotation: f.rotation(k) })
+            .collect();
+        let physics = FrameParticles {
+            preset: ctx.preset,
+            frame: t,
+            clone_key: ctx.run.clone_key,
+            active: &particles,
+            collided: &ctx.run.collided[..now_collided.len()],
+        };
+        let sources = physics.sources();
+        let states = FrameStates { physics, active: &now, collided: &now_collided };
+        let splats = draw_weather(ctx.recurrence, dynamics, &states, &sources);
         let weather = encode_splats(splats, sources.len());
         times.networks += started.elapsed().as_secs_f64();
         let started = Instant::now();
@@ -167,7 +186,7 @@ pub(crate) fn forward(
             tape,
             ctape,
             active: now,
-            ids: f.ids.clone(),
+            particles,
             stepped,
             came_from,
             collided: now_collided,
@@ -180,15 +199,11 @@ pub(crate) fn forward(
 }
 
 /// The regulariser values of a clip, averaged over its frames.
-pub(crate) fn clip_losses(
-    frames: &[FrameForward],
-    recurrence: &Recurrence,
-    dynamics: &NeuralDynamics,
-) -> (StepLosses, StepLosses) {
+pub(crate) fn clip_losses(frames: &[FrameForward], dynamics: &NeuralDynamics) -> (StepLosses, StepLosses) {
     let (mut a, mut c) = (StepLosses::default(), StepLosses::default());
     let n = frames.len().max(1) as f64;
     for f in frames {
-        let (la, lc) = (f.tape.losses(recurrence, dynamics), f.ctape.losses());
+        let (la, lc) = (f.tape.losses(dynamics), f.ctape.losses());
         a.position += la.position / n;
         a.velocity += la.velocity / n;
         a.rotation += la.rotation / n;
@@ -237,7 +252,7 @@ pub(crate) fn backward(
         };
         times.render += started.elapsed().as_secs_f64();
         let started = Instant::now();
-        let states = FrameStates { frame: f.t, active: &f.active, ids: &f.ids, collided: &f.collided };
+        let states = FrameStates { physics: f.physics(ctx), active: &f.active, collided: &f.collided };
         let mut sg: StateGrads = draw_weather_backward(ctx.recurrence, dynamics, &states, &f.sources, &drawn);
         for (a, c) in sg.active.iter_mut().zip(&carry_active) {
             a.offset += c.offset;

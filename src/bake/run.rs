@@ -12,7 +12,8 @@ use std::path::Path;
 use glam::{Quat, Vec3};
 
 use super::BakeError;
-use crate::effects::compose::{FrameComposer, WeatherSplat};
+use crate::effects::compose::FrameComposer;
+use crate::effects::look::WeatherSplat;
 use crate::effects::simulation::WETNESS_SNAPSHOT_INTERVAL;
 use crate::effects::trajectory::{FrameRecord, TrajectoryHeader, TrajectoryReader};
 use crate::effects::wetness::WetnessGrid;
@@ -110,11 +111,11 @@ impl TrainingRun {
         composer.push(record);
         self.content_hash = fnv1a64_update(self.content_hash, &record_digest(record).to_le_bytes());
         let active = composer.active();
-        let identity = active.iter().all(|(_, _, q)| *q == Quat::IDENTITY);
+        let identity = active.iter().all(|p| p.rotation == Quat::IDENTITY);
         self.frames.push(RunFrame {
-            ids: active.iter().map(|(id, ..)| *id).collect(),
-            positions: active.iter().map(|(_, p, _)| *p).collect(),
-            rotations: if identity { Vec::new() } else { active.iter().map(|(.., q)| *q).collect() },
+            ids: active.iter().map(|p| p.id).collect(),
+            positions: active.iter().map(|p| p.position).collect(),
+            rotations: if identity { Vec::new() } else { active.iter().map(|p| p.rotation).collect() },
             collided: composer.collided().len(),
         });
         if let Some(grid) = composer.wetness()

@@ -504,7 +504,7 @@ impl<'a> Bake<'a> {
             Weighting::Adaptive => guided.loss.abs(),
             Weighting::Constant(c) => c,
         };
-        let (la, lc) = clip::clip_losses(&forward, &self.recurrence, &self.state.dynamics);
+        let (la, lc) = clip::clip_losses(&forward, &self.state.dynamics);
         let drift = forward.iter().map(|f| f.drift(&self.recurrence).0).sum::<f64>() / f64::from(frames);
         let weights = self.step_weights(factor);
         let (grad, bt) = clip::backward(

@@ -7,24 +7,22 @@
 //! slots. A clone moves with its particle and shares its deltas, so its gradient is added
 //! to its particle's.
 
-use glam::Vec3;
+use glam::{Vec3, Vec4};
 use rayon::prelude::*;
 
-use super::model::{NeuralDynamics, ParticleClass};
+use super::model::NeuralDynamics;
 use super::recurrence::{ActiveState, ActiveStateGrad, AppearanceDelta, CollidedState, DrawnGrad, Recurrence};
-use crate::effects::compose::{WeatherSource, WeatherSplat};
+use crate::effects::look::{FrameParticles, WeatherSource, WeatherSplat};
 use crate::render::diff::WeatherGradients;
 
-/// One frame's particles as the networks hold them.
+/// One frame's particles as the networks hold them, next to the physics' view of them.
 #[derive(Debug, Clone, Copy)]
 pub struct FrameStates<'a> {
-    /// Frame index.
-    pub frame: u32,
-    /// Active particles, in the frame's order.
+    /// The frame's particles and how the physics draws them.
+    pub physics: FrameParticles<'a>,
+    /// Active particles' states, aligned with `physics.active`.
     pub active: &'a [ActiveState],
-    /// Their ids (for clone offsets).
-    pub ids: &'a [u32],
-    /// Collided particles, oldest first.
+    /// Collided particles' states, aligned with `physics.collided`.
     pub collided: &'a [CollidedState],
 }
 
@@ -39,25 +37,34 @@ fn shared(dynamics: &NeuralDynamics) -> Option<[AppearanceDelta; 2]> {
     })
 }
 
-/// The Gaussians of `sources` for the frame's states; `clone_offset(id, k)` places clones.
+/// The deltas, offset and spin that refine `source`'s physics Gaussian.
+fn refinement(
+    states: &FrameStates<'_>,
+    shared: Option<[AppearanceDelta; 2]>,
+    source: WeatherSource,
+) -> (Vec3, Vec4, AppearanceDelta) {
+    match source {
+        WeatherSource::Active(i) | WeatherSource::Clone(i, _) => {
+            let s = &states.active[i];
+            (s.offset, s.spin, shared.map_or(s.delta, |sh| sh[0]))
+        }
+        WeatherSource::Collided(j) => (Vec3::ZERO, Vec4::W, shared.map_or(states.collided[j].delta, |sh| sh[1])),
+    }
+}
+
+/// The Gaussians of `sources`: each the physics' Gaussian refined by its particle's state.
 pub fn draw_weather(
     recurrence: &Recurrence,
     dynamics: &NeuralDynamics,
     states: &FrameStates<'_>,
     sources: &[WeatherSource],
-    clone_offset: &(dyn Fn(u32, u32) -> Vec3 + Sync),
 ) -> Vec<WeatherSplat> {
     let shared = shared(dynamics);
-    let (sa, sc) = (shared.map(|s| s[0]), shared.map(|s| s[1]));
-    let t = states.frame;
     sources
         .par_iter()
-        .map(|src| match *src {
-            WeatherSource::Active(i) => recurrence.draw_active(&states.active[i], t, sa),
-            WeatherSource::Clone(i, k) => {
-                recurrence.draw_clone(&states.active[i], t, clone_offset(states.ids[i], k), sa)
-            }
-            WeatherSource::Collided(j) => recurrence.draw_collided(&states.collided[j], sc),
+        .map(|&src| {
+            let (offset, spin, delta) = refinement(states, shared, src);
+            recurrence.draw(&states.physics.splat(src), offset, spin, &delta)
         })
         .collect()
 }
@@ -106,7 +113,8 @@ pub fn match_ids(before: &[u32], now: &[u32]) -> Vec<Option<usize>> {
     now.iter().map(|id| index.get(id).copied()).collect()
 }
 
-/// ∂L/∂states from ∂L/∂(each drawn Gaussian) (`grads[s]` for `sources[s]`).
+/// ∂L/∂states from ∂L/∂(each drawn Gaussian) (`grads[s]` for `sources[s]`). A clone moves
+/// and changes with its particle, so its gradient adds to its particle's.
 pub fn draw_weather_backward(
     recurrence: &Recurrence,
     dynamics: &NeuralDynamics,
@@ -115,46 +123,30 @@ pub fn draw_weather_backward(
     grads: &[DrawnGrad],
 ) -> StateGrads {
     let shared = shared(dynamics);
-    let t = states.frame;
     let mut out = StateGrads {
         active: vec![ActiveStateGrad::default(); states.active.len()],
         collided: vec![AppearanceDelta::default(); states.collided.len()],
         shared: Default::default(),
     };
-    for (src, g) in sources.iter().zip(grads) {
+    for (&src, g) in sources.iter().zip(grads) {
         if *g == DrawnGrad::default() {
             continue;
         }
-        match *src {
+        let (_, spin, delta) = refinement(states, shared, src);
+        let (d_offset, d_spin, d_delta) = recurrence.draw_backward(&states.physics.splat(src), spin, &delta, g);
+        match src {
             WeatherSource::Active(i) | WeatherSource::Clone(i, _) => {
-                let s = &states.active[i];
-                let mut sg = match src {
-                    WeatherSource::Active(_) => recurrence.draw_active_backward(s, t, g),
-                    _ => recurrence.draw_clone_backward(s, t, g),
-                };
-                if let Some(sh) = shared {
-                    let d = match src {
-                        WeatherSource::Active(_) => {
-                            recurrence.draw_shared_backward(ParticleClass::Active, &sh[0], t, g)
-                        }
-                        _ => recurrence.draw_clone_shared_backward(&sh[0], t, g),
-                    };
-                    out.shared[0] = add(out.shared[0], d);
-                    sg.delta = AppearanceDelta::default();
-                }
                 let a = &mut out.active[i];
-                a.offset += sg.offset;
-                a.spin += sg.spin;
-                a.delta = add(a.delta, sg.delta);
+                a.offset += d_offset;
+                a.spin += d_spin;
+                match shared {
+                    Some(_) => out.shared[0] = add(out.shared[0], d_delta),
+                    None => a.delta = add(a.delta, d_delta),
+                }
             }
             WeatherSource::Collided(j) => match shared {
-                Some(sh) => {
-                    out.shared[1] =
-                        add(out.shared[1], recurrence.draw_shared_backward(ParticleClass::Collided, &sh[1], t, g))
-                }
-                None => {
-                    out.collided[j] = add(out.collided[j], recurrence.draw_collided_backward(&states.collided[j], g))
-                }
+                Some(_) => out.shared[1] = add(out.shared[1], d_delta),
+                None => out.collided[j] = add(out.collided[j], d_delta),
             },
         }
     }

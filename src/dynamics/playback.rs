@@ -13,8 +13,8 @@ use glam::Vec3;
 use super::draw::{FrameStates, draw_weather, match_ids};
 use super::model::NeuralDynamics;
 use super::recurrence::{ActiveState, AppearanceDelta, CollidedState, Recurrence};
-use crate::effects::compose::{FrameComposer, clone_offset, encode_splats};
-use crate::effects::preset::CloneSettings;
+use crate::effects::compose::FrameComposer;
+use crate::effects::look::encode_splats;
 use crate::scene::frame::SimFrame;
 use crate::splat::GaussianCloud;
 
@@ -23,8 +23,6 @@ use crate::splat::GaussianCloud;
 pub struct BakedPlayback {
     dynamics: NeuralDynamics,
     recurrence: Recurrence,
-    clone_key: u64,
-    clones: Option<CloneSettings>,
     /// Frame of the states (None before the first advance).
     frame: Option<u32>,
     ids: Vec<u32>,
@@ -40,8 +38,6 @@ impl BakedPlayback {
         Self {
             dynamics,
             recurrence: Recurrence::for_preset(preset, frame),
-            clone_key: composer.clone_key(),
-            clones: preset.appearance.clones.clone(),
             frame: None,
             ids: Vec::new(),
             active: Vec::new(),
@@ -59,22 +55,22 @@ impl BakedPlayback {
         let t = composer.frame();
         let continuing = self.frame.is_some_and(|f| f + 1 == t);
         let frame_active = composer.active();
-        let now_ids: Vec<u32> = frame_active.iter().map(|&(id, ..)| id).collect();
+        let now_ids: Vec<u32> = frame_active.iter().map(|p| p.id).collect();
         let previous = if continuing { match_ids(&self.ids, &now_ids) } else { vec![None; now_ids.len()] };
         // Particles seen last frame are stepped; new ones start fresh.
         let mut stepped_at = Vec::new();
         let mut prev = Vec::new();
         let mut sim = Vec::new();
-        for (k, (&(_, p, q), m)) in frame_active.iter().zip(&previous).enumerate() {
+        for (k, (p, m)) in frame_active.iter().zip(&previous).enumerate() {
             if let Some(j) = *m {
                 stepped_at.push(k);
                 prev.push(self.active[j]);
-                sim.push((p, q));
+                sim.push((p.position, p.rotation));
             }
         }
         let tape = self.recurrence.step_active(&self.dynamics, t, prev, &sim, false);
         let mut next: Vec<ActiveState> =
-            frame_active.iter().map(|&(_, p, q)| ActiveState::fresh(p, q, Vec3::ZERO)).collect();
+            frame_active.iter().map(|p| ActiveState::fresh(p.position, p.rotation, Vec3::ZERO)).collect();
         for (k, s) in stepped_at.into_iter().zip(tape.next) {
             next[k] = s;
         }
@@ -101,19 +97,13 @@ impl BakedPlayback {
         self.collided.drain(..n);
     }
 
-    /// The baked weather Gaussians of the current frame (the composer's drawing order).
+    /// The baked weather Gaussians of the current frame: the composer's Gaussians, in its
+    /// drawing order, refined by the networks' states.
     pub fn weather_gaussians(&self, composer: &FrameComposer) -> GaussianCloud {
-        let sources = composer.sources();
-        let states = FrameStates {
-            frame: composer.frame(),
-            active: &self.active,
-            ids: &self.ids,
-            collided: &self.collided[..self.collided.len().min(composer.collided().len())],
-        };
-        let key = self.clone_key;
-        let clones = self.clones.clone();
-        let offset = move |id: u32, k: u32| clones.as_ref().map_or(Vec3::ZERO, |c| clone_offset(key, c, id, k));
-        let splats = draw_weather(&self.recurrence, &self.dynamics, &states, &sources, &offset);
+        let physics = composer.particles();
+        let sources = physics.sources();
+        let states = FrameStates { physics, active: &self.active, collided: &self.collided };
+        let splats = draw_weather(&self.recurrence, &self.dynamics, &states, &sources);
         let n = splats.len();
         encode_splats(splats, n)
     }

@@ -9,7 +9,7 @@
 //! x_t    = x_{t−1} + v_t                   kept as the offset d_t = x_t − p^sim_t = d_{t−1} + Δv·dt
 //! q_t    = normalize(dq(ω) ⊗ q'_{t−1}) ⊗ q^sim_t     (q' the correction of the simulated rotation)
 //! σ̃_t = σ̃_{t−1} + Δσ̃,  s̃_t = s̃_{t−1} + Δs̃,  c_t = c_{t−1} + Δc
-//! drawn: σ = sigmoid(σ̃_t)·ramp(t), S = exp(s̃_t), C = clamp(c_t, 0, 1)
+//! drawn: σ = sigmoid(σ̃_t), S = exp(s̃_t), C = clamp(c_t, 0, 1)
 //! ```
 //!
 //! This is the authors' recurrence (their v_t = v^sim_t + Δv, x_t = x_{t−1} + v_t,
@@ -19,8 +19,12 @@
 //! simulation (the same numbers, and an untrained network gives exactly p^sim); and ω
 //! corrects the simulated rotation instead of replacing it (identical to theirs when the
 //! simulation does not rotate particles, as theirs does not). Appearance is kept as
-//! accumulated deltas from the preset's appearance; a zero opacity delta draws the preset's
-//! opacity itself, so an untrained bake reproduces the physics-only frames bit for bit.
+//! accumulated deltas on top of the Gaussian the physics draws for the particle this frame
+//! ([`crate::effects::look`]: preset look, warm-up, per-particle variation): σ̃ is that
+//! opacity's logit plus the summed Δσ̃, s̃ its log-scale plus the summed Δs̃, c its colour
+//! plus the summed Δc ([`Recurrence::draw`]). A zero delta draws the physics' value itself, so
+//! an untrained bake reproduces the physics-only frames bit for bit. The networks' inputs
+//! see the preset's appearance plus the deltas.
 //!
 //! **Collided particles** keep their snapped position and rotation; only the appearance
 //! deltas apply (network input: the simulated position).
@@ -44,11 +48,11 @@ use glam::{Quat, Vec3, Vec4};
 use rayon::prelude::*;
 
 use super::mlp::{APPEARANCE_OUTPUTS, Activations, MOTION_OUTPUTS};
-use super::model::{NeuralDynamics, ParticleClass, ParticleInput, ParticleInputGrad};
+use super::model::{NeuralDynamics, ParticleInput, ParticleInputGrad};
 use super::quat;
 use crate::effects::EffectPreset;
 use crate::effects::collision::collided_gaussian;
-use crate::effects::compose::{WeatherSplat, warmup_ramp};
+use crate::effects::look::WeatherSplat;
 use crate::scene::frame::SimFrame;
 use crate::splat::{logit, sigmoid};
 
@@ -182,14 +186,10 @@ pub struct Recurrence {
     pub frame: SimFrame,
     /// Seconds per frame.
     pub frame_dt: f32,
-    /// Opacity ramp of active particles: min(1, t / warmup); 0 = none.
-    pub warmup_frames: u32,
     /// Active particles' preset look.
     pub active: BaseAppearance,
     /// Collided particles' preset look.
     pub collided: BaseAppearance,
-    /// Clones' preset look (sand), when the effect has clones.
-    pub clone: Option<BaseAppearance>,
 }
 
 /// The active-particle step of one frame, kept for its backward pass.
@@ -265,130 +265,42 @@ impl Recurrence {
         Self {
             frame,
             frame_dt: preset.frame_dt,
-            warmup_frames: a.active.warmup_frames,
             active: BaseAppearance { opacity: a.active.opacity, log_scale: a.active.scale.ln(), color: a.active.color },
             collided: BaseAppearance { opacity: c.opacity, log_scale: c.scale.ln(), color: c.color },
-            clone: a.clones.as_ref().map(|k| BaseAppearance {
-                opacity: k.opacity,
-                log_scale: k.scale.ln(),
-                color: a.active.color,
-            }),
         }
     }
 
-    /// The warm-up factor of frame t.
-    pub fn ramp(&self, t: u32) -> f32 {
-        warmup_ramp(self.warmup_frames, t)
-    }
-
-    /// How an active state looks at frame t, with an appearance override for the shared
-    /// ablation (`None`: the state's own deltas).
-    pub fn draw_active(&self, s: &ActiveState, t: u32, shared: Option<AppearanceDelta>) -> WeatherSplat {
-        let d = shared.unwrap_or(s.delta);
-        let rotation = quat::mul(s.spin, Vec4::from(s.sim_rotation));
+    /// A Gaussian as the physics draws it (`phys`, [`crate::effects::look`]) refined by a
+    /// particle's state: moved by `offset` (box units), turned by `spin`, its appearance
+    /// changed by `delta`. Zero offset, identity spin and zero deltas give `phys` exactly.
+    pub fn draw(&self, phys: &WeatherSplat, offset: Vec3, spin: Vec4, delta: &AppearanceDelta) -> WeatherSplat {
         WeatherSplat {
-            position: s.sim_position + self.frame.vector_to_scene(s.offset),
-            log_scale: self.active.log_scale + d.log_scale,
-            rotation: Quat::from_vec4(rotation),
-            opacity: opacity_of(self.active.opacity, d.opacity_logit) * self.ramp(t),
-            color: (self.active.color + d.color).clamp(Vec3::ZERO, Vec3::ONE),
+            position: phys.position + self.frame.vector_to_scene(offset),
+            log_scale: phys.log_scale + delta.log_scale,
+            rotation: Quat::from_vec4(quat::mul(spin, Vec4::from(phys.rotation))),
+            opacity: opacity_of(phys.opacity, delta.opacity_logit),
+            color: (phys.color + delta.color).clamp(Vec3::ZERO, Vec3::ONE),
         }
     }
 
-    /// How clone `offset` (scene units) of an active state looks: it moves with its particle,
-    /// and the particle's appearance deltas apply to the clone's own preset look.
-    pub fn draw_clone(&self, s: &ActiveState, t: u32, offset: Vec3, shared: Option<AppearanceDelta>) -> WeatherSplat {
-        let particle = self.draw_active(s, t, shared);
-        let d = shared.unwrap_or(s.delta);
-        let base = self.clone.unwrap_or(self.active);
-        WeatherSplat {
-            position: particle.position + offset,
-            log_scale: base.log_scale + d.log_scale,
-            opacity: opacity_of(base.opacity, d.opacity_logit) * self.ramp(t),
-            ..particle
-        }
-    }
-
-    /// How a collided state looks.
-    pub fn draw_collided(&self, s: &CollidedState, shared: Option<AppearanceDelta>) -> WeatherSplat {
-        let d = shared.unwrap_or(s.delta);
-        WeatherSplat {
-            position: s.position,
-            log_scale: self.collided.log_scale + d.log_scale,
-            rotation: s.rotation,
-            opacity: opacity_of(self.collided.opacity, d.opacity_logit),
-            color: (self.collided.color + d.color).clamp(Vec3::ZERO, Vec3::ONE),
-        }
-    }
-
-    /// ∂L/∂deltas of a drawn appearance: opacity from `opacity_base`, colour from `color_base`.
-    fn draw_appearance_backward(
-        opacity_base: f32,
-        color_base: Vec3,
-        d: &AppearanceDelta,
-        ramp: f32,
+    /// ∂L/∂(offset, spin, delta) of [`Recurrence::draw`] from ∂L/∂(drawn Gaussian).
+    pub fn draw_backward(
+        &self,
+        phys: &WeatherSplat,
+        spin: Vec4,
+        delta: &AppearanceDelta,
         g: &DrawnGrad,
-    ) -> AppearanceDelta {
-        let o = sigmoid(logit(opacity_base) + d.opacity_logit);
-        let c = color_base + d.color;
+    ) -> (Vec3, Vec4, AppearanceDelta) {
+        let (dspin, _) = quat::mul_backward(spin, Vec4::from(phys.rotation), g.rotation);
+        let o = sigmoid(logit(phys.opacity) + delta.opacity_logit);
+        let c = phys.color + delta.color;
         let inside = Vec3::select(c.cmpge(Vec3::ZERO) & c.cmple(Vec3::ONE), Vec3::ONE, Vec3::ZERO);
-        AppearanceDelta {
-            opacity_logit: g.opacity * ramp * o * (1.0 - o),
+        let d = AppearanceDelta {
+            opacity_logit: g.opacity * o * (1.0 - o),
             log_scale: g.log_scale,
             color: g.color * inside,
-        }
-    }
-
-    /// ∂L/∂state of [`Recurrence::draw_active`] (no shared appearance).
-    pub fn draw_active_backward(&self, s: &ActiveState, t: u32, g: &DrawnGrad) -> ActiveStateGrad {
-        let (dspin, _) = quat::mul_backward(s.spin, Vec4::from(s.sim_rotation), g.rotation);
-        ActiveStateGrad {
-            offset: self.frame.direction_to_sim(g.position) / self.frame.scale(),
-            velocity: Vec3::ZERO,
-            spin: dspin,
-            delta: Self::draw_appearance_backward(self.active.opacity, self.active.color, &s.delta, self.ramp(t), g),
-        }
-    }
-
-    /// ∂L/∂state of [`Recurrence::draw_clone`] (no shared appearance).
-    pub fn draw_clone_backward(&self, s: &ActiveState, t: u32, g: &DrawnGrad) -> ActiveStateGrad {
-        let base = self.clone.unwrap_or(self.active);
-        let (dspin, _) = quat::mul_backward(s.spin, Vec4::from(s.sim_rotation), g.rotation);
-        ActiveStateGrad {
-            offset: self.frame.direction_to_sim(g.position) / self.frame.scale(),
-            velocity: Vec3::ZERO,
-            spin: dspin,
-            delta: Self::draw_appearance_backward(base.opacity, self.active.color, &s.delta, self.ramp(t), g),
-        }
-    }
-
-    /// ∂L/∂shared deltas of a clone (the shared ablation).
-    pub fn draw_clone_shared_backward(&self, shared: &AppearanceDelta, t: u32, g: &DrawnGrad) -> AppearanceDelta {
-        let base = self.clone.unwrap_or(self.active);
-        Self::draw_appearance_backward(base.opacity, self.active.color, shared, self.ramp(t), g)
-    }
-
-    /// ∂L/∂deltas of [`Recurrence::draw_collided`].
-    pub fn draw_collided_backward(&self, s: &CollidedState, g: &DrawnGrad) -> AppearanceDelta {
-        Self::draw_appearance_backward(self.collided.opacity, self.collided.color, &s.delta, 1.0, g)
-    }
-
-    /// ∂L/∂shared deltas from a drawn gradient (the shared ablation).
-    pub fn draw_shared_backward(
-        &self,
-        class: ParticleClass,
-        shared: &AppearanceDelta,
-        t: u32,
-        g: &DrawnGrad,
-    ) -> AppearanceDelta {
-        match class {
-            ParticleClass::Active => {
-                Self::draw_appearance_backward(self.active.opacity, self.active.color, shared, self.ramp(t), g)
-            }
-            ParticleClass::Collided => {
-                Self::draw_appearance_backward(self.collided.opacity, self.collided.color, shared, 1.0, g)
-            }
-        }
+        };
+        (self.frame.direction_to_sim(g.position) / self.frame.scale(), dspin, d)
     }
 
     fn box_log_scale(&self, scene_log_scale: Vec3) -> Vec3 {
@@ -502,7 +414,7 @@ impl Recurrence {
 
 impl ActiveTape {
     /// The regularisers of this step.
-    pub fn losses(&self, recurrence: &Recurrence, dynamics: &NeuralDynamics) -> StepLosses {
+    pub fn losses(&self, dynamics: &NeuralDynamics) -> StepLosses {
         let n = self.prev.len();
         let Some(acts) = self.acts.as_ref().filter(|_| n > 0) else { return StepLosses::default() };
         let mean = |f: &(dyn Fn(usize) -> f64 + Sync)| (0..n).into_par_iter().map(f).sum::<f64>() / n as f64;
@@ -518,8 +430,9 @@ impl ActiveTape {
             position: mean(&|i| f64::from(self.next[i].offset.length_squared())),
             velocity: mean(&|i| f64::from(dv(i).length_squared())),
             rotation: mean(&|i| {
-                let q = recurrence.draw_active(&self.next[i], self.frame, None).rotation;
-                f64::from((Vec4::from(q) - Vec4::from(self.next[i].sim_rotation)).length_squared())
+                let n = &self.next[i];
+                let q = quat::mul(n.spin, Vec4::from(n.sim_rotation));
+                f64::from((q - Vec4::from(n.sim_rotation)).length_squared())
             }),
             opacity: if shared { 0.0 } else { mean(&|i| f64::from(app(i).opacity_logit.powi(2))) },
             scale: if shared { 0.0 } else { mean(&|i| f64::from(app(i).log_scale.length_squared())) },

@@ -2,16 +2,8 @@
 //! are drawn — the scene (darkened where rain wet it) plus the weather's Gaussians. One
 //! stateful [`FrameComposer`] serves the CPU renderer, the Bevy plugin and the bake.
 //!
-//! Per pushed [`FrameRecord`] (frame `t`, in order):
-//! - **active** particles become Gaussians at their scene-space positions with the record's
-//!   rotations, `appearance.active.scale` and colour, and opacity
-//!   `opacity · min(1, t / warmup_frames)` (reference snow renderer, `WARMUP_FRAMES` = 250;
-//!   no ramp when `warmup_frames` = 0);
-//! - each active particle has `clones.count_per_particle` **clones** at `p + U(offset_min,
-//!   offset_max)` per scene axis (reference sandstorm renderer). The offsets are a function
-//!   of (seed, particle id, clone index), so a clone travels rigidly with its particle
-//!   (the reference redraws them every frame, which makes the dust flicker). Clones share the
-//!   particle's rotation and opacity ramp;
+//! Per pushed [`FrameRecord`] (frame `t`, in order) the composer keeps the frame's active
+//! particles and every collided Gaussian so far; how they are drawn is [`super::look`]'s:
 //! - every **freeze event** of an accumulating effect adds a collided Gaussian, shaped by
 //!   [`collided_gaussian`] (flattened along the surface normal for sand). The event already
 //!   holds the snapped position (surface point + normal × `surface_offset`), which is used as
@@ -23,12 +15,6 @@
 //!   [`super::simulation::WETNESS_SNAPSHOT_INTERVAL`] frames), replaces the replayed grid,
 //!   so the darkening never drifts from the simulated one by more than a few frames' rounding.
 //!
-//! Gaussians with zero opacity (fallen rain, snow at frame 0 of the warm-up) are not emitted.
-//!
-//! **Encoding** (INRIA 3DGS conventions, `splatting.md` §4): weather Gaussians have SH degree
-//! 0 with `sh_dc = RGB2SH(c) = (c − 0.5) / C0`, log scales, and opacity logits of the
-//! opacity clamped into (1e-6, 1 − 1e-6) ([`logit`]).
-//!
 //! **Wet darkening** of a scene Gaussian at `p`, factor `f = 1 − k·w(p)`
 //! ([`WetnessGrid::darkening_factor`]), scales its whole colour `c = 0.5 + Σ_k sh_k Y_k`:
 //! `sh_dc' = (f·(0.5 + C0·sh_dc) − 0.5) / C0` and `sh_rest' = f·sh_rest`, so `c' = f·c` in
@@ -37,17 +23,17 @@
 //! **Units**: all appearance lengths (scales, offsets) are scene units, as the preset
 //! documents and as the simulation applies `surface_offset` to scene-space points.
 
-use glam::{Quat, Vec3};
+use glam::Vec3;
 use rayon::prelude::*;
 
 use super::collision::collided_gaussian;
-use super::preset::{CloneSettings, EffectPreset};
+use super::look::{ActiveParticle, FrameParticles, WeatherSplat, clone_key};
+use super::preset::EffectPreset;
 use super::simulation::scene_box;
 use super::trajectory::{FrameRecord, TrajectoryHeader};
 use super::wetness::WetnessGrid;
-use crate::rng::SplitMix64;
 use crate::scene::frame::SimFrame;
-use crate::splat::{Aabb, GaussianCloud, SH_C0, logit, rgb_to_sh_dc};
+use crate::splat::{Aabb, GaussianCloud, SH_C0};
 
 /// Errors of [`FrameComposer::from_header`].
 #[derive(Debug, thiserror::Error)]
@@ -68,94 +54,11 @@ pub struct FrameComposer {
     clone_key: u64,
     /// Frame of the last pushed record.
     frame: u32,
-    /// Active particles of the current frame: (id, position, rotation), finite only.
-    active: Vec<(u32, Vec3, Quat)>,
+    /// Active particles of the current frame, finite only.
+    active: Vec<ActiveParticle>,
     /// Collided Gaussians so far (visible ones), in the order their freezes arrived.
     collided: Vec<WeatherSplat>,
     wetness: Option<WetnessGrid>,
-}
-
-/// One weather Gaussian in activated form: what [`FrameComposer`] draws and the neural
-/// dynamics refine.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct WeatherSplat {
-    /// Scene-space centre.
-    pub position: Vec3,
-    /// Natural-log standard deviations, scene units.
-    pub log_scale: Vec3,
-    /// Orientation.
-    pub rotation: Quat,
-    /// Opacity in [0, 1] (warm-up included).
-    pub opacity: f32,
-    /// Linear RGB in [0, 1].
-    pub color: Vec3,
-}
-
-/// Which particle a drawn weather Gaussian shows, in drawing order ([`weather_sources`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum WeatherSource {
-    /// Active particle `i` of the frame.
-    Active(usize),
-    /// Clone `k` of active particle `i`.
-    Clone(usize, u32),
-    /// Collided particle `j` (in freeze order).
-    Collided(usize),
-}
-
-/// The drawing order of a frame with `active` moving and `collided` settled particles: the
-/// active particles (when their warmed-up opacity is above zero), then each one's clones
-/// (likewise), then every collided particle. One order for the physics-only frames and the
-/// baked ones, so that both draw the same Gaussians in the same places.
-pub fn weather_sources(preset: &EffectPreset, frame: u32, active: usize, collided: usize) -> Vec<WeatherSource> {
-    let a = &preset.appearance;
-    let ramp = warmup_ramp(a.active.warmup_frames, frame);
-    let clones = a.clones.as_ref().filter(|c| c.opacity * ramp > 0.0).map_or(0, |c| c.count_per_particle);
-    let mut out = Vec::with_capacity(active * (1 + clones as usize) + collided);
-    if a.active.opacity * ramp > 0.0 {
-        out.extend((0..active).map(WeatherSource::Active));
-    }
-    for i in 0..active {
-        out.extend((0..clones).map(|k| WeatherSource::Clone(i, k)));
-    }
-    out.extend((0..collided).map(WeatherSource::Collided));
-    out
-}
-
-/// The key of the clone-offset streams of a run with `seed`.
-pub fn clone_key(seed: u64) -> u64 {
-    SplitMix64::new(seed).next_u64()
-}
-
-/// Scene-space offset of clone `k` of particle `id`: `U(offset_min, offset_max)` per axis from
-/// a stream keyed by (`key`, id, k), so a clone travels rigidly with its particle.
-pub fn clone_offset(key: u64, settings: &CloneSettings, id: u32, k: u32) -> Vec3 {
-    let mut rng = SplitMix64::new(key ^ (u64::from(id) << 32 | u64::from(k)));
-    Vec3::new(
-        rng.range_f32(settings.offset_min, settings.offset_max),
-        rng.range_f32(settings.offset_min, settings.offset_max),
-        rng.range_f32(settings.offset_min, settings.offset_max),
-    )
-}
-
-/// The opacity factor `min(1, frame / warmup)` (1 when `warmup` is 0).
-pub fn warmup_ramp(warmup: u32, frame: u32) -> f32 {
-    match warmup {
-        0 => 1.0,
-        w => (frame as f32 / w as f32).min(1.0),
-    }
-}
-
-/// Appends splats to an SH-degree-0 cloud (see the module notes' encoding).
-pub fn encode_splats(splats: impl IntoIterator<Item = WeatherSplat>, capacity: usize) -> GaussianCloud {
-    let mut cloud = GaussianCloud::with_capacity(0, capacity);
-    for s in splats {
-        cloud.positions.push(s.position);
-        cloud.log_scales.push(s.log_scale);
-        cloud.rotations.push(s.rotation);
-        cloud.opacity_logits.push(logit(s.opacity));
-        cloud.sh_dc.push(rgb_to_sh_dc(s.color));
-    }
-    cloud
 }
 
 impl FrameComposer {
@@ -198,8 +101,11 @@ impl FrameComposer {
         self.frame = record.frame;
         self.active.clear();
         let particles = record.ids.iter().zip(&record.positions).zip(&record.rotations);
-        self.active
-            .extend(particles.filter(|((_, p), q)| p.is_finite() && q.is_finite()).map(|((&id, &p), &q)| (id, p, q)));
+        self.active.extend(
+            particles
+                .filter(|((_, p), q)| p.is_finite() && q.is_finite())
+                .map(|((&id, &position), &rotation)| ActiveParticle { id, position, rotation }),
+        );
 
         let collided = &self.preset.appearance.collided;
         let offset = collided.surface_offset;
@@ -255,8 +161,8 @@ impl FrameComposer {
         &self.preset
     }
 
-    /// Active particles of the current frame: (id, scene position, rotation).
-    pub fn active(&self) -> &[(u32, Vec3, Quat)] {
+    /// Active particles of the current frame.
+    pub fn active(&self) -> &[ActiveParticle] {
         &self.active
     }
 
@@ -265,53 +171,20 @@ impl FrameComposer {
         &self.collided
     }
 
-    /// The drawing order of the current frame ([`weather_sources`]).
-    pub fn sources(&self) -> Vec<WeatherSource> {
-        weather_sources(&self.preset, self.frame, self.active.len(), self.collided.len())
-    }
-
-    /// Scene-space offset of clone `k` of particle `id` (a function of the seed, the id and
-    /// `k`: a clone travels rigidly with its particle).
-    pub fn clone_offset(&self, id: u32, k: u32) -> Vec3 {
-        match self.preset.appearance.clones.as_ref() {
-            Some(c) => clone_offset(self.clone_key, c, id, k),
-            None => Vec3::ZERO,
+    /// The current frame's particles, for drawing ([`FrameParticles`]).
+    pub fn particles(&self) -> FrameParticles<'_> {
+        FrameParticles {
+            preset: &self.preset,
+            frame: self.frame,
+            clone_key: self.clone_key,
+            active: &self.active,
+            collided: &self.collided,
         }
     }
 
     /// The key of the clone offsets (a function of the run's seed).
     pub fn clone_key(&self) -> u64 {
         self.clone_key
-    }
-
-    /// How the physics draws `source` in the current frame.
-    pub fn physics_splat(&self, source: WeatherSource) -> WeatherSplat {
-        let a = &self.preset.appearance;
-        let ramp = self.warmup_factor();
-        match source {
-            WeatherSource::Active(i) => {
-                let (_, p, q) = self.active[i];
-                WeatherSplat {
-                    position: p,
-                    log_scale: a.active.scale.ln(),
-                    rotation: q,
-                    opacity: a.active.opacity * ramp,
-                    color: a.active.color,
-                }
-            }
-            WeatherSource::Clone(i, k) => {
-                let (id, p, q) = self.active[i];
-                let c = a.clones.as_ref().expect("clone sources exist only with clone settings");
-                WeatherSplat {
-                    position: p + self.clone_offset(id, k),
-                    log_scale: c.scale.ln(),
-                    rotation: q,
-                    opacity: c.opacity * ramp,
-                    color: a.active.color,
-                }
-            }
-            WeatherSource::Collided(j) => self.collided[j],
-        }
     }
 
     /// The wetness grid as of the current frame, for effects that have one.
@@ -321,15 +194,14 @@ impl FrameComposer {
 
     /// Opacity factor of the active particles at the current frame: `min(1, t / warmup)`.
     pub fn warmup_factor(&self) -> f32 {
-        warmup_ramp(self.preset.appearance.active.warmup_frames, self.frame)
+        self.particles().ramp()
     }
 
-    /// The weather's Gaussians of the current frame (SH degree 0), in [`weather_sources`]
-    /// order: active particles, their clones, then all collided Gaussians so far.
+    /// The weather's Gaussians of the current frame (SH degree 0), in drawing order
+    /// ([`FrameParticles::sources`]): active particles, their clones, then all collided
+    /// Gaussians so far.
     pub fn weather_gaussians(&self) -> GaussianCloud {
-        let sources = self.sources();
-        let n = sources.len();
-        encode_splats(sources.into_iter().map(|s| self.physics_splat(s)), n)
+        self.particles().gaussians()
     }
 
     /// The scene with the current wetness darkening applied (a copy of it when dry or when

@@ -29,6 +29,7 @@ pub mod compose;
 pub mod emitter;
 pub mod error;
 pub mod format;
+pub mod look;
 pub mod preset;
 pub mod simulation;
 pub mod summary;
