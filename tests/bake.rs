@@ -10,8 +10,8 @@ use std::path::Path;
 
 use bevy_splat_weather::bake::checkpoint::Checkpoint;
 use bevy_splat_weather::bake::{
-    Bake, BakeError, BakeInputs, BakeOptions, Guidance, GuidanceOutput, GuidanceStep, PhysicsOnly, ReferenceClip,
-    RenderedClip, TrainingRun, Weighting,
+    Bake, BakeError, BakeInputs, BakeOptions, ClipStart, Guidance, GuidanceOutput, GuidanceStep, PhysicsOnly,
+    ReferenceClip, RenderedClip, TrainingRun, Weighting,
 };
 use bevy_splat_weather::dynamics::{BakedPlayback, DynamicsConfig, NeuralDynamics};
 use bevy_splat_weather::effects::EffectPreset;
@@ -413,8 +413,9 @@ fn a_resumed_bake_is_the_uninterrupted_one() {
     let dir = tempfile::tempdir().expect("tempdir");
     write_reference(dir.path(), &s.camera, &play(&s, &tinted, None, &(1..FRAMES).collect::<Vec<_>>()));
     let reference = || Box::new(ReferenceClip::load(dir.path(), W, H).expect("reference"));
-    for through_time in [false, true] {
-        let opts = BakeOptions { through_time, learning_rate: 3e-3, ..options(6) };
+    let played = ClipStart::Played { refresh: 2, interval: 5 };
+    for (through_time, clip_start) in [(false, ClipStart::Simulation), (true, ClipStart::Simulation), (false, played)] {
+        let opts = BakeOptions { through_time, clip_start, learning_rate: 3e-3, ..options(6) };
         let mut whole = bake(&s, opts.clone(), reference());
         while !whole.finished() {
             whole.step().expect("step");
@@ -433,7 +434,7 @@ fn a_resumed_bake_is_the_uninterrupted_one() {
             resumed.step().expect("step");
         }
         let (a, b) = (whole.state(), resumed.state());
-        assert_eq!(a.dynamics, b.dynamics, "through_time {through_time}: same weights");
+        assert_eq!(a.dynamics, b.dynamics, "through_time {through_time}, {clip_start:?}: same weights");
         assert_eq!((&a.adam, a.rng.state(), a.step), (&b.adam, b.rng.state(), b.step));
         let strip = |h: &[bevy_splat_weather::bake::StepRecord]| {
             h.iter().map(|r| (r.first_frame, r.guidance.to_bits(), r.total.to_bits())).collect::<Vec<_>>()
@@ -484,4 +485,33 @@ fn invalid_combinations_are_refused_before_any_work() {
     assert!(few.contains("guidance covers frames 1..4"), "{few}");
     let wrong_size = ReferenceClip::load(dir.path(), 48, 32).expect_err("refused").to_string();
     assert!(wrong_size.contains("96×64") && wrong_size.contains("frame_0001.png"), "{wrong_size}");
+}
+
+/// Clips that start where the networks' own playback is (instead of the simulation, as the
+/// authors') train what a player sees: on the tint reference the played-back weather ends
+/// closer to the target.
+#[test]
+fn played_clip_starts_bring_the_playback_closer_to_the_reference() {
+    let preset = snow_preset();
+    let s = scenario(&preset);
+    let mut tinted = preset.clone();
+    tinted.appearance.active.color = Vec3::new(0.95, 0.55, 0.3);
+    let all: Vec<u32> = (1..FRAMES).collect();
+    let dir = tempfile::tempdir().expect("tempdir");
+    write_reference(dir.path(), &s.camera, &play(&s, &tinted, None, &all));
+    let check = [8, 16, 24, 32];
+    let target = play(&s, &tinted, None, &check);
+    let psnr_of = |clip_start| {
+        let reference = ReferenceClip::load(dir.path(), W, H).expect("reference");
+        let mut b = bake(&s, BakeOptions { learning_rate: 3e-3, clip_start, ..options(100) }, Box::new(reference));
+        while !b.finished() {
+            let r = b.step().expect("step");
+            assert_eq!(r.timings.played > 0.0, clip_start != ClipStart::Simulation);
+        }
+        psnr(&play(&s, &preset, Some(&b.state().dynamics), &check), &target)
+    };
+    let simulation = psnr_of(ClipStart::Simulation);
+    let played = psnr_of(ClipStart::Played { refresh: 10, interval: 5 });
+    eprintln!("playback PSNR to the reference: simulation starts {simulation:.2} dB, played starts {played:.2} dB");
+    assert!(played > simulation + 1.0, "played starts: {played:.2} dB vs {simulation:.2} dB");
 }

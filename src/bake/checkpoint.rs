@@ -49,6 +49,9 @@ pub struct Checkpoint {
     pub adam_v: Vec<Vec<f32>>,
     /// One record per step done.
     pub history: Vec<StepRecord>,
+    /// The networks of the last replay, with its step (played clip starts only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub played_networks: Option<(u32, NeuralDynamics)>,
 }
 
 /// The fingerprint of a bake: its options and its inputs' hashes.
@@ -72,6 +75,7 @@ impl Checkpoint {
             adam_m: state.adam.m.clone(),
             adam_v: state.adam.v.clone(),
             history: state.history.clone(),
+            played_networks: state.played_networks.clone(),
         }
     }
 
@@ -141,6 +145,7 @@ impl Checkpoint {
             rng: SplitMix64::new(self.rng_state),
             step: self.step,
             history: self.history,
+            played_networks: self.played_networks,
         })
     }
 }

@@ -94,14 +94,25 @@ pub(crate) struct ClipContext<'a> {
     pub keep_hidden: bool,
 }
 
-/// The states at `t` − 1 that a clip starting at `t` (≥ 1) starts from.
-fn start_states(
-    run: &TrainingRun,
-    recurrence: &Recurrence,
-    t: u32,
-) -> (Vec<ActiveState>, Vec<u32>, Vec<CollidedState>) {
-    let f = &run.frames[(t - 1) as usize];
-    let before = t.checked_sub(2).map(|b| &run.frames[b as usize]);
+/// The particles' states after frame `t`: what a clip starts from, and what playing the
+/// networks carries from frame to frame.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct States {
+    /// The frame the states are of.
+    pub t: u32,
+    /// Ids of the active particles.
+    pub ids: Vec<u32>,
+    /// Active particles' states, aligned with `ids`.
+    pub active: Vec<ActiveState>,
+    /// Collided particles' states (a prefix of the run's collided list).
+    pub collided: Vec<CollidedState>,
+}
+
+/// The states after frame `t` as the simulation has them (the authors' clip start): the
+/// simulated positions, rotations and velocities (v = p_t − p_{t−1}), no deltas.
+pub(crate) fn simulated_states(run: &TrainingRun, recurrence: &Recurrence, t: u32) -> States {
+    let f = &run.frames[t as usize];
+    let before = t.checked_sub(1).map(|b| &run.frames[b as usize]);
     let matched = before.map(|fb| match_ids(&fb.ids, &f.ids)).unwrap_or_else(|| vec![None; f.ids.len()]);
     let active = f
         .positions
@@ -120,46 +131,108 @@ fn start_states(
         .iter()
         .map(|s| CollidedState { position: s.position, rotation: s.rotation, delta: AppearanceDelta::default() })
         .collect();
-    (active, f.ids.clone(), collided)
+    States { t, ids: f.ids.clone(), active, collided }
 }
 
-/// Runs the clip `t0 .. t0 + frames` forward.
+/// The states at frame 0 when the networks are played from the start: every particle fresh.
+fn first_states(run: &TrainingRun) -> States {
+    let f = &run.frames[0];
+    let active =
+        f.positions.iter().enumerate().map(|(k, &p)| ActiveState::fresh(p, f.rotation(k), Vec3::ZERO)).collect();
+    let collided = run.collided[..f.collided]
+        .iter()
+        .map(|s| CollidedState { position: s.position, rotation: s.rotation, delta: AppearanceDelta::default() })
+        .collect();
+    States { t: 0, ids: f.ids.clone(), active, collided }
+}
+
+/// One recurrent step from `prev` (after frame t − 1) to frame t.
+struct Step {
+    tape: ActiveTape,
+    ctape: CollidedTape,
+    now: States,
+    stepped: Vec<usize>,
+    came_from: Vec<usize>,
+}
+
+fn step(ctx: &ClipContext<'_>, dynamics: &NeuralDynamics, prev: &States, keep_hidden: bool) -> Step {
+    let t = prev.t + 1;
+    let f = &ctx.run.frames[t as usize];
+    let previous = match_ids(&prev.ids, &f.ids);
+    let (mut stepped, mut came_from, mut rows, mut sim) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (k, (m, &p)) in previous.iter().zip(&f.positions).enumerate() {
+        if let Some(j) = *m {
+            stepped.push(k);
+            came_from.push(j);
+            rows.push(prev.active[j]);
+            sim.push((p, f.rotation(k)));
+        }
+    }
+    let tape = ctx.recurrence.step_active(dynamics, t, rows, &sim, keep_hidden);
+    let mut active: Vec<ActiveState> =
+        f.positions.iter().enumerate().map(|(k, &p)| ActiveState::fresh(p, f.rotation(k), Vec3::ZERO)).collect();
+    for (&k, s) in stepped.iter().zip(&tape.next) {
+        active[k] = *s;
+    }
+    let ctape = ctx.recurrence.step_collided(dynamics, t, prev.collided.clone(), keep_hidden);
+    let mut collided = ctape.next.clone();
+    let born = &ctx.run.collided[collided.len().min(f.collided)..f.collided];
+    collided.extend(born.iter().map(|s| CollidedState {
+        position: s.position,
+        rotation: s.rotation,
+        delta: AppearanceDelta::default(),
+    }));
+    Step { tape, ctape, now: States { t, ids: f.ids.clone(), active, collided }, stepped, came_from }
+}
+
+/// The networks played from frame 0 (no gradient), keeping the states after every
+/// `interval`-th frame: where clips start in the played mode ([`super::trainer::ClipStart`]).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct PlayedStates {
+    keyframes: Vec<States>,
+}
+
+impl PlayedStates {
+    /// Plays `dynamics` over the whole run.
+    pub fn play(ctx: &ClipContext<'_>, dynamics: &NeuralDynamics, interval: u32) -> Self {
+        let mut states = first_states(ctx.run);
+        let mut keyframes = vec![states.clone()];
+        while states.t + 1 < ctx.run.len() {
+            states = step(ctx, dynamics, &states, false).now;
+            if states.t.is_multiple_of(interval.max(1)) {
+                keyframes.push(states.clone());
+            }
+        }
+        Self { keyframes }
+    }
+
+    /// The played states after frame `t`: the last kept states at or before `t`, played on
+    /// to `t` with `dynamics`.
+    pub fn at(&self, ctx: &ClipContext<'_>, dynamics: &NeuralDynamics, t: u32) -> States {
+        let mut states =
+            self.keyframes.iter().rev().find(|k| k.t <= t).cloned().unwrap_or_else(|| first_states(ctx.run));
+        while states.t < t {
+            states = step(ctx, dynamics, &states, false).now;
+        }
+        states
+    }
+}
+
+/// Runs the clip `start.t + 1 ..= start.t + frames` forward from `start`.
 pub(crate) fn forward(
     ctx: &ClipContext<'_>,
     dynamics: &NeuralDynamics,
-    t0: u32,
+    start: States,
     frames: u32,
 ) -> Result<(Vec<FrameForward>, ForwardTimes), DiffError> {
     let mut times = ForwardTimes::default();
-    let (mut active, mut ids, mut collided) = start_states(ctx.run, ctx.recurrence, t0);
-    let mut out = Vec::with_capacity(frames as usize);
-    for t in t0..t0 + frames {
+    let mut out: Vec<FrameForward> = Vec::with_capacity(frames as usize);
+    let mut prev = start;
+    for _ in 0..frames {
         let started = Instant::now();
+        let Step { tape, ctape, now, stepped, came_from } = step(ctx, dynamics, &prev, ctx.keep_hidden);
+        let t = now.t;
         let f = &ctx.run.frames[t as usize];
-        let previous = match_ids(&ids, &f.ids);
-        let (mut stepped, mut came_from, mut rows, mut sim) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        for (k, (m, &p)) in previous.iter().zip(&f.positions).enumerate() {
-            if let Some(j) = *m {
-                stepped.push(k);
-                came_from.push(j);
-                rows.push(active[j]);
-                sim.push((p, f.rotation(k)));
-            }
-        }
-        let tape = ctx.recurrence.step_active(dynamics, t, rows, &sim, ctx.keep_hidden);
-        let mut now: Vec<ActiveState> =
-            f.positions.iter().enumerate().map(|(k, &p)| ActiveState::fresh(p, f.rotation(k), Vec3::ZERO)).collect();
-        for (&k, s) in stepped.iter().zip(&tape.next) {
-            now[k] = *s;
-        }
-        let ctape = ctx.recurrence.step_collided(dynamics, t, std::mem::take(&mut collided), ctx.keep_hidden);
-        let mut now_collided = ctape.next.clone();
-        let born = &ctx.run.collided[now_collided.len().min(f.collided)..f.collided];
-        now_collided.extend(born.iter().map(|s| CollidedState {
-            position: s.position,
-            rotation: s.rotation,
-            delta: AppearanceDelta::default(),
-        }));
         let particles: Vec<ActiveParticle> = (0..f.ids.len())
             .map(|k| ActiveParticle { id: f.ids[k], position: f.positions[k], rotation: f.rotation(k) })
             .collect();
@@ -168,32 +241,30 @@ pub(crate) fn forward(
             frame: t,
             clone_key: ctx.run.clone_key,
             active: &particles,
-            collided: &ctx.run.collided[..now_collided.len()],
+            collided: &ctx.run.collided[..now.collided.len()],
         };
         let sources = physics.sources();
-        let states = FrameStates { physics, active: &now, collided: &now_collided };
+        let states = FrameStates { physics, active: &now.active, collided: &now.collided };
         let splats = draw_weather(ctx.recurrence, dynamics, &states, &sources);
         let weather = encode_splats(splats, sources.len());
         times.networks += started.elapsed().as_secs_f64();
         let started = Instant::now();
         let render = ctx.rasterizer.map(|r| r.forward(&weather)).transpose()?;
         times.render += started.elapsed().as_secs_f64();
-        active = now.clone();
-        ids = f.ids.clone();
-        collided = now_collided.clone();
         out.push(FrameForward {
             t,
             tape,
             ctape,
-            active: now,
+            active: now.active.clone(),
             particles,
             stepped,
             came_from,
-            collided: now_collided,
+            collided: now.collided.clone(),
             sources,
             weather,
             render,
         });
+        prev = now;
     }
     Ok((out, times))
 }

@@ -29,7 +29,9 @@ pub use asset::{BAKED_EXTENSION, BakeMetadata, BakedEffect, BakedError};
 pub use checkpoint::Checkpoint;
 pub use guidance::{Guidance, GuidanceOutput, GuidanceStep, PhysicsOnly, ReferenceClip, RenderedClip};
 pub use run::TrainingRun;
-pub use trainer::{Bake, BakeInputs, BakeOptions, BakeState, Regularisers, StepRecord, StepTimings, Weighting};
+pub use trainer::{
+    Bake, BakeInputs, BakeOptions, BakeState, ClipStart, Regularisers, StepRecord, StepTimings, Weighting,
+};
 
 use crate::effects::trajectory::TrajectoryError;
 use crate::render::diff::DiffError;

@@ -50,6 +50,25 @@ pub enum Weighting {
     Constant(f64),
 }
 
+/// Where a training clip starts from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ClipStart {
+    /// The simulation at t₀ − 1 with the preset's appearance (the authors' code). Playing a
+    /// bake runs from frame 0, so what the networks do over a long life is never trained —
+    /// the paper's known train/test mismatch.
+    Simulation,
+    /// The states the current networks reach when played from frame 0, as a player sees
+    /// them: every `refresh` steps the networks are played over the whole run (no gradient)
+    /// and the states after every `interval`-th frame are kept; a clip starts from the kept
+    /// states at or before t₀ − 1, played on to t₀ − 1.
+    Played {
+        /// Steps between replays of the whole run.
+        refresh: u32,
+        /// Frames between kept states.
+        interval: u32,
+    },
+}
+
 /// Which regularisers are on (the paper's "w/o L_xyz" … ablations switch one off).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -98,6 +117,8 @@ pub struct BakeOptions {
     pub dynamics: DynamicsConfig,
     /// Back-propagate through the whole clip instead of detaching the state between frames.
     pub through_time: bool,
+    /// Where clips start.
+    pub clip_start: ClipStart,
     /// Background colour of the renders.
     pub background: Vec3,
     /// Keep the networks' hidden activations for the backward pass while they take at most
@@ -122,6 +143,7 @@ impl Default for BakeOptions {
             regularisers: Regularisers::default(),
             dynamics: DynamicsConfig::default(),
             through_time: false,
+            clip_start: ClipStart::Simulation,
             background: Vec3::ZERO,
             max_activation_bytes: 4 << 30,
         }
@@ -134,6 +156,9 @@ impl Default for BakeOptions {
 pub struct StepTimings {
     /// Projecting and caching the scene for the view (0 when reused).
     pub scene: f64,
+    /// Playing the networks to the clip's start ([`ClipStart::Played`]; 0 otherwise).
+    #[serde(default)]
+    pub played: f64,
     /// Networks and drawing, forward.
     pub forward_networks: f64,
     /// Rasterising the clip.
@@ -224,6 +249,9 @@ pub struct BakeState {
     pub step: u32,
     /// One record per step done.
     pub history: Vec<StepRecord>,
+    /// With [`ClipStart::Played`]: the step of the last replay and the networks it played
+    /// (a resumed bake replays them again to continue identically).
+    pub played_networks: Option<(u32, NeuralDynamics)>,
 }
 
 /// The inputs of a bake.
@@ -254,6 +282,8 @@ pub struct Bake<'a> {
     state: BakeState,
     /// The rasteriser of the last step: (view, wetness frame, rasteriser).
     cached: Option<(usize, Option<u32>, DiffRasterizer)>,
+    /// With [`ClipStart::Played`]: the replay of `state.played_networks`.
+    played: Option<(u32, clip::PlayedStates)>,
 }
 
 impl<'a> Bake<'a> {
@@ -335,6 +365,7 @@ impl<'a> Bake<'a> {
             rng: SplitMix64::new(options.seed ^ 0x5eed_ba4e),
             step: 0,
             history: Vec::new(),
+            played_networks: None,
         };
         let schedule =
             CosineSchedule { lr: options.learning_rate, floor: options.learning_rate_floor, steps: options.steps };
@@ -352,6 +383,7 @@ impl<'a> Bake<'a> {
             starts,
             state,
             cached: None,
+            played: None,
         })
     }
 
@@ -388,6 +420,7 @@ impl<'a> Bake<'a> {
     /// Replaces the state (resuming from a checkpoint).
     pub fn restore(&mut self, state: BakeState) {
         self.state = state;
+        self.played = None;
     }
 
     /// Whether every step is done.
@@ -481,7 +514,26 @@ impl<'a> Bake<'a> {
         timings.scene = scene_secs;
         let ctx =
             ClipContext { run: self.run, preset: &self.preset, recurrence: &self.recurrence, rasterizer, keep_hidden };
-        let (forward, ft) = clip::forward(&ctx, &self.state.dynamics, t0, frames)?;
+        let start = match self.options.clip_start {
+            ClipStart::Simulation => clip::simulated_states(self.run, &self.recurrence, t0 - 1),
+            ClipStart::Played { refresh, interval } => {
+                let played_at = Instant::now();
+                // Replay at every multiple of `refresh`; after a resume, replay the networks the
+                // checkpoint says the interrupted bake replayed.
+                let due = step.is_multiple_of(refresh.max(1));
+                if due && self.state.played_networks.as_ref().is_none_or(|(s, _)| *s != step) {
+                    self.state.played_networks = Some((step, self.state.dynamics.clone()));
+                }
+                let (at, nets) = self.state.played_networks.clone().unwrap_or((step, self.state.dynamics.clone()));
+                if self.played.as_ref().is_none_or(|(s, _)| *s != at) {
+                    self.played = Some((at, clip::PlayedStates::play(&ctx, &nets, interval)));
+                }
+                let states = self.played.as_ref().map(|(_, p)| p.at(&ctx, &self.state.dynamics, t0 - 1));
+                timings.played = played_at.elapsed().as_secs_f64();
+                states.unwrap_or_else(|| clip::simulated_states(self.run, &self.recurrence, t0 - 1))
+            }
+        };
+        let (forward, ft) = clip::forward(&ctx, &self.state.dynamics, start, frames)?;
         timings.forward_networks = ft.networks;
         timings.forward_render = ft.render;
 
