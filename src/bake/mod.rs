@@ -12,6 +12,7 @@
 //! | [`asset`] | [`BakedEffect`], the `.baked.ron` file: preset + networks + metadata |
 //! | [`cameras`] | training views when a scene has no `cameras.json` |
 //! | [`report`] | loss curves, the physics-vs-baked frame strip, Avg. Drift |
+//! | [`sds`] | Video-SDS with CogVideoX through ONNX Runtime (the ONNX parts: feature `onnx`) |
 //!
 //! The networks start with zero heads, so before any step a bake *is* the simulation; each
 //! step can only move it as far as the guidance outweighs the regularisers.
@@ -23,6 +24,7 @@ mod clip;
 pub mod guidance;
 pub mod report;
 pub mod run;
+pub mod sds;
 pub mod trainer;
 
 pub use asset::{BAKED_EXTENSION, BakeMetadata, BakedEffect, BakedError};
