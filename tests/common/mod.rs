@@ -3,12 +3,14 @@
 //! The real test files live outside the crate, in `../shared/testdata` (see its
 //! README). Tests that need them call [`testdata`]: a missing folder skips the test with a
 //! message on a developer machine, and fails it under CI (`CI=true`), where the data must
-//! be present. `SPLAT_WEATHER_TESTDATA` may point at another copy of the folder.
+//! be present. `SPLAT_WEATHER_TESTDATA` may point at another copy of the folder. The ONNX
+//! tests follow the same rule for the onnxruntime library ([`cogvideox::onnxruntime`]).
 
 #![allow(dead_code)] // each test binary uses a subset
 
 use std::path::{Component, Path, PathBuf};
 
+pub mod cogvideox;
 pub mod weather;
 
 /// Environment variable that overrides the test-data folder.
