@@ -19,13 +19,16 @@ use bevy_splat_weather::bake::{
     TrainingRun, Weighting,
 };
 use bevy_splat_weather::dynamics::DynamicsConfig;
-use bevy_splat_weather::effects::trajectory::TrajectoryReader;
+use bevy_splat_weather::effects::trajectory::{TrajectoryHeader, TrajectoryReader};
 use bevy_splat_weather::hash::{cloud_hash, hex};
 use bevy_splat_weather::render::RenderOptions;
 use bevy_splat_weather::scene::camera::json::read_cameras;
 
 use crate::render_cmd::parse_size;
 use crate::{LoadedScene, ensure_parent, load_scene};
+
+mod cogvideox;
+pub use cogvideox::CogVideoXArgs;
 
 /// Steps averaged for the final losses in the metadata and summary.
 const FINAL_LOSS_STEPS: usize = 20;
@@ -50,9 +53,13 @@ pub struct BakeArgs {
     /// Training cameras (INRIA cameras.json); default: generated capture-style rings.
     #[arg(long)]
     pub cameras: Option<PathBuf>,
-    /// `none` (physics only), `reference:DIR` (frames to bake toward, from `render`).
+    /// `none` (physics only), `reference:DIR` (frames to bake toward, from `render`), or
+    /// `cogvideox:DIR` (Video-SDS with an export of tools/export_cogvideox.py).
     #[arg(long, default_value = "none")]
     pub guidance: String,
+    /// Options of `--guidance cogvideox:DIR`.
+    #[command(flatten)]
+    pub cogvideox: CogVideoXArgs,
     /// Optimisation steps.
     #[arg(long, default_value_t = 1000)]
     pub steps: u32,
@@ -175,13 +182,20 @@ fn options(args: &BakeArgs) -> Result<BakeOptions> {
     })
 }
 
-fn guidance(spec: &str, width: u32, height: u32) -> Result<Box<dyn Guidance>> {
+/// The guidance of `--guidance`, and what of its settings goes into the checkpoint's
+/// fingerprint besides its description.
+fn guidance(args: &BakeArgs, header: &TrajectoryHeader, options: &BakeOptions) -> Result<(Box<dyn Guidance>, String)> {
+    let spec = args.guidance.as_str();
+    let cogvideox = spec.starts_with("cogvideox:");
+    if !cogvideox && let Some(flag) = args.cogvideox.given_flag() {
+        bail!("{flag} is an option of --guidance cogvideox:DIR (this bake uses --guidance {spec})");
+    }
     match spec.split_once(':') {
-        None if spec == "none" => Ok(Box::new(PhysicsOnly)),
-        Some(("reference", dir)) => Ok(Box::new(ReferenceClip::load(Path::new(dir), width, height)?)),
-        Some(("cogvideox", _)) => {
-            bail!("--guidance {spec}: this build has no ONNX Runtime guidance (build with --features onnx)")
+        None if spec == "none" => Ok((Box::new(PhysicsOnly), String::new())),
+        Some(("reference", dir)) => {
+            Ok((Box::new(ReferenceClip::load(Path::new(dir), options.width, options.height)?), String::new()))
         }
+        Some(("cogvideox", dir)) => cogvideox::guidance(Path::new(dir), &args.cogvideox, &header.preset, options),
         _ => bail!("--guidance {spec}: expected none, reference:DIR or cogvideox:DIR"),
     }
 }
@@ -214,7 +228,7 @@ pub fn run(args: &BakeArgs) -> Result<()> {
     let options = options(args)?;
     // Cheap checks before anything heavy: the trajectory's header, the guidance, the output.
     let header = TrajectoryReader::open(&args.traj)?.header().clone();
-    let guidance = guidance(&args.guidance, options.width, options.height)?;
+    let (guidance, guidance_settings) = guidance(args, &header, &options)?;
     ensure_parent(&args.out)?;
     let scene: LoadedScene = load_scene(args.scene.as_deref(), args.mesh.as_deref(), args.up.as_deref())?;
     if header.scene_gaussians != 0 && header.scene_gaussians != scene.cloud.len() as u64 {
@@ -244,7 +258,11 @@ pub fn run(args: &BakeArgs) -> Result<()> {
     let scene_hash = cloud_hash(&scene.cloud);
     let describe = guidance.describe();
     let mut bake = Bake::new(options.clone(), BakeInputs { scene: &scene.cloud, run: &run, cameras, guidance })?;
-    let print = fingerprint(&options, scene_hash, run.content_hash, &describe);
+    // The guidance's gradient-changing settings belong to the fingerprint too (a resume with
+    // another --sds or --guidance-scale is another bake); none and reference have none.
+    let fingerprinted =
+        if guidance_settings.is_empty() { describe.clone() } else { format!("{describe} ({guidance_settings})") };
+    let print = fingerprint(&options, scene_hash, run.content_hash, &fingerprinted);
     let checkpoint = checkpoint_path(&args.out);
     if args.resume {
         if checkpoint.is_file() {
@@ -282,8 +300,10 @@ pub fn run(args: &BakeArgs) -> Result<()> {
     let first_step = bake.state().step;
     while !bake.finished() {
         let r = bake.step()?;
+        let stages: String = r.guidance_stages.iter().map(|(n, s)| format!(" {n} {s:.2}")).collect();
+        let stages = if stages.is_empty() { stages } else { format!(" [{}]", stages.trim_start()) };
         bar.set_message(format!(
-            "L_guid {:.3e} xyz {:.2e} vel {:.2e} app {:.2e}/{:.2e} drift {:.2e} | {:.2} s (render {:.2}+{:.2}, guid {:.2}, nets {:.2}+{:.2})",
+            "L_guid {:.3e} xyz {:.2e} vel {:.2e} app {:.2e}/{:.2e} drift {:.2e} | {:.2} s (render {:.2}+{:.2}, guid {:.2}{stages}, nets {:.2}+{:.2})",
             r.guidance,
             r.active.position,
             r.active.velocity,
