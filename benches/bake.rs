@@ -27,9 +27,9 @@ use bevy_splat_weather::bake::{
     TrainingRun,
 };
 use bevy_splat_weather::dynamics::mlp::Mlp;
-use bevy_splat_weather::effects::builtin_preset;
 use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation, prepare_scene};
-use bevy_splat_weather::effects::trajectory::{TrajectoryFileWriter, TrajectoryFlags, TrajectoryHeader};
+use bevy_splat_weather::effects::trajectory::{TrajectoryFileWriter, TrajectoryFlags, TrajectoryHeader, VERSION};
+use bevy_splat_weather::effects::{EmissionRate, builtin_preset};
 use bevy_splat_weather::glam::Vec3;
 use bevy_splat_weather::mesh::CollisionMesh;
 use bevy_splat_weather::rng::SplitMix64;
@@ -118,11 +118,13 @@ fn fox(root: &Path) -> Option<BenchScene> {
 fn trajectory(root: &Path, scene: &BenchScene, frames: u32) -> PathBuf {
     let dir = root.join("target/bench-cache");
     std::fs::create_dir_all(&dir).expect("cache dir");
-    let path = dir.join(format!("{}-snowfall-{frames}.wtraj", scene.name));
+    let path = dir.join(format!("{}-snowfall-paper-{frames}-v{VERSION}.wtraj", scene.name));
     if path.is_file() {
         return path;
     }
+    // The paper's load (1000 particles per batch), the bake's worst case.
     let mut preset = builtin_preset("snowfall").expect("preset");
+    preset.emitter.rate = EmissionRate::PerBatch(1000);
     preset.frames = frames;
     let mut header = TrajectoryHeader::new(preset.clone(), scene.frame);
     header.scene_gaussians = scene.cloud.len() as u64;
@@ -132,6 +134,7 @@ fn trajectory(root: &Path, scene: &BenchScene, frames: u32) -> PathBuf {
         frame: scene.frame,
         stationary: &scene.stationary,
         mesh: scene.mesh.clone(),
+        footprint: None,
         seed: 0,
     })
     .expect("simulation");

@@ -12,8 +12,8 @@ use std::path::PathBuf;
 use std::process::Command;
 use std::time::Instant;
 
-use bevy_splat_weather::effects::builtin_preset;
 use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation, prepare_scene};
+use bevy_splat_weather::effects::{EmissionRate, builtin_preset};
 use bevy_splat_weather::glam::Vec3;
 use bevy_splat_weather::scene::ground::{GroundOptions, UpAxis};
 use bevy_splat_weather::splat::{self, LoadOptions, NonFinitePolicy};
@@ -38,12 +38,15 @@ fn main() {
     let prepared =
         prepare_scene(&cloud, None, &GroundOptions { up: Some(UpAxis::PosZ), ..Default::default() }).expect("ground");
     let stationary = cloud.positions.clone();
-    let preset = builtin_preset("snowfall").expect("preset");
+    // The paper's load, 1000 particles per batch, as the Taichi reference runs it.
+    let mut preset = builtin_preset("snowfall").expect("preset");
+    preset.emitter.rate = EmissionRate::PerBatch(1000);
     let mut sim = WeatherSimulation::new(SimulationSetup {
         preset: &preset,
         frame: prepared.frame,
         stationary: &stationary,
         mesh: None,
+        footprint: None,
         seed: 0,
     })
     .expect("setup");

@@ -15,13 +15,12 @@ use bevy_splat_weather::bake::{
 };
 use bevy_splat_weather::dynamics::{BakedPlayback, DynamicsConfig, NeuralDynamics};
 use bevy_splat_weather::effects::EffectPreset;
-use bevy_splat_weather::effects::compose::FrameComposer;
 use bevy_splat_weather::effects::trajectory::{FrameRecord, TrajectoryHeader};
 use bevy_splat_weather::render::{RenderOptions, render, rgba8_from_colors, write_png};
 use bevy_splat_weather::scene::Camera;
 use bevy_splat_weather::scene::camera::json::{NamedCamera, write_cameras};
 use bevy_splat_weather::splat::GaussianCloud;
-use common::weather::{block, block_scene_cloud, simulate, small};
+use common::weather::{block, block_scene_cloud, composer, simulate, small};
 use glam::Vec3;
 
 const W: u32 = 96;
@@ -44,6 +43,9 @@ fn snow_preset() -> EffectPreset {
     p.appearance.active.scale = Vec3::splat(0.012);
     p.appearance.active.opacity = 0.9;
     p.appearance.collided.scale = Vec3::splat(0.012);
+    // The emission band is only 0.3 box units wide: the preset's 0.15 side-wall fade would
+    // dim nearly every flake; a narrow one keeps the look's fade in the bake's path.
+    p.appearance.edge_fade = 0.05;
     p
 }
 
@@ -67,7 +69,7 @@ fn bake<'a>(s: &'a Scenario, options: BakeOptions, guidance: Box<dyn Guidance + 
 /// The frames of `dynamics` (`None`: the physics) played from frame 0 with `preset`'s look,
 /// rendered at the frames in `at`.
 fn play(s: &Scenario, preset: &EffectPreset, dynamics: Option<&NeuralDynamics>, at: &[u32]) -> Vec<Vec<Vec3>> {
-    let mut composer = FrameComposer::new(preset, &s.header.frame, Some(block().bounds()), s.header.seed);
+    let mut composer = composer(preset, &s.header.frame, Some(block().bounds()), s.header.seed);
     let mut playback = dynamics.map(|d| BakedPlayback::new(d.clone(), &composer, s.header.frame));
     let mut out = Vec::new();
     for r in &s.records {
@@ -111,7 +113,7 @@ fn psnr(a: &[Vec<Vec3>], b: &[Vec<Vec3>]) -> f64 {
 
 /// Mean drawn colour and opacity of the active particles at `frame` of a playback.
 fn active_look(s: &Scenario, preset: &EffectPreset, dynamics: &NeuralDynamics, frame: u32) -> (Vec3, f32) {
-    let mut composer = FrameComposer::new(preset, &s.header.frame, Some(block().bounds()), s.header.seed);
+    let mut composer = composer(preset, &s.header.frame, Some(block().bounds()), s.header.seed);
     let mut playback = BakedPlayback::new(dynamics.clone(), &composer, s.header.frame);
     for r in s.records.iter().take(frame as usize + 1) {
         composer.push(r);
@@ -153,7 +155,7 @@ fn untrained_networks_play_exactly_the_physics() {
         let mut p = small(name, per_batch);
         p.frames = 30;
         let (header, records) = simulate(&p, 30, 2);
-        let mut composer = FrameComposer::new(&p, &header.frame, Some(block().bounds()), 2);
+        let mut composer = composer(&p, &header.frame, Some(block().bounds()), 2);
         let dynamics = NeuralDynamics::new(DynamicsConfig::default(), 1);
         let mut playback = BakedPlayback::new(dynamics, &composer, header.frame);
         let mut drawn = 0;
@@ -205,7 +207,7 @@ impl Guidance for &mut Recorder {
 
 /// Mean flake coverage (opacity × scale²) of the active particles at `frame` of a playback.
 fn coverage(s: &Scenario, preset: &EffectPreset, dynamics: &NeuralDynamics, frame: u32) -> f32 {
-    let mut composer = FrameComposer::new(preset, &s.header.frame, Some(block().bounds()), s.header.seed);
+    let mut composer = composer(preset, &s.header.frame, Some(block().bounds()), s.header.seed);
     let mut playback = BakedPlayback::new(dynamics.clone(), &composer, s.header.frame);
     for r in s.records.iter().take(frame as usize + 1) {
         composer.push(r);
@@ -294,7 +296,7 @@ fn a_reference_bake_recovers_the_direction_of_an_extra_drift() {
     let (early, late) = (mean(&h[..10]), mean(&h[h.len() - 10..]));
     assert!(late < 0.8 * early, "the clips' loss falls: {early:.3} → {late:.3}");
     // The learned drift: the mean offset of the played particles from the simulation.
-    let mut composer = FrameComposer::new(&preset, &s.header.frame, Some(block().bounds()), s.header.seed);
+    let mut composer = composer(&preset, &s.header.frame, Some(block().bounds()), s.header.seed);
     let mut playback = BakedPlayback::new(b.state().dynamics.clone(), &composer, s.header.frame);
     for r in s.records.iter().take(25) {
         composer.push(r);
@@ -303,7 +305,7 @@ fn a_reference_bake_recovers_the_direction_of_an_extra_drift() {
     let n = composer.active().len();
     let learned: Vec3 = (0..n).map(|k| playback.active_state(k).expect("state").offset).sum::<Vec3>() / n as f32;
     let mut target_playback = BakedPlayback::new(moved.clone(), &composer, s.header.frame);
-    let mut c2 = FrameComposer::new(&preset, &s.header.frame, Some(block().bounds()), s.header.seed);
+    let mut c2 = common::weather::composer(&preset, &s.header.frame, Some(block().bounds()), s.header.seed);
     for r in s.records.iter().take(25) {
         c2.push(r);
         target_playback.advance(&c2);
@@ -380,7 +382,7 @@ fn without_motion_trajectories_stay_the_simulation_and_fixed_rotation_never_spin
             b.step().expect("step");
         }
         let d = &b.state().dynamics;
-        let mut composer = FrameComposer::new(&preset, &s.header.frame, Some(block().bounds()), s.header.seed);
+        let mut composer = composer(&preset, &s.header.frame, Some(block().bounds()), s.header.seed);
         let mut playback = BakedPlayback::new(d.clone(), &composer, s.header.frame);
         for r in &s.records {
             composer.push(r);
@@ -398,7 +400,13 @@ fn without_motion_trajectories_stay_the_simulation_and_fixed_rotation_never_spin
         if config.shared_appearance {
             let w = playback.weather_gaussians(&composer);
             let n = composer.active().len();
-            assert!((1..n).all(|i| w.sh_dc[i] == w.sh_dc[0] && w.opacity_logits[i] == w.opacity_logits[0]));
+            // One delta for all flakes (their own opacities still differ by their seeded
+            // variation): the same colour, the same appearance delta.
+            let deltas: Vec<_> = (0..n).map(|k| playback.active_state(k).expect("state").delta).collect();
+            // The drawn active flakes come first (those the side-wall fade hides are not drawn).
+            let drawn = w.len() - composer.collided_count();
+            assert!(drawn > 0 && (1..drawn).all(|i| w.sh_dc[i] == w.sh_dc[0]));
+            assert!((1..n).all(|i| deltas[i] == deltas[0]));
             assert_ne!(d.shared.as_ref().expect("shared")[0].delta, [0.0; 7], "the shared appearance was trained");
         }
     }

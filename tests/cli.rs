@@ -62,8 +62,80 @@ fn effects_lists_presets_and_rejects_unknown_names() {
     }
     let snow = ok(&["effects", "snowfall"]);
     assert!(snow.contains("youngs_modulus_scale") && snow.contains("0.14"), "{snow}");
+    assert!(snow.contains("300 particles per second per scene unit² of ground"), "{snow}");
+    // --ron prints the preset file itself: the look's fields, with their units.
+    let ron = ok(&["effects", "snowfall", "--ron"]);
+    for field in
+        ["rate: Density(300.0)", "per m²", "size_variation:", "spin:", "edge_fade:", "cover: Some(", "melt_rate:"]
+    {
+        assert!(ron.contains(field), "`{field}` missing from\n{ron}");
+    }
+    let parsed = bevy_splat_weather::effects::EffectPreset::from_ron_str(&ron, "effects --ron").expect("parses");
+    assert_eq!(parsed, bevy_splat_weather::effects::builtin_preset("snowfall").expect("preset"));
     let e = fails(&["effects", "hail"]);
     assert!(e.contains("hail") && e.contains("snowfall"), "{e}");
+}
+
+/// A scene with a `cameras.json` beside it is seen from its training cameras' ring.
+#[test]
+fn demo_uses_the_cameras_json_beside_the_scene() {
+    use bevy_splat_weather::scene::Camera;
+    use bevy_splat_weather::scene::camera::{NamedCamera, write_cameras};
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scene_dir = dir.path().join("capture");
+    std::fs::create_dir_all(scene_dir.join("point_cloud")).expect("dirs");
+    let ply = scene_dir.join("point_cloud/scene.ply");
+    let s = |p: &Path| p.to_string_lossy().into_owned();
+    ok(&["demo-scene", "--out", &s(&ply), "--gaussians", "5000"]);
+    let out = s(&dir.path().join("out"));
+    let eye_text = ok(&[
+        "demo",
+        "--scene",
+        &s(&ply),
+        "--up",
+        "+y",
+        "--frames",
+        "2",
+        "--every",
+        "2",
+        "--size",
+        "64x48",
+        "--out",
+        &out,
+    ]);
+    assert!(eye_text.contains("views:      an orbit at eye height inside the scene"), "{eye_text}");
+    let cams: Vec<NamedCamera> = (0..4)
+        .map(|i| {
+            let a = i as f32 * 0.4;
+            let eye = glam::Vec3::new(4.0 * a.cos(), 1.5, 4.0 * a.sin());
+            NamedCamera::new(
+                i,
+                format!("view{i}"),
+                Camera::look_at(eye, glam::Vec3::ZERO, glam::Vec3::NEG_Y, 320, 240, 0.9),
+            )
+        })
+        .collect();
+    write_cameras(scene_dir.join("cameras.json"), &cams).expect("cameras.json");
+    let text = ok(&[
+        "demo",
+        "--scene",
+        &s(&ply),
+        "--up",
+        "+y",
+        "--frames",
+        "2",
+        "--every",
+        "2",
+        "--size",
+        "64x48",
+        "--out",
+        &out,
+    ]);
+    assert!(
+        text.contains("views:      the ring of the training cameras in") && text.contains("cameras.json"),
+        "{text}"
+    );
+    assert!(dir.path().join("out/snowfall/frame_0001.png").is_file());
 }
 
 #[test]
@@ -72,7 +144,17 @@ fn simulate_writes_a_trajectory_that_sim_stats_reads() {
     let out = dir.path().join("run.wtraj");
     let out_s = out.to_string_lossy().into_owned();
     let text = ok(&["simulate", "--effect", "snowfall", "--frames", "3", "--seed", "1", "--out", &out_s]);
-    assert!(text.contains("simulated 3 frames") && text.contains("2000 emitted"), "{text}");
+    // Frames 0 and 2 emit (every 2 frames): twice the mean batch, give or take the fractions
+    // the emitter carries from batch to batch.
+    let number_before = |s: &str, tail: &str| -> f64 {
+        let end = s.find(tail).unwrap_or_else(|| panic!("no `{tail}` in {s}"));
+        let start = s[..end].trim_end().rfind(' ').map_or(0, |i| i + 1);
+        s[start..end].trim().parse().unwrap_or_else(|e| panic!("`{}`: {e}", &s[start..end]))
+    };
+    let per_batch = number_before(&text, " per batch");
+    let emitted = number_before(&text, " emitted");
+    assert!(text.contains("simulated 3 frames") && (emitted - 2.0 * per_batch).abs() <= 1.0, "{text}");
+    assert!(text.contains("300 particles/s per scene unit²"), "{text}");
     let stats = ok(&["sim-stats", &out_s]);
     assert!(stats.contains("totals: 3 frames") && stats.contains("snowfall"), "{stats}");
     let e = fails(&["simulate", "--frames", "0", "--out", &out_s]);

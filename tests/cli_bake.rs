@@ -56,7 +56,7 @@ fn setup() -> Setup {
     ok(&args(&["demo-scene", "--out", &s(&scene), "--mesh-out", &s(&mesh), "--gaussians", "4000"]));
     let mut p = builtin_preset("snowfall").expect("preset");
     p.grid_resolution = 32;
-    p.emitter.particles_per_batch = 80;
+    p.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(80);
     p.emitter.region.min.y = 0.55;
     p.emitter.region.max.y = 0.6;
     p.appearance.active.warmup_frames = 0;

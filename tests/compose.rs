@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::weather::{block, block_gaussians, frame, small};
+use common::weather::{block, block_gaussians, composer, frame, plain, small};
 
 use bevy_splat_weather::effects::collision::collided_gaussian;
 use bevy_splat_weather::effects::compose::{ComposeError, FrameComposer};
@@ -60,7 +60,7 @@ fn assert_all_finite(cloud: &GaussianCloud) {
 fn counts_are_active_plus_clones_plus_accumulated_collided() {
     let sand = preset("sandstorm");
     let clones = sand.appearance.clones.as_ref().expect("sand has clones").count_per_particle as usize;
-    let mut c = FrameComposer::new(&sand, &frame(), None, 1);
+    let mut c = composer(&sand, &frame(), None, 1);
     let f0 = (0..3).map(|i| freeze(&sand, 100 + i, Vec3::new(0.2, 0.0, 0.2 + 0.1 * i as f32), Vec3::Y, 0)).collect();
     c.push(&record(0, 0, 5, f0));
     assert_eq!(c.weather_gaussians().len(), 5 * (1 + clones) + 3);
@@ -83,7 +83,7 @@ fn counts_are_active_plus_clones_plus_accumulated_collided() {
     // Fog does not accumulate; fallen rain has opacity 0 and is not emitted.
     for name in ["fog", "rainfall"] {
         let p = preset(name);
-        let mut c = FrameComposer::new(&p, &frame(), None, 1);
+        let mut c = composer(&p, &frame(), None, 1);
         c.push(&record(3, 0, 6, vec![freeze(&p, 50, Vec3::new(0.5, 0.0, 0.5), Vec3::Y, 3)]));
         assert_eq!((c.collided_count(), c.weather_gaussians().len()), (0, 6), "{name}");
     }
@@ -91,10 +91,10 @@ fn counts_are_active_plus_clones_plus_accumulated_collided() {
 
 #[test]
 fn warmup_ramps_the_active_opacity_exactly() {
-    let mut snow = preset("snowfall");
+    let mut snow = plain(&preset("snowfall"));
     snow.appearance.active.warmup_frames = 250;
     let base = snow.appearance.active.opacity;
-    let mut c = FrameComposer::new(&snow, &frame(), None, 3);
+    let mut c = composer(&snow, &frame(), None, 3);
     c.push(&record(0, 0, 4, Vec::new()));
     assert_eq!(c.weather_gaussians().len(), 0, "zero opacity at frame 0 is not emitted");
     for (t, want) in [(1, base / 250.0), (25, base * 0.1), (125, base * 0.5), (250, base), (400, base)] {
@@ -109,9 +109,9 @@ fn warmup_ramps_the_active_opacity_exactly() {
 
 #[test]
 fn active_gaussians_carry_the_records_pose_and_the_preset_look() {
-    let rain = preset("rainfall");
+    let rain = plain(&preset("rainfall"));
     let a = &rain.appearance.active;
-    let mut c = FrameComposer::new(&rain, &frame(), None, 3);
+    let mut c = composer(&rain, &frame(), None, 3);
     let r = record(7, 0, 5, Vec::new());
     c.push(&r);
     let w = c.weather_gaussians();
@@ -127,8 +127,8 @@ fn active_gaussians_carry_the_records_pose_and_the_preset_look() {
 
 #[test]
 fn collided_gaussians_are_shaped_by_collided_gaussian() {
-    let sand = preset("sandstorm");
-    let mut c = FrameComposer::new(&sand, &frame(), None, 3);
+    let sand = plain(&preset("sandstorm"));
+    let mut c = composer(&sand, &frame(), None, 3);
     let mut rng = SplitMix64::new(11);
     let surfaces: Vec<(Vec3, Vec3)> = (0..20)
         .map(|_| {
@@ -162,7 +162,7 @@ fn collided_gaussians_are_shaped_by_collided_gaussian() {
     }
     // Snow is not flattened: isotropic, identity rotation.
     let snow = preset("snowfall");
-    let mut c = FrameComposer::new(&snow, &frame(), None, 3);
+    let mut c = composer(&snow, &frame(), None, 3);
     c.push(&record(2, 0, 0, vec![freeze(&snow, 0, Vec3::ZERO, Vec3::X, 2)]));
     let w = c.weather_gaussians();
     assert_eq!(w.rotations[0], Quat::IDENTITY);
@@ -171,9 +171,9 @@ fn collided_gaussians_are_shaped_by_collided_gaussian() {
 
 #[test]
 fn clones_are_offset_per_axis_within_range_and_follow_their_particle() {
-    let sand = preset("sandstorm");
+    let sand = plain(&preset("sandstorm"));
     let cl = sand.appearance.clones.clone().expect("clones");
-    let mut c = FrameComposer::new(&sand, &frame(), None, 5);
+    let mut c = composer(&sand, &frame(), None, 5);
     c.push(&record(0, 0, 8, Vec::new()));
     let first = c.weather_gaussians();
     let offsets = |w: &GaussianCloud| -> Vec<Vec3> { (0..8).map(|i| w.positions[8 + i] - w.positions[i]).collect() };
@@ -190,7 +190,7 @@ fn clones_are_offset_per_axis_within_range_and_follow_their_particle() {
     for (x, y) in a.iter().zip(&b) {
         assert!((*x - *y).length() < 1e-6);
     }
-    let mut other = FrameComposer::new(&sand, &frame(), None, 6);
+    let mut other = composer(&sand, &frame(), None, 6);
     other.push(&record(0, 0, 8, Vec::new()));
     assert!(offsets(&other.weather_gaussians()) != a, "another seed gives other clone offsets");
 }
@@ -211,7 +211,7 @@ fn scene_at(points: &[Vec3], seed: u64) -> GaussianCloud {
 #[test]
 fn rain_wetness_darkens_scene_colours_by_the_darkening_factor() {
     let rain = preset("rainfall");
-    let mut c = FrameComposer::new(&rain, &frame(), None, 1);
+    let mut c = composer(&rain, &frame(), None, 1);
     let points: Vec<Vec3> = (0..40).map(|i| Vec3::new(0.3 + 0.01 * i as f32, 0.0, 0.5)).collect();
     let hit = points[20];
     for t in 0..4 {
@@ -219,11 +219,12 @@ fn rain_wetness_darkens_scene_colours_by_the_darkening_factor() {
         c.push(&record(t, 0, 0, events));
     }
     let scene = scene_at(&points, 2);
-    let dark = c.darkened_scene(&scene);
+    let dark = c.weathered_scene(&scene);
     let grid = c.wetness().expect("rain has a grid");
+    let max_darkening = rain.collision.wetness.as_ref().expect("wetness").darkening;
     let mut darkened = 0;
     for (i, &p) in points.iter().enumerate() {
-        let f = grid.darkening_factor(p);
+        let f = 1.0 - max_darkening * grid.value_at(p);
         darkened += usize::from(f < 0.99);
         for eye in [Vec3::new(0.0, 1.0, 0.0), Vec3::new(2.0, 0.5, -1.0)] {
             let (before, after) = (scene.color(i, eye), dark.color(i, eye));
@@ -232,15 +233,14 @@ fn rain_wetness_darkens_scene_colours_by_the_darkening_factor() {
         assert_eq!((dark.positions[i], dark.log_scales[i], dark.opacity_logits[i]), (p, scene.log_scales[i], 0.5));
     }
     assert!(darkened > 5, "only {darkened} Gaussians darkened");
-    let max_darkening = rain.collision.wetness.as_ref().expect("wetness").darkening;
-    let at_hit = grid.darkening_factor(hit);
+    let at_hit = 1.0 - max_darkening * grid.value_at(hit);
     assert!(at_hit < 0.99 && at_hit >= 1.0 - max_darkening, "factor {at_hit} at a wetted point");
 
     // compose = darkened scene ++ weather, at the scene's SH degree.
     c.push(&record(4, 0, 3, Vec::new()));
     let all = c.compose(&scene);
     assert_eq!((all.len(), all.sh_degree), (scene.len() + 3, 3));
-    assert_eq!(all.sh_dc[..scene.len()], c.darkened_scene(&scene).sh_dc[..]);
+    assert_eq!(all.sh_dc[..scene.len()], c.weathered_scene(&scene).sh_dc[..]);
     assert!(all.sh_rest[scene.len() * 15..].iter().all(|v| *v == Vec3::ZERO));
     assert_all_finite(&all);
 }
@@ -248,7 +248,7 @@ fn rain_wetness_darkens_scene_colours_by_the_darkening_factor() {
 #[test]
 fn non_finite_particles_and_events_are_not_emitted() {
     let sand = preset("sandstorm");
-    let mut c = FrameComposer::new(&sand, &frame(), None, 1);
+    let mut c = composer(&sand, &frame(), None, 1);
     let mut r = record(3, 0, 4, vec![freeze(&sand, 9, Vec3::ZERO, Vec3::Y, 3)]);
     r.positions[1] = Vec3::NAN;
     r.rotations[2] = Quat::from_xyzw(f32::INFINITY, 0.0, 0.0, 1.0);
@@ -279,6 +279,7 @@ fn simulation(preset: &EffectPreset, seed: u64) -> WeatherSimulation {
         frame: frame(),
         stationary: &stationary,
         mesh: Some(block()),
+        footprint: None,
         seed,
     })
     .expect("setup")
@@ -286,11 +287,11 @@ fn simulation(preset: &EffectPreset, seed: u64) -> WeatherSimulation {
 
 #[test]
 fn a_simulated_snowfall_composes_every_live_and_frozen_particle() {
-    let mut snow = small("snowfall", 120);
+    let mut snow = plain(&small("snowfall", 120));
     snow.appearance.active.warmup_frames = 20;
     let mut sim = simulation(&snow, 4);
-    let mut c = FrameComposer::new(&snow, sim.sim_frame(), Some(block().bounds()), 4);
-    let mut again = FrameComposer::new(&snow, sim.sim_frame(), Some(block().bounds()), 4);
+    let mut c = composer(&snow, sim.sim_frame(), Some(block().bounds()), 4);
+    let mut again = composer(&snow, sim.sim_frame(), Some(block().bounds()), 4);
     for _ in 0..60 {
         let r = sim.step().expect("step").record;
         c.push(&r);
@@ -309,7 +310,7 @@ fn a_simulated_snowfall_composes_every_live_and_frozen_particle() {
 fn replayed_rain_wetness_matches_the_simulated_grid() {
     let rain = small("rainfall", 150);
     let mut sim = simulation(&rain, 5);
-    let mut c = FrameComposer::new(&rain, sim.sim_frame(), Some(block().bounds()), 5);
+    let mut c = composer(&rain, sim.sim_frame(), Some(block().bounds()), 5);
     let mut frozen = 0;
     for _ in 0..70 {
         let r = sim.step().expect("step").record;
@@ -327,8 +328,9 @@ fn replayed_rain_wetness_matches_the_simulated_grid() {
     assert!(frozen > 100 && c.collided_count() == 0, "{frozen} drops, none drawn");
     let top = Vec3::new(0.5, 0.2, 0.5);
     let scene = scene_at(&[top], 1);
-    let f = sim.wetness().expect("grid").darkening_factor(top);
+    let f =
+        1.0 - rain.collision.wetness.as_ref().expect("wetness").darkening * sim.wetness().expect("grid").value_at(top);
     assert!(f < 1.0);
-    let dark = c.darkened_scene(&scene);
+    let dark = c.weathered_scene(&scene);
     assert!((dark.base_color(0) - f * scene.base_color(0)).abs().max_element() < 1e-5);
 }

@@ -471,7 +471,7 @@ fn snow_settles_on_the_extracted_mesh_of_a_splat_block() {
 
     let mut preset = builtin_preset("snowfall").expect("preset");
     preset.grid_resolution = 32;
-    preset.emitter.particles_per_batch = 100;
+    preset.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(100);
     // Above the block's footprint (x, z in [-0.3, 0.3] map to about [0.35, 0.65] in the box).
     preset.emitter.region.min = Vec3::new(0.42, 0.42, 0.42);
     preset.emitter.region.max = Vec3::new(0.58, 0.47, 0.58);
@@ -483,6 +483,7 @@ fn snow_settles_on_the_extracted_mesh_of_a_splat_block() {
             frame: prepared.frame,
             stationary: &prepared.stationary,
             mesh: mesh.cloned(),
+            footprint: None,
             seed: 3,
         })
         .expect("simulation");

@@ -10,7 +10,7 @@ use bevy_splat_weather::sim::{CFL, MaterialParams, MpmSolver, SimError, SolverCo
 const G: f32 = 9.8;
 
 fn config(n: usize, ground: Option<f32>, walls: bool) -> SolverConfig {
-    SolverConfig { resolution: n, gravity: Vec3::new(0.0, -G, 0.0), ground_height: ground, walls }
+    SolverConfig { resolution: n, gravity: Vec3::new(0.0, -G, 0.0), ground_height: ground, walls, dispersed: false }
 }
 
 /// A regular lattice of the given spacing filling the box `[lo, hi]`.

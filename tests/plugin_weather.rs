@@ -12,6 +12,7 @@ use bevy::asset::AssetPlugin;
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use bevy_splat_weather::effects::compose::FrameComposer;
+use bevy_splat_weather::effects::look::Look;
 use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation, prepare_scene};
 use bevy_splat_weather::effects::{EffectPreset, builtin_preset};
 use bevy_splat_weather::mesh::{CollisionMesh, box_mesh};
@@ -80,9 +81,12 @@ fn small_snow(per_batch: u32, frames: u32) -> EffectPreset {
     let mut p = builtin_preset("snowfall").expect("snowfall");
     p.grid_resolution = 32;
     p.frames = frames;
-    p.emitter.particles_per_batch = per_batch;
+    p.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(per_batch);
     p.emitter.region.min = Vec3::new(0.3, 0.30, 0.3);
     p.emitter.region.max = Vec3::new(0.7, 0.35, 0.7);
+    // Every moving flake drawn, so the counts compare (the side-wall fade would hide the
+    // flakes that drift out of this narrow band; tests/weather_look.rs covers the fade).
+    p.appearance.edge_fade = 0.0;
     p
 }
 
@@ -156,10 +160,12 @@ fn snow_effect_falls_and_draws_exactly_what_the_core_simulation_gives() {
         frame: prepared.frame,
         stationary: &prepared.stationary,
         mesh: Some(mesh.clone()),
+        footprint: prepared.footprint.clone(),
         seed,
     })
     .expect("sim");
-    let mut composer = FrameComposer::new(&preset, &prepared.frame, Some(mesh.bounds()), seed);
+    let look = Look::new(&preset, prepared.frame, sim.volume().clone(), seed);
+    let mut composer = FrameComposer::new(look, Some(mesh.bounds()));
     for _ in 0..40 {
         composer.push(&sim.step().expect("step").record);
     }
@@ -403,10 +409,12 @@ fn a_baked_effect_plays_its_networks_after_every_step() {
         frame: prepared.frame,
         stationary: &prepared.stationary,
         mesh: Some(mesh.clone()),
+        footprint: prepared.footprint.clone(),
         seed,
     })
     .expect("sim");
-    let mut composer = FrameComposer::new(&preset, &prepared.frame, Some(mesh.bounds()), seed);
+    let look = Look::new(&preset, prepared.frame, sim.volume().clone(), seed);
+    let mut composer = FrameComposer::new(look, Some(mesh.bounds()));
     let mut playback = BakedPlayback::new(dynamics, &composer, prepared.frame);
     for _ in 0..30 {
         composer.push(&sim.step().expect("step").record);

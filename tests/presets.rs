@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use bevy_splat_weather::effects::{
-    BUILTIN_PRESETS, EffectPreset, EmissionMode, FreezeRule, MaterialKind, PRESET_EXTENSION, PresetError,
+    BUILTIN_PRESETS, EffectPreset, EmissionMode, EmissionRate, FreezeRule, MaterialKind, PRESET_EXTENSION, PresetError,
     builtin_preset, builtin_preset_text, load_preset, save_preset,
 };
 use glam::Vec3;
@@ -80,7 +80,13 @@ fn snowfall_matches_supplement_8_3() {
     assert_eq!(p.material.critical_compression, 2.5e-2);
     assert_eq!(p.material.critical_stretch, 4.5e-3);
     assert_eq!(p.emitter.mode, EmissionMode::Top);
-    assert_eq!(p.emitter.particles_per_batch, 1000);
+    // The paper's 1000 per batch is reachable as PerBatch(1000); our default is a density.
+    assert!(matches!(p.emitter.rate, EmissionRate::Density(d) if d > 0.0));
+    let mut paper = p.clone();
+    paper.emitter.rate = EmissionRate::PerBatch(1000);
+    assert_eq!(paper.mean_batch_size(123.0), 1000.0);
+    // On a box of side 7.5 (0.81 of it emits): 1000 / (2 · 4 ms · 45.56) = 2743 per s per unit².
+    assert!((paper.density(0.81 * 7.5 * 7.5) - 2743.5).abs() < 1.0);
     assert_eq!(p.emitter.initial_velocity, Vec3::new(0.0, -0.5, 0.0));
     assert_eq!(p.emitter.velocity_variation, Vec3::new(0.1, 0.0, 0.1));
     assert_eq!(p.emitter.region.min, Vec3::new(0.05, 0.8, 0.05));
@@ -104,12 +110,12 @@ fn rainfall_matches_supplement_8_2_and_8_3() {
     assert_eq!(p.material.kind, MaterialKind::Water);
     assert_eq!(p.material.youngs_modulus_scale, 0.08);
     assert_eq!(p.material.poisson_ratio, 0.45);
-    assert_eq!(p.emitter.particles_per_batch, 1000);
+    assert!(matches!(p.emitter.rate, EmissionRate::Density(d) if d > 0.0));
     assert_eq!(p.emitter.initial_velocity, Vec3::new(0.0, -0.5, 0.0));
     assert_eq!(p.gravity, Vec3::new(0.0, -9.8, 0.0));
     let streak = p.appearance.active.scale;
-    assert!(streak.y > streak.x && streak.y > streak.z, "rain streaks are elongated along y");
-    assert_eq!(p.appearance.active.opacity, 0.6);
+    assert!(streak.y > streak.x && streak.y > streak.z, "rain drops are elongated along y");
+    assert!(p.appearance.active.streak > 0.0, "rain draws as streaks along its velocity");
     assert_eq!(p.appearance.active.color, Vec3::new(0.7, 0.75, 0.85));
     assert_eq!(p.appearance.collided.opacity, 0.0, "§8.2: collided rain is invisible");
     let wetness = p.collision.wetness.as_ref().expect("rain wets surfaces");
@@ -125,7 +131,8 @@ fn sandstorm_matches_supplement_8_2_and_8_3() {
     assert_eq!(p.material.youngs_modulus_scale, 0.08);
     assert_eq!(p.material.poisson_ratio, 0.3);
     assert_eq!(p.material.friction_angle_deg, 45.0);
-    assert_eq!(p.emitter.particles_per_batch, 1000);
+    // The paper's 1000 grains per batch on a box of side 7.5 (the demo scene's).
+    assert!((p.mean_batch_size(0.81 * 7.5 * 7.5) - 1000.0).abs() < 1.0);
     assert_eq!(p.emitter.initial_velocity.x, 1.0);
     // "strong horizontal velocity (0.8-1.2) and minor vertical variation (-0.2 to 0.2)"
     let v = p.emitter.initial_velocity;
@@ -146,7 +153,7 @@ fn fog_matches_supplement_8_3() {
     assert_eq!(p.material.kind, MaterialKind::Water);
     assert_eq!(p.material.youngs_modulus_scale, 0.08);
     assert_eq!(p.emitter.mode, EmissionMode::Volumetric);
-    assert_eq!(p.emitter.particles_per_batch, 5000);
+    assert!((p.mean_batch_size(0.81 * 7.5 * 7.5) - 5000.0).abs() < 1.0, "the paper's 5000 on a 7.5 box");
     assert_eq!(p.emitter.initial_velocity, Vec3::new(0.5, 0.0, 0.0));
     assert_eq!(p.emitter.velocity_variation, Vec3::splat(0.1));
     assert_eq!(p.gravity, Vec3::new(0.5, -0.1, 0.0));
@@ -154,7 +161,8 @@ fn fog_matches_supplement_8_3() {
     assert_eq!(p.appearance.active.opacity, 0.3);
     assert_eq!(p.appearance.active.scale, Vec3::splat(0.01));
     assert!(!p.collision.accumulate);
-    assert_eq!(p.emitted_particle_count(), 1_250_000, "reference: fog emits 1.25M particles");
+    let emitted = p.emitted_particle_count(0.81 * 7.5 * 7.5);
+    assert!((emitted - 1.25e6).abs() < 300.0, "reference: fog emits 1.25M particles, here {emitted}");
 }
 
 #[test]
@@ -173,7 +181,7 @@ fn saved_preset_loads_back_equal() {
     let path = dir.path().join("custom.weather.ron");
     let mut p = preset("rainfall");
     p.name = "drizzle".into();
-    p.emitter.particles_per_batch = 200;
+    p.emitter.rate = EmissionRate::PerBatch(200);
     save_preset(&p, &path).unwrap_or_else(|err| panic!("{err}"));
     assert_eq!(load_preset(&path).unwrap_or_else(|err| panic!("{err}")), p);
 }
@@ -181,14 +189,14 @@ fn saved_preset_loads_back_equal() {
 #[test]
 fn unknown_key_names_file_line_column_and_the_expected_keys() {
     let text = preset("snowfall").to_ron_string();
-    let line = text.lines().position(|l| l.trim_start().starts_with("particles_per_batch")).unwrap_or(0) + 1;
-    let text = text.replacen("particles_per_batch", "particles_per_bach", 1);
+    let line = text.lines().position(|l| l.trim_start().starts_with("interval_frames")).unwrap_or(0) + 1;
+    let text = text.replacen("interval_frames", "interval_frame", 1);
     let err = EffectPreset::from_ron_str(&text, "snow-edit.weather.ron").unwrap_err();
     assert!(matches!(err, PresetError::UnknownField { .. }), "{err:?}");
     let msg = err.to_string();
     assert!(msg.starts_with(&format!("snow-edit.weather.ron:{line}:9: ")), "{msg}");
-    assert!(msg.contains("unknown key `emitter.particles_per_bach`"), "{msg}");
-    assert!(msg.contains("expected one of") && msg.contains("`particles_per_batch`"), "{msg}");
+    assert!(msg.contains("unknown key `emitter.interval_frame`"), "{msg}");
+    assert!(msg.contains("expected one of") && msg.contains("`interval_frames`"), "{msg}");
 }
 
 #[test]
@@ -252,7 +260,7 @@ fn key_values_cover_what_a_user_tunes() {
         "material.kind",
         "material.youngs_modulus_scale",
         "material.poisson_ratio",
-        "emitter.particles_per_batch",
+        "emitter.rate",
         "emitter.interval_frames",
         "emitter.initial_velocity",
         "emitter.velocity_variation",
@@ -266,6 +274,6 @@ fn key_values_cover_what_a_user_tunes() {
         assert!(keys.contains(&key), "missing {key} in {keys:?}");
     }
     let value = |key: &str| kv.iter().find(|(k, _)| k == key).map(|(_, v)| v.clone()).unwrap_or_default();
-    assert_eq!(value("emitter.particles_per_batch"), "5000");
+    assert!(value("emitter.rate").contains("13717 particles per second per scene unit² of ground"), "{kv:?}");
     assert_eq!(value("gravity"), "(0.5, -0.1, 0) units/s²");
 }

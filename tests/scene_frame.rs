@@ -5,7 +5,7 @@
 mod common;
 
 use bevy_splat_weather::rng::SplitMix64;
-use bevy_splat_weather::scene::frame::{GROUND_HEIGHT, SCENE_TOP, SimFrame, SimFrameOptions};
+use bevy_splat_weather::scene::frame::{GROUND_HEIGHT, SCENE_TOP, SIDE_MARGIN, SimFrame, SimFrameOptions};
 use bevy_splat_weather::scene::ground::{GroundOptions, GroundPlane, SceneError, UpAxis, UpSource, fit_ground_plane};
 use bevy_splat_weather::splat::{Aabb, LoadOptions, read_splat_file};
 use glam::{Quat, Vec3};
@@ -157,18 +157,19 @@ fn sim_frame_maps_the_ground_to_its_height_and_the_normal_to_up() {
 }
 
 #[test]
-fn sim_frame_fits_the_scene_in_the_unit_box_with_the_longest_side_one() {
+fn sim_frame_fits_the_scene_in_the_unit_box_with_the_longest_side_one_less_the_margins() {
     let (pts, _, frame) = tilted_frame();
     let sim: Vec<Vec3> = pts.iter().map(|p| frame.to_sim(*p)).collect();
     let mut b = Aabb::from_points(&sim).unwrap_or_else(|| panic!("no points"));
     b.min.y = b.min.y.min(GROUND_HEIGHT);
     let eps = 1e-5;
-    // The longest side is 1, unless the scene is tall: then its top sits at SCENE_TOP.
-    let longest_one = (b.size().max_element() - 1.0).abs() < eps;
+    // The longest side is 1 − 2·margin, unless the scene is tall: then its top sits at SCENE_TOP.
+    let longest_fits = (b.size().max_element() - (1.0 - 2.0 * SIDE_MARGIN)).abs() < eps;
     let top_at_limit = (b.max.y - SCENE_TOP).abs() < eps;
-    assert!(longest_one || top_at_limit, "{b:?}");
+    assert!(longest_fits || top_at_limit, "{b:?}");
     assert!(b.max.y <= SCENE_TOP + eps, "{b:?}");
-    assert!(b.min.x >= -eps && b.max.x <= 1.0 + eps && b.min.z >= -eps && b.max.z <= 1.0 + eps, "{b:?}");
+    let (lo, hi) = (SIDE_MARGIN - eps, 1.0 - SIDE_MARGIN + eps);
+    assert!(b.min.x >= lo && b.max.x <= hi && b.min.z >= lo && b.max.z <= hi, "{b:?}");
     assert!((b.center().x - 0.5).abs() < eps && (b.center().z - 0.5).abs() < eps, "{b:?}");
 }
 

@@ -9,8 +9,9 @@ use bevy_splat_weather::effects::builtin_preset;
 use bevy_splat_weather::effects::trajectory::TrajectoryError;
 use bevy_splat_weather::effects::trajectory::{
     FrameRecord, FreezeEvent, Location, MAX_RECORD_BYTES, TrajectoryErrorKind as Kind, TrajectoryFileWriter,
-    TrajectoryHeader, TrajectoryReader, TrajectoryWriter, WetnessState, fnv1a64, summarize_trajectory,
+    TrajectoryHeader, TrajectoryReader, TrajectoryWriter, VERSION, WetnessState, fnv1a64, summarize_trajectory,
 };
+use bevy_splat_weather::effects::volume::{Footprint, WeatherVolume};
 use bevy_splat_weather::rng::SplitMix64;
 use bevy_splat_weather::scene::frame::SimFrame;
 use glam::{Quat, Vec3};
@@ -29,6 +30,13 @@ fn header() -> TrajectoryHeader {
     (h.seed, h.scene_gaussians, h.frames_planned) = (0xDEAD_BEEF, 50_000, 3);
     h.flags.collision_mesh = true;
     assert!(h.flags.has_wetness, "rainfall has a wetness grid");
+    // An L-shaped scene footprint on a 13² mask (169 bits: not a whole number of bytes).
+    let points = (0..40).map(|i| {
+        let t = i as f32 / 39.0;
+        if i % 2 == 0 { Vec3::new(0.2 + 0.5 * t, 0.1, 0.3) } else { Vec3::new(0.2, 0.1, 0.3 + 0.4 * t) }
+    });
+    let footprint = Footprint::from_points(points, 13).unwrap_or_else(|| panic!("finite points"));
+    h.volume = WeatherVolume::new(&h.preset, Some(footprint));
     h
 }
 
@@ -183,7 +191,35 @@ fn unknown_version_names_both_versions() {
     bytes[8..12].copy_from_slice(&7u32.to_le_bytes());
     let err = read_err(&bytes, false);
     assert!(matches!(err.kind, Kind::UnsupportedVersion { found: 7 }), "{err}");
-    assert!(err.to_string().contains("version 7, this build reads 1"), "{err}");
+    assert!(err.to_string().contains(&format!("version 7, this build reads {VERSION}")), "{err}");
+}
+
+#[test]
+fn header_volume_round_trips_with_its_footprint() {
+    let h = header();
+    let f = h.volume.footprint.as_ref().unwrap_or_else(|| panic!("footprint"));
+    assert!(f.mask().iter().any(|&c| c) && !f.mask().iter().all(|&c| c), "a partial mask");
+    let (back, _) = read_all(&encode(&[]), true).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(back.volume, h.volume);
+    let mut none = header();
+    none.volume.footprint = None;
+    let mut w = TrajectoryWriter::new(Vec::new(), &none).unwrap_or_else(|e| panic!("{e}"));
+    let bytes = {
+        w.write_frame(&frames(9)[0]).unwrap_or_else(|e| panic!("{e}"));
+        w.finish().unwrap_or_else(|e| panic!("{e}"))
+    };
+    let (back, _) = read_all(&bytes, true).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(back.volume, none.volume);
+}
+
+#[test]
+fn header_volume_that_is_not_a_box_is_named() {
+    let mut h = header();
+    std::mem::swap(&mut h.volume.region.min.x, &mut h.volume.region.max.x);
+    let w = TrajectoryWriter::new(Vec::new(), &h).unwrap_or_else(|e| panic!("{e}"));
+    let err = read_err(&w.finish().unwrap_or_else(|e| panic!("{e}")), true);
+    assert_eq!((err.location, err.field), (Location::Header, "volume.region"), "{err}");
+    assert!(err.to_string().contains("not a finite box"), "{err}");
 }
 
 #[test]

@@ -29,9 +29,12 @@ const K: f64 = 1.15258426;
 const FRAMES: u32 = 9;
 const SCALE: f64 = 100.0;
 const STAGED_TOL: f64 = 1e-4;
+#[cfg(feature = "onnx")]
 const END_TO_END_OF_MAX: f64 = 5e-4;
+#[cfg(feature = "onnx")]
 const LOSS_REL: f64 = 1e-5;
 
+#[cfg(feature = "onnx")]
 fn f64s(v: &[f32]) -> Vec<f64> {
     v.iter().map(|&x| f64::from(x)).collect()
 }

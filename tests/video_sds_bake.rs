@@ -16,11 +16,10 @@ use bevy_splat_weather::bake::asset::{BakeMetadata, FinalLosses};
 use bevy_splat_weather::bake::sds::{VideoSds, VideoSdsOptions};
 use bevy_splat_weather::bake::{Bake, BakeInputs, BakeOptions, BakedEffect, TrainingRun, Weighting};
 use bevy_splat_weather::dynamics::{BakedPlayback, NeuralDynamics};
-use bevy_splat_weather::effects::compose::FrameComposer;
 use bevy_splat_weather::effects::{EffectPreset, builtin_preset};
 use bevy_splat_weather::scene::Camera;
 use common::cogvideox::{fixture, onnxruntime, scratch_copy};
-use common::weather::{block, block_scene_cloud, simulate, small};
+use common::weather::{block, block_scene_cloud, composer, simulate, small};
 use glam::Vec3;
 
 const W: u32 = 96;
@@ -99,7 +98,7 @@ fn a_bake_with_cogvideox_is_reproducible_moves_the_networks_and_plays() {
     BakedEffect::new(preset.clone(), first.clone(), metadata).save(&path).expect("save");
     let loaded = BakedEffect::load(&path).expect("load");
     assert_eq!(bits(&loaded.dynamics), bits(&first));
-    let mut composer = FrameComposer::new(&loaded.preset, &header.frame, Some(block().bounds()), header.seed);
+    let mut composer = composer(&loaded.preset, &header.frame, Some(block().bounds()), header.seed);
     let mut playback = BakedPlayback::new(loaded.dynamics, &composer, header.frame);
     let mut drawn = 0;
     for r in &records {
@@ -148,7 +147,7 @@ fn setup(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
     ok(&a(&["demo-scene", "--out", &s(&scene), "--mesh-out", &s(&mesh), "--gaussians", "3000"]));
     let mut p = builtin_preset("snowfall").expect("preset");
     p.grid_resolution = 32;
-    p.emitter.particles_per_batch = 80;
+    p.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(80);
     p.emitter.region.min.y = 0.55;
     p.emitter.region.max.y = 0.6;
     p.appearance.active.warmup_frames = 0;

@@ -19,9 +19,15 @@ fn run(
     seed: u64,
 ) -> (Vec<FrameRecord>, WeatherSimulation) {
     let stationary = if mesh.is_some() { block_gaussians() } else { Vec::new() };
-    let mut sim =
-        WeatherSimulation::new(SimulationSetup { preset, frame: frame(), stationary: &stationary, mesh, seed })
-            .expect("setup");
+    let mut sim = WeatherSimulation::new(SimulationSetup {
+        preset,
+        frame: frame(),
+        stationary: &stationary,
+        mesh,
+        footprint: None,
+        seed,
+    })
+    .expect("setup");
     let records = (0..frames).map(|_| sim.step().expect("step").record).collect();
     (records, sim)
 }
@@ -68,6 +74,7 @@ fn without_a_mesh_snow_resting_on_the_scene_gaussians_freezes_in_place() {
         frame: frame(),
         stationary: &stationary,
         mesh: None,
+        footprint: None,
         seed: 9,
     })
     .expect("setup");
@@ -112,20 +119,8 @@ fn rain_is_invisible_when_it_lands_but_wets_the_surface_it_hits() {
     let freezes: usize = records.iter().map(|r| r.freezes.len()).sum();
     assert!(freezes > 100);
     let w = sim.wetness().expect("rain has a wetness grid");
-    let on_top = w.wetness_at(Vec3::new(0.5, 0.2, 0.5));
-    let far = w.wetness_at(Vec3::new(0.3, 0.0, 0.3));
+    let on_top = w.value_at(Vec3::new(0.5, 0.2, 0.5));
+    let far = w.value_at(Vec3::new(0.3, 0.0, 0.3));
     assert!(on_top > 0.0 && on_top > far, "top {on_top}, far {far}");
-    assert!(w.darkening_factor(Vec3::new(0.5, 0.2, 0.5)) < 1.0);
     assert!(records.iter().any(|r| r.wetness.is_some()), "wetness snapshots are recorded");
-}
-
-#[test]
-fn rain_streaks_point_along_their_velocity() {
-    let preset = small("rainfall", 50);
-    let (records, _) = run(&preset, None, 10, 6);
-    let r = records.last().expect("frames");
-    for (q, v) in r.rotations.iter().zip(&r.velocities) {
-        let dir = v.normalize();
-        assert!((*q * Vec3::Y - dir).length() < 1e-3, "streak axis {} vs velocity {dir}", *q * Vec3::Y);
-    }
 }

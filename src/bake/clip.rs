@@ -21,7 +21,6 @@ use crate::dynamics::recurrence::{
     ActiveState, ActiveStateGrad, ActiveTape, AppearanceDelta, CollidedState, CollidedTape, Recurrence, StepLosses,
     StepWeights,
 };
-use crate::effects::EffectPreset;
 use crate::effects::look::{ActiveParticle, FrameParticles, WeatherSource, encode_splats};
 use crate::render::diff::{DiffError, DiffFrame, DiffRasterizer};
 use crate::splat::GaussianCloud;
@@ -49,9 +48,8 @@ impl FrameForward {
     /// The physics' view of the frame's particles.
     fn physics<'a>(&'a self, ctx: &'a ClipContext<'_>) -> FrameParticles<'a> {
         FrameParticles {
-            preset: ctx.preset,
-            frame: self.t,
-            clone_key: ctx.run.clone_key,
+            look: &ctx.run.look,
+            t: self.t,
             active: &self.particles,
             collided: &ctx.run.collided[..self.collided.len()],
         }
@@ -87,7 +85,6 @@ pub(crate) struct BackwardTimes {
 /// What a clip's forward pass needs besides the networks.
 pub(crate) struct ClipContext<'a> {
     pub run: &'a TrainingRun,
-    pub preset: &'a EffectPreset,
     pub recurrence: &'a Recurrence,
     /// The rasteriser of the clip's camera; `None` renders nothing.
     pub rasterizer: Option<&'a DiffRasterizer>,
@@ -233,13 +230,10 @@ pub(crate) fn forward(
         let Step { tape, ctape, now, stepped, came_from } = step(ctx, dynamics, &prev, ctx.keep_hidden);
         let t = now.t;
         let f = &ctx.run.frames[t as usize];
-        let particles: Vec<ActiveParticle> = (0..f.ids.len())
-            .map(|k| ActiveParticle { id: f.ids[k], position: f.positions[k], rotation: f.rotation(k) })
-            .collect();
+        let particles: Vec<ActiveParticle> = f.particles();
         let physics = FrameParticles {
-            preset: ctx.preset,
-            frame: t,
-            clone_key: ctx.run.clone_key,
+            look: &ctx.run.look,
+            t,
             active: &particles,
             collided: &ctx.run.collided[..now.collided.len()],
         };

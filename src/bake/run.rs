@@ -1,22 +1,23 @@
 //! The simulated run a bake trains on, held in memory: per frame the active particles (id,
-//! position, rotation) and how many collided particles exist, plus every collided particle
-//! as the physics draws it — read once from a `.wtraj` through the same [`FrameComposer`]
-//! the renderer uses, so training sees exactly the particles the physics-only frames draw.
+//! position, physical rotation, and velocity for streaking effects) and how many collided
+//! particles exist, plus every collided particle as the physics draws it — read once from a
+//! `.wtraj` through the same [`FrameComposer`] the renderer uses, so training sees exactly the
+//! particles the physics-only frames draw.
 //!
-//! Rain's wetness is kept at every [`WETNESS_SNAPSHOT_INTERVAL`]-th frame; a training clip
-//! darkens the scene with the latest kept grid at or before its first frame (at most
-//! 9 frames old: the grid changes slowly, and the clip only needs it as a backdrop).
+//! The surface grids (rain's wetness, snow's cover) are kept at every
+//! [`WETNESS_SNAPSHOT_INTERVAL`]-th frame; a training clip weathers the scene with the latest
+//! kept grids at or before its first frame (at most 9 frames old: the grids change slowly,
+//! and the clip only needs them as a backdrop).
 
 use std::path::Path;
 
 use glam::{Quat, Vec3};
 
 use super::BakeError;
-use crate::effects::compose::FrameComposer;
-use crate::effects::look::WeatherSplat;
+use crate::effects::compose::{FrameComposer, Surfaces};
+use crate::effects::look::{ActiveParticle, Look, WeatherSplat};
 use crate::effects::simulation::WETNESS_SNAPSHOT_INTERVAL;
 use crate::effects::trajectory::{FrameRecord, TrajectoryHeader, TrajectoryReader};
-use crate::effects::wetness::WetnessGrid;
 use crate::hash::fnv1a64_update;
 use crate::splat::Aabb;
 
@@ -27,8 +28,11 @@ pub struct RunFrame {
     pub ids: Vec<u32>,
     /// Their scene positions.
     pub positions: Vec<Vec3>,
-    /// Their rotations; empty when all are the identity (the presets' particles do not spin).
+    /// Their physical rotations; empty when all are the identity (particles that neither
+    /// tumble nor streak).
     pub rotations: Vec<Quat>,
+    /// Their velocities, scene units per second; empty unless the effect streaks.
+    pub velocities: Vec<Vec3>,
     /// Collided particles drawn after this frame (a prefix of [`TrainingRun::collided`]).
     pub collided: usize,
 }
@@ -37,6 +41,21 @@ impl RunFrame {
     /// Rotation of active particle `k`.
     pub fn rotation(&self, k: usize) -> Quat {
         self.rotations.get(k).copied().unwrap_or(Quat::IDENTITY)
+    }
+
+    /// Active particle `k` as the composer had it.
+    pub fn particle(&self, k: usize) -> ActiveParticle {
+        ActiveParticle {
+            id: self.ids[k],
+            position: self.positions[k],
+            rotation: self.rotation(k),
+            velocity: self.velocities.get(k).copied().unwrap_or(Vec3::ZERO),
+        }
+    }
+
+    /// Every active particle of the frame.
+    pub fn particles(&self) -> Vec<ActiveParticle> {
+        (0..self.ids.len()).map(|k| self.particle(k)).collect()
     }
 }
 
@@ -49,12 +68,13 @@ pub struct TrainingRun {
     pub frames: Vec<RunFrame>,
     /// Every collided particle, in freeze order.
     pub collided: Vec<WeatherSplat>,
-    /// (frame, wetness grid after that frame), every few frames, for wetting effects.
-    pub wetness: Vec<(u32, WetnessGrid)>,
+    /// (frame, surface grids after that frame), every few frames, for effects that wet or
+    /// cover the scene.
+    pub surfaces: Vec<(u32, Surfaces)>,
     /// Content hash of the run: the record checksums of its frames, chained.
     pub content_hash: u64,
-    /// The composer's clone key.
-    pub clone_key: u64,
+    /// The composer's look (preset, box, volume, per-particle key).
+    pub look: Look,
 }
 
 impl TrainingRun {
@@ -101,9 +121,9 @@ impl TrainingRun {
             header,
             frames: Vec::new(),
             collided: Vec::new(),
-            wetness: Vec::new(),
+            surfaces: Vec::new(),
             content_hash: crate::hash::FNV_OFFSET,
-            clone_key: composer.clone_key(),
+            look: composer.look().clone(),
         }
     }
 
@@ -112,16 +132,16 @@ impl TrainingRun {
         self.content_hash = fnv1a64_update(self.content_hash, &record_digest(record).to_le_bytes());
         let active = composer.active();
         let identity = active.iter().all(|p| p.rotation == Quat::IDENTITY);
+        let streaks = composer.preset().appearance.active.streak > 0.0;
         self.frames.push(RunFrame {
             ids: active.iter().map(|p| p.id).collect(),
             positions: active.iter().map(|p| p.position).collect(),
             rotations: if identity { Vec::new() } else { active.iter().map(|p| p.rotation).collect() },
+            velocities: if streaks { active.iter().map(|p| p.velocity).collect() } else { Vec::new() },
             collided: composer.collided().len(),
         });
-        if let Some(grid) = composer.wetness()
-            && record.frame.is_multiple_of(WETNESS_SNAPSHOT_INTERVAL)
-        {
-            self.wetness.push((record.frame, grid.clone()));
+        if composer.surfaces().any() && record.frame.is_multiple_of(WETNESS_SNAPSHOT_INTERVAL) {
+            self.surfaces.push((record.frame, composer.surfaces().clone()));
         }
     }
 
@@ -139,9 +159,9 @@ impl TrainingRun {
         self.frames.is_empty()
     }
 
-    /// The wetness to darken the scene with for a clip starting at `frame`.
-    pub fn wetness_at(&self, frame: u32) -> Option<&WetnessGrid> {
-        self.wetness.iter().rev().find(|(f, _)| *f <= frame).map(|(_, g)| g)
+    /// The latest kept surface grids at or before `frame`: (their frame, the grids).
+    pub fn surfaces_at(&self, frame: u32) -> Option<(u32, &Surfaces)> {
+        self.surfaces.iter().rev().find(|(f, _)| *f <= frame).map(|(f, g)| (*f, g))
     }
 
     /// Largest number of active particles in any frame.

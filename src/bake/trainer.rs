@@ -34,7 +34,7 @@ use crate::dynamics::model::{DynamicsConfig, NeuralDynamics};
 use crate::dynamics::optim::{Adam, AdamSettings, CosineSchedule};
 use crate::dynamics::recurrence::{Recurrence, StepLosses, StepWeights};
 use crate::effects::EffectPreset;
-use crate::effects::compose::darken_scene;
+use crate::effects::compose::weather_scene;
 use crate::effects::preset::RegularisationWeights;
 use crate::render::diff::{Cutoff, DiffOptions, DiffRasterizer};
 use crate::rng::SplitMix64;
@@ -280,7 +280,7 @@ pub struct Bake<'a> {
     /// Clip starts are drawn from `first..=last`.
     starts: (u32, u32),
     state: BakeState,
-    /// The rasteriser of the last step: (view, wetness frame, rasteriser).
+    /// The rasteriser of the last step: (view, frame of its surface grids, rasteriser).
     cached: Option<(usize, Option<u32>, DiffRasterizer)>,
     /// With [`ClipStart::Played`]: the replay of `state.played_networks`.
     played: Option<(u32, clip::PlayedStates)>,
@@ -429,14 +429,15 @@ impl<'a> Bake<'a> {
     }
 
     /// The rasteriser of `view` for a clip starting at `t0`, reusing the last one when the
-    /// view and the scene's wetness are the same.
+    /// view and the scene's surface grids (wetness, snow cover) are the same.
     fn rasterizer(&mut self, view: usize, t0: u32) -> (f64, &DiffRasterizer) {
-        let wet = self.run.wetness.iter().rev().find(|(f, _)| *f <= t0).map(|(f, _)| *f);
+        let kept = self.run.surfaces_at(t0);
+        let wet = kept.map(|(f, _)| f);
         let reuse = matches!(&self.cached, Some((v, w, _)) if *v == view && *w == wet);
         let started = Instant::now();
         if !reuse {
-            let scene = match self.run.wetness_at(t0) {
-                Some(grid) => darken_scene(self.scene, grid),
+            let scene = match kept {
+                Some((_, surfaces)) => weather_scene(self.scene, surfaces, &self.run.look),
                 None => self.scene.clone(),
             };
             let options =
@@ -512,8 +513,7 @@ impl<'a> Bake<'a> {
             None
         };
         timings.scene = scene_secs;
-        let ctx =
-            ClipContext { run: self.run, preset: &self.preset, recurrence: &self.recurrence, rasterizer, keep_hidden };
+        let ctx = ClipContext { run: self.run, recurrence: &self.recurrence, rasterizer, keep_hidden };
         let start = match self.options.clip_start {
             ClipStart::Simulation => clip::simulated_states(self.run, &self.recurrence, t0 - 1),
             ClipStart::Played { refresh, interval } => {

@@ -1,38 +1,49 @@
 //! Frame composition: a simulated trajectory, frame by frame, turned into the Gaussians that
-//! are drawn — the scene (darkened where rain wet it) plus the weather's Gaussians. One
+//! are drawn — the scene (wetted by rain, covered by snow) plus the weather's Gaussians. One
 //! stateful [`FrameComposer`] serves the CPU renderer, the Bevy plugin and the bake.
 //!
 //! Per pushed [`FrameRecord`] (frame `t`, in order) the composer keeps the frame's active
-//! particles and every collided Gaussian so far; how they are drawn is [`super::look`]'s:
+//! particles (with their physical rotations, [`Look::physical_rotation`]) and every collided
+//! Gaussian so far; how they are drawn is [`super::look`]'s:
 //! - every **freeze event** of an accumulating effect adds a collided Gaussian, shaped by
-//!   [`collided_gaussian`] (flattened along the surface normal for sand). The event already
-//!   holds the snapped position (surface point + normal × `surface_offset`), which is used as
-//!   is. A particle that froze in frame `t` is drawn from frame `t` on (the reference draws
-//!   it from `t + 1`, so it vanishes for a frame: it has already left the active set);
-//! - rain's **wetness grid** follows the simulation: each freeze deposits at its surface
-//!   point (event position − normal × offset), the grid dries by [`WetnessGrid::end_frame`],
-//!   and the record's sparse snapshot, when present (every
-//!   [`super::simulation::WETNESS_SNAPSHOT_INTERVAL`] frames), replaces the replayed grid,
-//!   so the darkening never drifts from the simulated one by more than a few frames' rounding.
+//!   [`collided_gaussian`] (flattened along the surface normal for sand) and faded by the
+//!   weather volume's side walls. The event already holds the snapped position (the
+//!   surface point plus normal × `surface_offset`), which is used as is. A particle that
+//!   froze in frame `t` is drawn from frame `t` on (the reference draws it from `t + 1`, so
+//!   it vanishes for a frame: it has already left the active set);
+//! - the **surface grids** ([`Surfaces`]) follow the landings: each freeze deposits at its
+//!   surface point (event position − normal × offset) into rain's wetness and snow's cover,
+//!   and the grids decay by [`SurfaceGrid::end_frame`]. A record's sparse wetness snapshot,
+//!   when present (every [`super::simulation::WETNESS_SNAPSHOT_INTERVAL`] frames), replaces
+//!   the replayed wetness, so the darkening never drifts from the simulated one by more than a
+//!   few frames' rounding. The cover exists only here (the physics does not read it).
 //!
-//! **Wet darkening** of a scene Gaussian at `p`, factor `f = 1 − k·w(p)`
-//! ([`WetnessGrid::darkening_factor`]), scales its whole colour `c = 0.5 + Σ_k sh_k Y_k`:
-//! `sh_dc' = (f·(0.5 + C0·sh_dc) − 0.5) / C0` and `sh_rest' = f·sh_rest`, so `c' = f·c` in
-//! every view direction (and the renderer's clamp at 0 commutes with `f ≥ 0`).
+//! **The scene under the weather** ([`weather_scene`]). A scene Gaussian at `p` with colour
+//! `c = 0.5 + Σ_k sh_k Y_k` (every view direction) becomes `c' = (1 − k)·f·c + k·s`:
+//! - wet darkening `f = 1 − darkening · w(p)` (1 without rain), `w` the wetness;
+//! - snow cover `k = strength · min(1, cover(p)) · facing(n)` towards the snow colour `s`,
+//!   `n` the Gaussian's shortest axis (the normal of a flat splat, the convention of
+//!   normal-from-splat methods) and `facing(n) = clamp((|n·up| − facing) / (1 − facing), 0, 1)`;
+//!   walls take none, and surfaces under a roof take none because the snow landed on the roof,
+//!   cells above them.
+//!
+//! In SH terms `sh_dc' = ((1 − k)·f·(0.5 + C0·sh_dc) + k·s − 0.5) / C0` and
+//! `sh_rest' = (1 − k)·f·sh_rest`, so `c' = (1 − k)·f·c + k·s` in every direction (and the
+//! renderer's clamp at 0 commutes, all terms being ≥ 0). As the cover grows `c'` moves
+//! monotonically from `f·c` towards `s`; when it melts away, `c` returns exactly.
 //!
 //! **Units**: all appearance lengths (scales, offsets) are scene units, as the preset
 //! documents and as the simulation applies `surface_offset` to scene-space points.
 
-use glam::Vec3;
+use glam::{Quat, Vec3};
 use rayon::prelude::*;
 
 use super::collision::collided_gaussian;
-use super::look::{ActiveParticle, FrameParticles, WeatherSplat, clone_key};
+use super::look::{ActiveParticle, FrameParticles, Look, WeatherSplat};
 use super::preset::EffectPreset;
 use super::simulation::scene_box;
+use super::surface::{GridParams, SurfaceGrid};
 use super::trajectory::{FrameRecord, TrajectoryHeader};
-use super::wetness::WetnessGrid;
-use crate::scene::frame::SimFrame;
 use crate::splat::{Aabb, GaussianCloud, SH_C0};
 
 /// Errors of [`FrameComposer::from_header`].
@@ -46,86 +57,119 @@ pub enum ComposeError {
     MissingMeshBounds,
 }
 
+/// The grids through which landed weather changes the scene (see the module notes).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Surfaces {
+    /// Rain's wetness.
+    pub wetness: Option<SurfaceGrid>,
+    /// Snow's cover.
+    pub cover: Option<SurfaceGrid>,
+}
+
+impl Surfaces {
+    /// The effect's grids over `bounds` (scene space; the collision mesh's, else the box's),
+    /// for landings at the emission rate of `look`.
+    pub fn new(look: &Look, bounds: Aabb) -> Self {
+        let c = &look.preset.collision;
+        let flux = look.preset.density(look.volume.ground_area(&look.frame));
+        Self {
+            wetness: c.wetness.as_ref().map(|w| SurfaceGrid::new(bounds, &GridParams::from(w))),
+            cover: c.cover.as_ref().map(|cs| SurfaceGrid::new(bounds, &GridParams::cover(cs, bounds, flux))),
+        }
+    }
+
+    /// Whether the effect has a grid that changes the scene.
+    pub fn any(&self) -> bool {
+        self.wetness.is_some() || self.cover.is_some()
+    }
+
+    /// Whether every grid is empty (the scene looks as captured).
+    pub fn is_clear(&self) -> bool {
+        let clear = |g: &Option<SurfaceGrid>| g.as_ref().is_none_or(|g| g.values.iter().all(|&v| v == 0.0));
+        clear(&self.wetness) && clear(&self.cover)
+    }
+}
+
 /// Turns trajectory frames into the Gaussians to draw (see the module notes).
 #[derive(Debug, Clone)]
 pub struct FrameComposer {
-    preset: EffectPreset,
-    /// Key of the clone-offset streams (derived from the seed).
-    clone_key: u64,
+    look: Look,
     /// Frame of the last pushed record.
     frame: u32,
     /// Active particles of the current frame, finite only.
     active: Vec<ActiveParticle>,
     /// Collided Gaussians so far (visible ones), in the order their freezes arrived.
     collided: Vec<WeatherSplat>,
-    wetness: Option<WetnessGrid>,
+    surfaces: Surfaces,
 }
 
 impl FrameComposer {
     /// A composer before the first frame.
     ///
-    /// `wetness_bounds` is the box the simulation built its wetness grid over (the collision
+    /// `surface_bounds` is the box the simulation built its wetness grid over (the collision
     /// mesh's bounds, [`crate::mesh::CollisionMesh::bounds`]); `None` means the run had no
-    /// mesh, and the grid spans the simulation box in scene space ([`scene_box`] of `frame`),
-    /// as [`super::simulation::WeatherSimulation`] does. `seed` drives the clone offsets.
-    pub fn new(preset: &EffectPreset, frame: &SimFrame, wetness_bounds: Option<Aabb>, seed: u64) -> Self {
-        let wetness = preset.collision.wetness.as_ref().map(|w| {
-            let bounds = wetness_bounds.unwrap_or_else(|| scene_box(frame));
-            WetnessGrid::new(bounds, w)
-        });
-        Self {
-            preset: preset.clone(),
-            clone_key: clone_key(seed),
-            frame: 0,
-            active: Vec::new(),
-            collided: Vec::new(),
-            wetness,
-        }
+    /// mesh, and the grids span the simulation box in scene space ([`scene_box`]), as
+    /// [`super::simulation::WeatherSimulation`] does.
+    pub fn new(look: Look, surface_bounds: Option<Aabb>) -> Self {
+        let bounds = surface_bounds.unwrap_or_else(|| scene_box(&look.frame));
+        let surfaces = Surfaces::new(&look, bounds);
+        Self { look, frame: 0, active: Vec::new(), collided: Vec::new(), surfaces }
     }
 
-    /// A composer for a trajectory file: its preset, frame and seed. `mesh_bounds` are the
-    /// bounds of the collision mesh the run used; they are required only when the header says
-    /// both that frames carry wetness and that a collision mesh was used.
+    /// A composer for a trajectory file: its preset, frame, volume and seed. `mesh_bounds` are
+    /// the bounds of the collision mesh the run used; they are required only when the header
+    /// says both that frames carry wetness and that a collision mesh was used.
     pub fn from_header(header: &TrajectoryHeader, mesh_bounds: Option<Aabb>) -> Result<Self, ComposeError> {
         let wet = header.flags.has_wetness && header.preset.collision.wetness.is_some();
         if wet && header.flags.collision_mesh && mesh_bounds.is_none() {
             return Err(ComposeError::MissingMeshBounds);
         }
         let bounds = if header.flags.collision_mesh { mesh_bounds } else { None };
-        Ok(Self::new(&header.preset, &header.frame, bounds, header.seed))
+        Ok(Self::new(Look::from_header(header), bounds))
     }
 
     /// Advances to `record` (records must come in frame order): replaces the active set,
-    /// accumulates its freezes and updates the wetness grid.
+    /// accumulates its freezes and updates the surface grids.
     pub fn push(&mut self, record: &FrameRecord) {
         self.frame = record.frame;
         self.active.clear();
-        let particles = record.ids.iter().zip(&record.positions).zip(&record.rotations);
-        self.active.extend(
-            particles
-                .filter(|((_, p), q)| p.is_finite() && q.is_finite())
-                .map(|((&id, &position), &rotation)| ActiveParticle { id, position, rotation }),
-        );
+        let look = &self.look;
+        let t = record.frame;
+        let particles = record.ids.iter().zip(&record.positions).zip(&record.rotations).enumerate();
+        self.active.extend(particles.filter(|(_, ((_, p), q))| p.is_finite() && q.is_finite()).map(
+            |(k, ((&id, &position), &rotation))| ActiveParticle {
+                id,
+                position,
+                rotation: look.physical_rotation(id, t, rotation),
+                velocity: record.velocities.get(k).copied().filter(|v| v.is_finite()).unwrap_or(Vec3::ZERO),
+            },
+        ));
 
-        let collided = &self.preset.appearance.collided;
+        let preset = &self.look.preset;
+        let collided = &preset.appearance.collided;
         let offset = collided.surface_offset;
-        let visible = self.preset.collision.accumulate && collided.opacity > 0.0;
+        let visible = preset.collision.accumulate && collided.opacity > 0.0;
         for e in record.freezes.iter().filter(|e| e.position.is_finite() && e.normal.is_finite()) {
             if visible {
-                let g = collided_gaussian(&self.preset, e.position, e.normal);
+                let g = collided_gaussian(preset, e.position, e.normal);
                 self.collided.push(WeatherSplat {
                     position: e.position,
                     log_scale: g.scale.ln(),
                     rotation: g.rotation,
-                    opacity: g.opacity,
+                    opacity: g.opacity * self.look.side_fade(e.position),
                     color: g.color,
                 });
             }
-            if let Some(grid) = &mut self.wetness {
-                grid.deposit(e.position - e.normal.normalize_or_zero() * offset);
+            let surface = e.position - e.normal.normalize_or_zero() * offset;
+            let fade = self.look.side_fade(e.position);
+            for grid in [&mut self.surfaces.wetness, &mut self.surfaces.cover].into_iter().flatten() {
+                grid.deposit(surface, fade);
             }
         }
-        if let Some(grid) = &mut self.wetness {
+        if let Some(grid) = &mut self.surfaces.cover {
+            grid.end_frame(record.frame);
+        }
+        if let Some(grid) = &mut self.surfaces.wetness {
             grid.end_frame(record.frame);
             if let Some(snapshot) = record.wetness.as_ref().filter(|s| s.resolution == grid.resolution) {
                 grid.values.iter_mut().for_each(|v| *v = 0.0);
@@ -158,7 +202,12 @@ impl FrameComposer {
 
     /// The effect.
     pub fn preset(&self) -> &EffectPreset {
-        &self.preset
+        &self.look.preset
+    }
+
+    /// The run's look.
+    pub fn look(&self) -> &Look {
+        &self.look
     }
 
     /// Active particles of the current frame.
@@ -173,23 +222,22 @@ impl FrameComposer {
 
     /// The current frame's particles, for drawing ([`FrameParticles`]).
     pub fn particles(&self) -> FrameParticles<'_> {
-        FrameParticles {
-            preset: &self.preset,
-            frame: self.frame,
-            clone_key: self.clone_key,
-            active: &self.active,
-            collided: &self.collided,
-        }
+        FrameParticles { look: &self.look, t: self.frame, active: &self.active, collided: &self.collided }
     }
 
-    /// The key of the clone offsets (a function of the run's seed).
-    pub fn clone_key(&self) -> u64 {
-        self.clone_key
+    /// The surface grids as of the current frame.
+    pub fn surfaces(&self) -> &Surfaces {
+        &self.surfaces
     }
 
     /// The wetness grid as of the current frame, for effects that have one.
-    pub fn wetness(&self) -> Option<&WetnessGrid> {
-        self.wetness.as_ref()
+    pub fn wetness(&self) -> Option<&SurfaceGrid> {
+        self.surfaces.wetness.as_ref()
+    }
+
+    /// The snow cover grid as of the current frame, for effects that have one.
+    pub fn cover(&self) -> Option<&SurfaceGrid> {
+        self.surfaces.cover.as_ref()
     }
 
     /// Opacity factor of the active particles at the current frame: `min(1, t / warmup)`.
@@ -204,43 +252,80 @@ impl FrameComposer {
         self.particles().gaussians()
     }
 
-    /// The scene with the current wetness darkening applied (a copy of it when dry or when
-    /// the effect has no wetness).
-    pub fn darkened_scene(&self, scene: &GaussianCloud) -> GaussianCloud {
-        match self.wetness.as_ref() {
-            Some(grid) => darken_scene(scene, grid),
-            None => scene.clone(),
-        }
+    /// The scene as the weather has changed it so far ([`weather_scene`]; a copy when it has
+    /// not).
+    pub fn weathered_scene(&self, scene: &GaussianCloud) -> GaussianCloud {
+        weather_scene(scene, &self.surfaces, &self.look)
     }
 
-    /// Everything to draw this frame: the darkened scene followed by the weather Gaussians,
+    /// Everything to draw this frame: the weathered scene followed by the weather Gaussians,
     /// at the scene's SH degree (weather Gaussians get zero higher-order coefficients).
     pub fn compose(&self, scene: &GaussianCloud) -> GaussianCloud {
         self.compose_with(scene, &self.weather_gaussians())
     }
 
-    /// The darkened scene followed by `weather` (e.g. a baked effect's Gaussians).
+    /// The weathered scene followed by `weather` (e.g. a baked effect's Gaussians).
     pub fn compose_with(&self, scene: &GaussianCloud, weather: &GaussianCloud) -> GaussianCloud {
-        let mut out = self.darkened_scene(scene);
+        let mut out = self.weathered_scene(scene);
         out.append(weather);
         out
     }
 }
 
-/// `scene` darkened by the wetness of `grid` (a copy when the grid is dry; see the module
-/// notes for the colour scaling).
-pub fn darken_scene(scene: &GaussianCloud, grid: &WetnessGrid) -> GaussianCloud {
+/// How much the snow cover of `look`'s preset may whiten a Gaussian with `rotation` and log
+/// scales `log_scale`: `facing(n)` of its shortest axis (see the module notes).
+pub fn cover_facing(look: &Look, rotation: Quat, log_scale: Vec3) -> f32 {
+    let Some(c) = look.preset.collision.cover.as_ref() else { return 0.0 };
+    if !(rotation.is_finite() && log_scale.is_finite()) || rotation.length_squared() == 0.0 {
+        return 0.0;
+    }
+    let axis = match (log_scale.x <= log_scale.y, log_scale.x <= log_scale.z, log_scale.y <= log_scale.z) {
+        (true, true, _) => Vec3::X,
+        (false, _, true) => Vec3::Y,
+        _ => Vec3::Z,
+    };
+    let n = rotation.normalize() * axis;
+    ((n.dot(look.frame.up_in_scene()).abs() - c.facing) / (1.0 - c.facing)).clamp(0.0, 1.0)
+}
+
+/// `scene` as the weather of `surfaces` has changed it (see the module notes): darkened where
+/// wet, whitened where snow covers upward-facing surfaces. A copy when every grid is empty.
+pub fn weather_scene(scene: &GaussianCloud, surfaces: &Surfaces, look: &Look) -> GaussianCloud {
     let mut out = scene.clone();
-    if grid.values.iter().all(|&v| v == 0.0) {
+    if surfaces.is_clear() {
         return out;
     }
-    let factors: Vec<f32> = scene.positions.par_iter().map(|&p| grid.darkening_factor(p)).collect();
+    let preset = &look.preset;
+    let darkening = preset.collision.wetness.as_ref().map_or(0.0, |w| w.darkening);
+    let cover = preset.collision.cover.as_ref().map(|c| (c.strength, c.color));
+    // Per Gaussian (f, k): the colour becomes (1 − k)·f·c + k·s.
+    let factors: Vec<(f32, f32)> = (0..scene.len())
+        .into_par_iter()
+        .map(|i| {
+            let p = scene.positions[i];
+            let f = surfaces.wetness.as_ref().map_or(1.0, |g| 1.0 - darkening * g.value_at(p));
+            let k = match (&surfaces.cover, cover) {
+                (Some(g), Some((strength, _))) => {
+                    let v = g.value_at(p);
+                    if v > 0.0 {
+                        strength * v * cover_facing(look, scene.rotations[i], scene.log_scales[i])
+                    } else {
+                        0.0
+                    }
+                }
+                _ => 0.0,
+            };
+            (f, k)
+        })
+        .collect();
+    let snow = cover.map_or(Vec3::ZERO, |c| c.1);
     let rest = scene.rest_coeffs();
     let half = Vec3::splat(0.5);
-    for (i, &f) in factors.iter().enumerate().filter(|(_, f)| **f != 1.0) {
-        out.sh_dc[i] = (f * (half + SH_C0 * scene.sh_dc[i]) - half) / SH_C0;
+    for (i, &(f, k)) in factors.iter().enumerate().filter(|(_, fk)| **fk != (1.0, 0.0)) {
+        let keep = (1.0 - k) * f;
+        out.sh_dc[i] = (keep * (half + SH_C0 * scene.sh_dc[i]) + k * snow - half) / SH_C0;
         if let Some(coeffs) = out.sh_rest.get_mut(i * rest..(i + 1) * rest) {
-            coeffs.iter_mut().for_each(|c| *c *= f);
+            coeffs.iter_mut().for_each(|c| *c *= keep);
         }
     }
     out

@@ -1,11 +1,17 @@
 //! Weather emitters: batches of particles released into the simulation box.
 //!
 //! Every `interval_frames` frames (frames 0, k, 2k, …, before the frame is stepped, as in
-//! the reference) a batch of `particles_per_batch` particles appears at uniformly random
-//! points of the preset's emission region — the band above the scene for snow and rain
-//! (`Top`), the whole region for fog and sand (`Volumetric`). Each particle's velocity is
-//! `initial_velocity + u`, with `u` drawn **per particle** from U(−variation, variation)
-//! on each axis.
+//! the reference) a batch of particles appears at uniformly random points of the run's
+//! emission region — the preset's region clipped to the scene ([`super::volume`]), the band
+//! above the scene for snow and rain (`Top`), the whole region for fog and sand
+//! (`Volumetric`). Each particle's velocity is `initial_velocity + u`, with `u` drawn **per
+//! particle** from U(−variation, variation) on each axis.
+//!
+//! **Batch size.** The preset's [`EmissionRate`] gives a mean batch size λ (a fixed count,
+//! or density × ground area × seconds per batch); times the live `intensity` factor. Batch
+//! sizes are `⌊c + λ⌋` with the fraction `c` carried to the next batch, so any rate —
+//! 0.3 particles per batch included — is met exactly over a run, and the sizes are a
+//! deterministic function of the preset, the scene and the intensities.
 //!
 //! The reference (`simulate.py`) draws the per-particle variation and then passes only the
 //! *mean* of the batch to `add_particles`, so every particle of a batch moves identically
@@ -15,8 +21,10 @@
 
 use glam::Vec3;
 
-use super::preset::{EmissionMode, EmitterSettings};
+use super::preset::{EffectPreset, EmissionMode, EmissionRegion, EmitterSettings, MAX_PARTICLES_PER_BATCH};
+use super::volume::WeatherVolume;
 use crate::rng::SplitMix64;
+use crate::scene::frame::SimFrame;
 
 /// One batch of new particles (simulation units: the unit box, units per second).
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -43,8 +51,14 @@ impl EmissionBatch {
 #[derive(Debug, Clone)]
 pub struct Emitter {
     settings: EmitterSettings,
+    /// Where positions are drawn (box units).
+    region: EmissionRegion,
+    /// Mean batch size at intensity 1.
+    mean_batch: f64,
+    /// Fraction of a particle carried to the next batch, in [0, 1).
+    carry: f64,
     rng: SplitMix64,
-    /// Multiplies `particles_per_batch` (the live plugin's intensity slider); 1 offline.
+    /// Multiplies the mean batch size (the live plugin's intensity slider); 1 offline.
     pub intensity: f32,
     /// Added to every initial velocity (wind), simulation units per second.
     pub wind: Vec3,
@@ -54,10 +68,13 @@ pub struct Emitter {
 }
 
 impl Emitter {
-    /// An emitter whose draws are fixed by `seed`.
-    pub fn new(settings: &EmitterSettings, seed: u64) -> Self {
+    /// The emitter of `preset` in `volume` (scene ↔ box by `frame`), its draws fixed by `seed`.
+    pub fn new(preset: &EffectPreset, volume: &WeatherVolume, frame: &SimFrame, seed: u64) -> Self {
         Self {
-            settings: settings.clone(),
+            settings: preset.emitter.clone(),
+            region: volume.region,
+            mean_batch: preset.mean_batch_size(volume.ground_area(frame)),
+            carry: 0.0,
             rng: SplitMix64::new(seed),
             intensity: 1.0,
             wind: Vec3::ZERO,
@@ -70,10 +87,29 @@ impl Emitter {
         frame.is_multiple_of(self.settings.interval_frames.max(1))
     }
 
-    /// Particles per batch after the intensity factor, at most `max_batch`.
+    /// Mean particles per batch at intensity 1.
+    pub fn mean_batch(&self) -> f64 {
+        self.mean_batch
+    }
+
+    /// The size of the next batch: ⌊carry + λ·intensity⌋, at most `max_batch` and
+    /// [`MAX_PARTICLES_PER_BATCH`].
     pub fn batch_size(&self) -> usize {
-        let n = (self.settings.particles_per_batch as f32 * self.intensity.max(0.0)).round() as usize;
-        self.max_batch.map_or(n, |cap| n.min(cap))
+        self.next().0
+    }
+
+    /// (size, carry after it).
+    fn next(&self) -> (usize, f64) {
+        let intensity = if self.intensity.is_finite() { f64::from(self.intensity.max(0.0)) } else { 0.0 };
+        let due = self.carry + self.mean_batch * intensity;
+        let whole = due.floor().min(f64::from(MAX_PARTICLES_PER_BATCH));
+        let n = whole as usize;
+        let carry = (due - whole).clamp(0.0, 1.0 - f64::EPSILON);
+        match self.max_batch {
+            // A capped batch does not owe the particles it dropped.
+            Some(cap) if n > cap => (cap, carry),
+            _ => (n, carry),
+        }
     }
 
     /// The batch released before stepping `frame` (empty on frames without emission).
@@ -81,8 +117,9 @@ impl Emitter {
         if !self.emits_at(frame) {
             return EmissionBatch::default();
         }
-        let n = self.batch_size();
-        let region = &self.settings.region;
+        let (n, carry) = self.next();
+        self.carry = carry;
+        let region = &self.region;
         let (lo, hi) = (region.min, region.max);
         let mut batch = EmissionBatch { positions: Vec::with_capacity(n), velocities: Vec::with_capacity(n) };
         let var = self.settings.velocity_variation;
@@ -107,7 +144,7 @@ impl Emitter {
     /// A fresh uniformly random point of the emission region (to re-draw a spawn point that
     /// fell inside scene geometry).
     pub fn redraw_position(&mut self) -> Vec3 {
-        let (lo, hi) = (self.settings.region.min, self.settings.region.max);
+        let (lo, hi) = (self.region.min, self.region.max);
         Vec3::new(self.rng.range_f32(lo.x, hi.x), self.rng.range_f32(lo.y, hi.y), self.rng.range_f32(lo.z, hi.z))
     }
 
@@ -121,15 +158,43 @@ impl Emitter {
 mod tests {
     use super::*;
     use crate::effects::builtin_preset;
+    use crate::effects::preset::EmissionRate;
+
+    /// The reference's fixed-count emitter of a preset, in the preset's own region.
+    fn per_batch(mut p: EffectPreset, n: u32, seed: u64) -> Emitter {
+        p.emitter.rate = EmissionRate::PerBatch(n);
+        Emitter::new(&p, &WeatherVolume::of_preset(&p), &SimFrame::identity(), seed)
+    }
 
     #[test]
     fn batches_come_every_interval_inside_the_region() {
         let p = builtin_preset("snowfall").expect("snowfall");
-        let mut e = Emitter::new(&p.emitter, 1);
+        let mut e = per_batch(p.clone(), 1000, 1);
         let sizes: Vec<usize> = (0..6).map(|f| e.batch(f).len()).collect();
         assert_eq!(sizes, [1000, 0, 1000, 0, 1000, 0]);
         let b = e.batch(6);
         assert!(b.positions.iter().all(|x| p.emitter.region.contains(*x)));
+    }
+
+    /// A density gives density × area × seconds per batch on average, fractions carried:
+    /// over 1000 batches the total is exact to one particle.
+    #[test]
+    fn a_density_is_met_exactly_over_a_run() {
+        let mut p = builtin_preset("snowfall").expect("snowfall");
+        p.emitter.rate = EmissionRate::Density(37.0);
+        let frame = SimFrame::from_parts(glam::Quat::IDENTITY, Vec3::ZERO, 0.1, Vec3::ZERO).expect("frame");
+        let volume = WeatherVolume::of_preset(&p);
+        let area = volume.ground_area(&frame); // 0.81 box units² at 10 scene units each: 81
+        assert!((area - 81.0).abs() < 1e-3, "{area}");
+        let mut e = Emitter::new(&p, &volume, &frame, 4);
+        let want = 37.0 * 81.0 * 2.0 * 0.004; // 23.976 per batch
+        assert!((e.mean_batch() - want).abs() < 1e-3);
+        let total: usize = (0..2000).map(|f| e.batch(f).len()).sum();
+        assert!((total as f64 - 1000.0 * want).abs() <= 1.0, "{total} vs {}", 1000.0 * want);
+        e.intensity = 0.01; // 0.24 per batch: most batches are empty, the rate still holds
+        let sizes: Vec<usize> = (0..2000).step_by(2).map(|f| e.batch(f).len()).collect();
+        let sum: usize = sizes.iter().sum();
+        assert!((sum as f64 - 1000.0 * want * 0.01).abs() <= 2.0 && sizes.contains(&0), "{sum}");
     }
 
     /// The per-particle variation survives: the spread of a batch's velocities matches
@@ -137,7 +202,7 @@ mod tests {
     #[test]
     fn velocity_variation_is_per_particle() {
         let p = builtin_preset("sandstorm").expect("sandstorm");
-        let mut e = Emitter::new(&p.emitter, 2);
+        let mut e = per_batch(p.clone(), 1000, 2);
         let b = e.batch(0);
         let n = b.len() as f32;
         let mean = b.velocities.iter().copied().sum::<Vec3>() / n;
@@ -153,10 +218,10 @@ mod tests {
     #[test]
     fn same_seed_same_batches_and_intensity_scales_the_count() {
         let p = builtin_preset("fog").expect("fog");
-        let mut a = Emitter::new(&p.emitter, 5);
-        let mut b = Emitter::new(&p.emitter, 5);
+        let mut a = per_batch(p.clone(), 5000, 5);
+        let mut b = per_batch(p.clone(), 5000, 5);
         assert_eq!(a.batch(0), b.batch(0));
-        assert_ne!(a.batch(2), Emitter::new(&p.emitter, 6).batch(2));
+        assert_ne!(a.batch(2), per_batch(p.clone(), 5000, 6).batch(2));
         a.intensity = 0.5;
         assert_eq!(a.batch(4).len(), 2500);
         a.max_batch = Some(300);

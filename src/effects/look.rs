@@ -3,27 +3,47 @@
 //! look for the physics-only frames ([`super::compose::FrameComposer`]), the bake's training
 //! clips and the baked playback (which refine these Gaussians, [`crate::dynamics`]).
 //!
-//! Per frame `t`:
-//! - **active** particles at their positions with their rotations, `appearance.active.scale`
-//!   and colour, and opacity `opacity · min(1, t / warmup_frames)` (reference snow renderer,
-//!   `WARMUP_FRAMES` = 250; no ramp when `warmup_frames` = 0);
+//! Per frame `t` (`frame_dt` seconds each):
+//! - **active** particles at their positions, with `appearance.active`'s scale, colour and
+//!   opacity, each particle varied by its own seeded draws (below), times the warm-up ramp
+//!   `min(1, t / warmup_frames)` (reference snow renderer, `WARMUP_FRAMES` = 250; none when
+//!   0) and the weather volume's edge fade ([`super::volume`]);
 //! - each active particle's `clones.count_per_particle` **clones** at `p + U(offset_min,
 //!   offset_max)` per scene axis (reference sandstorm renderer), the offsets a function of
 //!   (seed, particle id, clone index) so a clone travels rigidly with its particle (the
 //!   reference redraws them every frame, which makes the dust flicker);
 //! - every **collided** Gaussian so far as it was shaped when it landed
-//!   ([`super::collision::collided_gaussian`]).
+//!   ([`super::collision::collided_gaussian`]), faded by the side walls.
 //!
-//! Gaussians with zero opacity (fallen rain, snow at frame 0 of the warm-up) are not drawn.
+//! Gaussians with zero opacity (fallen rain, snow at frame 0 of the warm-up, particles at a
+//! wall) are not drawn.
+//!
+//! **Per-particle draws.** From a stream keyed by (the run's look key, particle id), in a
+//! fixed order so that turning one variation on never changes another:
+//! - size: scale × `exp(σ z)`, z ~ N(0, 1), σ = `size_variation` (log-normal, median 1;
+//!   E[ln m] = 0, sd[ln m] = σ);
+//! - opacity: × U(1 − v, 1), v = `opacity_variation` (mean 1 − v/2, variance v²/12);
+//! - tumbling: an axis uniform on the sphere, a speed `spin · U(0.5, 1.5)` rad/s and a start
+//!   angle U(0, 2π): the rotation at frame t is `R(axis, angle0 + speed·t·frame_dt) · q`,
+//!   with `q` the rotation the simulation gave the particle — the physical rotation that the
+//!   neural dynamics refine ([`Look::physical_rotation`]);
+//! - streaks (`streak` > 0): a particle moving at v is drawn with its local y along v and
+//!   σ_y² + L²/12, L = `streak · frame_dt · |v|` — a Gaussian convolved with a box of the
+//!   length it travels while the shutter is open (motion blur).
 //!
 //! **Encoding** (INRIA 3DGS conventions): weather Gaussians have SH degree 0 with
 //! `sh_dc = RGB2SH(c) = (c − 0.5) / C0`, log scales, and opacity logits of the opacity
 //! clamped into (1e-6, 1 − 1e-6) ([`logit`]).
 
+use std::f32::consts::TAU;
+
 use glam::{Quat, Vec3};
 
-use super::preset::{CloneSettings, EffectPreset};
+use super::preset::{ActiveAppearance, CloneSettings, EffectPreset};
+use super::trajectory::TrajectoryHeader;
+use super::volume::WeatherVolume;
 use crate::rng::SplitMix64;
+use crate::scene::frame::SimFrame;
 use crate::splat::{GaussianCloud, logit, rgb_to_sh_dc};
 
 /// One weather Gaussian in activated form.
@@ -48,8 +68,10 @@ pub struct ActiveParticle {
     pub id: u32,
     /// Scene-space position.
     pub position: Vec3,
-    /// Orientation.
+    /// Its physical rotation ([`Look::physical_rotation`]: tumbling included).
     pub rotation: Quat,
+    /// Scene-space velocity, scene units per second (read for streaks only; zero otherwise).
+    pub velocity: Vec3,
 }
 
 /// Which particle a drawn weather Gaussian shows.
@@ -63,15 +85,81 @@ pub enum WeatherSource {
     Collided(usize),
 }
 
+/// Everything a run's weather look depends on that is fixed for the run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Look {
+    /// The effect.
+    pub preset: EffectPreset,
+    /// Scene ↔ simulation box.
+    pub frame: SimFrame,
+    /// Where the weather lives (its edge fade).
+    pub volume: WeatherVolume,
+    /// Key of the per-particle streams ([`look_key`] of the run's seed).
+    pub key: u64,
+}
+
+/// One particle's own draws (see the module notes).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ParticleTraits {
+    /// Factor on the scale.
+    pub size: f32,
+    /// Factor on the opacity.
+    pub opacity: f32,
+    /// Unit tumbling axis.
+    pub axis: Vec3,
+    /// Tumbling speed, radians per second.
+    pub speed: f32,
+    /// Start angle, radians.
+    pub phase: f32,
+}
+
+impl Look {
+    /// The look of a run with `seed`.
+    pub fn new(preset: &EffectPreset, frame: SimFrame, volume: WeatherVolume, seed: u64) -> Self {
+        Self { preset: preset.clone(), frame, volume, key: look_key(seed) }
+    }
+
+    /// The look of a trajectory's run.
+    pub fn from_header(header: &TrajectoryHeader) -> Self {
+        Self::new(&header.preset, header.frame, header.volume.clone(), header.seed)
+    }
+
+    /// Particle `id`'s draws.
+    pub fn traits(&self, id: u32) -> ParticleTraits {
+        particle_traits(self.key, &self.preset.appearance.active, id)
+    }
+
+    /// The rotation the physics gives particle `id` at frame `t`: the simulation's `rotation`
+    /// turned by the particle's tumbling (unchanged when `spin` is 0).
+    pub fn physical_rotation(&self, id: u32, t: u32, rotation: Quat) -> Quat {
+        let a = &self.preset.appearance.active;
+        if a.spin <= 0.0 {
+            return rotation;
+        }
+        let tr = self.traits(id);
+        let angle = tr.phase + tr.speed * t as f32 * self.preset.frame_dt;
+        (Quat::from_axis_angle(tr.axis, angle.rem_euclid(TAU)) * rotation).normalize()
+    }
+
+    /// The edge-fade factor of a moving particle at scene point `p`.
+    pub fn fade(&self, p: Vec3) -> f32 {
+        let width = self.preset.appearance.edge_fade;
+        self.volume.fade(self.frame.to_sim(p), width, self.frame.ground_height())
+    }
+
+    /// The side-wall factor of a collided particle at scene point `p`.
+    pub fn side_fade(&self, p: Vec3) -> f32 {
+        self.volume.side_fade(self.frame.to_sim(p), self.preset.appearance.edge_fade)
+    }
+}
+
 /// The particles of one frame and everything their look depends on.
 #[derive(Debug, Clone, Copy)]
 pub struct FrameParticles<'a> {
-    /// The effect.
-    pub preset: &'a EffectPreset,
+    /// The run's look.
+    pub look: &'a Look,
     /// Frame index.
-    pub frame: u32,
-    /// Key of the clone offsets ([`clone_key`] of the run's seed).
-    pub clone_key: u64,
+    pub t: u32,
     /// Moving particles.
     pub active: &'a [ActiveParticle],
     /// Every collided Gaussian so far, oldest first.
@@ -79,23 +167,33 @@ pub struct FrameParticles<'a> {
 }
 
 impl FrameParticles<'_> {
-    /// The warm-up factor of the frame.
-    pub fn ramp(&self) -> f32 {
-        warmup_ramp(self.preset.appearance.active.warmup_frames, self.frame)
+    /// The effect.
+    pub fn preset(&self) -> &EffectPreset {
+        &self.look.preset
     }
 
-    /// The drawing order: the active particles (when their warmed-up opacity is above
-    /// zero), then each one's clones (likewise), then every collided particle.
+    /// The warm-up factor of the frame.
+    pub fn ramp(&self) -> f32 {
+        warmup_ramp(self.preset().appearance.active.warmup_frames, self.t)
+    }
+
+    /// The drawing order: the active particles whose opacity is above zero (warm-up and edge
+    /// fade), then each one's clones (likewise), then every collided particle.
     pub fn sources(&self) -> Vec<WeatherSource> {
-        let a = &self.preset.appearance;
+        let a = &self.preset().appearance;
         let ramp = self.ramp();
         let clones = a.clones.as_ref().filter(|c| c.opacity * ramp > 0.0).map_or(0, |c| c.count_per_particle);
-        let (active, collided) = (self.active.len(), self.collided.len());
-        let mut out = Vec::with_capacity(active * (1 + clones as usize) + collided);
+        let visible: Vec<usize> = if a.active.opacity * ramp > 0.0 || clones > 0 {
+            (0..self.active.len()).filter(|&i| self.look.fade(self.active[i].position) > 0.0).collect()
+        } else {
+            Vec::new()
+        };
+        let collided = self.collided.len();
+        let mut out = Vec::with_capacity(visible.len() * (1 + clones as usize) + collided);
         if a.active.opacity * ramp > 0.0 {
-            out.extend((0..active).map(WeatherSource::Active));
+            out.extend(visible.iter().map(|&i| WeatherSource::Active(i)));
         }
-        for i in 0..active {
+        for &i in &visible {
             out.extend((0..clones).map(|k| WeatherSource::Clone(i, k)));
         }
         out.extend((0..collided).map(WeatherSource::Collided));
@@ -104,16 +202,18 @@ impl FrameParticles<'_> {
 
     /// How the physics draws `source`.
     pub fn splat(&self, source: WeatherSource) -> WeatherSplat {
-        let a = &self.preset.appearance;
+        let a = &self.preset().appearance;
         let ramp = self.ramp();
         match source {
             WeatherSource::Active(i) => {
                 let p = &self.active[i];
+                let tr = self.look.traits(p.id);
+                let (rotation, scale) = streaked(&a.active, self.preset().frame_dt, p, a.active.scale * tr.size);
                 WeatherSplat {
                     position: p.position,
-                    log_scale: a.active.scale.ln(),
-                    rotation: p.rotation,
-                    opacity: a.active.opacity * ramp,
+                    log_scale: scale.ln(),
+                    rotation,
+                    opacity: a.active.opacity * tr.opacity * ramp * self.look.fade(p.position),
                     color: a.active.color,
                 }
             }
@@ -121,14 +221,14 @@ impl FrameParticles<'_> {
                 let p = &self.active[i];
                 // Clone sources exist only with clone settings; without, a clone draws as its particle.
                 let (offset, scale, opacity) = match &a.clones {
-                    Some(c) => (clone_offset(self.clone_key, c, p.id, k), c.scale, c.opacity),
+                    Some(c) => (clone_offset(self.look.key, c, p.id, k), c.scale, c.opacity),
                     None => (Vec3::ZERO, a.active.scale, a.active.opacity),
                 };
                 WeatherSplat {
                     position: p.position + offset,
                     log_scale: scale.ln(),
                     rotation: p.rotation,
-                    opacity: opacity * ramp,
+                    opacity: opacity * ramp * self.look.fade(p.position),
                     color: a.active.color,
                 }
             }
@@ -144,9 +244,44 @@ impl FrameParticles<'_> {
     }
 }
 
-/// The key of the clone-offset streams of a run with `seed`.
-pub fn clone_key(seed: u64) -> u64 {
+/// (rotation, scale) of a moving particle drawn with base `scale`: stretched along its
+/// velocity when the preset streaks (see the module notes), else its own rotation.
+fn streaked(active: &ActiveAppearance, frame_dt: f32, p: &ActiveParticle, scale: Vec3) -> (Quat, Vec3) {
+    let speed = p.velocity.length();
+    if active.streak <= 0.0 || !(speed.is_finite() && speed > 0.0) {
+        return (p.rotation, scale);
+    }
+    let length = active.streak * frame_dt * speed;
+    let along = (scale.y * scale.y + length * length / 12.0).sqrt();
+    (Quat::from_rotation_arc(Vec3::Y, p.velocity / speed), Vec3::new(scale.x, along, scale.z))
+}
+
+/// The key of the per-particle streams of a run with `seed`.
+pub fn look_key(seed: u64) -> u64 {
     SplitMix64::new(seed).next_u64()
+}
+
+/// The low word of a particle's traits stream (clone streams use the clone index there,
+/// at most [`u32::MAX`] − 1).
+const TRAITS_STREAM: u64 = 0xFFFF_FFFF;
+
+/// Particle `id`'s draws (see the module notes).
+pub fn particle_traits(key: u64, active: &ActiveAppearance, id: u32) -> ParticleTraits {
+    let mut rng = SplitMix64::new(key ^ (u64::from(id) << 32 | TRAITS_STREAM));
+    let z = rng.normal_f32();
+    let u_opacity = rng.next_f32();
+    let cos = rng.range_f32(-1.0, 1.0);
+    let azimuth = rng.range_f32(0.0, TAU);
+    let u_speed = rng.next_f32();
+    let phase = rng.range_f32(0.0, TAU);
+    let sin = (1.0 - cos * cos).max(0.0).sqrt();
+    ParticleTraits {
+        size: (active.size_variation * z).exp(),
+        opacity: 1.0 - active.opacity_variation * u_opacity,
+        axis: Vec3::new(sin * azimuth.cos(), cos, sin * azimuth.sin()),
+        speed: active.spin * (0.5 + u_speed),
+        phase,
+    }
 }
 
 /// Scene-space offset of clone `k` of particle `id`: `U(offset_min, offset_max)` per axis from

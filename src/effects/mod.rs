@@ -21,7 +21,9 @@
 //!
 //! Files: [`preset`] (the data model and units), `validate` (range checks), [`format`](mod@format)
 //! (RON in and out), [`builtin`] (the embedded presets), [`summary`] (key values for the
-//! CLI), [`error`].
+//! CLI), [`error`]. The run: [`emitter`], [`simulation`], [`collision`], [`volume`] (where
+//! weather lives and fades), [`surface`] (wetness and snow cover), [`look`] (how particles
+//! are drawn), [`compose`] (frames to Gaussians), [`trajectory`] (`.wtraj`).
 
 pub mod builtin;
 pub mod collision;
@@ -33,9 +35,10 @@ pub mod look;
 pub mod preset;
 pub mod simulation;
 pub mod summary;
+pub mod surface;
 pub mod trajectory;
 mod validate;
-pub mod wetness;
+pub mod volume;
 
 #[cfg(test)]
 mod tests;
@@ -45,6 +48,7 @@ pub use error::PresetError;
 pub use format::{PRESET_EXTENSION, load_preset, save_preset};
 pub use preset::{
     ActiveAppearance, AppearanceSettings, BakeSettings, CloneSettings, CollidedAppearance, CollisionSettings,
-    EffectPreset, EmissionMode, EmissionRegion, EmitterSettings, FreezeRule, FreezeSettings, MaterialKind,
-    MaterialSettings, RegularisationWeights, SCENE_DESCRIPTION_PLACEHOLDER, WetnessSettings,
+    CoverSettings, EffectPreset, EmissionMode, EmissionRate, EmissionRegion, EmitterSettings, FreezeRule,
+    FreezeSettings, MaterialKind, MaterialSettings, RegularisationWeights, SCENE_DESCRIPTION_PLACEHOLDER,
+    WetnessSettings,
 };

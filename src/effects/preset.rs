@@ -62,9 +62,32 @@ impl EffectPreset {
         u64::from(self.frames).div_ceil(u64::from(self.emitter.interval_frames.max(1)))
     }
 
-    /// Particles emitted over the whole run (reference: 250k; fog 1.25M).
-    pub fn emitted_particle_count(&self) -> u64 {
-        self.batch_count() * u64::from(self.emitter.particles_per_batch)
+    /// Particles the emitter releases per batch on average, for a weather volume with
+    /// `ground_area` scene units² of ground (the reference: 1000 per batch; fog 5000).
+    pub fn mean_batch_size(&self, ground_area: f32) -> f64 {
+        match self.emitter.rate {
+            EmissionRate::PerBatch(n) => f64::from(n),
+            EmissionRate::Density(d) => f64::from(d) * f64::from(ground_area) * self.batch_seconds(),
+        }
+    }
+
+    /// Simulated seconds between two batches.
+    pub fn batch_seconds(&self) -> f64 {
+        f64::from(self.emitter.interval_frames.max(1)) * f64::from(self.frame_dt)
+    }
+
+    /// The emission rate as particles per second per scene unit² of ground, for a volume with
+    /// `ground_area` scene units² (a fixed per-batch count converted).
+    pub fn density(&self, ground_area: f32) -> f64 {
+        match self.emitter.rate {
+            EmissionRate::Density(d) => f64::from(d),
+            EmissionRate::PerBatch(n) => f64::from(n) / (self.batch_seconds() * f64::from(ground_area).max(1e-30)),
+        }
+    }
+
+    /// Particles emitted over the whole run on average (the reference: 250k; fog 1.25M).
+    pub fn emitted_particle_count(&self, ground_area: f32) -> f64 {
+        self.batch_count() as f64 * self.mean_batch_size(ground_area)
     }
 
     /// Simulated time of the whole run, seconds (reference: 500 × 4 ms = 2 s).
@@ -172,6 +195,36 @@ impl EmissionRegion {
     }
 }
 
+/// Largest batch: far above the reference's 5000, low enough that a typo (an extra zero or
+/// three) cannot allocate gigabytes per frame. Presets are checked against it, and the emitter
+/// caps a `Density` batch, whose size depends on the scene, at it.
+pub const MAX_PARTICLES_PER_BATCH: u32 = 10_000_000;
+
+/// How many particles the emitter releases.
+///
+/// The reference emits a fixed 1000 particles per batch (fog 5000) into its unit box, so a
+/// small object capture and a large garden get the same number of flakes: a blizzard on the
+/// one, a few flakes on the other. `Density` states the rate in the scene's own units, so
+/// the same preset gives the same flakes per square metre everywhere. The conversion for a
+/// scene whose simulation box has side `L` scene units (`L = 1 / SimFrame::scale`), weather
+/// region `a × b` box units and batches every `k` frames of `Δt` seconds:
+///
+/// ```text
+/// density = per_batch / (k · Δt · a · b · L²)      particles / s / scene unit²
+/// ```
+///
+/// For the paper's setup (1000 per batch, k = 2, Δt = 4 ms, a = b = 0.9) that is
+/// 1.54e5 / L²: on a garden whose box is 8 m across, 2,400 flakes per second per m².
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum EmissionRate {
+    /// Particles per simulated second per scene unit² of ground (the weather volume's x–z
+    /// area, [`crate::effects::volume::WeatherVolume::ground_area`]). Fractions carry over
+    /// from batch to batch, so the long-run rate is exact.
+    Density(f32),
+    /// A fixed count per batch whatever the scene's size (the reference's setting).
+    PerBatch(u32),
+}
+
 /// The particle emitter. A batch is emitted before stepping on every frame `f` with
 /// `f % interval_frames == 0` (reference §1.5: frames 0, 2, …, 498, i.e. 250 batches).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -182,8 +235,9 @@ pub struct EmitterSettings {
     /// Box in which positions are drawn uniformly, simulation units. Reference: x, z ∈
     /// [0.05, 0.95]; y ∈ [0.80, 0.95] for top emission, [0.05, 0.95] for volumetric.
     pub region: EmissionRegion,
-    /// Particles per batch (reference `num_particles_per_emission`: 1000; fog 5000).
-    pub particles_per_batch: u32,
+    /// How many particles per batch ([`EmissionRate`]; the reference's
+    /// `num_particles_per_emission` is `PerBatch(1000)`, fog `PerBatch(5000)`).
+    pub rate: EmissionRate,
     /// Frames between batches (reference `emission_interval` = 2).
     pub interval_frames: u32,
     /// Mean initial velocity, simulation units per second (reference `initial_velocity`).
@@ -249,6 +303,12 @@ pub struct AppearanceSettings {
     /// Extra Gaussians drawn near each moving particle (sand only in the reference).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub clones: Option<CloneSettings>,
+    /// Width, box units, over which moving particles fade out towards the weather volume's
+    /// side walls and top, and towards bare ground ([`crate::effects::volume`]); collided
+    /// ones, and what landings deposit into the wetness and cover grids, fade by the side
+    /// walls only. 0: no fade (the reference).
+    #[serde(default)]
+    pub edge_fade: f32,
 }
 
 /// Look of moving particles (the paper's A_init^active, supplement §8.4).
@@ -265,6 +325,25 @@ pub struct ActiveAppearance {
     /// Opacity ramps as `opacity · min(1, frame / warmup_frames)`; 0 disables the ramp
     /// (reference snow `WARMUP_FRAMES` = 250; the other renderers have none).
     pub warmup_frames: u32,
+    /// Per-particle size spread σ, dimensionless: each particle's scale is multiplied by
+    /// `exp(σ·z)`, z ~ N(0, 1) (log-normal with median 1). 0: all the same size (the reference).
+    #[serde(default)]
+    pub size_variation: f32,
+    /// Per-particle opacity spread v in [0, 1]: each particle's opacity is multiplied by
+    /// U(1 − v, 1). 0: all the same (the reference).
+    #[serde(default)]
+    pub opacity_variation: f32,
+    /// Mean tumbling speed, radians per simulated second: each particle turns about its own
+    /// uniformly random axis at `spin · U(0.5, 1.5)` from a random start angle (snowflakes;
+    /// visible only for an anisotropic `scale`). 0: no tumbling (the reference).
+    #[serde(default)]
+    pub spin: f32,
+    /// Motion blur, as an exposure in simulation frames: a particle moving at |v| is drawn
+    /// along v with its variance there raised by L²/12, L = streak · frame_dt · |v| (a box of
+    /// length L convolved with the Gaussian), so rain draws as streaks that lengthen with
+    /// speed. 0: no streaks (the Gaussian keeps its rotation).
+    #[serde(default)]
+    pub streak: f32,
 }
 
 /// Look of collided particles (the paper's A_init^collided, supplement §8.4).
@@ -322,6 +401,9 @@ pub struct CollisionSettings {
     /// Surface wetness grid that darkens the scene where rain lands (rain only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub wetness: Option<WetnessSettings>,
+    /// Snow cover grid that whitens the scene's upward-facing surfaces where snow lands.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cover: Option<CoverSettings>,
 }
 
 /// The rain wetness grid (supplement §8.2; reference `WetnessGrid`, present only in the
@@ -342,6 +424,38 @@ pub struct WetnessSettings {
     /// Maximum relative darkening: colour · (1 − darkening · wetness), wetness clamped to
     /// [0, 1] (reference 0.2).
     pub darkening: f32,
+}
+
+/// The snow cover of the scene (the paper's "snow cover of the background over time"): a
+/// grid like the wetness grid ([`crate::effects::surface::SurfaceGrid`], the same deposit,
+/// kernel and decay), over the same box. Each collided particle raises the cover around where
+/// it landed; a scene Gaussian at `p` whose normal `n` (its shortest axis) faces up whitens to
+/// `lerp(c, color, strength · min(1, cover(p)) · facing(n))`, with
+/// `facing(n) = clamp((|n·up| − facing) / (1 − facing), 0, 1)`. When no particle has landed
+/// for `melt_interval_frames` frames (the snowfall stopped), the cover melts by `melt_rate`
+/// each such interval.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CoverSettings {
+    /// Cells per side of the grid over the mesh bounds.
+    pub resolution: u32,
+    /// Radius r of the (2r+1)³ Gaussian kernel (σ = r/2), cells.
+    pub kernel_radius: u32,
+    /// Simulated seconds of snowfall, at the preset's emission rate, after which a horizontal
+    /// surface is fully covered (cover 1). Sets the deposit per landed particle from the grid's
+    /// cell area, so the cover builds at the same speed on every scene size.
+    pub full_seconds: f32,
+    /// Factor on the whole grid per melt interval once snowfall has stopped, in (0, 1].
+    pub melt_rate: f32,
+    /// Frames without a landing that make one melt interval.
+    pub melt_interval_frames: u32,
+    /// Linear RGB of fresh snow cover.
+    pub color: Vec3,
+    /// How far a fully covered, upward-facing Gaussian goes towards `color`, in [0, 1].
+    pub strength: f32,
+    /// |cos| of the normal's angle to up below which a surface takes no cover, in [0, 1):
+    /// walls stay bare, steep slopes take a little.
+    pub facing: f32,
 }
 
 /// Settings of the Video-SDS appearance bake (supplement §8.1, §8.4).
@@ -403,6 +517,7 @@ pub(crate) fn section_path(struct_name: &str) -> Option<&'static str> {
         "CloneSettings" => "appearance.clones",
         "CollisionSettings" => "collision",
         "WetnessSettings" => "collision.wetness",
+        "CoverSettings" => "collision.cover",
         "BakeSettings" => "bake",
         "RegularisationWeights" => "bake.regularisation",
         _ => return None,

@@ -3,8 +3,10 @@
 //! particles and freeze events (the paper's §3.2 physics prior, supplement §8.1–8.3).
 //!
 //! Per frame (`preset.frame_dt` of simulated time):
-//! 1. the emitter releases its batch (every `interval_frames` frames); with a collision mesh,
-//!    spawn points inside the mesh are re-drawn (the reference spawns inside tall geometry);
+//! 1. the emitter releases its batch (every `interval_frames` frames) into the run's
+//!    [`WeatherVolume`] — the preset's region clipped to the scene's footprint; with a
+//!    collision mesh, spawn points inside the mesh are re-drawn (the reference spawns inside
+//!    tall geometry);
 //! 2. the MLS-MPM solver steps the frame (CFL substeps; the scene is static grid mass);
 //! 3. every active particle is tested against its position one frame earlier by the
 //!    effect's freeze rule ([`super::collision::freeze_test`]);
@@ -17,9 +19,11 @@
 //!      farther than [`MAX_SNAP_DISTANCE_CELLS`] cells from every surface has not landed (it
 //!      hovers at the apex of a gust) and stays active — unless it rests on the scene's
 //!      stationary Gaussians (static mass at its node, e.g. a scene simulated without a mesh),
-//!      where it freezes in place. Accumulating effects (snow, sand) add
-//!      the frozen particle's mass to the static grid, so later flakes pile up on earlier
-//!      ones; rain deposits into the [`WetnessGrid`] instead.
+//!      where it freezes in place. A particle that came to rest on the bare ground plane
+//!      outside the scene's footprint has fallen past the scene (an object capture has no
+//!      ground of its own there) and is removed, not accumulated. Accumulating effects (snow,
+//!      sand) add the frozen particle's mass to the static grid, so later flakes pile up on
+//!      earlier ones; rain deposits into the wetness [`SurfaceGrid`] instead.
 //! 4. the wetness grid dries.
 //!
 //! Output positions, velocities and normals are in **scene space**: the simulation box is
@@ -31,8 +35,9 @@ use rayon::prelude::*;
 use super::collision::{FreezeReason, freeze_test};
 use super::emitter::Emitter;
 use super::preset::{EffectPreset, MaterialKind as PresetMaterial};
+use super::surface::{GridParams, SurfaceGrid};
 use super::trajectory::{FrameRecord, FreezeEvent, WetnessState};
-use super::wetness::WetnessGrid;
+use super::volume::{FOOTPRINT_RESOLUTION, Footprint, WeatherVolume};
 use crate::mesh::CollisionMesh;
 use crate::scene::frame::{SimFrame, SimFrameOptions};
 use crate::scene::ground::{GroundOptions, GroundPlane, SceneError, fit_ground_plane};
@@ -82,6 +87,9 @@ pub struct SimulationSetup<'a> {
     pub stationary: &'a [Vec3],
     /// Scene-space collision mesh; `None`: only the ground plane collides.
     pub mesh: Option<CollisionMesh>,
+    /// The scene's footprint in the box ([`PreparedScene::footprint`]); `None`: the preset's
+    /// whole region, every column on the scene (the reference's setup).
+    pub footprint: Option<Footprint>,
     /// Seed of the emitter (the whole run is a function of it).
     pub seed: u64,
 }
@@ -96,11 +104,14 @@ pub struct PreparedScene {
     /// Scene-space centres of the stationary Gaussians (inside the mesh bounds; none
     /// without a mesh, when only the ground plane collides).
     pub stationary: Vec<Vec3>,
+    /// Which columns of the box lie under the scene: of the stationary Gaussians with a mesh,
+    /// of every usable Gaussian without.
+    pub footprint: Option<Footprint>,
 }
 
 /// Finds the ground, builds the [`SimFrame`] (over the mesh bounds when there is a mesh, as
-/// the reference does) and selects the stationary Gaussians: every usable Gaussian strictly
-/// inside the collision mesh's bounds.
+/// the reference does), selects the stationary Gaussians — every usable Gaussian strictly
+/// inside the collision mesh's bounds — and maps the scene's footprint.
 pub fn prepare_scene(
     cloud: &GaussianCloud,
     mesh: Option<&CollisionMesh>,
@@ -110,11 +121,13 @@ pub fn prepare_scene(
     let ground = fit_ground_plane(&points, ground_options)?;
     let region = mesh.map(CollisionMesh::bounds);
     let frame = SimFrame::from_scene(&points, &ground, &SimFrameOptions { region, ..SimFrameOptions::default() })?;
-    let stationary = match region {
-        Some(b) => points.into_iter().filter(|p| p.cmpgt(b.min).all() && p.cmplt(b.max).all()).collect(),
+    let stationary: Vec<Vec3> = match region {
+        Some(b) => points.iter().copied().filter(|p| p.cmpgt(b.min).all() && p.cmplt(b.max).all()).collect(),
         None => Vec::new(),
     };
-    Ok(PreparedScene { ground, frame, stationary })
+    let on_scene = if region.is_some() { &stationary } else { &points };
+    let footprint = Footprint::from_points(on_scene.iter().map(|&p| frame.to_sim(p)), FOOTPRINT_RESOLUTION);
+    Ok(PreparedScene { ground, frame, stationary, footprint })
 }
 
 /// What one frame did.
@@ -155,8 +168,9 @@ pub struct WeatherSimulation {
     material: MaterialId,
     particle_mass: f32,
     emitter: Emitter,
+    volume: WeatherVolume,
     mesh: Option<CollisionMesh>,
-    wetness: Option<WetnessGrid>,
+    wetness: Option<SurfaceGrid>,
     /// Position of each solver particle at the end of the previous frame (or its spawn).
     prev: Vec<Vec3>,
     frame_index: u32,
@@ -193,6 +207,8 @@ impl WeatherSimulation {
             gravity: preset.gravity,
             ground_height: Some(frame.ground_height()),
             walls: true,
+            // Falling weather is a dispersed phase, not a continuum (SolverConfig::dispersed).
+            dispersed: true,
         };
         let mut solver = MpmSolver::new(config)?;
         let material = solver.add_material(MaterialParams::new(&material_spec(&preset))?)?;
@@ -204,10 +220,12 @@ impl WeatherSimulation {
         }
         let wetness = preset.collision.wetness.as_ref().map(|w| {
             let bounds = setup.mesh.as_ref().map(CollisionMesh::bounds).unwrap_or_else(|| scene_box(&frame));
-            WetnessGrid::new(bounds, w)
+            SurfaceGrid::new(bounds, &GridParams::from(w))
         });
+        let volume = WeatherVolume::new(&preset, setup.footprint);
         Ok(Self {
-            emitter: Emitter::new(&preset.emitter, setup.seed),
+            emitter: Emitter::new(&preset, &volume, &frame, setup.seed),
+            volume,
             preset,
             frame,
             solver,
@@ -242,8 +260,13 @@ impl WeatherSimulation {
     }
 
     /// The wetness grid, for effects that have one.
-    pub fn wetness(&self) -> Option<&WetnessGrid> {
+    pub fn wetness(&self) -> Option<&SurfaceGrid> {
         self.wetness.as_ref()
+    }
+
+    /// Where the run's weather lives (written into trajectory headers for the look).
+    pub fn volume(&self) -> &WeatherVolume {
+        &self.volume
     }
 
     /// The emitter (its intensity and wind may be changed between frames).
@@ -353,17 +376,26 @@ impl WeatherSimulation {
                 None => {}
             }
         }
-        let snaps: Vec<Option<Snap>> = candidates.par_iter().map(|&i| self.snap(positions[i])).collect();
+        // (where it lands, whether that is bare ground past the scene)
+        let snaps: Vec<Option<(Snap, bool)>> = candidates
+            .par_iter()
+            .map(|&i| self.snap(positions[i]).map(|s| (s, s.on_ground && !self.volume.on_scene(positions[i]))))
+            .collect();
         let ids = self.solver.ids().to_vec();
         let mut events = Vec::new();
         for (&i, snap) in candidates.iter().zip(snaps) {
-            let Some(snap) = snap else { continue };
+            let Some((snap, fell_past)) = snap else { continue };
+            if fell_past {
+                removed.push(i);
+                continue;
+            }
             self.solver.freeze(i)?;
             if self.accumulates_mass() {
                 self.solver.add_static_mass_at(self.frame.to_sim(snap.position), self.particle_mass);
             }
             if let Some(w) = &mut self.wetness {
-                w.deposit(snap.surface);
+                let fade = self.volume.side_fade(self.frame.to_sim(snap.position), self.preset.appearance.edge_fade);
+                w.deposit(snap.surface, fade);
             }
             events.push(FreezeEvent {
                 id: trajectory_id(ids[i]),
@@ -388,13 +420,13 @@ impl WeatherSimulation {
         let up = self.frame.up_in_scene();
         let ground = || {
             let surface = self.frame.to_scene(Vec3::new(x.x, ground_h, x.z));
-            Snap { surface, position: surface + up * offset, normal: up }
+            Snap { surface, position: surface + up * offset, normal: up, on_ground: true }
         };
         let mesh_snap = self.mesh.as_ref().map(|m| {
             let s = m.nearest_surface_point_outside(self.frame.to_scene(x), offset);
             (
                 self.frame.length_to_sim(s.hit.distance),
-                Snap { surface: s.hit.point, position: s.position, normal: s.normal },
+                Snap { surface: s.hit.point, position: s.position, normal: s.normal, on_ground: false },
             )
         });
         // The mesh wins when it is nearer, unless its snap would put the particle under the
@@ -411,15 +443,13 @@ impl WeatherSimulation {
         snapped.or_else(|| {
             (self.solver.static_mass().mass_near(x) >= RESTING_STATIC_MASS_FRACTION * self.particle_mass).then(|| {
                 let p = self.frame.to_scene(x);
-                Snap { surface: p, position: p, normal: up }
+                Snap { surface: p, position: p, normal: up, on_ground: false }
             })
         })
     }
 
     fn record(&self, f: u32, time: f64, freezes: Vec<FreezeEvent>, wetness: Option<WetnessState>) -> FrameRecord {
         let frame = &self.frame;
-        let streak = self.preset.appearance.active.scale;
-        let anisotropic = streak.max_element() > 1.5 * streak.min_element();
         let n = self.solver.active_count();
         let mut record = FrameRecord {
             frame: f,
@@ -434,17 +464,12 @@ impl WeatherSimulation {
         let (x, v, ids, active) =
             (self.solver.positions(), self.solver.velocities(), self.solver.ids(), self.solver.active());
         for i in (0..x.len()).filter(|&i| active[i]) {
-            let vel = frame.vector_to_scene(v[i]);
             record.ids.push(trajectory_id(ids[i]));
             record.positions.push(frame.to_scene(x[i]));
-            record.velocities.push(vel);
-            // Streak-shaped particles (rain) point their long local y axis along the motion.
-            let dir = vel.normalize_or_zero();
-            record.rotations.push(if anisotropic && dir != Vec3::ZERO {
-                Quat::from_rotation_arc(Vec3::Y, dir)
-            } else {
-                Quat::IDENTITY
-            });
+            record.velocities.push(frame.vector_to_scene(v[i]));
+            // MPM particles carry no orientation: tumbling and streaks are the look's
+            // (effects::look), drawn from these velocities.
+            record.rotations.push(Quat::IDENTITY);
         }
         record
     }
@@ -457,6 +482,8 @@ struct Snap {
     surface: Vec3,
     /// Surface point + normal × offset.
     position: Vec3,
+    /// Whether it landed on the ground plane (not on the mesh or the scene's Gaussians).
+    on_ground: bool,
     /// Unit surface normal.
     normal: Vec3,
 }
@@ -486,13 +513,19 @@ mod tests {
     fn small_run(name: &str, frames: u32) -> (WeatherSimulation, Vec<FreezeEvent>) {
         let mut preset = builtin_preset(name).expect("preset");
         preset.grid_resolution = 32;
-        preset.emitter.particles_per_batch = 60;
+        preset.emitter.rate = crate::effects::preset::EmissionRate::PerBatch(60);
         preset.emitter.region.min = Vec3::new(0.3, 0.12, 0.3);
         preset.emitter.region.max = Vec3::new(0.7, 0.16, 0.7);
         let frame = SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::new(0.0, 0.05, 0.0)).expect("frame");
-        let mut sim =
-            WeatherSimulation::new(SimulationSetup { preset: &preset, frame, stationary: &[], mesh: None, seed: 3 })
-                .expect("setup");
+        let mut sim = WeatherSimulation::new(SimulationSetup {
+            preset: &preset,
+            frame,
+            stationary: &[],
+            mesh: None,
+            footprint: None,
+            seed: 3,
+        })
+        .expect("setup");
         let events = (0..frames).flat_map(|_| sim.step().expect("step").record.freezes).collect();
         (sim, events)
     }

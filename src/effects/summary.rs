@@ -3,7 +3,7 @@
 
 use glam::Vec3;
 
-use super::preset::{EffectPreset, MaterialKind};
+use super::preset::{EffectPreset, EmissionRate, MaterialKind};
 
 /// `(x, y, z)` with the shortest exact float text.
 fn vec3(v: Vec3) -> String {
@@ -41,37 +41,30 @@ impl EffectPreset {
         out.extend([
             ("emitter.mode", e.mode.label().to_owned()),
             ("emitter.region", format!("{} – {} sim units", vec3(e.region.min), vec3(e.region.max))),
-            ("emitter.particles_per_batch", e.particles_per_batch.to_string()),
             (
-                "emitter.interval_frames",
-                format!(
-                    "{} ({} batches, {} particles in all)",
-                    e.interval_frames,
-                    self.batch_count(),
-                    self.emitted_particle_count()
-                ),
+                "emitter.rate",
+                match e.rate {
+                    EmissionRate::Density(d) => {
+                        format!(
+                            "{d} particles per second per scene unit² of ground ({:.3} per unit² per batch)",
+                            self.mean_batch_size(1.0)
+                        )
+                    }
+                    EmissionRate::PerBatch(n) => format!("{n} particles per batch, whatever the scene's size"),
+                },
             ),
+            ("emitter.interval_frames", format!("{} ({} batches)", e.interval_frames, self.batch_count())),
             ("emitter.initial_velocity", format!("{} units/s", vec3(e.initial_velocity))),
             ("emitter.velocity_variation", format!("±{} units/s, per particle", vec3(e.velocity_variation))),
             ("gravity", format!("{} units/s²", vec3(self.gravity))),
             ("grid_resolution", format!("{0}³", self.grid_resolution)),
             ("frames", format!("{} × {} s = {} s simulated", self.frames, self.frame_dt, self.simulated_seconds())),
             ("freeze", format!("{} (threshold {} units/frame)", self.freeze.rule.label(), self.freeze.threshold)),
-            (
-                "appearance.active",
-                format!(
-                    "scale {}, opacity {}, colour {}{}",
-                    vec3(a.active.scale),
-                    a.active.opacity,
-                    vec3(a.active.color),
-                    if a.active.warmup_frames > 0 {
-                        format!(", fades in over {} frames", a.active.warmup_frames)
-                    } else {
-                        String::new()
-                    }
-                ),
-            ),
+            ("appearance.active", active_look(self)),
         ]);
+        if a.edge_fade > 0.0 {
+            out.push(("appearance.edge_fade", format!("{} box units at the walls, top and bare ground", a.edge_fade)));
+        }
         if c.accumulate {
             out.push((
                 "appearance.collided",
@@ -111,8 +104,44 @@ impl EffectPreset {
                 w.resolution, w.deposit, w.kernel_radius, w.decay_rate, w.decay_interval_frames, w.darkening
             ));
         }
+        if let Some(c) = &c.cover {
+            handling.push(format!(
+                "snow cover grid {}³ (full after {} s of snowfall, kernel radius {} cells, melts ×{} per {} frames \
+                 without snowfall, up-facing surfaces whiten ≤ {} towards {})",
+                c.resolution,
+                c.full_seconds,
+                c.kernel_radius,
+                c.melt_rate,
+                c.melt_interval_frames,
+                c.strength,
+                vec3(c.color)
+            ));
+        }
         out.push(("collision", handling.join("; ")));
         out.push(("bake.prompt_template", self.bake.prompt_template.clone()));
         out.into_iter().map(|(k, v)| (k.to_owned(), v)).collect()
     }
+}
+
+/// The look of moving particles in one line.
+fn active_look(p: &EffectPreset) -> String {
+    let a = &p.appearance.active;
+    let mut parts =
+        vec![format!("scale {} scene units, opacity {}, colour {}", vec3(a.scale), a.opacity, vec3(a.color))];
+    if a.size_variation > 0.0 {
+        parts.push(format!("size × exp({}·N(0,1))", a.size_variation));
+    }
+    if a.opacity_variation > 0.0 {
+        parts.push(format!("opacity × U({}, 1)", 1.0 - a.opacity_variation));
+    }
+    if a.spin > 0.0 {
+        parts.push(format!("tumbling at {} rad/s × U(0.5, 1.5)", a.spin));
+    }
+    if a.streak > 0.0 {
+        parts.push(format!("streaks over {} frames of motion", a.streak));
+    }
+    if a.warmup_frames > 0 {
+        parts.push(format!("fades in over {} frames", a.warmup_frames));
+    }
+    parts.join(", ")
 }

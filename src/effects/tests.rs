@@ -48,9 +48,7 @@ fn builtin_presets_match_the_paper() {
     assert!(sand.collision.flatten && sand.appearance.clones.is_some());
 
     let fog = builtin_preset("fog").unwrap();
-    assert_eq!(fog.emitter.particles_per_batch, 5000);
     assert_eq!(fog.gravity, Vec3::new(0.5, -0.1, 0.0));
-    assert_eq!(fog.emitted_particle_count(), 1_250_000);
 }
 
 #[test]
@@ -172,7 +170,7 @@ fn key_values_show_the_physics_and_the_look() {
     let get = |key: &str| kv.iter().find(|(k, _)| k == key).map(|(_, v)| v.as_str()).unwrap_or("");
     assert_eq!(get("material.kind"), "snow");
     assert!(get("material.youngs_modulus_scale").contains("1.4e5 Pa"), "{kv:?}");
-    assert_eq!(get("emitter.particles_per_batch"), "1000");
+    assert!(get("emitter.rate").contains("per scene unit² of ground"), "{kv:?}");
     assert!(get("emitter.interval_frames").contains("250 batches"));
     assert!(get("gravity").contains("-9.8"));
     assert!(get("freeze").contains("0.001"));

@@ -7,8 +7,8 @@ use glam::Vec3;
 
 use super::error::PresetError;
 use super::preset::{
-    AppearanceSettings, BakeSettings, CloneSettings, CollisionSettings, EffectPreset, EmitterSettings,
-    MaterialSettings, SCENE_DESCRIPTION_PLACEHOLDER, WetnessSettings,
+    AppearanceSettings, BakeSettings, CloneSettings, CollisionSettings, CoverSettings, EffectPreset, EmissionRate,
+    EmitterSettings, MAX_PARTICLES_PER_BATCH, MaterialSettings, SCENE_DESCRIPTION_PLACEHOLDER, WetnessSettings,
 };
 
 /// Poisson ratio must stay below 1/2: λ = Eν/((1+ν)(1−2ν)) diverges at ν = 0.5.
@@ -21,9 +21,18 @@ const MAX_GRID_RESOLUTION: u32 = 512;
 /// Longest frame, seconds: 10 frames per second. Beyond it the per-frame freeze threshold
 /// stops meaning "at rest" and one frame needs thousands of substeps.
 const MAX_FRAME_DT: f32 = 0.1;
-/// Largest batch: far above the reference's 5000, low enough that a typo (an extra zero or
-/// three) cannot allocate gigabytes per frame.
-const MAX_PARTICLES_PER_BATCH: u32 = 10_000_000;
+/// Largest emission density, particles / s / scene unit²: with the presets' 8 ms batches a
+/// one-unit² scene then gets 8e6 particles per batch, near [`MAX_PARTICLES_PER_BATCH`].
+const MAX_DENSITY: f32 = 1e9;
+/// Largest per-particle size spread σ: exp(3σ) = 8100 at σ = 3, far beyond any look.
+const MAX_SIZE_VARIATION: f32 = 3.0;
+/// Fastest tumbling, radians per second: 1000 rad/s is 4 turns per 4 ms frame, beyond which
+/// the rotation aliases at every frame rate.
+const MAX_SPIN: f32 = 1000.0;
+/// Longest streak exposure, frames: a streak over 100 frames is a line across the box.
+const MAX_STREAK_FRAMES: f32 = 100.0;
+/// Widest edge fade, box units: half the box.
+const MAX_EDGE_FADE: f32 = 0.5;
 /// Largest emission speed per axis, simulation units per second. The reference substep is
 /// 2e-2·dx, so a particle at speed s crosses 0.02·s cells per substep whatever the grid; 25
 /// units/s is a CFL number of 0.5, the usual stability limit of explicit MPM.
@@ -172,7 +181,12 @@ impl Checker<'_> {
                 );
             }
         }
-        self.int("emitter.particles_per_batch", e.particles_per_batch, 1, MAX_PARTICLES_PER_BATCH)?;
+        match e.rate {
+            EmissionRate::PerBatch(n) => self.int("emitter.rate.PerBatch", n, 1, MAX_PARTICLES_PER_BATCH)?,
+            EmissionRate::Density(d) => {
+                self.float("emitter.rate.Density", d, Allowed::new(0.0, true, MAX_DENSITY, false))?
+            }
+        }
         self.int("emitter.interval_frames", e.interval_frames, 1, u32::MAX)?;
         self.vec3("emitter.initial_velocity", e.initial_velocity, Allowed::FINITE)?;
         self.vec3("emitter.velocity_variation", e.velocity_variation, Allowed::NON_NEGATIVE)?;
@@ -195,6 +209,15 @@ impl Checker<'_> {
         self.vec3("appearance.active.scale", a.active.scale, Allowed::POSITIVE)?;
         self.float("appearance.active.opacity", a.active.opacity, Allowed::UNIT)?;
         self.vec3("appearance.active.color", a.active.color, Allowed::UNIT)?;
+        self.float(
+            "appearance.active.size_variation",
+            a.active.size_variation,
+            Allowed::closed(0.0, MAX_SIZE_VARIATION),
+        )?;
+        self.float("appearance.active.opacity_variation", a.active.opacity_variation, Allowed::UNIT)?;
+        self.float("appearance.active.spin", a.active.spin, Allowed::closed(0.0, MAX_SPIN))?;
+        self.float("appearance.active.streak", a.active.streak, Allowed::closed(0.0, MAX_STREAK_FRAMES))?;
+        self.float("appearance.edge_fade", a.edge_fade, Allowed::closed(0.0, MAX_EDGE_FADE))?;
         self.vec3("appearance.collided.scale", a.collided.scale, Allowed::POSITIVE)?;
         self.float("appearance.collided.opacity", a.collided.opacity, Allowed::UNIT)?;
         self.vec3("appearance.collided.color", a.collided.color, Allowed::UNIT)?;
@@ -221,17 +244,30 @@ impl Checker<'_> {
     }
 
     fn collision(&self, c: &CollisionSettings) -> Check {
-        match &c.wetness {
-            Some(wetness) => self.wetness(wetness),
+        if let Some(wetness) = &c.wetness {
+            self.wetness(wetness)?;
+        }
+        match &c.cover {
+            Some(cover) => self.cover(cover),
             None => Ok(()),
         }
+    }
+
+    fn cover(&self, c: &CoverSettings) -> Check {
+        self.int("collision.cover.resolution", c.resolution, 1, MAX_GRID_RESOLUTION)?;
+        self.int("collision.cover.kernel_radius", c.kernel_radius, 0, c.resolution.saturating_sub(1) / 2)?;
+        self.float("collision.cover.full_seconds", c.full_seconds, Allowed::POSITIVE)?;
+        self.float("collision.cover.melt_rate", c.melt_rate, Allowed::new(0.0, true, 1.0, false))?;
+        self.int("collision.cover.melt_interval_frames", c.melt_interval_frames, 1, u32::MAX)?;
+        self.vec3("collision.cover.color", c.color, Allowed::UNIT)?;
+        self.float("collision.cover.strength", c.strength, Allowed::UNIT)?;
+        self.float("collision.cover.facing", c.facing, Allowed::new(0.0, false, 1.0, true))
     }
 
     fn wetness(&self, w: &WetnessSettings) -> Check {
         self.int("collision.wetness.resolution", w.resolution, 1, MAX_GRID_RESOLUTION)?;
         self.float("collision.wetness.deposit", w.deposit, Allowed::POSITIVE)?;
-        // The (2r+1)³ block is skipped when any part of it falls outside the grid, so a kernel
-        // wider than the grid would never deposit anything.
+        // A kernel wider than the grid would spread each drop over the whole grid.
         let widest = w.resolution.saturating_sub(1) / 2;
         self.int("collision.wetness.kernel_radius", w.kernel_radius, 0, widest)?;
         self.float("collision.wetness.decay_rate", w.decay_rate, Allowed::new(0.0, true, 1.0, false))?;

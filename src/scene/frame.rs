@@ -3,8 +3,9 @@
 //! `p_sim = s · R · (p − o) + t`, where
 //! - `R` rotates the ground normal to +y (the shortest arc),
 //! - `o` is a point on the ground plane (the centroid of its inliers),
-//! - `s = 1 / L` is **uniform**: `L` is the longest side of the ground-aligned bounds of the
-//!   chosen points, the ground (aligned y = 0) included — as the reference (§1.2) does,
+//! - `s = (1 − 2m) / L` is **uniform**: `L` is the longest side of the ground-aligned bounds of
+//!   the chosen points, the ground (aligned y = 0) included — as the reference (§1.2) does with
+//!   m = 0; our default margin m = [`SIDE_MARGIN`] leaves room around the scene's sides,
 //! - `t` centres the bounds on x = z = 0.5 and puts the ground at `ground_height`
 //!   ([`GROUND_HEIGHT`] by default),
 //! - and, unlike the reference, `s` is reduced for tall scenes so their top stays at
@@ -17,6 +18,13 @@
 //! matches the collision mesh's true shape. Here the transform is a similarity, so physics
 //! in the box is physics in the scene, uniformly rescaled. The price: a scene taller than it
 //! is wide is shrunk until its top is at `scene_top`.
+//!
+//! **A margin at the sides.** The reference maps the longest side onto the whole box, so its
+//! emission band (x, z ∈ [0.05, 0.95]) stops short of the scene's own edges and the walls of
+//! the box cut through the view. With m = 0.1 the scene spans [0.1, 0.9] on its longest side:
+//! weather falls over all of it and beyond, and fades out in the margin
+//! ([`crate::effects::volume`]). The price is resolution: the scene's longest side covers 80 %
+//! of the grid's cells (51 of 64).
 //!
 //! **Centring on the bounds, not the mean.** The reference centres x and z on the mean of
 //! the points, so a lopsided scene pokes outside [0, 1] and its Gaussians there are frozen
@@ -41,6 +49,10 @@ use crate::splat::{Aabb, GaussianCloud};
 pub const GROUND_HEIGHT: f32 = 0.05;
 /// Where the scene's bounds are centred in x and z: the middle of the unit box.
 pub const BOX_CENTER: f32 = 0.5;
+/// Box units left free on each side of the scene's longest horizontal extent, so weather is
+/// emitted beyond the scene's edges and fades out before the walls (the presets emit in
+/// x, z ∈ [0.05, 0.95] and fade over 0.05: the scene, in [0.1, 0.9], sees full weather).
+pub const SIDE_MARGIN: f32 = 0.1;
 /// How far a stored quaternion's norm may be from 1 and still be a rotation (f32 rounding
 /// of a normalised quaternion stays within ~1e-7; 1e-3 tolerates files written by others).
 const UNIT_TOLERANCE: f32 = 1e-3;
@@ -62,11 +74,14 @@ pub struct SimFrameOptions {
     /// Only points strictly inside this scene-space box count (the reference uses the
     /// collision mesh's bounds); `None`: all finite points.
     pub region: Option<Aabb>,
+    /// Box units kept free on each side of the longest horizontal extent, in [0, 0.5): the
+    /// longest side maps to `1 − 2·side_margin` (the reference: 0).
+    pub side_margin: f32,
 }
 
 impl Default for SimFrameOptions {
     fn default() -> Self {
-        Self { ground_height: GROUND_HEIGHT, scene_top: SCENE_TOP, region: None }
+        Self { ground_height: GROUND_HEIGHT, scene_top: SCENE_TOP, region: None, side_margin: SIDE_MARGIN }
     }
 }
 
@@ -137,6 +152,10 @@ impl SimFrame {
         if !(longest.is_finite() && longest > 0.0) {
             return Err(invalid("longest side", longest, "finite and positive: the points span a region"));
         }
+        let m = opts.side_margin;
+        if !(0.0..0.5).contains(&m) {
+            return Err(SceneError::InvalidOption { field: "side_margin", value: m.to_string(), expected: "[0, 0.5)" });
+        }
         let top = f64::from(opts.scene_top) - f64::from(h);
         if !(top > 0.0 && top <= 1.0) {
             return Err(SceneError::InvalidOption {
@@ -145,8 +164,9 @@ impl SimFrame {
                 expected: "above ground_height, at most ground_height + 1",
             });
         }
-        // Uniform scale by the longest side, reduced if needed so the top stays at scene_top.
-        let s = (1.0 / longest).min(top / hi.y.max(f64::MIN_POSITIVE));
+        // Uniform scale by the longest side (less the margins), reduced if needed so the top
+        // stays at scene_top.
+        let s = ((1.0 - 2.0 * f64::from(m)) / longest).min(top / hi.y.max(f64::MIN_POSITIVE));
         let c = 0.5 * (lo + hi);
         let centre = f64::from(BOX_CENTER);
         let t = DVec3::new(centre - s * c.x, f64::from(h), centre - s * c.z);
@@ -299,10 +319,16 @@ mod tests {
     #[test]
     fn box_of_two_by_one_maps_to_the_unit_box() {
         let pts = [Vec3::new(-1.0, 0.0, 0.0), Vec3::new(1.0, 1.0, 0.5)];
-        let frame = SimFrame::from_scene(&pts, &flat_ground(Vec3::Y, Vec3::ZERO), &SimFrameOptions::default()).unwrap();
+        let opts = SimFrameOptions { side_margin: 0.0, ..SimFrameOptions::default() };
+        let frame = SimFrame::from_scene(&pts, &flat_ground(Vec3::Y, Vec3::ZERO), &opts).unwrap();
         assert_eq!(frame.scale(), 0.5);
         assert!((frame.to_sim(pts[0]) - Vec3::new(0.0, 0.05, 0.375)).length() < 1e-6);
         assert!((frame.to_sim(pts[1]) - Vec3::new(1.0, 0.55, 0.625)).length() < 1e-6);
+        // The default margin: the longest side spans [0.1, 0.9].
+        let frame = SimFrame::from_scene(&pts, &flat_ground(Vec3::Y, Vec3::ZERO), &SimFrameOptions::default()).unwrap();
+        assert!((frame.scale() - 0.4).abs() < 1e-7);
+        assert!((frame.to_sim(pts[0]) - Vec3::new(0.1, 0.05, 0.4)).length() < 1e-6);
+        assert!((frame.to_sim(pts[1]) - Vec3::new(0.9, 0.45, 0.6)).length() < 1e-6);
     }
 
     #[test]

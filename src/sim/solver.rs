@@ -75,11 +75,32 @@ pub struct SolverConfig {
     pub ground_height: Option<f32>,
     /// Whether the open box's separating walls are on (default true).
     pub walls: bool,
+    /// Whether airborne particles are a dispersed phase (default false; the weather sets it).
+    /// A particle is airborne when the scene's static mass at its nearest grid node is zero
+    /// and it is more than [`CONTACT_CELLS`] cells above the ground plane; an airborne
+    /// particle carries no stress and keeps no elastic memory (`F = I`, its plastic state
+    /// kept). Falling snowflakes, raindrops and sand grains are far apart for their size and
+    /// do not push on each other; a continuum would join them, once a few share a cell, into
+    /// a solid column standing on the ground (measured: at 1 particle per cell the snow 0.5 m
+    /// above the ground fell at 0.4 m/s instead of 3 m/s). In contact with the scene or the
+    /// ground the material law applies as usual.
+    pub dispersed: bool,
 }
+
+/// Cells above the ground plane within which a particle counts as in contact with it
+/// ([`SolverConfig::dispersed`]): the quadratic B-spline stencil reaches 1.5 cells, so a
+/// particle within 2 cells feels the ground nodes through its stencil.
+pub const CONTACT_CELLS: f32 = 2.0;
 
 impl Default for SolverConfig {
     fn default() -> Self {
-        Self { resolution: DEFAULT_RESOLUTION, gravity: Vec3::new(0.0, -9.8, 0.0), ground_height: None, walls: true }
+        Self {
+            resolution: DEFAULT_RESOLUTION,
+            gravity: Vec3::new(0.0, -9.8, 0.0),
+            ground_height: None,
+            walls: true,
+            dispersed: false,
+        }
     }
 }
 
@@ -532,7 +553,11 @@ impl MpmSolver {
         let (n, dx, inv_dx) = (self.n, self.dx, self.inv_dx);
         let stress_scale = self.stress_scale(dt);
         let p_vol = dx * dx * dx;
-        let (materials, bins) = (&self.materials, &self.bins);
+        let (materials, bins, static_mass) = (&self.materials, &self.bins, &self.static_mass);
+        let (dispersed, ground) = (self.config.dispersed, self.config.ground_height);
+        let airborne = |x: Vec3| {
+            dispersed && static_mass.mass_near(x) == 0.0 && ground.is_none_or(|h| x.y - h > CONTACT_CELLS * dx)
+        };
         let p = &mut self.particles;
         self.records.resize(p.len(), P2gRecord::default());
         const L: usize = svd::LANES;
@@ -556,8 +581,10 @@ impl MpmSolver {
                 let mut fs = [Mat3::IDENTITY; L];
                 let mut vs = [Mat3::IDENTITY; L];
                 let mut any = false;
+                let mut free = [false; L];
                 for k in 0..f.len() {
-                    if active[k] && constitutive::needs_svd(mat(k).kind) {
+                    free[k] = active[k] && airborne(x[k]);
+                    if active[k] && !free[k] && constitutive::needs_svd(mat(k).kind) {
                         (fs[k], vs[k], any) = (f[k], svd_v[k], true);
                     }
                 }
@@ -567,12 +594,16 @@ impl MpmSolver {
                         continue;
                     }
                     let m = mat(k);
-                    let state = constitutive::update_with_svd(m, f[k], jp[k], &svds[k]);
-                    if constitutive::needs_svd(m.kind) {
-                        svd_v[k] = svds[k].v;
+                    if free[k] {
+                        (f[k], tau[k]) = (Mat3::IDENTITY, Mat3::ZERO);
+                    } else {
+                        let state = constitutive::update_with_svd(m, f[k], jp[k], &svds[k]);
+                        if constitutive::needs_svd(m.kind) {
+                            svd_v[k] = svds[k].v;
+                        }
+                        (f[k], jp[k], tau[k]) = (state.f, state.jp, state.tau);
                     }
-                    (f[k], jp[k], tau[k]) = (state.f, state.jp, state.tau);
-                    records[k] = P2gRecord::new(x[k], v[k], c[k], state.tau, m.density * p_vol, stress_scale, dx);
+                    records[k] = P2gRecord::new(x[k], v[k], c[k], tau[k], m.density * p_vol, stress_scale, dx);
                     key[k] =
                         if stencil_inside(x[k], inv_dx, n) { bins.key(stencil_base(x[k], inv_dx)) } else { KEY_LEFT };
                 }

@@ -10,7 +10,7 @@ use super::solver::{MpmSolver, SolverConfig};
 use crate::rng::SplitMix64;
 
 fn open_config(n: usize) -> SolverConfig {
-    SolverConfig { resolution: n, gravity: Vec3::ZERO, ground_height: None, walls: false }
+    SolverConfig { resolution: n, gravity: Vec3::ZERO, ground_height: None, walls: false, dispersed: false }
 }
 
 fn cube(rng: &mut SplitMix64, lo: Vec3, hi: Vec3, count: usize) -> Vec<Vec3> {
@@ -174,8 +174,14 @@ fn static_mass_field_is_equivalent_to_iterating_stationary_particles() {
     let snow_x = cube(&mut rng, Vec3::new(0.4, 0.38, 0.4), Vec3::new(0.6, 0.48, 0.6), 200);
     let snow_v = vec![Vec3::new(0.3, -2.0, 0.0); snow_x.len()];
 
-    let mut solver =
-        MpmSolver::new(SolverConfig { resolution: n, gravity, ground_height: Some(ground), walls: false }).unwrap();
+    let mut solver = MpmSolver::new(SolverConfig {
+        resolution: n,
+        gravity,
+        ground_height: Some(ground),
+        walls: false,
+        dispersed: false,
+    })
+    .unwrap();
     let snow = solver.add_material(snow_params).unwrap();
     let scene = solver.add_material(stationary_params).unwrap();
     solver.add_stationary_particles(&block, scene).unwrap();
@@ -233,8 +239,13 @@ fn static_mass_field_is_equivalent_to_iterating_stationary_particles() {
 #[test]
 fn occupied_region_grid_pass_is_bit_identical_to_the_full_grid_pass() {
     let n = 32;
-    let config =
-        SolverConfig { resolution: n, gravity: Vec3::new(0.0, -9.8, 0.0), ground_height: Some(0.12), walls: true };
+    let config = SolverConfig {
+        resolution: n,
+        gravity: Vec3::new(0.0, -9.8, 0.0),
+        ground_height: Some(0.12),
+        walls: true,
+        dispersed: false,
+    };
     let mut rng = SplitMix64::new(7);
     let mut solver = MpmSolver::new(config).unwrap();
     let snow = solver.add_material(MaterialParams::paper_snow()).unwrap();
@@ -291,8 +302,13 @@ fn occupied_region_grid_pass_is_bit_identical_to_the_full_grid_pass() {
 #[test]
 #[ignore = "benchmark: run in release under callgrind"]
 fn bench_clustered_grid_pass() {
-    let config =
-        SolverConfig { resolution: 64, gravity: Vec3::new(0.0, -9.8, 0.0), ground_height: Some(0.05), walls: true };
+    let config = SolverConfig {
+        resolution: 64,
+        gravity: Vec3::new(0.0, -9.8, 0.0),
+        ground_height: Some(0.05),
+        walls: true,
+        dispersed: false,
+    };
     let mut rng = SplitMix64::new(11);
     let mut solver = MpmSolver::new(config).unwrap();
     let snow = solver.add_material(MaterialParams::paper_snow()).unwrap();

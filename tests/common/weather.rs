@@ -2,12 +2,15 @@
 //! × 0.4 block on the ground of the unit box, its Gaussians (the stationary mass, and a
 //! scene to render), and presets made small enough for debug-build tests.
 
+use bevy_splat_weather::effects::compose::FrameComposer;
+use bevy_splat_weather::effects::look::Look;
 use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation};
 use bevy_splat_weather::effects::trajectory::{FrameRecord, TrajectoryFlags, TrajectoryHeader};
-use bevy_splat_weather::effects::{EffectPreset, builtin_preset};
+use bevy_splat_weather::effects::volume::WeatherVolume;
+use bevy_splat_weather::effects::{EffectPreset, EmissionRate, builtin_preset};
 use bevy_splat_weather::mesh::{CollisionMesh, box_mesh};
 use bevy_splat_weather::scene::frame::SimFrame;
-use bevy_splat_weather::splat::{GaussianCloud, logit, rgb_to_sh_dc};
+use bevy_splat_weather::splat::{Aabb, GaussianCloud, logit, rgb_to_sh_dc};
 use glam::{Quat, Vec3};
 
 /// Scene space is simulation space shifted down by 0.05: the scene's ground y = 0 sits at the
@@ -20,9 +23,19 @@ pub fn frame() -> SimFrame {
 pub fn small(name: &str, per_batch: u32) -> EffectPreset {
     let mut p = builtin_preset(name).expect("preset");
     p.grid_resolution = 32;
-    p.emitter.particles_per_batch = per_batch;
+    p.emitter.rate = EmissionRate::PerBatch(per_batch);
     p.emitter.region.min = Vec3::new(0.35, 0.33, 0.35);
     p.emitter.region.max = Vec3::new(0.65, 0.38, 0.65);
+    p
+}
+
+/// `p` with the per-flake variations, tumbling, streaks and the side-wall fade off: every
+/// active particle then looks exactly as the preset's `active` appearance says.
+pub fn plain(p: &EffectPreset) -> EffectPreset {
+    let mut p = p.clone();
+    let a = &mut p.appearance.active;
+    (a.size_variation, a.opacity_variation, a.spin, a.streak) = (0.0, 0.0, 0.0, 0.0);
+    p.appearance.edge_fade = 0.0;
     p
 }
 
@@ -80,6 +93,7 @@ pub fn simulate(preset: &EffectPreset, frames: u32, seed: u64) -> (TrajectoryHea
         frame: frame(),
         stationary: &stationary,
         mesh: Some(block()),
+        footprint: None,
         seed,
     })
     .expect("setup");
@@ -89,4 +103,11 @@ pub fn simulate(preset: &EffectPreset, frames: u32, seed: u64) -> (TrajectoryHea
     header.frames_planned = frames;
     header.flags = TrajectoryFlags { has_wetness: preset.collision.wetness.is_some(), collision_mesh: true };
     (header, records)
+}
+
+/// A composer for `preset` in `frame` with the preset's own region and no footprint (the
+/// runs of [`simulate`]), its per-particle draws keyed by `seed`.
+#[allow(dead_code)]
+pub fn composer(preset: &EffectPreset, frame: &SimFrame, bounds: Option<Aabb>, seed: u64) -> FrameComposer {
+    FrameComposer::new(Look::new(preset, *frame, WeatherVolume::of_preset(preset), seed), bounds)
 }

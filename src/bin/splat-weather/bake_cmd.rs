@@ -15,8 +15,8 @@ use bevy_splat_weather::bake::checkpoint::{Checkpoint, fingerprint};
 use bevy_splat_weather::bake::report;
 use bevy_splat_weather::bake::trainer::LossValues;
 use bevy_splat_weather::bake::{
-    Bake, BakeInputs, BakeOptions, BakedEffect, Guidance, PhysicsOnly, ReferenceClip, Regularisers, StepRecord,
-    TrainingRun, Weighting,
+    Bake, BakeInputs, BakeOptions, BakedEffect, ClipStart, Guidance, PhysicsOnly, ReferenceClip, Regularisers,
+    StepRecord, TrainingRun, Weighting,
 };
 use bevy_splat_weather::dynamics::DynamicsConfig;
 use bevy_splat_weather::effects::trajectory::{TrajectoryHeader, TrajectoryReader};
@@ -96,6 +96,11 @@ pub struct BakeArgs {
     /// Back-propagate through the whole clip instead of detaching between frames.
     #[arg(long)]
     pub through_time: bool,
+    /// Where a training clip starts: `simulation` (the simulated states, the authors' code)
+    /// or `played[:REFRESH[:INTERVAL]]` (the networks' own playback from frame 0, replayed
+    /// every REFRESH steps, default 25, kept every INTERVAL frames, default 10).
+    #[arg(long, default_value = "simulation")]
+    pub clip_start: String,
     /// Write a checkpoint every N steps (0: only on Ctrl-C and at the end).
     #[arg(long, default_value_t = 50)]
     pub checkpoint_every: u32,
@@ -128,6 +133,36 @@ fn parse_weighting(s: &str) -> Result<Weighting> {
             Ok(Weighting::Constant(c))
         }
         _ => bail!("--weighting {s}: expected `adaptive` or `constant:VALUE`"),
+    }
+}
+
+/// Replays of the whole run every this many steps by default (`--clip-start played`).
+const DEFAULT_PLAYED_REFRESH: u32 = 25;
+/// Frames between kept played states by default.
+const DEFAULT_PLAYED_INTERVAL: u32 = 10;
+
+fn parse_clip_start(s: &str) -> Result<ClipStart> {
+    let mut parts = s.split(':');
+    match parts.next() {
+        Some("simulation") if parts.next().is_none() => Ok(ClipStart::Simulation),
+        Some("played") => {
+            let mut number = |name: &str, default: u32| -> Result<u32> {
+                match parts.next() {
+                    None => Ok(default),
+                    Some(v) => match v.parse::<u32>() {
+                        Ok(n) if n >= 1 => Ok(n),
+                        _ => bail!("--clip-start {s}: {name} `{v}` must be a whole number ≥ 1"),
+                    },
+                }
+            };
+            let refresh = number("REFRESH", DEFAULT_PLAYED_REFRESH)?;
+            let interval = number("INTERVAL", DEFAULT_PLAYED_INTERVAL)?;
+            if parts.next().is_some() {
+                bail!("--clip-start {s}: expected played[:REFRESH[:INTERVAL]]");
+            }
+            Ok(ClipStart::Played { refresh, interval })
+        }
+        _ => bail!("--clip-start {s}: expected `simulation` or `played[:REFRESH[:INTERVAL]]`"),
     }
 }
 
@@ -178,6 +213,7 @@ fn options(args: &BakeArgs) -> Result<BakeOptions> {
         regularisers: parse_without(&args.without)?,
         dynamics,
         through_time: args.through_time,
+        clip_start: parse_clip_start(&args.clip_start)?,
         ..BakeOptions::default()
     })
 }
@@ -409,4 +445,25 @@ pub fn run(args: &BakeArgs) -> Result<()> {
     println!("wrote:     {} (checkpoint {})", args.out.display(), checkpoint.display());
     println!("total:     {:.1} s", started.elapsed().as_secs_f64());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clip_start_parses_both_forms_and_refuses_the_rest() {
+        assert_eq!(parse_clip_start("simulation").ok(), Some(ClipStart::Simulation));
+        let defaults = ClipStart::Played { refresh: DEFAULT_PLAYED_REFRESH, interval: DEFAULT_PLAYED_INTERVAL };
+        assert_eq!(parse_clip_start("played").ok(), Some(defaults));
+        assert_eq!(
+            parse_clip_start("played:5").ok(),
+            Some(ClipStart::Played { refresh: 5, interval: DEFAULT_PLAYED_INTERVAL })
+        );
+        assert_eq!(parse_clip_start("played:5:3").ok(), Some(ClipStart::Played { refresh: 5, interval: 3 }));
+        for bad in ["played:0", "played:x", "played:1:2:3", "simulation:4", "replay", ""] {
+            let err = parse_clip_start(bad).map(|_| ()).unwrap_err().to_string();
+            assert!(err.contains("--clip-start"), "{bad}: {err}");
+        }
+    }
 }

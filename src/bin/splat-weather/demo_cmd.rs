@@ -10,11 +10,12 @@ use clap::Args;
 use bevy_splat_weather::bake::BakedEffect;
 use bevy_splat_weather::dynamics::BakedPlayback;
 use bevy_splat_weather::effects::compose::FrameComposer;
-use bevy_splat_weather::effects::trajectory::{TrajectoryFileWriter, TrajectoryFlags, TrajectoryHeader};
+use bevy_splat_weather::effects::look::Look;
+use bevy_splat_weather::effects::trajectory::TrajectoryFileWriter;
 use bevy_splat_weather::render::RenderOptions;
 
-use crate::render_cmd::{FrameSink, load_baked, orbit_around, orbit_cameras, parse_size};
-use crate::{ensure_parent, load_preset_arg, load_scene, new_simulation};
+use crate::render_cmd::{FrameSink, load_baked, parse_size, scene_views, views_line};
+use crate::{emission_line, ensure_parent, load_preset_arg, load_scene, new_simulation, run_header};
 
 /// Simulated frames of the default demo: 250 frames × 4 ms = 1 s of weather, long enough for
 /// snow emitted at the top of the box to fall (≈ 90 frames) and build up on the bench, and
@@ -45,9 +46,14 @@ pub struct DemoArgs {
     /// Image size, WIDTHxHEIGHT.
     #[arg(long, default_value = "480x320")]
     pub size: String,
-    /// Degrees the camera orbits over the clip.
+    /// Degrees the camera orbits over the clip (inside the scene at eye height, or along the
+    /// ring of the cameras.json beside the scene).
     #[arg(long, default_value_t = 60.0)]
     pub orbit_degrees: f32,
+    /// The scene's training cameras (INRIA cameras.json): the clip follows their ring
+    /// (default: a cameras.json beside the scene file, if any).
+    #[arg(long)]
+    pub cameras: Option<PathBuf>,
     /// Emitter seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -87,7 +93,10 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     }
     preset.frames = frames;
     let stem = if args.baked.is_some() { format!("{}-baked", preset.name) } else { preset.name.clone() };
-    let scene = load_scene(args.scene.as_deref(), args.mesh.as_deref(), args.up.as_deref())?;
+    let mut scene = load_scene(args.scene.as_deref(), args.mesh.as_deref(), args.up.as_deref())?;
+    if args.cameras.is_some() {
+        scene.cameras.clone_from(&args.cameras);
+    }
     println!(
         "scene:      {} ({} Gaussians, {} stationary)",
         scene.name,
@@ -99,11 +108,12 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         preset.frame_dt, preset.grid_resolution, args.seed, args.every
     );
     let mut sim = new_simulation(&scene, &preset, args.seed)?;
+    println!("emission:   {}", emission_line(&preset, &sim));
     let frame = scene.prepared.frame;
-    let mut composer = FrameComposer::new(&preset, &frame, scene.wetness_bounds, args.seed);
+    let header = run_header(&scene, &sim, &preset, args.seed);
+    let mut composer = FrameComposer::new(Look::from_header(&header), scene.wetness_bounds);
     let mut playback = match &args.baked {
         Some(path) => {
-            let header = TrajectoryHeader::new(preset.clone(), frame);
             let baked = load_baked(path, &header, &scene.cloud, args.allow_other_scene)?;
             Some(BakedPlayback::new(baked.dynamics, &composer, frame))
         }
@@ -112,25 +122,14 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let mut writer = match &args.traj {
         Some(path) => {
             ensure_parent(path)?;
-            let mut header = TrajectoryHeader::new(preset.clone(), frame);
-            header.seed = args.seed;
-            header.scene_gaussians = scene.cloud.len() as u64;
-            header.flags = TrajectoryFlags {
-                has_wetness: preset.collision.wetness.is_some(),
-                collision_mesh: scene.mesh.is_some(),
-            };
             Some(TrajectoryFileWriter::create(path, &header)?)
         }
         None => None,
     };
     // Render the last frame of every group of `every`, so the clip ends on the final frame.
     let rendered: Vec<u32> = (0..frames).filter(|f| (f + 1) % args.every == 0 || f + 1 == frames).collect();
-    let cameras = match &scene.orbit {
-        Some((target, radius)) => {
-            orbit_around(*target, frame.up_in_scene(), *radius, rendered.len(), args.orbit_degrees, width, height)
-        }
-        None => orbit_cameras(&frame, rendered.len(), args.orbit_degrees, width, height),
-    };
+    let cameras = scene_views(&scene, &frame, rendered.len(), args.orbit_degrees, width, height)?;
+    println!("views:      {}", views_line(&scene));
     let out_dir = args.out.join(&stem);
     let gif = args.out.join(format!("{stem}.gif"));
     let options = RenderOptions::default();
@@ -178,6 +177,9 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         sim.live(),
         totals.removed
     );
+    if let Some(cover) = composer.cover() {
+        println!("snow cover: {} of {} cells above 0.5", cover.cells_above(0.5), cover.values.len());
+    }
     println!(
         "rendering:  {} frames at {width}×{height}, {:.0} ms/frame (CPU rasteriser), up to {} Gaussians -> {}/",
         summary.frames,

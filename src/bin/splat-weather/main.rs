@@ -15,7 +15,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 
 use bevy_splat_weather::effects::{
-    self, EffectPreset,
+    self, EffectPreset, EmissionRate,
     simulation::{PreparedScene, SimulationSetup, WeatherSimulation, prepare_scene},
     trajectory::{TrajectoryFileWriter, TrajectoryFlags, TrajectoryHeader, summarize_trajectory},
 };
@@ -225,21 +225,29 @@ fn convert(input: &Path, output: &Path, drop_non_finite: bool) -> Result<()> {
 
 fn show_effects(name: Option<&str>, ron: bool) -> Result<()> {
     let Some(name) = name else {
-        println!("{:<10} {:<8} {:>9} {:>9} {:>8}  description", "preset", "material", "E scale", "per batch", "every");
+        println!("{:<10} {:<8} {:>9} {:>16}  description", "preset", "material", "E scale", "emission");
         for n in effects::BUILTIN_PRESETS {
             let p = effects::builtin_preset(n)?;
+            let rate = match p.emitter.rate {
+                EmissionRate::Density(d) => format!("{d} /s/unit²"),
+                EmissionRate::PerBatch(b) => format!("{b} /batch"),
+            };
             println!(
-                "{:<10} {:<8} {:>9} {:>9} {:>6} f  {}",
+                "{:<10} {:<8} {:>9} {:>16}  {}",
                 n,
                 format!("{:?}", p.material.kind).to_lowercase(),
                 p.material.youngs_modulus_scale,
-                p.emitter.particles_per_batch,
-                p.emitter.interval_frames,
+                rate,
                 p.description
             );
         }
         return Ok(());
     };
+    // A built-in preset's own file, with the units and sources of every value in comments.
+    if ron && let Some(text) = effects::builtin_preset_text(name) {
+        print!("{text}");
+        return Ok(());
+    }
     let preset =
         if name.ends_with(".ron") { effects::load_preset(Path::new(name))? } else { effects::builtin_preset(name)? };
     if ron {
@@ -292,10 +300,20 @@ pub struct LoadedScene {
     pub name: String,
     /// Ground plane, simulation frame and stationary Gaussians.
     pub prepared: PreparedScene,
-    /// A good orbit (target, radius) when the scene knows one (the demo scene).
+    /// A good orbit (target, radius) when the scene knows one (the demo scene): the rings of
+    /// the bake's generated training views.
     pub orbit: Option<(Vec3, f32)>,
-    /// Bounds of the rain wetness grid (the collision mesh's, as the simulator uses).
+    /// Bounds of the surface grids, rain's wetness and snow's cover (the collision mesh's, as
+    /// the simulator uses).
     pub wetness_bounds: Option<Aabb>,
+    /// The scene's training cameras: a `cameras.json` beside the scene file, or in the
+    /// folder one or two levels up (INRIA's `model/point_cloud/iteration_N/` layout).
+    pub cameras: Option<PathBuf>,
+}
+
+/// The `cameras.json` of an INRIA-style output folder holding `scene`, if there is one.
+fn cameras_beside(scene: &Path) -> Option<PathBuf> {
+    scene.ancestors().skip(1).take(3).map(|dir| dir.join("cameras.json")).find(|p| p.is_file())
 }
 
 /// Load a scene file (or the embedded demo scene with its exact mesh), fit its ground and
@@ -330,7 +348,8 @@ pub fn load_scene(scene: Option<&Path>, mesh_path: Option<&Path>, up: Option<&st
     let ground_options = GroundOptions { up: up_axis, ..GroundOptions::default() };
     let prepared = prepare_scene(&cloud, mesh.as_ref(), &ground_options).context("ground plane / simulation box")?;
     let wetness_bounds = mesh.as_ref().map(CollisionMesh::bounds);
-    Ok(LoadedScene { cloud, mesh, name, prepared, orbit, wetness_bounds })
+    let cameras = scene.and_then(cameras_beside);
+    Ok(LoadedScene { cloud, mesh, name, prepared, orbit, wetness_bounds, cameras })
 }
 
 /// The weather simulation of `preset` on a loaded scene.
@@ -340,8 +359,31 @@ pub fn new_simulation(scene: &LoadedScene, preset: &EffectPreset, seed: u64) -> 
         frame: scene.prepared.frame,
         stationary: &scene.prepared.stationary,
         mesh: scene.mesh.clone(),
+        footprint: scene.prepared.footprint.clone(),
         seed,
     })?)
+}
+
+/// How many particles a run emits: the rate, the ground it falls on, the mean batch.
+pub fn emission_line(preset: &EffectPreset, sim: &WeatherSimulation) -> String {
+    let area = sim.volume().ground_area(sim.sim_frame());
+    format!(
+        "{:.0} particles/s per scene unit² over {area:.2} scene units² of ground: {:.2} per batch every {} frame(s)",
+        preset.density(area),
+        preset.mean_batch_size(area),
+        preset.emitter.interval_frames
+    )
+}
+
+/// The trajectory header of a run of `sim` on a loaded scene.
+pub fn run_header(scene: &LoadedScene, sim: &WeatherSimulation, preset: &EffectPreset, seed: u64) -> TrajectoryHeader {
+    let mut header = TrajectoryHeader::new(preset.clone(), *sim.sim_frame());
+    header.seed = seed;
+    header.scene_gaussians = scene.cloud.len() as u64;
+    header.flags =
+        TrajectoryFlags { has_wetness: preset.collision.wetness.is_some(), collision_mesh: scene.mesh.is_some() };
+    header.volume = sim.volume().clone();
+    header
 }
 
 /// `simulate`: run the effect on a loaded scene and write the trajectory.
@@ -365,12 +407,9 @@ pub fn simulate(scene: &LoadedScene, effect: &str, frames: Option<u32>, seed: u6
         "effect:   {} ({} frames × {} s, {}³ grid, seed {seed})",
         preset.name, preset.frames, preset.frame_dt, preset.grid_resolution
     );
-    let mut header = TrajectoryHeader::new(preset.clone(), prepared.frame);
-    header.seed = seed;
-    header.scene_gaussians = cloud.len() as u64;
-    header.flags =
-        TrajectoryFlags { has_wetness: preset.collision.wetness.is_some(), collision_mesh: scene.mesh.is_some() };
     let mut sim = new_simulation(scene, &preset, seed)?;
+    println!("emission: {}", emission_line(&preset, &sim));
+    let header = run_header(scene, &sim, &preset, seed);
     ensure_parent(out)?;
     let mut writer = TrajectoryFileWriter::create(out, &header)?;
     let bar = indicatif::ProgressBar::new(u64::from(preset.frames));
@@ -414,7 +453,7 @@ pub fn simulate(scene: &LoadedScene, effect: &str, frames: Option<u32>, seed: u6
         t.particle_substeps as f64 / sim_secs.max(1e-9) / 1e6
     );
     if let Some(w) = sim.wetness() {
-        println!("wetness:  {} wet cells (> 0.01), total {:.1}", w.wet_cells(0.01), w.total());
+        println!("wetness:  {} wet cells (> 0.01), total {:.1}", w.cells_above(0.01), w.total());
     }
     println!(
         "wrote {} ({:.1} MB) in {:.1} s total",

@@ -14,6 +14,7 @@ use bevy_splat_weather::effects::trajectory::{TrajectoryHeader, TrajectoryReader
 use bevy_splat_weather::glam::Vec3;
 use bevy_splat_weather::hash::{cloud_hash, hex};
 use bevy_splat_weather::render::{GifWriter, RenderOptions, render, write_png};
+use bevy_splat_weather::scene::camera::EyeOrbit;
 use bevy_splat_weather::scene::camera::json::{NamedCamera, read_cameras, write_cameras};
 use bevy_splat_weather::scene::camera::path::CameraPath;
 use bevy_splat_weather::scene::{Camera, SimFrame};
@@ -21,10 +22,6 @@ use bevy_splat_weather::splat::GaussianCloud;
 
 use crate::{LoadedScene, ensure_parent, load_scene};
 
-/// Vertical field of view of generated orbit cameras (radians): 50°, a normal lens.
-const ORBIT_FOV_Y: f32 = 50.0 * std::f32::consts::PI / 180.0;
-/// Orbit cameras look down on the scene from this elevation above the horizon (radians): 22°.
-const ORBIT_ELEVATION: f32 = 22.0 * std::f32::consts::PI / 180.0;
 /// Largest accepted image side (pixels): larger requests are almost certainly typos and would
 /// allocate gigabytes of frame buffers.
 const MAX_IMAGE_SIDE: u32 = 8192;
@@ -49,7 +46,8 @@ pub struct RenderArgs {
     /// Index of the last camera of the cameras.json path (the paper uses 0 → 10).
     #[arg(long, default_value_t = 10)]
     pub path_end: usize,
-    /// Orbit around the scene (the default when no --cameras is given).
+    /// Orbit inside the scene at eye height, or along its training cameras' ring when a
+    /// cameras.json lies beside it (the default when no --cameras is given).
     #[arg(long)]
     pub orbit: bool,
     /// Degrees the orbit turns over the rendered frames.
@@ -138,37 +136,40 @@ fn parse_color(s: &str) -> Result<Vec3> {
     Ok(Vec3::new(v[0], v[1], v[2]))
 }
 
-/// Orbit cameras around the simulation box: the box centre at a third of its height is the
-/// target; the radius frames the whole unit box.
-pub fn orbit_cameras(frame: &SimFrame, count: usize, degrees: f32, width: u32, height: u32) -> Vec<Camera> {
-    let target = frame.to_scene(Vec3::new(0.5, 0.3, 0.5));
-    orbit_around(target, frame.up_in_scene(), frame.length_to_scene(1.45), count, degrees, width, height)
-}
-
-/// `count` cameras on an arc of `degrees` around `target`, at [`ORBIT_ELEVATION`].
-pub fn orbit_around(
-    target: Vec3,
-    up: Vec3,
-    radius: f32,
+/// The views of a scene for `render --orbit` and `demo` (see the `scene::camera::eye` notes):
+/// with the scene's training cameras (`cameras.json`), a path through the first
+/// `degrees / 360` of them in file order — the capture's ring; otherwise an orbit of
+/// `degrees` inside the scene at eye height, looking at its middle.
+pub fn scene_views(
+    scene: &LoadedScene,
+    frame: &SimFrame,
     count: usize,
     degrees: f32,
     width: u32,
     height: u32,
-) -> Vec<Camera> {
-    let up = up.normalize();
-    // Any horizontal reference direction.
-    let reference = if up.x.abs() < 0.9 { Vec3::X } else { Vec3::Z };
-    let east = (reference - up * reference.dot(up)).normalize();
-    let north = up.cross(east);
-    (0..count)
-        .map(|k| {
-            let t = if count > 1 { k as f32 / (count - 1) as f32 } else { 0.0 };
-            let azimuth = (degrees * t).to_radians() + std::f32::consts::FRAC_PI_4;
-            let horizontal = east * azimuth.cos() + north * azimuth.sin();
-            let eye = target + radius * (horizontal * ORBIT_ELEVATION.cos() + up * ORBIT_ELEVATION.sin());
-            Camera::look_at(eye, target, up, width, height, ORBIT_FOV_Y)
-        })
-        .collect()
+) -> Result<Vec<Camera>> {
+    if let Some(path) = &scene.cameras {
+        let cams = read_cameras(path)?;
+        let n = cams.len();
+        if n == 0 {
+            bail!("{}: no cameras", path.display());
+        }
+        let used = ((n as f32 * (degrees.abs() / 360.0).min(1.0)).ceil() as usize).clamp(1, n);
+        let keys: Vec<Camera> = cams[..used].iter().map(|c| c.camera.resized(width, height)).collect();
+        return Ok(CameraPath::uniform(keys).context("camera ring")?.sample(count));
+    }
+    let points: Vec<Vec3> =
+        (0..scene.cloud.len()).filter(|&i| scene.cloud.is_usable_at(i)).map(|i| scene.cloud.positions[i]).collect();
+    let orbit = EyeOrbit::new(&points, frame, degrees).context("the scene has too few Gaussians for a view")?;
+    Ok(orbit.cameras(count, degrees, width, height))
+}
+
+/// Where [`scene_views`] puts the camera, in words.
+pub fn views_line(scene: &LoadedScene) -> String {
+    match &scene.cameras {
+        Some(path) => format!("the ring of the training cameras in {}", path.display()),
+        None => "an orbit at eye height inside the scene, looking at its centre".to_string(),
+    }
 }
 
 /// Cameras along the path from camera 0 to camera `end` of a cameras.json.
@@ -212,12 +213,7 @@ pub fn render_scene(
     let count = selected.len();
     let cameras = match &args.cameras {
         Some(path) => json_path_cameras(path, args.path_end, count, width, height)?,
-        None => match &scene.orbit {
-            Some((target, radius)) => {
-                orbit_around(*target, frame.up_in_scene(), *radius, count, args.orbit_degrees, width, height)
-            }
-            None => orbit_cameras(&frame, count, args.orbit_degrees, width, height),
-        },
+        None => scene_views(scene, &frame, count, args.orbit_degrees, width, height)?,
     };
     let mut composer =
         reader.as_ref().map(|r| FrameComposer::from_header(r.header(), scene.wetness_bounds)).transpose().context(

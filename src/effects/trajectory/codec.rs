@@ -2,11 +2,12 @@
 //! checksum, the little-endian field writers, a bounds-checked cursor, and the header and
 //! frame payload codecs (the layout is documented in the module root).
 
-use glam::{Quat, Vec3};
+use glam::{Quat, Vec2, Vec3};
 
 use super::error::{Location, TrajectoryError, TrajectoryErrorKind as Kind};
 use super::{FrameRecord, FreezeEvent, MAX_WETNESS_RESOLUTION, TrajectoryFlags, TrajectoryHeader, WetnessState};
-use crate::effects::preset::EffectPreset;
+use crate::effects::preset::{EffectPreset, EmissionRegion};
+use crate::effects::volume::{Footprint, MAX_FOOTPRINT_RESOLUTION, WeatherVolume};
 use crate::scene::frame::SimFrame;
 
 pub use crate::hash::fnv1a64;
@@ -156,7 +157,53 @@ pub(crate) fn encode_header(h: &TrajectoryHeader) -> Result<Vec<u8>, TrajectoryE
     e.u64(h.scene_gaussians);
     e.u32(h.grid_resolution);
     e.u32(h.flags.to_bits());
+    encode_volume(&mut e, &h.volume);
     Ok(e.0)
+}
+
+/// The weather volume: region, then the footprint (resolution 0: none) bit-packed.
+fn encode_volume(e: &mut Encoder, v: &WeatherVolume) {
+    e.vec3(v.region.min);
+    e.vec3(v.region.max);
+    match &v.footprint {
+        None => e.u32(0),
+        Some(f) => {
+            e.u32(f.resolution());
+            let (lo, hi) = f.bounds();
+            [lo.x, lo.y, hi.x, hi.y].into_iter().for_each(|c| e.f32(c));
+            for chunk in f.mask().chunks(8) {
+                e.u8(chunk.iter().enumerate().fold(0u8, |b, (i, &c)| b | (u8::from(c) << i)));
+            }
+        }
+    }
+}
+
+fn decode_volume(d: &mut Decoder<'_>) -> Result<WeatherVolume, TrajectoryError> {
+    let region = EmissionRegion { min: d.vec3("volume.region.min")?, max: d.vec3("volume.region.max")? };
+    let ordered = region.min.is_finite() && region.max.is_finite() && region.min.cmplt(region.max).all();
+    if !ordered {
+        let problem = format!("{:?} – {:?} is not a finite box with min < max", region.min, region.max);
+        return Err(d.error("volume.region", Kind::InvalidValue(problem)));
+    }
+    let res = d.u32("volume.footprint.resolution")?;
+    if res == 0 {
+        return Ok(WeatherVolume { region, footprint: None });
+    }
+    if res > MAX_FOOTPRINT_RESOLUTION {
+        let problem = format!("{res} cells per side, at most {MAX_FOOTPRINT_RESOLUTION}");
+        return Err(d.error("volume.footprint.resolution", Kind::InvalidValue(problem)));
+    }
+    let (lo, hi) = (
+        Vec2::new(d.f32("volume.footprint.bounds")?, d.f32("volume.footprint.bounds")?),
+        Vec2::new(d.f32("volume.footprint.bounds")?, d.f32("volume.footprint.bounds")?),
+    );
+    let cells = (res as usize).pow(2);
+    let packed = d.take(cells.div_ceil(8), "volume.footprint.mask")?;
+    let mask = (0..cells).map(|i| packed[i / 8] >> (i % 8) & 1 == 1).collect();
+    let footprint = Footprint::from_parts(res, mask, lo, hi).ok_or_else(|| {
+        d.error("volume.footprint.bounds", Kind::InvalidValue(format!("{lo} – {hi} is not a finite, ordered box")))
+    })?;
+    Ok(WeatherVolume { region, footprint: Some(footprint) })
 }
 
 /// Parses and validates the header payload.
@@ -177,8 +224,9 @@ pub(crate) fn decode_header(payload: &[u8]) -> Result<TrajectoryHeader, Trajecto
     let bits = d.u32("flags")?;
     let flags = TrajectoryFlags::from_bits(bits)
         .ok_or_else(|| d.error("flags", Kind::InvalidValue(format!("unknown flag bits in {bits:#010x}"))))?;
-    d.finish("flags")?;
-    Ok(TrajectoryHeader { preset, frame, frames_planned, seed, scene_gaussians, grid_resolution, flags })
+    let volume = decode_volume(&mut d)?;
+    d.finish("volume")?;
+    Ok(TrajectoryHeader { preset, frame, frames_planned, seed, scene_gaussians, grid_resolution, flags, volume })
 }
 
 /// Checks a frame's internal consistency (shared by writer and reader).

@@ -6,7 +6,7 @@
 //! checksum, so truncation and corruption are detected and reported with the file, the frame
 //! and the field; no length read from a file is trusted before it has been bounded.
 //!
-//! # Byte layout (version 1)
+//! # Byte layout (version 2)
 //!
 //! All integers and floats are little-endian; `f32×3` is x, y, z; quaternions are stored
 //! x, y, z, w (glam's order).
@@ -14,7 +14,7 @@
 //! ```text
 //! file    := magic version header-record frame-record* footer-record      (then end of file)
 //! magic   := b"WTRAJ\0\0\0"                                                 8 bytes
-//! version := u32 = 1                                                        4 bytes
+//! version := u32 = 2                                                        4 bytes
 //!
 //! record  := tag: [u8; 4]  length: u64  payload: [u8; length]  checksum: u64
 //!            tag is b"HEAD", b"FRAM" or b"FOOT"; checksum = FNV-1a 64 of tag ‖ length ‖ payload
@@ -26,6 +26,11 @@
 //!   u32 flags                            bit 0: frames may carry wetness; bit 1: a collision
 //!                                        mesh was used (else the ground plane only);
 //!                                        other bits must be 0
+//!   f32×3 region_min  f32×3 region_max   the weather volume's region, box units
+//!   u32 footprint_resolution r           0: no footprint (and nothing follows)
+//!   [f32×4 bounds  ⌈r²/8⌉ bytes mask]    footprint: x–z bounds (min x, min z, max x, max z)
+//!                                        and the r² covered flags, x fastest, bit i of
+//!                                        byte i/8 (least significant first)
 //!
 //! FRAM payload:
 //!   u32 frame_index  f64 time            time = simulated seconds at the end of the frame
@@ -85,6 +90,7 @@ mod tests;
 use glam::{Quat, Vec3};
 
 use super::preset::EffectPreset;
+use super::volume::WeatherVolume;
 use crate::scene::frame::SimFrame;
 
 pub use codec::fnv1a64;
@@ -95,8 +101,9 @@ pub use writer::{TrajectoryFileWriter, TrajectoryWriter};
 
 /// The first 8 bytes of every `.wtraj` file.
 pub const MAGIC: [u8; 8] = *b"WTRAJ\0\0\0";
-/// The format version this build writes and reads.
-pub const VERSION: u32 = 1;
+/// The format version this build writes and reads (version 1 had no weather volume, and its
+/// presets an older emitter).
+pub const VERSION: u32 = 2;
 /// File extension, without the dot.
 pub const TRAJECTORY_EXTENSION: &str = "wtraj";
 /// The largest record accepted, bytes (1 GiB). A frame at the reference solver's capacity of
@@ -159,14 +166,18 @@ pub struct TrajectoryHeader {
     pub grid_resolution: u32,
     /// Flags.
     pub flags: TrajectoryFlags,
+    /// Where the run's weather lived ([`super::simulation::WeatherSimulation::volume`]).
+    pub volume: WeatherVolume,
 }
 
 impl TrajectoryHeader {
-    /// A header with the preset's frame count and grid resolution, seed 0, no scene, no flags.
+    /// A header with the preset's frame count, grid resolution and own region, seed 0, no
+    /// scene, no flags.
     pub fn new(preset: EffectPreset, frame: SimFrame) -> Self {
         let (frames_planned, grid_resolution) = (preset.frames, preset.grid_resolution);
         let flags = TrajectoryFlags { has_wetness: preset.collision.wetness.is_some(), collision_mesh: false };
-        Self { preset, frame, frames_planned, seed: 0, scene_gaussians: 0, grid_resolution, flags }
+        let volume = WeatherVolume::of_preset(&preset);
+        Self { preset, frame, frames_planned, seed: 0, scene_gaussians: 0, grid_resolution, flags, volume }
     }
 }
 

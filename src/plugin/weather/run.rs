@@ -26,10 +26,10 @@ use glam::Vec3;
 use crate::dynamics::{BakedPlayback, NeuralDynamics};
 use crate::effects::EffectPreset;
 use crate::effects::compose::FrameComposer;
+use crate::effects::look::Look;
 use crate::effects::simulation::{FrameOutcome, SimulationError, SimulationSetup, SimulationTotals, WeatherSimulation};
 use crate::effects::trajectory::FreezeEvent;
 use crate::mesh::CollisionMesh;
-use crate::scene::frame::SimFrame;
 use crate::splat::GaussianCloud;
 
 /// Recycling frees `budget / RECYCLE_SLACK_DIVISOR` Gaussians more than it must: each
@@ -61,20 +61,19 @@ pub(super) struct WeatherRun {
 }
 
 impl WeatherRun {
-    /// Sets up the simulation and the composer for `preset` on a scene: its frame and
-    /// stationary Gaussians (scene space, e.g. from [`crate::effects::simulation::prepare_scene`]).
+    /// Sets up the simulation and the composer for a setup's preset on its scene (frame,
+    /// stationary Gaussians and footprint e.g. from
+    /// [`crate::effects::simulation::prepare_scene`]); `budget` makes the run endless.
     pub fn new(
-        preset: &EffectPreset,
-        frame: SimFrame,
-        stationary: &[Vec3],
-        mesh: Option<CollisionMesh>,
-        seed: u64,
+        setup: SimulationSetup<'_>,
         budget: Option<usize>,
         dynamics: Option<NeuralDynamics>,
     ) -> Result<Self, SimulationError> {
-        let wetness_bounds = mesh.as_ref().map(CollisionMesh::bounds);
-        let sim = WeatherSimulation::new(SimulationSetup { preset, frame, stationary, mesh, seed })?;
-        let composer = FrameComposer::new(preset, &frame, wetness_bounds, seed);
+        let (preset, frame, seed) = (setup.preset, setup.frame, setup.seed);
+        let surface_bounds = setup.mesh.as_ref().map(CollisionMesh::bounds);
+        let sim = WeatherSimulation::new(setup)?;
+        let look = Look::new(preset, frame, sim.volume().clone(), seed);
+        let composer = FrameComposer::new(look, surface_bounds);
         let per_active = 1 + preset.appearance.clones.as_ref().map_or(0, |c| c.count_per_particle as usize);
         let playback = dynamics.map(|d| BakedPlayback::new(d, &composer, frame));
         Ok(Self {
@@ -128,9 +127,9 @@ impl WeatherRun {
         self.recycled
     }
 
-    /// Whether the effect darkens the scene (rain's wetness).
-    pub fn has_wetness(&self) -> bool {
-        self.composer.wetness().is_some()
+    /// Whether the effect changes the scene's colours (rain's wetness, snow's cover).
+    pub fn changes_scene(&self) -> bool {
+        self.composer.surfaces().any()
     }
 
     /// The weather's Gaussians of the current frame, scene space.
@@ -141,9 +140,9 @@ impl WeatherRun {
         }
     }
 
-    /// The scene darkened by the current wetness.
-    pub fn darkened_scene(&self, scene: &GaussianCloud) -> GaussianCloud {
-        self.composer.darkened_scene(scene)
+    /// The scene as the weather has changed it so far (wet, snow-covered).
+    pub fn weathered_scene(&self, scene: &GaussianCloud) -> GaussianCloud {
+        self.composer.weathered_scene(scene)
     }
 
     /// Simulates one frame (endless mode: within the budget, see the module notes).

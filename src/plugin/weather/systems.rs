@@ -12,7 +12,8 @@ use super::{
     CollisionMeshAsset, CollisionMeshLoaderError, DEFAULT_BOX_FRAME, SIM_MS_SMOOTHING, WeatherEffect,
     WeatherEffectState, WeatherParticles, WeatherScene, WeatherSettings, WeatherStats,
 };
-use crate::effects::simulation::{WETNESS_SNAPSHOT_INTERVAL, prepare_scene};
+use crate::effects::simulation::{SimulationSetup, WETNESS_SNAPSHOT_INTERVAL, prepare_scene};
+use crate::effects::volume::Footprint;
 use crate::mesh::CollisionMesh;
 use crate::plugin::{
     BakedLoaderError, BakedWeather, DynamicSplats, PresetLoaderError, SplatCloud, SplatCloudInstance, SplatLoaderError,
@@ -70,8 +71,8 @@ impl BuildKey {
 enum SceneDraw {
     /// The asset as it is.
     Instance,
-    /// A darkened copy (wetting effects).
-    Darkened,
+    /// A weathered copy (effects that wet or cover the scene).
+    Weathered,
 }
 
 /// A scene made ready for simulation (cached across preset changes).
@@ -79,6 +80,7 @@ struct Prepared {
     key: SceneKey,
     frame: SimFrame,
     stationary: Vec<Vec3>,
+    footprint: Option<Footprint>,
     mesh: Option<CollisionMesh>,
 }
 
@@ -295,15 +297,15 @@ pub(super) fn build_effects(
                 );
             }
         }
-        match WeatherRun::new(
+        let setup = SimulationSetup {
             preset,
-            prepared.frame,
-            &prepared.stationary,
-            prepared.mesh.clone(),
-            effect.seed,
-            key.budget,
-            baked_effect.map(|b| b.dynamics.clone()),
-        ) {
+            frame: prepared.frame,
+            stationary: &prepared.stationary,
+            mesh: prepared.mesh.clone(),
+            footprint: prepared.footprint.clone(),
+            seed: effect.seed,
+        };
+        match WeatherRun::new(setup, key.budget, baked_effect.map(|b| b.dynamics.clone())) {
             Ok(run) => {
                 info!(
                     "weather effect {entity}: {} on a {}³ grid, {} stationary Gaussians{}",
@@ -354,17 +356,17 @@ fn prepare(
     mesh: Option<&CollisionMesh>,
     up: Option<UpAxis>,
 ) -> Result<Prepared, SceneError> {
-    let (frame, stationary) = match scene {
+    let (frame, stationary, footprint) = match scene {
         Some(scene) => {
             let p = prepare_scene(&scene.cloud, mesh, &GroundOptions { up, ..GroundOptions::default() })?;
-            (p.frame, p.stationary)
+            (p.frame, p.stationary, p.footprint)
         }
         None => {
             let (rotation, origin, scale, translation) = DEFAULT_BOX_FRAME;
-            (SimFrame::from_parts(rotation, origin, scale, translation)?, Vec::new())
+            (SimFrame::from_parts(rotation, origin, scale, translation)?, Vec::new(), None)
         }
     };
-    Ok(Prepared { key, frame, stationary, mesh: mesh.cloned() })
+    Ok(Prepared { key, frame, stationary, footprint, mesh: mesh.cloned() })
 }
 
 /// The components of an effect's particles child.
@@ -447,7 +449,7 @@ pub(super) fn publish(
             }
         }
         let handle = effect.scene.as_ref().filter(|_| effect.draw_scene);
-        let wanted = handle.map(|_| if run.has_wetness() { SceneDraw::Darkened } else { SceneDraw::Instance });
+        let wanted = handle.map(|_| if run.changes_scene() { SceneDraw::Weathered } else { SceneDraw::Instance });
         if state.scene_child.map(|(_, d)| d) != wanted {
             if let Some((child, _)) = state.scene_child.take()
                 && let Ok(mut c) = commands.get_entity(child)
@@ -458,20 +460,20 @@ pub(super) fn publish(
                 let mut child = commands.spawn((Name::new("weather scene"), WeatherScene, ChildOf(entity)));
                 match draw {
                     SceneDraw::Instance => child.insert(SplatCloudInstance(h.clone())),
-                    SceneDraw::Darkened => child.insert(DynamicSplats::default()),
+                    SceneDraw::Weathered => child.insert(DynamicSplats::default()),
                 };
                 state.scene_child = Some((child.id(), draw));
                 state.scene_frame = None;
             }
         }
-        if let (Some((child, SceneDraw::Darkened)), Some(h)) = (state.scene_child, handle) {
+        if let (Some((child, SceneDraw::Weathered)), Some(h)) = (state.scene_child, handle) {
             let frame = run.frames_done();
             let due = state.scene_frame.is_none_or(|f| frame >= f + SCENE_REFRESH_FRAMES);
             if due
                 && let Some(scene) = scenes.get(h)
                 && let Ok(mut s) = splats.get_mut(child)
             {
-                s.cloud = run.darkened_scene(&scene.cloud);
+                s.cloud = run.weathered_scene(&scene.cloud);
                 state.scene_frame = Some(frame);
             }
         }

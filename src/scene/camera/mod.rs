@@ -4,11 +4,13 @@
 //! `u = fx·p.x/p.z + cx`, `v = fy·p.y/p.z + cy`.
 //!
 //! Submodules: [`json`] (INRIA `cameras.json`), [`path`] (orbits, keyframed paths, the paper's
-//! evaluation trajectories).
+//! evaluation trajectories), [`eye`] (the walk-in view of a scene without cameras).
 
+pub mod eye;
 pub mod json;
 pub mod path;
 
+pub use eye::EyeOrbit;
 pub use json::{CameraError, NamedCamera, read_cameras, write_cameras};
 pub use path::{CameraPath, EVALUATION_TRAJECTORIES, evaluation_trajectories, orbit, scene_cameras_covering};
 

@@ -40,7 +40,7 @@ const COVERING_MARGIN: f32 = 1.05;
 
 /// A camera at `eye` looking at `target` with `up` up in the image; when the view is along
 /// `up`, any horizontal direction serves as the image's up.
-fn look_at_any(eye: Vec3, target: Vec3, up: Vec3, width: u32, height: u32, fov_y: f32) -> Camera {
+pub(crate) fn look_at_any(eye: Vec3, target: Vec3, up: Vec3, width: u32, height: u32, fov_y: f32) -> Camera {
     let forward = (target - eye).normalize_or_zero();
     let up = if forward.cross(up.normalize_or_zero()).length() < 1e-4 { up.any_orthonormal_vector() } else { up };
     Camera::look_at(eye, target, up, width, height, fov_y)
