@@ -87,22 +87,12 @@ fn demo_uses_the_cameras_json_beside_the_scene() {
     let ply = scene_dir.join("point_cloud/scene.ply");
     let s = |p: &Path| p.to_string_lossy().into_owned();
     ok(&["demo-scene", "--out", &s(&ply), "--gaussians", "5000"]);
-    let out = s(&dir.path().join("out"));
-    let eye_text = ok(&[
-        "demo",
-        "--scene",
-        &s(&ply),
-        "--up",
-        "+y",
-        "--frames",
-        "2",
-        "--every",
-        "2",
-        "--size",
-        "64x48",
-        "--out",
-        &out,
-    ]);
+    let (scene_arg, out_arg) = (s(&ply), s(&dir.path().join("out")));
+    let demo = || {
+        let args = ["--scene", &scene_arg, "--up", "+y", "--frames", "2", "--every", "2", "--size", "64x48"];
+        ok(&[&["demo"], &args[..], &["--out", &out_arg]].concat())
+    };
+    let eye_text = demo();
     assert!(eye_text.contains("views:      an orbit at eye height inside the scene"), "{eye_text}");
     let cams: Vec<NamedCamera> = (0..4)
         .map(|i| {
@@ -116,21 +106,7 @@ fn demo_uses_the_cameras_json_beside_the_scene() {
         })
         .collect();
     write_cameras(scene_dir.join("cameras.json"), &cams).expect("cameras.json");
-    let text = ok(&[
-        "demo",
-        "--scene",
-        &s(&ply),
-        "--up",
-        "+y",
-        "--frames",
-        "2",
-        "--every",
-        "2",
-        "--size",
-        "64x48",
-        "--out",
-        &out,
-    ]);
+    let text = demo();
     assert!(
         text.contains("views:      the ring of the training cameras in") && text.contains("cameras.json"),
         "{text}"
