@@ -138,11 +138,6 @@ impl Footprint {
         let hi = at(0.0, 1.0) * (1.0 - t.x) + at(1.0, 1.0) * t.x;
         lo * (1.0 - t.y) + hi * t.y
     }
-
-    /// Fraction of the columns that are covered.
-    pub fn covered_fraction(&self) -> f32 {
-        self.covered.iter().filter(|&&c| c).count() as f32 / self.covered.len() as f32
-    }
 }
 
 fn cell_of(res: u32, xz: Vec2) -> Option<usize> {
