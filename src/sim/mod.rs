@@ -33,6 +33,8 @@
 
 pub mod blocks;
 pub mod constitutive;
+#[cfg(feature = "gpu")]
+pub mod gpu;
 pub mod grid;
 pub mod kernel;
 pub mod material;

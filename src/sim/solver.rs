@@ -382,7 +382,7 @@ impl MpmSolver {
     }
 
     /// The block key of a particle at `x`, or [`KEY_LEFT`] when its stencil is off the grid.
-    fn key_of(&self, x: Vec3) -> u32 {
+    pub(super) fn key_of(&self, x: Vec3) -> u32 {
         if stencil_inside(x, self.inv_dx, self.n) { self.bins.key(stencil_base(x, self.inv_dx)) } else { KEY_LEFT }
     }
 
@@ -391,6 +391,8 @@ impl MpmSolver {
     #[cfg(test)]
     pub(super) fn p2g(&mut self, dt: f32) {
         self.records_dt = None; // the tests edit the particle arrays directly
+        self.collect_left();
+        self.bins.bin(&self.particles.key);
         self.p2g_scatter(dt);
         self.bins.gather(&mut self.grid.nodes, self.n);
     }
@@ -612,6 +614,29 @@ impl MpmSolver {
     }
 
     // ---- read access -------------------------------------------------------------------
+
+    /// Takes a frame computed elsewhere (the GPU solver, which wrote the particle arrays):
+    /// the particles that left are deactivated and the frame's step is recorded.
+    #[cfg(feature = "gpu")]
+    pub(super) fn finish_external_frame(&mut self, left: &[usize], dt: f32, substeps: u32) {
+        self.records_dt = None;
+        for &i in left {
+            self.particles.active[i] = false;
+            self.particles.key[i] = KEY_INACTIVE;
+        }
+        for i in 0..self.particles.len() {
+            if self.particles.active[i] {
+                self.particles.key[i] = self.key_of(self.particles.x[i]);
+            }
+        }
+        self.last_dt = dt;
+        self.last_substeps = substeps;
+    }
+
+    /// The registered materials, by [`MaterialId`] index.
+    pub fn materials(&self) -> &[MaterialParams] {
+        &self.materials
+    }
 
     /// The settings.
     pub fn config(&self) -> &SolverConfig {

@@ -1,0 +1,108 @@
+//! The GPU MLS-MPM solver against the CPU solver in the same run: particle-substeps per
+//! second for a block of falling snow on the 64³ grid (ground plane, dispersed airborne
+//! phase, the presets' solver settings), and the time of each GPU kernel.
+//!
+//! `cargo bench --bench gpu_mpm` (feature `gpu`, on by default). Env: `BSW_BENCH_PARTICLES`
+//! (comma-separated counts, default `20000,100000`), `BSW_BENCH_FRAMES` (3). On a machine
+//! without a GPU it runs on whatever adapter wgpu finds (lavapipe here): recorded, not judged.
+//! Results go into BENCHMARKS.md by hand.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use bevy_splat_weather::glam::Vec3;
+use bevy_splat_weather::rng::SplitMix64;
+use bevy_splat_weather::sim::gpu::{GpuContext, GpuSolver};
+use bevy_splat_weather::sim::{MaterialParams, MpmSolver, SolverConfig};
+
+fn env_list(key: &str, default: &str) -> Vec<usize> {
+    std::env::var(key)
+        .unwrap_or_else(|_| default.to_string())
+        .split(',')
+        .filter_map(|s| s.trim().parse().ok())
+        .collect()
+}
+
+fn snow_block(n: usize) -> MpmSolver {
+    let config = SolverConfig {
+        resolution: 64,
+        gravity: Vec3::new(0.0, -9.8, 0.0),
+        ground_height: Some(0.05),
+        walls: true,
+        dispersed: true,
+    };
+    let mut s = MpmSolver::new(config).expect("solver");
+    let snow = s.add_material(MaterialParams::paper_snow()).expect("snow");
+    let mut rng = SplitMix64::new(1);
+    let xs: Vec<Vec3> =
+        (0..n).map(|_| Vec3::new(rng.range_f32(0.1, 0.9), rng.range_f32(0.3, 0.9), rng.range_f32(0.1, 0.9))).collect();
+    let vs = vec![Vec3::new(0.0, -0.5, 0.0); n];
+    s.add_particles(&xs, &vs, snow).expect("particles");
+    s
+}
+
+fn main() {
+    let context = match GpuContext::headless() {
+        Ok(c) => Arc::new(c),
+        Err(e) => {
+            println!("gpu_mpm: skipped: {e}");
+            return;
+        }
+    };
+    let frames = env_list("BSW_BENCH_FRAMES", "3").first().copied().unwrap_or(3).max(1);
+    println!("GPU MLS-MPM vs the CPU solver, 64³, snow, {frames} frames of 4 ms; adapter: {}", context.adapter);
+    println!(
+        "{:>9} {:>10} {:>14} {:>14} {:>7} {:>9} {:>9} {:>9}",
+        "particles", "substeps", "CPU Mp·s/s", "GPU Mp·s/s", "GPU/CPU", "P2G ms", "grid ms", "G2P ms"
+    );
+    for n in env_list("BSW_BENCH_PARTICLES", "20000,100000") {
+        let mut cpu = snow_block(n);
+        let mut gpu = GpuSolver::from_cpu(context.clone(), &cpu).expect("upload");
+        // Warm up both (first dispatches compile pipelines in the driver).
+        cpu.step_frame(4e-3).expect("cpu");
+        gpu.step_frame(4e-3).expect("gpu");
+        let t = Instant::now();
+        let mut cpu_substeps = 0u64;
+        for _ in 0..frames {
+            cpu_substeps += u64::from(cpu.step_frame(4e-3).expect("cpu").substeps);
+        }
+        let cpu_rate = (n as f64 * cpu_substeps as f64) / t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let mut gpu_substeps = 0u64;
+        for _ in 0..frames {
+            gpu_substeps += u64::from(gpu.step_frame(4e-3).expect("gpu"));
+        }
+        gpu.finish().expect("finish");
+        let gpu_rate = (n as f64 * gpu_substeps as f64) / t.elapsed().as_secs_f64();
+        let time = |f: &mut dyn FnMut()| {
+            let reps = 5;
+            let t = Instant::now();
+            for _ in 0..reps {
+                f();
+            }
+            t.elapsed().as_secs_f64() * 1e3 / f64::from(reps)
+        };
+        let dt = 3e-4;
+        let p2g = time(&mut || gpu.p2g_only(dt).expect("p2g"));
+        let grid = time(&mut || {
+            gpu.grid_update_only(dt);
+            gpu.finish().expect("finish");
+        });
+        let g2p = time(&mut || {
+            gpu.g2p_only(dt);
+            gpu.finish().expect("finish");
+        });
+        println!(
+            "{n:>9} {gpu_substeps:>10} {:>14.2} {:>14.2} {:>7.2} {p2g:>9.2} {grid:>9.2} {g2p:>9.2}",
+            cpu_rate / 1e6,
+            gpu_rate / 1e6,
+            gpu_rate / cpu_rate
+        );
+        println!(
+            "{:>9} sustained at 60 frames/s × 13 substeps: CPU {:.0} particles, GPU {:.0} particles",
+            "",
+            cpu_rate / 780.0,
+            gpu_rate / 780.0
+        );
+    }
+}

@@ -1,0 +1,113 @@
+//! The MLS-MPM solver on the GPU (feature `gpu`, `wgpu` 29 — the same as Bevy 0.19's): the
+//! particle state in storage buffers, the substep as three WGSL kernels, each the twin of a
+//! CPU pass that is its reference in the tests (`sim::gpu::tests`):
+//!
+//! | kernel | WGSL | CPU twin |
+//! |---|---|---|
+//! | P2G scatter | `shaders/mpm_p2g.wgsl` | `MpmSolver::p2g_scatter` + gather |
+//! | grid update | `shaders/mpm_grid.wgsl` | `sim::grid::update_node` |
+//! | G2P + constitutive | `shaders/mpm_g2p.wgsl` | `MpmSolver::g2p`, `sim::constitutive`, `sim::svd` |
+//! | signal speed (CFL) | `shaders/mpm_g2p.wgsl` `max_speed` | `MpmSolver::cfl_dt` |
+//!
+//! A [`GpuSolver`] starts from a CPU [`MpmSolver`] (its particles, materials, static scene
+//! mass and settings), so one setup feeds both and the GPU run is compared with the CPU run.
+//! Particle state, structure of arrays: `x` (xyz, w = Jp), `v`, `C`, `F`, `τ` (3×3, 48-byte
+//! stride), and a flag word (material index, active, left). Seven storage buffers per kernel
+//! at most, within wgpu's default limit of eight.
+//!
+//! **P2G: fixed-point atomics, chosen over a sorted gather.** WGSL has no `f32` atomics, so
+//! each P2G term is rounded to a multiple of a unit and added as an `i32` ([`fixed`]). A
+//! gather over block-sorted particles (as dimforge's slosh does) needs a GPU sort every
+//! substep; the scatter needs none, its sums are order-independent (deterministic), and the
+//! rounding error is bounded and far below the solver's own (see [`fixed`]). The choice is
+//! not yet backed by a measured comparison of both on lavapipe.
+//!
+//! Substeps: [`GpuSolver::step_frame`] takes the CPU's rule (`max(⌈frame_dt / dt_cfl⌉, the
+//! reference count)`) with the largest signal speed reduced on the GPU (one 4-byte read per
+//! frame).
+
+pub mod fixed;
+mod solver;
+#[cfg(test)]
+mod tests;
+
+pub use solver::{GpuParticles, GpuSolver};
+
+use super::MpmSolver;
+
+/// Errors of the GPU solver.
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    /// No adapter (GPU or software Vulkan) could be opened.
+    #[error("no GPU adapter: {0}")]
+    NoAdapter(String),
+    /// The adapter refused the device.
+    #[error("GPU device: {0}")]
+    Device(String),
+    /// More materials than the kernels' table holds.
+    #[error("{0} materials: the GPU solver holds at most {max}", max = solver::MAX_MATERIALS)]
+    TooManyMaterials(usize),
+    /// A buffer would exceed the device's binding limit.
+    #[error("{what}: {bytes} bytes exceed the device's storage-binding limit of {limit} bytes")]
+    TooLarge {
+        /// Which buffer.
+        what: &'static str,
+        /// Its size.
+        bytes: u64,
+        /// The device limit.
+        limit: u64,
+    },
+    /// A P2G sum did not fit its fixed-point range; the substep's grid is unusable.
+    #[error("P2G fixed-point overflow (a node held more than {capacity} particle masses or momentum units)")]
+    Overflow {
+        /// The range that overflowed, in particle masses.
+        capacity: f64,
+    },
+    /// Reading a buffer back failed.
+    #[error("GPU read-back: {0}")]
+    ReadBack(String),
+    /// The frame length or substep count is unusable.
+    #[error("GPU solver: {0}")]
+    Step(String),
+}
+
+/// A headless `wgpu` device and queue.
+pub struct GpuContext {
+    /// The device.
+    pub device: wgpu::Device,
+    /// Its queue.
+    pub queue: wgpu::Queue,
+    /// The adapter's name and backend, for logs.
+    pub adapter: String,
+}
+
+impl GpuContext {
+    /// Opens the best adapter there is (a GPU, or software Vulkan such as lavapipe) with the
+    /// default limits.
+    pub fn headless() -> Result<Self, GpuError> {
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let options = wgpu::RequestAdapterOptions {
+            power_preference: wgpu::PowerPreference::HighPerformance,
+            ..Default::default()
+        };
+        let adapter = futures_lite::future::block_on(instance.request_adapter(&options))
+            .map_err(|e| GpuError::NoAdapter(e.to_string()))?;
+        let info = adapter.get_info();
+        let descriptor = wgpu::DeviceDescriptor {
+            label: Some("bevy_splat_weather MPM"),
+            required_limits: wgpu::Limits::default(),
+            ..Default::default()
+        };
+        let (device, queue) = futures_lite::future::block_on(adapter.request_device(&descriptor))
+            .map_err(|e| GpuError::Device(e.to_string()))?;
+        Ok(Self { device, queue, adapter: format!("{} ({:?})", info.name, info.backend) })
+    }
+}
+
+impl GpuSolver {
+    /// A GPU solver holding a copy of `cpu`'s state (particles, materials, static mass,
+    /// settings) on `context`'s device.
+    pub fn from_cpu(context: std::sync::Arc<GpuContext>, cpu: &MpmSolver) -> Result<Self, GpuError> {
+        solver::upload(context, cpu, cpu.len())
+    }
+}

@@ -1,0 +1,675 @@
+//! Buffers, pipelines and the substep loop of [`GpuSolver`] (see the module notes of
+//! [`super`]).
+
+use std::sync::Arc;
+
+use bytemuck::{Pod, Zeroable};
+use glam::{Mat3, Vec3, Vec4};
+use wgpu::util::DeviceExt;
+
+use super::{GpuContext, GpuError, fixed};
+use crate::sim::material::{MaterialKind, MaterialParams};
+use crate::sim::solver::{CONTACT_CELLS, MAX_SUBSTEPS_PER_FRAME, REFERENCE_DT_PER_DX};
+use crate::sim::{CFL, MpmSolver, SolverConfig};
+
+/// Materials the kernels' uniform table holds.
+pub const MAX_MATERIALS: usize = 8;
+/// Threads per workgroup of every kernel (`WORKGROUP` in the WGSL).
+const WORKGROUP: u32 = 64;
+/// Workgroups per dispatch at most (the kernels loop with a grid stride beyond it).
+const MAX_GROUPS: u32 = 65_535;
+/// `NO_GROUND` of the WGSL: the ground height when there is no plane.
+const NO_GROUND: f32 = -1.0e30;
+const FLAG_ACTIVE: u32 = 0x8000_0000;
+const FLAG_LEFT: u32 = 0x4000_0000;
+const MATERIAL_MASK: u32 = 0xffff;
+
+const COMMON: &str = include_str!("../../../shaders/mpm_common.wgsl");
+const P2G: &str = include_str!("../../../shaders/mpm_p2g.wgsl");
+const GRID: &str = include_str!("../../../shaders/mpm_grid.wgsl");
+const G2P: &str = include_str!("../../../shaders/mpm_g2p.wgsl");
+
+/// `Params` of the WGSL.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct Params {
+    n: u32,
+    count: u32,
+    walls: u32,
+    dispersed: u32,
+    dx: f32,
+    inv_dx: f32,
+    dt: f32,
+    stress_scale: f32,
+    gravity: [f32; 4],
+    mass_unit: f32,
+    momentum_unit: f32,
+    contact_cells: f32,
+    p_vol: f32,
+}
+
+/// `Material` of the WGSL.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct GpuMaterial {
+    kind: u32,
+    mu0: f32,
+    lambda0: f32,
+    density: f32,
+    hardening: f32,
+    critical_compression: f32,
+    critical_stretch: f32,
+    alpha: f32,
+}
+
+impl From<&MaterialParams> for GpuMaterial {
+    fn from(m: &MaterialParams) -> Self {
+        let kind = match m.kind {
+            MaterialKind::Snow => 0,
+            MaterialKind::Water => 1,
+            MaterialKind::Sand => 2,
+            MaterialKind::Stationary => 3,
+        };
+        Self {
+            kind,
+            mu0: m.mu0,
+            lambda0: m.lambda0,
+            density: m.density,
+            hardening: m.hardening,
+            critical_compression: m.critical_compression,
+            critical_stretch: m.critical_stretch,
+            alpha: m.alpha,
+        }
+    }
+}
+
+/// A 3×3 matrix as WGSL stores it: three columns of 16 bytes.
+fn mat_to_gpu(m: &Mat3) -> [f32; 12] {
+    let (a, b, c) = (m.x_axis, m.y_axis, m.z_axis);
+    [a.x, a.y, a.z, 0.0, b.x, b.y, b.z, 0.0, c.x, c.y, c.z, 0.0]
+}
+
+fn mat_from_gpu(m: &[f32]) -> Mat3 {
+    Mat3::from_cols(Vec3::new(m[0], m[1], m[2]), Vec3::new(m[4], m[5], m[6]), Vec3::new(m[8], m[9], m[10]))
+}
+
+/// The particle state read back from the GPU (index order, as uploaded).
+#[derive(Debug, Clone, Default)]
+pub struct GpuParticles {
+    /// Positions, m.
+    pub x: Vec<Vec3>,
+    /// Velocities, m/s.
+    pub v: Vec<Vec3>,
+    /// APIC affine velocities.
+    pub c: Vec<Mat3>,
+    /// Elastic deformation gradients.
+    pub f: Vec<Mat3>,
+    /// Plastic states.
+    pub jp: Vec<f32>,
+    /// Kirchhoff stresses of the last constitutive update.
+    pub tau: Vec<Mat3>,
+    /// Whether each particle is still simulated.
+    pub active: Vec<bool>,
+    /// Whether each particle left the grid.
+    pub left: Vec<bool>,
+}
+
+/// A CPU solver's particle state in the kernels' layout, padded to `capacity` particles
+/// (the padding inactive).
+struct ParticleArrays {
+    x: Vec<[f32; 4]>,
+    v: Vec<[f32; 4]>,
+    c: Vec<[f32; 12]>,
+    f: Vec<[f32; 12]>,
+    tau: Vec<[f32; 12]>,
+    flags: Vec<u32>,
+}
+
+impl ParticleArrays {
+    fn of(cpu: &MpmSolver, capacity: usize) -> Self {
+        let p = &cpu.particles;
+        let pad = capacity.saturating_sub(p.len());
+        let vec4 = |v: &[Vec3], w: &dyn Fn(usize) -> f32| -> Vec<[f32; 4]> {
+            let mut out: Vec<[f32; 4]> = v.iter().enumerate().map(|(i, a)| [a.x, a.y, a.z, w(i)]).collect();
+            out.resize(out.len() + pad, [0.0; 4]);
+            out
+        };
+        let mats = |m: &[Mat3]| -> Vec<[f32; 12]> {
+            let mut out: Vec<[f32; 12]> = m.iter().map(mat_to_gpu).collect();
+            out.resize(out.len() + pad, mat_to_gpu(&Mat3::IDENTITY));
+            out
+        };
+        let mut flags: Vec<u32> = (0..p.len())
+            .map(|i| (p.material[i].index() as u32 & MATERIAL_MASK) | if p.active[i] { FLAG_ACTIVE } else { 0 })
+            .collect();
+        flags.resize(flags.len() + pad, 0);
+        Self {
+            x: vec4(&p.x, &|i| p.jp[i]),
+            v: vec4(&p.v, &|_| 0.0),
+            c: mats(&p.c),
+            f: mats(&p.f),
+            tau: mats(&p.tau),
+            flags,
+        }
+    }
+}
+
+/// The MLS-MPM solver on the GPU (module notes of [`super`]).
+pub struct GpuSolver {
+    ctx: Arc<GpuContext>,
+    /// Particles the buffers hold room for.
+    capacity: usize,
+    static_mass: wgpu::Buffer,
+    config: SolverConfig,
+    params: Params,
+    particle_mass: f32,
+    params_buf: wgpu::Buffer,
+    x: wgpu::Buffer,
+    v: wgpu::Buffer,
+    c: wgpu::Buffer,
+    f: wgpu::Buffer,
+    tau: wgpu::Buffer,
+    flags: wgpu::Buffer,
+    grid: wgpu::Buffer,
+    grid_v: wgpu::Buffer,
+    status: wgpu::Buffer,
+    p2g: Kernel,
+    grid_update: Kernel,
+    g2p: Kernel,
+    max_speed: Kernel,
+    svd_check: Kernel,
+    last_substeps: u32,
+    last_dt_cfl: f32,
+}
+
+/// One compute pipeline and the bind group it runs with.
+struct Kernel {
+    pipeline: wgpu::ComputePipeline,
+    bind_group: wgpu::BindGroup,
+}
+
+/// Binding kinds of a kernel's layout.
+#[derive(Clone, Copy)]
+enum Slot {
+    Uniform,
+    Read,
+    Write,
+}
+
+fn layout(device: &wgpu::Device, label: &str, slots: &[Slot]) -> wgpu::BindGroupLayout {
+    let entries: Vec<wgpu::BindGroupLayoutEntry> = slots
+        .iter()
+        .enumerate()
+        .map(|(i, slot)| wgpu::BindGroupLayoutEntry {
+            binding: i as u32,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty: match slot {
+                    Slot::Uniform => wgpu::BufferBindingType::Uniform,
+                    Slot::Read => wgpu::BufferBindingType::Storage { read_only: true },
+                    Slot::Write => wgpu::BufferBindingType::Storage { read_only: false },
+                },
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        })
+        .collect();
+    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(label), entries: &entries })
+}
+
+fn kernel(
+    device: &wgpu::Device,
+    module: &wgpu::ShaderModule,
+    entry: &str,
+    slots: &[Slot],
+    buffers: &[&wgpu::Buffer],
+) -> Kernel {
+    let bgl = layout(device, entry, slots);
+    let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some(entry),
+        bind_group_layouts: &[Some(&bgl)],
+        immediate_size: 0,
+    });
+    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(entry),
+        layout: Some(&pipeline_layout),
+        module,
+        entry_point: Some(entry),
+        compilation_options: Default::default(),
+        cache: None,
+    });
+    let entries: Vec<wgpu::BindGroupEntry> = buffers
+        .iter()
+        .enumerate()
+        .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
+        .collect();
+    let bind_group =
+        device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(entry), layout: &bgl, entries: &entries });
+    Kernel { pipeline, bind_group }
+}
+
+fn module(device: &wgpu::Device, label: &str, body: &str) -> wgpu::ShaderModule {
+    let source = format!("{COMMON}\n{body}");
+    device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(label),
+        source: wgpu::ShaderSource::Wgsl(source.into()),
+    })
+}
+
+/// Workgroups for `items` threads (the kernels loop beyond [`MAX_GROUPS`]).
+fn groups(items: usize) -> u32 {
+    (items.div_ceil(WORKGROUP as usize) as u32).clamp(1, MAX_GROUPS)
+}
+
+/// Builds the GPU state from a CPU solver.
+pub(super) fn upload(ctx: Arc<GpuContext>, cpu: &MpmSolver, capacity: usize) -> Result<GpuSolver, GpuError> {
+    let device = &ctx.device;
+    let config = *cpu.config();
+    let materials: Vec<MaterialParams> = cpu.materials().to_vec();
+    if materials.len() > MAX_MATERIALS {
+        return Err(GpuError::TooManyMaterials(materials.len()));
+    }
+    let p = &cpu.particles;
+    let count = p.len();
+    let capacity = capacity.max(count).max(1);
+    let limit = device.limits().max_storage_buffer_binding_size;
+    let mat_bytes = (capacity * 48) as u64;
+    if mat_bytes > limit {
+        return Err(GpuError::TooLarge { what: "particle matrices", bytes: mat_bytes, limit });
+    }
+    let n = config.resolution;
+    let grid_bytes = (n * n * n * 16) as u64;
+    if grid_bytes > limit {
+        return Err(GpuError::TooLarge { what: "grid", bytes: grid_bytes, limit });
+    }
+    let dx = 1.0 / n as f32;
+    let p_vol = dx * dx * dx;
+    let particle_mass = materials.iter().map(|m| m.density * p_vol).fold(0.0f32, f32::max);
+    let (mass_unit, momentum_unit) = fixed::units(particle_mass);
+    let params = Params {
+        n: n as u32,
+        count: count as u32,
+        walls: u32::from(config.walls),
+        dispersed: u32::from(config.dispersed),
+        dx,
+        inv_dx: n as f32,
+        dt: 0.0,
+        stress_scale: 0.0,
+        gravity: config.gravity.extend(config.ground_height.unwrap_or(NO_GROUND)).to_array(),
+        mass_unit,
+        momentum_unit,
+        contact_cells: CONTACT_CELLS,
+        p_vol,
+    };
+    let mut table = [GpuMaterial::zeroed(); MAX_MATERIALS];
+    for (slot, m) in table.iter_mut().zip(&materials) {
+        *slot = m.into();
+    }
+    let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST;
+    let init = |label: &str, contents: &[u8], usage: wgpu::BufferUsages| {
+        // wgpu refuses empty bindings: at least one element.
+        let padded;
+        let contents = if contents.is_empty() {
+            padded = vec![0u8; 64];
+            &padded[..]
+        } else {
+            contents
+        };
+        device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage })
+    };
+    let state = ParticleArrays::of(cpu, capacity);
+    let params_buf =
+        init("mpm params", bytemuck::bytes_of(&params), wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST);
+    let materials_buf = init("mpm materials", bytemuck::cast_slice(&table), wgpu::BufferUsages::UNIFORM);
+    let x = init("mpm x", bytemuck::cast_slice(&state.x), storage);
+    let v = init("mpm v", bytemuck::cast_slice(&state.v), storage);
+    let c = init("mpm C", bytemuck::cast_slice(&state.c), storage);
+    let f = init("mpm F", bytemuck::cast_slice(&state.f), storage);
+    let tau = init("mpm tau", bytemuck::cast_slice(&state.tau), storage);
+    let flags_buf = init("mpm flags", bytemuck::cast_slice(&state.flags), storage);
+    let grid = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("mpm grid sums"),
+        size: grid_bytes,
+        usage: storage,
+        mapped_at_creation: false,
+    });
+    let grid_v = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("mpm grid velocities"),
+        size: grid_bytes,
+        usage: storage,
+        mapped_at_creation: false,
+    });
+    let static_mass = init("mpm static mass", bytemuck::cast_slice(cpu.static_mass().mass()), storage);
+    let status = init("mpm status", bytemuck::cast_slice(&[0u32; 4]), storage);
+
+    use Slot::{Read, Uniform, Write};
+    // Shader or pipeline errors come back as a `GpuError`, not as wgpu's panicking handler.
+    let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let p2g_module = module(device, "mpm_p2g", P2G);
+    let grid_module = module(device, "mpm_grid", GRID);
+    let g2p_module = module(device, "mpm_g2p", G2P);
+    let p2g = kernel(
+        device,
+        &p2g_module,
+        "p2g",
+        &[Uniform, Uniform, Read, Read, Read, Read, Read, Write, Write],
+        &[&params_buf, &materials_buf, &x, &v, &c, &tau, &flags_buf, &grid, &status],
+    );
+    let grid_update = kernel(
+        device,
+        &grid_module,
+        "grid_update",
+        &[Uniform, Read, Read, Write],
+        &[&params_buf, &grid, &static_mass, &grid_v],
+    );
+    let g2p_slots = [Uniform, Uniform, Write, Write, Write, Write, Write, Write, Read, Write];
+    let g2p_buffers = [&params_buf, &materials_buf, &x, &v, &c, &f, &tau, &flags_buf, &grid_v, &status];
+    let g2p = kernel(device, &g2p_module, "g2p", &g2p_slots, &g2p_buffers);
+    let max_speed = kernel(device, &g2p_module, "max_speed", &g2p_slots, &g2p_buffers);
+    let svd_check = kernel(device, &g2p_module, "svd_check", &g2p_slots, &g2p_buffers);
+    if let Some(e) = futures_lite::future::block_on(scope.pop()) {
+        return Err(GpuError::Device(format!("the MPM kernels do not build: {e}")));
+    }
+    Ok(GpuSolver {
+        ctx: ctx.clone(),
+        capacity,
+        static_mass,
+        config,
+        params,
+        particle_mass,
+        params_buf,
+        x,
+        v,
+        c,
+        f,
+        tau,
+        flags: flags_buf,
+        grid,
+        grid_v,
+        status,
+        p2g,
+        grid_update,
+        g2p,
+        max_speed,
+        svd_check,
+        last_substeps: 0,
+        last_dt_cfl: f32::INFINITY,
+    })
+}
+
+impl GpuSolver {
+    /// Loads `cpu`'s current state (particles, static mass) into the buffers, growing them
+    /// (to twice the particles) when they are too small.
+    pub fn sync_from(&mut self, cpu: &MpmSolver) -> Result<(), GpuError> {
+        let count = cpu.particles.len();
+        if count > self.capacity {
+            *self = upload(self.ctx.clone(), cpu, 2 * count)?;
+            return Ok(());
+        }
+        let state = ParticleArrays::of(cpu, count);
+        let q = &self.ctx.queue;
+        if count > 0 {
+            q.write_buffer(&self.x, 0, bytemuck::cast_slice(&state.x));
+            q.write_buffer(&self.v, 0, bytemuck::cast_slice(&state.v));
+            q.write_buffer(&self.c, 0, bytemuck::cast_slice(&state.c));
+            q.write_buffer(&self.f, 0, bytemuck::cast_slice(&state.f));
+            q.write_buffer(&self.tau, 0, bytemuck::cast_slice(&state.tau));
+            q.write_buffer(&self.flags, 0, bytemuck::cast_slice(&state.flags));
+        }
+        q.write_buffer(&self.static_mass, 0, bytemuck::cast_slice(cpu.static_mass().mass()));
+        self.params.count = count as u32;
+        q.write_buffer(&self.params_buf, 0, bytemuck::bytes_of(&self.params));
+        Ok(())
+    }
+
+    /// Writes the GPU's particle state into `cpu`'s arrays; returns the indices of the
+    /// particles that left the grid (now inactive).
+    pub fn write_back(&self, cpu: &mut MpmSolver) -> Result<Vec<usize>, GpuError> {
+        let g = self.particles()?;
+        let p = &mut cpu.particles;
+        let n = p.len().min(g.x.len());
+        let left: Vec<usize> = (0..n).filter(|&i| g.left[i] && p.active[i]).collect();
+        p.x[..n].copy_from_slice(&g.x[..n]);
+        p.v[..n].copy_from_slice(&g.v[..n]);
+        p.c[..n].copy_from_slice(&g.c[..n]);
+        p.f[..n].copy_from_slice(&g.f[..n]);
+        p.jp[..n].copy_from_slice(&g.jp[..n]);
+        p.tau[..n].copy_from_slice(&g.tau[..n]);
+        Ok(left)
+    }
+
+    /// One frame of `cpu` on the GPU: its state in, [`step_frame`](Self::step_frame), its
+    /// state back, and the frame's report as [`MpmSolver::step_frame`] gives it. (The weather
+    /// driver's emission, freezing and snapping stay on the CPU between frames for now.)
+    pub fn run_frame(&mut self, cpu: &mut MpmSolver, frame_dt: f32) -> Result<crate::sim::FrameReport, GpuError> {
+        self.sync_from(cpu)?;
+        let substeps = self.step_frame(frame_dt)?;
+        let left = self.write_back(cpu)?;
+        let dt = frame_dt / substeps as f32;
+        cpu.finish_external_frame(&left, dt, substeps);
+        Ok(crate::sim::FrameReport { substeps, dt, dt_cfl: self.last_dt_cfl, left })
+    }
+
+    /// Waits until the GPU has finished everything submitted (benchmarks).
+    pub fn finish(&self) -> Result<(), GpuError> {
+        self.ctx
+            .device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map(|_| ())
+            .map_err(|e| GpuError::ReadBack(e.to_string()))
+    }
+
+    /// The adapter this solver runs on.
+    pub fn adapter(&self) -> &str {
+        &self.ctx.adapter
+    }
+
+    /// Particles held (active or not).
+    pub fn len(&self) -> usize {
+        self.params.count as usize
+    }
+
+    /// Whether there are no particles.
+    pub fn is_empty(&self) -> bool {
+        self.params.count == 0
+    }
+
+    /// Substeps of the last frame.
+    pub fn last_substeps(&self) -> u32 {
+        self.last_substeps
+    }
+
+    fn set_dt(&mut self, dt: f32) {
+        self.params.dt = dt;
+        self.params.stress_scale = dt * self.params.p_vol * 4.0 * self.params.inv_dx * self.params.inv_dx;
+        self.ctx.queue.write_buffer(&self.params_buf, 0, bytemuck::bytes_of(&self.params));
+    }
+
+    fn dispatch(&self, encoder: &mut wgpu::CommandEncoder, k: &Kernel, items: usize) {
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
+        pass.set_pipeline(&k.pipeline);
+        pass.set_bind_group(0, &k.bind_group, &[]);
+        pass.dispatch_workgroups(groups(items), 1, 1);
+    }
+
+    fn nodes(&self) -> usize {
+        (self.params.n as usize).pow(3)
+    }
+
+    /// Records one substep: clear the sums, P2G, grid update, G2P.
+    fn encode_substep(&self, encoder: &mut wgpu::CommandEncoder) {
+        encoder.clear_buffer(&self.grid, 0, None);
+        let count = self.len();
+        self.dispatch(encoder, &self.p2g, count);
+        self.dispatch(encoder, &self.grid_update, self.nodes());
+        self.dispatch(encoder, &self.g2p, count);
+    }
+
+    /// Runs `k` substeps of `dt` seconds and returns the status words (overflow, max speed).
+    pub fn substeps(&mut self, k: u32, dt: f32) -> Result<(), GpuError> {
+        self.set_dt(dt);
+        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+        for _ in 0..k {
+            self.encode_substep(&mut encoder);
+        }
+        self.ctx.queue.submit([encoder.finish()]);
+        self.check_overflow()
+    }
+
+    /// The largest signal speed max(c(h(Jp)), |v|) of the active particles, m/s.
+    pub fn max_speed(&mut self) -> Result<f32, GpuError> {
+        self.ctx.queue.write_buffer(&self.status, 4, bytemuck::bytes_of(&0u32));
+        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+        self.dispatch(&mut encoder, &self.max_speed, self.len());
+        self.ctx.queue.submit([encoder.finish()]);
+        let status: Vec<u32> = self.read(&self.status, 16)?;
+        Ok(f32::from_bits(status[1]))
+    }
+
+    /// Advances one frame in CFL-bounded substeps, by the CPU's rule
+    /// (`MpmSolver::step_frame`): `max(⌈frame_dt / dt_cfl⌉, ⌊frame_dt / (0.02 dx)⌋ + 1)`.
+    pub fn step_frame(&mut self, frame_dt: f32) -> Result<u32, GpuError> {
+        if !(frame_dt.is_finite() && frame_dt > 0.0) {
+            return Err(GpuError::Step(format!("frame length {frame_dt} s: must be finite and positive")));
+        }
+        let speed = self.max_speed()?;
+        let dt_cfl = if speed > 0.0 { CFL * self.params.dx / speed } else { f32::INFINITY };
+        self.last_dt_cfl = dt_cfl;
+        let reference = (f64::from(frame_dt) / (REFERENCE_DT_PER_DX * f64::from(self.params.dx))).floor() + 1.0;
+        let needed = (f64::from(frame_dt) / f64::from(dt_cfl)).ceil().max(reference);
+        if needed.is_nan() || needed > f64::from(MAX_SUBSTEPS_PER_FRAME) {
+            return Err(GpuError::Step(format!("{needed} substeps needed, at most {MAX_SUBSTEPS_PER_FRAME}")));
+        }
+        let k = needed as u32;
+        self.substeps(k, frame_dt / k as f32)?;
+        self.last_substeps = k;
+        Ok(k)
+    }
+
+    fn check_overflow(&self) -> Result<(), GpuError> {
+        let status: Vec<u32> = self.read(&self.status, 16)?;
+        if status[0] != 0 {
+            return Err(GpuError::Overflow { capacity: fixed::mass_capacity() });
+        }
+        Ok(())
+    }
+
+    /// Copies `bytes` of `buffer` back to the host.
+    fn read<T: Pod>(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<T>, GpuError> {
+        let device = &self.ctx.device;
+        let staging = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("mpm read-back"),
+            size: bytes,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut encoder = device.create_command_encoder(&Default::default());
+        encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, bytes);
+        self.ctx.queue.submit([encoder.finish()]);
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.map_async(wgpu::MapMode::Read, .., move |r| {
+            let _ = tx.send(r);
+        });
+        device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::ReadBack(e.to_string()))?;
+        rx.recv().map_err(|e| GpuError::ReadBack(e.to_string()))?.map_err(|e| GpuError::ReadBack(e.to_string()))?;
+        let data = bytemuck::pod_collect_to_vec::<u8, T>(&staging.get_mapped_range(..));
+        staging.unmap();
+        Ok(data)
+    }
+
+    /// The particle state, read back.
+    pub fn particles(&self) -> Result<GpuParticles, GpuError> {
+        let n = self.len();
+        if n == 0 {
+            return Ok(GpuParticles::default());
+        }
+        let vec4 = (n * 16) as u64;
+        let mat = (n * 48) as u64;
+        let x: Vec<[f32; 4]> = self.read(&self.x, vec4)?;
+        let v: Vec<[f32; 4]> = self.read(&self.v, vec4)?;
+        let mats = |b: &wgpu::Buffer| -> Result<Vec<Mat3>, GpuError> {
+            Ok(self.read::<f32>(b, mat)?.chunks_exact(12).map(mat_from_gpu).collect())
+        };
+        let flags: Vec<u32> = self.read(&self.flags, (n * 4) as u64)?;
+        Ok(GpuParticles {
+            x: x.iter().map(|a| Vec3::new(a[0], a[1], a[2])).collect(),
+            jp: x.iter().map(|a| a[3]).collect(),
+            v: v.iter().map(|a| Vec3::new(a[0], a[1], a[2])).collect(),
+            c: mats(&self.c)?,
+            f: mats(&self.f)?,
+            tau: mats(&self.tau)?,
+            active: flags.iter().map(|&f| f & FLAG_ACTIVE != 0).collect(),
+            left: flags.iter().map(|&f| f & FLAG_LEFT != 0).collect(),
+        })
+    }
+
+    /// The grid after the last grid update: `xyz` velocity, `w` the node's static mass.
+    pub fn grid_velocities(&self) -> Result<Vec<Vec4>, GpuError> {
+        let raw: Vec<[f32; 4]> = self.read(&self.grid_v, (self.nodes() * 16) as u64)?;
+        Ok(raw.into_iter().map(Vec4::from_array).collect())
+    }
+
+    /// The P2G sums of the last substep, converted from fixed point: `xyz` momentum, `w` mass.
+    pub fn grid_sums(&self) -> Result<Vec<Vec4>, GpuError> {
+        let raw: Vec<[i32; 4]> = self.read(&self.grid, (self.nodes() * 16) as u64)?;
+        let (mu, qu) = (self.params.mass_unit, self.params.momentum_unit);
+        Ok(raw
+            .into_iter()
+            .map(|[a, b, c, m]| Vec4::new(a as f32 * qu, b as f32 * qu, c as f32 * qu, m as f32 * mu))
+            .collect())
+    }
+
+    /// The fixed-point units (mass, momentum) and the particle mass they were chosen for.
+    pub fn units(&self) -> (f32, f32, f32) {
+        (self.params.mass_unit, self.params.momentum_unit, self.particle_mass)
+    }
+
+    /// The settings this solver was built with.
+    pub fn config(&self) -> &SolverConfig {
+        &self.config
+    }
+
+    /// Replaces the grid velocities (`xyz`; `w` the static mass) with `nodes` (kernel tests:
+    /// G2P on the CPU's grid).
+    #[cfg(test)]
+    pub(super) fn write_grid_velocities(&self, nodes: &[Vec4]) {
+        self.ctx.queue.write_buffer(&self.grid_v, 0, bytemuck::cast_slice(nodes));
+    }
+
+    /// Runs only P2G for a substep of `dt` (kernel tests).
+    pub fn p2g_only(&mut self, dt: f32) -> Result<(), GpuError> {
+        self.set_dt(dt);
+        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+        encoder.clear_buffer(&self.grid, 0, None);
+        self.dispatch(&mut encoder, &self.p2g, self.len());
+        self.ctx.queue.submit([encoder.finish()]);
+        self.check_overflow()
+    }
+
+    /// Runs only the grid update on the current sums (kernel tests).
+    pub fn grid_update_only(&mut self, dt: f32) {
+        self.set_dt(dt);
+        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+        self.dispatch(&mut encoder, &self.grid_update, self.nodes());
+        self.ctx.queue.submit([encoder.finish()]);
+    }
+
+    /// Runs only G2P on the current grid velocities (kernel tests).
+    pub fn g2p_only(&mut self, dt: f32) {
+        self.set_dt(dt);
+        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+        self.dispatch(&mut encoder, &self.g2p, self.len());
+        self.ctx.queue.submit([encoder.finish()]);
+    }
+
+    /// The WGSL SVD of every particle's `F` (kernel tests): `(U, σ, V)` per particle. The
+    /// particles' `C`, `τ` and `v` buffers are overwritten.
+    pub fn svd_of_deformations(&mut self) -> Result<Vec<(Mat3, Vec3, Mat3)>, GpuError> {
+        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+        self.dispatch(&mut encoder, &self.svd_check, self.len());
+        self.ctx.queue.submit([encoder.finish()]);
+        let p = self.particles()?;
+        Ok((0..self.len()).map(|i| (p.c[i], p.v[i], p.tau[i])).collect())
+    }
+}
