@@ -76,6 +76,39 @@ fn effects_lists_presets_and_rejects_unknown_names() {
     assert!(e.contains("hail") && e.contains("snowfall"), "{e}");
 }
 
+/// `simulate --backend gpu` writes a trajectory that `sim-stats` reads, with the same
+/// emission as the CPU run; an unknown backend is refused.
+#[test]
+fn simulate_on_the_gpu_backend_writes_the_same_kind_of_trajectory() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let s = |p: &Path| p.to_string_lossy().into_owned();
+    let e = fails(&["simulate", "--backend", "tpu", "--frames", "1", "--out", &s(&dir.path().join("x.wtraj"))]);
+    assert!(e.contains("--backend tpu") && e.contains("cpu or gpu"), "{e}");
+    if !cfg!(feature = "gpu") {
+        return;
+    }
+    let mut emitted = Vec::new();
+    for backend in ["cpu", "gpu"] {
+        let out = dir.path().join(format!("{backend}.wtraj"));
+        let args = ["simulate", "--frames", "6", "--seed", "2", "--backend", backend, "--out", &s(&out)];
+        let run = cli(&args);
+        let text = String::from_utf8_lossy(&run.stdout).into_owned();
+        if backend == "gpu" && !run.status.success() {
+            let err = String::from_utf8_lossy(&run.stderr);
+            assert!(!common::in_ci() && err.contains("no GPU adapter"), "{err}");
+            eprintln!("skipping the GPU run: {err}");
+            return;
+        }
+        assert!(run.status.success(), "{backend}: {}", String::from_utf8_lossy(&run.stderr));
+        assert_eq!(backend == "gpu", text.contains("backend:  MPM on the GPU"), "{text}");
+        let stats = ok(&["sim-stats", &s(&out)]);
+        assert!(stats.contains("totals: 6 frames"), "{stats}");
+        let at = text.find(" emitted").expect("emitted");
+        emitted.push(text[..at].rsplit(' ').next().unwrap_or_default().to_string());
+    }
+    assert_eq!(emitted[0], emitted[1], "the same emitter on both backends");
+}
+
 /// A scene with a `cameras.json` beside it is seen from its training cameras' ring.
 #[test]
 fn demo_uses_the_cameras_json_beside_the_scene() {

@@ -74,6 +74,10 @@ pub enum SimulationError {
     /// The setup is inconsistent.
     #[error("simulation setup: {0}")]
     Setup(String),
+    /// The GPU solver failed.
+    #[cfg(feature = "gpu")]
+    #[error("{0}")]
+    Gpu(#[from] crate::sim::gpu::GpuError),
 }
 
 /// What the driver needs.
@@ -175,6 +179,9 @@ pub struct WeatherSimulation {
     prev: Vec<Vec3>,
     frame_index: u32,
     totals: SimulationTotals,
+    /// The GPU solver the frames run on, if any ([`WeatherSimulation::use_gpu`]).
+    #[cfg(feature = "gpu")]
+    gpu: Option<crate::sim::gpu::GpuSolver>,
 }
 
 /// The solver material of a preset.
@@ -236,7 +243,26 @@ impl WeatherSimulation {
             prev: Vec::new(),
             frame_index: 0,
             totals: SimulationTotals::default(),
+            #[cfg(feature = "gpu")]
+            gpu: None,
         })
+    }
+
+    /// Runs the MPM substeps of every following frame on the GPU of `context` (emission,
+    /// freezing and snapping stay on the CPU, which holds the particles between frames).
+    #[cfg(feature = "gpu")]
+    pub fn use_gpu(&mut self, context: std::sync::Arc<crate::sim::gpu::GpuContext>) -> Result<(), SimulationError> {
+        self.gpu = Some(crate::sim::gpu::GpuSolver::from_cpu(context, &self.solver)?);
+        Ok(())
+    }
+
+    /// The frame's MPM substeps, on the GPU when [`use_gpu`](Self::use_gpu) was called.
+    fn step_solver(&mut self) -> Result<crate::sim::FrameReport, SimulationError> {
+        #[cfg(feature = "gpu")]
+        if let Some(gpu) = self.gpu.as_mut() {
+            return Ok(gpu.run_frame(&mut self.solver, self.preset.frame_dt)?);
+        }
+        Ok(self.solver.step_frame(self.preset.frame_dt)?)
     }
 
     /// The next frame's index.
@@ -306,7 +332,7 @@ impl WeatherSimulation {
         let f = self.frame_index;
         let emitted = self.emit(f)?;
         let entering = self.solver.active_count() as u64;
-        let report = self.solver.step_frame(self.preset.frame_dt)?;
+        let report = self.step_solver()?;
         let (freezes, left_box) = self.freeze_and_snap(f)?;
         let removed = left_box + report.left.len();
         // Compact (drop frozen and departed particles); `prev` becomes this frame's end.

@@ -85,6 +85,10 @@ enum Command {
         /// Output trajectory.
         #[arg(long, default_value = "out/simulation.wtraj")]
         out: PathBuf,
+        /// Where the MPM substeps run: `cpu`, or `gpu` (a headless wgpu device; emission,
+        /// freezing and snapping stay on the CPU). Both write the same kind of .wtraj.
+        #[arg(long, default_value = "cpu")]
+        backend: String,
     },
     /// Extract a collision mesh from a splat scene (depth maps → sparse TSDF → marching cubes)
     /// and write it as .glb or .ply.
@@ -130,9 +134,11 @@ fn main() -> ExitCode {
         Command::Info { file: None } => info_demo(),
         Command::Convert { input, output, drop_non_finite } => convert(&input, &output, drop_non_finite),
         Command::Effects { name, ron } => show_effects(name.as_deref(), ron),
-        Command::Simulate { scene, effect, mesh, frames, seed, up, out } => {
-            load_scene(scene.as_deref(), mesh.as_deref(), up.as_deref())
-                .and_then(|loaded| simulate(&loaded, &effect, frames, seed, &out))
+        Command::Simulate { scene, effect, mesh, frames, seed, up, out, backend } => {
+            parse_backend(&backend).and_then(|gpu| {
+                let loaded = load_scene(scene.as_deref(), mesh.as_deref(), up.as_deref())?;
+                simulate(&loaded, &effect, frames, seed, &out, gpu)
+            })
         }
         Command::Render(args) => render_cmd::run(&args).map(|_| ()),
         Command::Demo(args) => demo_cmd::run(&args),
@@ -386,8 +392,39 @@ pub fn run_header(scene: &LoadedScene, sim: &WeatherSimulation, preset: &EffectP
     header
 }
 
+/// `--backend cpu|gpu`: whether the MPM runs on the GPU.
+fn parse_backend(text: &str) -> Result<bool> {
+    match text {
+        "cpu" => Ok(false),
+        "gpu" if cfg!(feature = "gpu") => Ok(true),
+        "gpu" => bail!("--backend gpu: this build has no GPU solver (build with the `gpu` feature)"),
+        other => bail!("--backend {other}: expected cpu or gpu"),
+    }
+}
+
+/// Moves `sim`'s MPM onto a headless GPU device; returns the adapter's name.
+#[cfg(feature = "gpu")]
+fn simulate_on_gpu(sim: &mut WeatherSimulation) -> Result<String> {
+    let context = bevy_splat_weather::sim::gpu::GpuContext::headless()?;
+    let name = context.adapter.clone();
+    sim.use_gpu(std::sync::Arc::new(context))?;
+    Ok(name)
+}
+
+#[cfg(not(feature = "gpu"))]
+fn simulate_on_gpu(_: &mut WeatherSimulation) -> Result<String> {
+    bail!("this build has no GPU solver")
+}
+
 /// `simulate`: run the effect on a loaded scene and write the trajectory.
-pub fn simulate(scene: &LoadedScene, effect: &str, frames: Option<u32>, seed: u64, out: &Path) -> Result<()> {
+pub fn simulate(
+    scene: &LoadedScene,
+    effect: &str,
+    frames: Option<u32>,
+    seed: u64,
+    out: &Path,
+    gpu: bool,
+) -> Result<()> {
     let started = Instant::now();
     let mut preset = load_preset_arg(effect)?;
     if let Some(f) = frames {
@@ -409,6 +446,9 @@ pub fn simulate(scene: &LoadedScene, effect: &str, frames: Option<u32>, seed: u6
     );
     let mut sim = new_simulation(scene, &preset, seed)?;
     println!("emission: {}", emission_line(&preset, &sim));
+    if gpu {
+        println!("backend:  MPM on the GPU: {}", simulate_on_gpu(&mut sim)?);
+    }
     let header = run_header(scene, &sim, &preset, seed);
     ensure_parent(out)?;
     let mut writer = TrajectoryFileWriter::create(out, &header)?;
