@@ -1,8 +1,11 @@
 //! Live weather on a splat scene, in a window.
 //!
 //! ```text
-//! cargo run --release --features window --example snowfall [-- SCENE.ply [MESH.glb]]
+//! cargo run --release --features window --example snowfall [-- [--backend auto|cpu|gpu] SCENE.ply [MESH.glb]]
 //! ```
+//!
+//! `--backend` picks where the MPM runs (`WeatherBackend`; default `auto`: the GPU solver on
+//! a hardware adapter, else the CPU); the panel shows which.
 //!
 //! Without arguments it snows on the embedded demo scene (a park corner) with its exact
 //! collision mesh; with a splat file (`.ply`, `.splat`, `.spz`) and optionally a collision mesh
@@ -28,8 +31,8 @@ use bevy_egui::input::EguiWantsInput;
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
 use bevy_splat_weather::mesh::{CollisionMesh, load_collision_mesh};
 use bevy_splat_weather::plugin::{
-    CollisionMeshAsset, EndlessSettings, SplatCloud, SplatWeatherPlugin, WeatherEffect, WeatherPreset, WeatherSettings,
-    WeatherStats,
+    CollisionMeshAsset, EndlessSettings, SplatCloud, SplatWeatherPlugin, WeatherBackend, WeatherEffect, WeatherPreset,
+    WeatherSettings, WeatherStats,
 };
 use bevy_splat_weather::scene::demo::{DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::scene::ground::UpAxis;
@@ -51,7 +54,9 @@ const FRAME_MS_SMOOTHING: f32 = 0.05;
 const LOG_EVERY_FRAMES: u32 = 30;
 
 fn main() -> anyhow::Result<()> {
-    let scene = Scene::from_args(std::env::args().skip(1).collect())?;
+    let (backend, args) = backend_arg(std::env::args().skip(1).collect())?;
+    let mut scene = Scene::from_args(args)?;
+    scene.backend = backend;
     let mut app = App::new();
     app.add_plugins((
         DefaultPlugins.set(WindowPlugin {
@@ -74,9 +79,24 @@ fn main() -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `--backend auto|cpu|gpu` out of the arguments, and the rest.
+fn backend_arg(mut args: Vec<String>) -> anyhow::Result<(WeatherBackend, Vec<String>)> {
+    let Some(at) = args.iter().position(|a| a == "--backend") else { return Ok((WeatherBackend::Auto, args)) };
+    let value = args.get(at + 1).cloned().unwrap_or_default();
+    let backend = match value.as_str() {
+        "auto" => WeatherBackend::Auto,
+        "cpu" => WeatherBackend::Cpu,
+        "gpu" => WeatherBackend::Gpu,
+        other => anyhow::bail!("--backend {other}: expected auto, cpu or gpu"),
+    };
+    args.drain(at..(at + 2).min(args.len()));
+    Ok((backend, args))
+}
+
 /// The scene to snow on, read before the app starts.
 #[derive(Resource)]
 struct Scene {
+    backend: WeatherBackend,
     cloud: SplatCloud,
     mesh: Option<CollisionMesh>,
     up: Option<UpAxis>,
@@ -90,6 +110,7 @@ impl Scene {
         let Some(path) = args.first() else {
             let demo = build_demo_scene(&DemoSceneOptions::default());
             return Ok(Self {
+                backend: WeatherBackend::Auto,
                 mesh: Some(CollisionMesh::new(demo.mesh)?),
                 cloud: SplatCloud { cloud: demo.cloud, format: SplatFormat::InriaPly },
                 up: Some(UpAxis::PosY),
@@ -105,6 +126,7 @@ impl Scene {
             None => (Vec3::ZERO, 5.0),
         };
         Ok(Self {
+            backend: WeatherBackend::Auto,
             cloud: SplatCloud { cloud: loaded.cloud, format: loaded.format },
             mesh,
             up: None,
@@ -185,6 +207,7 @@ fn setup(
                 up: scene.up,
                 seed: 1,
                 endless: Some(EndlessSettings::default()),
+                backend: scene.backend,
                 draw_scene: true,
                 ..WeatherEffect::new(presets[0].clone())
             },
@@ -290,6 +313,7 @@ fn panel(
         ui.label(format!("moving: {}   settled: {}", stats.live, stats.collided));
         ui.label(format!("recycled: {}   frame: {}", stats.recycled, stats.frame));
         ui.label(format!("sim: {:.1} ms/frame ({} substeps)", stats.sim_ms_mean, stats.substeps));
+        ui.label(format!("MPM: {}", stats.backend));
         ui.label(format!("render: {:.1} ms/frame ({:.1} fps)", frame.ms, 1e3 / frame.ms.max(1e-3)));
         if let Some(e) = &stats.last_error {
             ui.colored_label(egui::Color32::from_rgb(230, 80, 60), e);

@@ -425,3 +425,45 @@ fn a_baked_effect_plays_its_networks_after_every_step() {
     assert!(got == want, "the plugin drew {} Gaussians, the core's baked playback {}", got.len(), want.len());
     assert!(got != composer.weather_gaussians(), "the networks changed the weather");
 }
+
+/// `WeatherBackend::Gpu` runs the MPM on the GPU (lavapipe here) and follows the CPU effect
+/// with the same seed; `Auto` skips a software adapter and says why.
+#[test]
+fn the_gpu_backend_runs_the_effect_and_auto_skips_software_adapters() {
+    use bevy_splat_weather::plugin::WeatherBackend;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut preset = small_snow(30, 1_000);
+    preset.appearance.active.warmup_frames = 0;
+    std::fs::write(dir.path().join("snow.weather.ron"), preset.to_ron_string()).expect("write");
+    let mut app = app(dir.path());
+    let handle: Handle<WeatherPreset> = app.world().resource::<AssetServer>().load("snow.weather.ron");
+    let spawn = |app: &mut App, backend| {
+        app.world_mut().spawn(WeatherEffect { seed: 7, backend, ..WeatherEffect::new(handle.clone()) }).id()
+    };
+    let (cpu, gpu, auto) = (
+        spawn(&mut app, WeatherBackend::Cpu),
+        spawn(&mut app, WeatherBackend::Gpu),
+        spawn(&mut app, WeatherBackend::Auto),
+    );
+    run_until(&mut app, "30 frames", |app| stats(app, gpu).frame >= 30 && stats(app, cpu).frame >= 30);
+    let (c, g, a) = (stats(&app, cpu), stats(&app, gpu), stats(&app, auto));
+    eprintln!("backends: {:?} / {:?} / {:?}", c.backend, g.backend, a.backend);
+    assert_eq!(c.backend, "CPU");
+    if !g.backend.starts_with("GPU: ") {
+        assert!(!in_ci(), "CI=true but the GPU backend fell back: {}", g.backend);
+        eprintln!("skipping the GPU comparison: {}", g.backend);
+        return;
+    }
+    if g.backend.contains("llvmpipe") {
+        assert!(a.backend.starts_with("CPU (") && a.backend.contains("software adapter"), "{}", a.backend);
+    }
+    assert_eq!(c.frame, g.frame, "both step on the same ticks");
+    assert_eq!(c.emitted, g.emitted, "the same emitter");
+    let near = |x: usize, y: usize| (x as f64 - y as f64).abs() <= 0.03 * x.max(y) as f64 + 2.0;
+    assert!(near(c.live, g.live) && near(c.particles_drawn, g.particles_drawn), "{c:?} vs {g:?}");
+    assert!(g.last_error.is_none() && g.running, "{g:?}");
+}
+
+fn in_ci() -> bool {
+    std::env::var("CI").is_ok_and(|v| v == "true")
+}

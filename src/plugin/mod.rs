@@ -26,8 +26,8 @@ pub use splats::{DynamicSplats, SplatCloudInstance};
 pub use weather::{
     CollisionMeshAsset, CollisionMeshLoader, CollisionMeshLoaderError, DEFAULT_BOX_FRAME, DEFAULT_PARTICLE_BUDGET,
     EndlessSettings, MOVING_SHARE_WHEN_ACCUMULATING, RECYCLE_SLACK_DIVISOR, SCENE_REFRESH_FRAMES, SIM_MS_SMOOTHING,
-    WeatherEffect, WeatherEffectState, WeatherParticles, WeatherPlugin, WeatherScene, WeatherSettings, WeatherStats,
-    WeatherSystems,
+    WeatherBackend, WeatherEffect, WeatherEffectState, WeatherParticles, WeatherPlugin, WeatherScene, WeatherSettings,
+    WeatherStats, WeatherSystems,
 };
 
 pub use assets::{

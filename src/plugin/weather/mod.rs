@@ -98,6 +98,9 @@ pub struct WeatherEffect {
     /// Wind added to every emitted particle's initial velocity, scene units per second,
     /// applied live (particles already in the air keep their velocity).
     pub wind: Vec3,
+    /// Where the MPM substeps run (chosen when the effect is built; logged, and shown in
+    /// [`WeatherStats::backend`]).
+    pub backend: WeatherBackend,
     /// Also draw the scene: a child with the scene's [`SplatCloudInstance`](crate::plugin::SplatCloudInstance),
     /// or, for an effect that wets surfaces (rain), a [`DynamicSplats`] child with the
     /// darkened scene. Leave it off when the scene is drawn by another entity.
@@ -117,6 +120,7 @@ impl WeatherEffect {
             endless: None,
             intensity: 1.0,
             wind: Vec3::ZERO,
+            backend: WeatherBackend::Auto,
             draw_scene: false,
         }
     }
@@ -127,6 +131,21 @@ impl WeatherEffect {
     pub fn baked(baked: Handle<BakedWeather>) -> Self {
         Self { baked: Some(baked), ..Self::new(Handle::default()) }
     }
+}
+
+/// Where a [`WeatherEffect`]'s MPM substeps run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum WeatherBackend {
+    /// The GPU solver when a hardware adapter opens (the crate built with feature `gpu`),
+    /// otherwise the CPU solver; a software adapter such as lavapipe is slower than the CPU
+    /// solver and is not chosen.
+    #[default]
+    Auto,
+    /// The CPU solver.
+    Cpu,
+    /// The GPU solver on any adapter, software ones included (the CPU solver, with a
+    /// warning, when none opens).
+    Gpu,
 }
 
 /// Endless mode's settings.
@@ -172,6 +191,8 @@ pub struct WeatherStats {
     pub particles_drawn: usize,
     /// Solver substeps of the last frame.
     pub substeps: u32,
+    /// Where the MPM runs: `CPU`, or `GPU: <adapter>`, with the reason of an automatic choice.
+    pub backend: String,
     /// Wall-clock milliseconds of the last simulated frame.
     pub sim_ms: f32,
     /// Exponential moving average of `sim_ms` (weight [`SIM_MS_SMOOTHING`] on the newest).

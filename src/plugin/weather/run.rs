@@ -88,6 +88,12 @@ impl WeatherRun {
         })
     }
 
+    /// Runs the MPM substeps on the GPU of `context` from the next frame on.
+    #[cfg(feature = "gpu")]
+    pub fn use_gpu(&mut self, context: std::sync::Arc<crate::sim::gpu::GpuContext>) -> Result<(), SimulationError> {
+        self.sim.use_gpu(context)
+    }
+
     /// Sets the emission intensity (factor on particles per batch) and the wind, scene units
     /// per second, both taking effect from the next batch.
     pub fn set_controls(&mut self, intensity: f32, wind_scene: Vec3) {

@@ -9,7 +9,7 @@ use bevy::prelude::*;
 
 use super::run::WeatherRun;
 use super::{
-    CollisionMeshAsset, CollisionMeshLoaderError, DEFAULT_BOX_FRAME, SIM_MS_SMOOTHING, WeatherEffect,
+    CollisionMeshAsset, CollisionMeshLoaderError, DEFAULT_BOX_FRAME, SIM_MS_SMOOTHING, WeatherBackend, WeatherEffect,
     WeatherEffectState, WeatherParticles, WeatherScene, WeatherSettings, WeatherStats,
 };
 use crate::effects::simulation::{SimulationSetup, WETNESS_SNAPSHOT_INTERVAL, prepare_scene};
@@ -40,6 +40,7 @@ struct BuildKey {
     scene: SceneKey,
     seed: u64,
     budget: Option<usize>,
+    backend: WeatherBackend,
 }
 
 /// What the prepared scene depends on.
@@ -62,6 +63,7 @@ impl BuildKey {
             },
             seed: effect.seed,
             budget: effect.endless.map(|e| e.particle_budget),
+            backend: effect.backend,
         }
     }
 }
@@ -239,6 +241,7 @@ pub(super) fn build_effects(
     mut fixed: ResMut<Time<Fixed>>,
     assets: EffectAssets,
     mut effects: Query<(Entity, &WeatherEffect, &mut WeatherEffectState, &mut WeatherStats)>,
+    mut gpu: Local<GpuSlot>,
 ) {
     let EffectAssets { presets, baked, scenes, meshes } = &assets;
     for (entity, effect, mut state, mut stats) in &mut effects {
@@ -306,7 +309,8 @@ pub(super) fn build_effects(
             seed: effect.seed,
         };
         match WeatherRun::new(setup, key.budget, baked_effect.map(|b| b.dynamics.clone())) {
-            Ok(run) => {
+            Ok(mut run) => {
+                let backend = choose_backend(entity, effect.backend, &mut gpu, &mut run);
                 info!(
                     "weather effect {entity}: {} on a {}³ grid, {} stationary Gaussians{}",
                     preset.name,
@@ -321,6 +325,7 @@ pub(super) fn build_effects(
                     preset: preset.name.clone(),
                     baked: baked_effect.map(|b| format!("{} steps, {}", b.metadata.steps, b.metadata.guidance)),
                     running: true,
+                    backend,
                     builds: stats.builds + 1,
                     particles_drawn: stats.particles_drawn,
                     ..WeatherStats::default()
@@ -335,6 +340,57 @@ pub(super) fn build_effects(
             }
             Err(e) => fail(entity, state, &mut stats, key, format!("cannot build the simulation: {e}")),
         }
+    }
+}
+
+/// The GPU device the effects share, opened on first need (`None` inside: it did not open).
+#[derive(Default)]
+pub(super) struct GpuSlot {
+    #[cfg(feature = "gpu")]
+    opened: Option<Result<std::sync::Arc<crate::sim::gpu::GpuContext>, String>>,
+}
+
+/// Moves `run` onto the GPU when `wanted` asks for it and a suitable adapter opens; returns
+/// the [`WeatherStats::backend`] text and logs the choice with its reason.
+fn choose_backend(entity: Entity, wanted: WeatherBackend, slot: &mut GpuSlot, run: &mut WeatherRun) -> String {
+    if wanted == WeatherBackend::Cpu {
+        return "CPU".to_string();
+    }
+    #[cfg(feature = "gpu")]
+    {
+        let opened = slot.opened.get_or_insert_with(|| {
+            crate::sim::gpu::GpuContext::headless().map(std::sync::Arc::new).map_err(|e| e.to_string())
+        });
+        let chosen = match opened {
+            Err(e) => Err(format!("no GPU: {e}")),
+            Ok(ctx) if wanted == WeatherBackend::Auto && ctx.software => {
+                Err(format!("{} is a software adapter, slower than the CPU solver", ctx.adapter))
+            }
+            Ok(ctx) => run.use_gpu(ctx.clone()).map(|()| ctx.adapter.clone()).map_err(|e| e.to_string()),
+        };
+        match chosen {
+            Ok(adapter) => {
+                info!("weather effect {entity}: MPM on the GPU ({adapter})");
+                format!("GPU: {adapter}")
+            }
+            Err(why) => {
+                if wanted == WeatherBackend::Gpu {
+                    warn!("weather effect {entity}: GPU backend asked for, running on the CPU: {why}");
+                } else {
+                    info!("weather effect {entity}: MPM on the CPU ({why})");
+                }
+                format!("CPU ({why})")
+            }
+        }
+    }
+    #[cfg(not(feature = "gpu"))]
+    {
+        let _ = (slot, run);
+        let why = "built without the `gpu` feature";
+        if wanted == WeatherBackend::Gpu {
+            warn!("weather effect {entity}: GPU backend asked for, running on the CPU: {why}");
+        }
+        format!("CPU ({why})")
     }
 }
 

@@ -79,6 +79,9 @@ pub struct GpuContext {
     pub queue: wgpu::Queue,
     /// The adapter's name and backend, for logs.
     pub adapter: String,
+    /// Whether the adapter is a software rasteriser on the CPU (e.g. lavapipe): correct, but
+    /// slower than the CPU solver, so automatic backend choices skip it.
+    pub software: bool,
 }
 
 impl GpuContext {
@@ -100,7 +103,8 @@ impl GpuContext {
         };
         let (device, queue) = futures_lite::future::block_on(adapter.request_device(&descriptor))
             .map_err(|e| GpuError::Device(e.to_string()))?;
-        Ok(Self { device, queue, adapter: format!("{} ({:?})", info.name, info.backend) })
+        let software = info.device_type == wgpu::DeviceType::Cpu;
+        Ok(Self { device, queue, adapter: format!("{} ({:?})", info.name, info.backend), software })
     }
 }
 
