@@ -18,6 +18,8 @@
 
 pub mod draw;
 pub mod embedding;
+#[cfg(feature = "gpu")]
+pub mod gpu;
 pub mod mlp;
 pub mod model;
 pub mod optim;

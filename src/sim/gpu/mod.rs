@@ -108,6 +108,30 @@ impl GpuContext {
     }
 }
 
+impl GpuContext {
+    /// Copies the first `bytes` of `buffer` (which needs `COPY_SRC`) back to the host.
+    pub fn read_buffer<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<T>, GpuError> {
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("read-back"),
+            size: bytes,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut encoder = self.device.create_command_encoder(&Default::default());
+        encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, bytes);
+        self.queue.submit([encoder.finish()]);
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.map_async(wgpu::MapMode::Read, .., move |r| {
+            let _ = tx.send(r);
+        });
+        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::ReadBack(e.to_string()))?;
+        rx.recv().map_err(|e| GpuError::ReadBack(e.to_string()))?.map_err(|e| GpuError::ReadBack(e.to_string()))?;
+        let data = bytemuck::pod_collect_to_vec::<u8, T>(&staging.get_mapped_range(..));
+        staging.unmap();
+        Ok(data)
+    }
+}
+
 impl GpuSolver {
     /// A GPU solver holding a copy of `cpu`'s state (particles, materials, static mass,
     /// settings) on `context`'s device.

@@ -1,0 +1,241 @@
+//! The neural-dynamics MLP on the GPU (feature `gpu`): `shaders/dynamics_mlp.wgsl`, the twin
+//! of [`Mlp::forward`], tested against it. The weights of a network (e.g. from a `.baked.ron`)
+//! are uploaded once; each call runs every row (one particle's features) in one dispatch.
+//! The embeddings and the recurrence around it stay on the CPU for now.
+
+use std::sync::Arc;
+
+use bytemuck::{Pod, Zeroable};
+use wgpu::util::DeviceExt;
+
+use super::mlp::{APPEARANCE_OUTPUTS, MOTION_OUTPUTS, Mlp};
+use crate::sim::gpu::{GpuContext, GpuError};
+
+const SHADER: &str = include_str!("../../shaders/dynamics_mlp.wgsl");
+/// `MAX_HIDDEN` of the WGSL: the widest hidden layer the kernel holds.
+pub const MAX_HIDDEN: usize = 256;
+/// Outputs per row: appearance then motion.
+const OUTPUTS: usize = APPEARANCE_OUTPUTS + MOTION_OUTPUTS;
+
+/// `Shape` of the WGSL: sizes and the offsets of each tensor in the weight array.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct Shape {
+    rows: u32,
+    inputs: u32,
+    hidden: u32,
+    motion: u32,
+    w1: u32,
+    b1: u32,
+    w2: u32,
+    b2: u32,
+    wa: u32,
+    ba: u32,
+    wm: u32,
+    bm: u32,
+}
+
+/// A network's weights on the GPU and its inference pipeline.
+pub struct GpuMlp {
+    ctx: Arc<GpuContext>,
+    shape: Shape,
+    weights: wgpu::Buffer,
+    pipeline: wgpu::ComputePipeline,
+    layout: wgpu::BindGroupLayout,
+}
+
+/// One forward pass's outputs, row-major: `rows × 7` and `rows × 6` (zeros without a motion
+/// head).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct GpuOutputs {
+    /// Δσ̃, Δs̃ (3), Δc (3) per row.
+    pub appearance: Vec<f32>,
+    /// Δv (3), ω (3) per row.
+    pub motion: Vec<f32>,
+}
+
+impl GpuMlp {
+    /// Uploads `mlp`'s weights; a hidden layer wider than [`MAX_HIDDEN`] is refused.
+    pub fn new(ctx: Arc<GpuContext>, mlp: &Mlp) -> Result<Self, GpuError> {
+        if mlp.hidden() > MAX_HIDDEN {
+            return Err(GpuError::Step(format!("hidden width {} > {MAX_HIDDEN}", mlp.hidden())));
+        }
+        let mut weights: Vec<f32> = Vec::new();
+        let mut put = |t: &[f32]| {
+            let at = weights.len() as u32;
+            weights.extend_from_slice(t);
+            at
+        };
+        let [l1, l2] = &mlp.backbone;
+        let (w1, b1, w2, b2) = (put(&l1.weight), put(&l1.bias), put(&l2.weight), put(&l2.bias));
+        let (wa, ba) = (put(&mlp.appearance_head.weight), put(&mlp.appearance_head.bias));
+        let (wm, bm) = match &mlp.motion_head {
+            Some(m) => (put(&m.weight), put(&m.bias)),
+            None => (0, 0),
+        };
+        let shape = Shape {
+            rows: 0,
+            inputs: mlp.inputs() as u32,
+            hidden: mlp.hidden() as u32,
+            motion: u32::from(mlp.motion_head.is_some()),
+            w1,
+            b1,
+            w2,
+            b2,
+            wa,
+            ba,
+            wm,
+            bm,
+        };
+        let device = &ctx.device;
+        let weights = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("dynamics weights"),
+            contents: bytemuck::cast_slice(&weights),
+            usage: wgpu::BufferUsages::STORAGE,
+        });
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("dynamics_mlp"),
+            source: wgpu::ShaderSource::Wgsl(SHADER.into()),
+        });
+        let entry = |binding, ty| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer { ty, has_dynamic_offset: false, min_binding_size: None },
+            count: None,
+        };
+        let storage = |read_only| wgpu::BufferBindingType::Storage { read_only };
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("dynamics_mlp"),
+            entries: &[
+                entry(0, wgpu::BufferBindingType::Uniform),
+                entry(1, storage(true)),
+                entry(2, storage(true)),
+                entry(3, storage(false)),
+            ],
+        });
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("dynamics_mlp"),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("dynamics_mlp"),
+            layout: Some(&pipeline_layout),
+            module: &module,
+            entry_point: Some("mlp"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        if let Some(e) = futures_lite::future::block_on(scope.pop()) {
+            return Err(GpuError::Device(format!("the dynamics kernel does not build: {e}")));
+        }
+        Ok(Self { ctx, shape, weights, pipeline, layout })
+    }
+
+    /// The network on `rows` rows of `features` (`rows × inputs`, row-major).
+    pub fn forward(&self, features: &[f32], rows: usize) -> Result<GpuOutputs, GpuError> {
+        let inputs = self.shape.inputs as usize;
+        if features.len() != rows * inputs {
+            return Err(GpuError::Step(format!("{} features for {rows} rows of {inputs}", features.len())));
+        }
+        if rows == 0 {
+            return Ok(GpuOutputs::default());
+        }
+        let device = &self.ctx.device;
+        let shape = Shape { rows: rows as u32, ..self.shape };
+        let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("dynamics shape"),
+            contents: bytemuck::bytes_of(&shape),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let input = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("dynamics features"),
+            contents: bytemuck::cast_slice(features),
+            usage: wgpu::BufferUsages::STORAGE,
+        });
+        let bytes = (rows * OUTPUTS * 4) as u64;
+        let output = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("dynamics outputs"),
+            size: bytes,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("dynamics_mlp"),
+            layout: &self.layout,
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 1, resource: self.weights.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 2, resource: input.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 3, resource: output.as_entire_binding() },
+            ],
+        });
+        let mut encoder = device.create_command_encoder(&Default::default());
+        {
+            let mut pass =
+                encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
+            pass.set_pipeline(&self.pipeline);
+            pass.set_bind_group(0, &bind_group, &[]);
+            pass.dispatch_workgroups((rows.div_ceil(64) as u32).clamp(1, 65_535), 1, 1);
+        }
+        self.ctx.queue.submit([encoder.finish()]);
+        let out: Vec<f32> = self.ctx.read_buffer(&output, bytes)?;
+        let mut result = GpuOutputs {
+            appearance: Vec::with_capacity(rows * APPEARANCE_OUTPUTS),
+            motion: Vec::with_capacity(rows * MOTION_OUTPUTS),
+        };
+        for row in out.chunks_exact(OUTPUTS) {
+            result.appearance.extend_from_slice(&row[..APPEARANCE_OUTPUTS]);
+            result.motion.extend_from_slice(&row[APPEARANCE_OUTPUTS..]);
+        }
+        Ok(result)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::SplitMix64;
+
+    /// The WGSL forward equals `Mlp::forward` to 1e-5 (relative to the outputs' scale) for
+    /// the active network (47 inputs, motion head) and the collided one (35, none), with every
+    /// head made non-zero so each output is exercised.
+    #[test]
+    fn gpu_inference_equals_the_cpu_forward() {
+        let ctx = match GpuContext::headless() {
+            Ok(c) => Arc::new(c),
+            Err(e) => {
+                assert!(!std::env::var("CI").is_ok_and(|v| v == "true"), "CI=true but {e}");
+                eprintln!("skipping: {e}");
+                return;
+            }
+        };
+        let mut rng = SplitMix64::new(3);
+        for (inputs, motion) in [(47, true), (35, false)] {
+            let mut mlp = Mlp::new(inputs, 128, motion, &mut rng);
+            let mut randomise = |t: &mut [f32]| t.iter_mut().for_each(|w| *w = rng.range_f32(-0.2, 0.2));
+            randomise(&mut mlp.appearance_head.weight);
+            randomise(&mut mlp.appearance_head.bias);
+            if let Some(m) = mlp.motion_head.as_mut() {
+                randomise(&mut m.weight);
+                randomise(&mut m.bias);
+            }
+            let rows = 1000;
+            let features: Vec<f32> = (0..rows * inputs).map(|_| rng.range_f32(-1.0, 1.0)).collect();
+            let cpu = mlp.forward(features.clone(), rows);
+            let gpu = GpuMlp::new(ctx.clone(), &mlp).expect("upload").forward(&features, rows).expect("forward");
+            let scale = cpu.appearance.iter().chain(&cpu.motion).fold(0.0f32, |a, b| a.max(b.abs()));
+            let worst = |a: &[f32], b: &[f32]| a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+            let wa = worst(&cpu.appearance, &gpu.appearance);
+            assert!(wa <= 1e-5 * scale, "{inputs}: appearance off by {wa} (scale {scale})");
+            if motion {
+                let wm = worst(&cpu.motion, &gpu.motion);
+                assert!(wm <= 1e-5 * scale, "{inputs}: motion off by {wm}");
+            } else {
+                assert!(gpu.motion.iter().all(|&m| m == 0.0));
+            }
+            assert!(GpuMlp::new(ctx.clone(), &mlp).expect("upload").forward(&features[1..], rows).is_err());
+        }
+    }
+}
