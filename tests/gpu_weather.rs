@@ -111,3 +111,46 @@ fn weather_on_the_gpu_follows_the_cpu_run() {
         assert!(gpu.freezes.iter().all(|e| !mesh.contains(e.position)), "{name}: a particle froze inside the block");
     }
 }
+
+/// A baked effect's inference on the GPU (`BakedPlayback::use_gpu`) draws what the CPU
+/// inference draws: networks with every head non-zero, 40 frames of snowfall.
+#[test]
+fn baked_inference_on_the_gpu_draws_what_the_cpu_draws() {
+    use bevy_splat_weather::dynamics::{BakedPlayback, DynamicsConfig, NeuralDynamics};
+    use bevy_splat_weather::rng::SplitMix64;
+    let Some(ctx) = context() else { return };
+    let preset = small("snowfall", 40);
+    let (header, records) = common::weather::simulate(&preset, 40, 3);
+    let mut dynamics = NeuralDynamics::new(DynamicsConfig::default(), 5);
+    let mut rng = SplitMix64::new(8);
+    let mut randomise = |t: &mut [f32], a: f32| t.iter_mut().for_each(|w| *w = rng.range_f32(-a, a));
+    for mlp in [&mut dynamics.active.mlp, &mut dynamics.collided.mlp] {
+        randomise(&mut mlp.appearance_head.weight, 0.01);
+        randomise(&mut mlp.appearance_head.bias, 0.01);
+        if let Some(m) = mlp.motion_head.as_mut() {
+            randomise(&mut m.weight, 0.01);
+            randomise(&mut m.bias, 0.01);
+        }
+    }
+    let bounds = Some(block().bounds());
+    let mut composer = common::weather::composer(&preset, &header.frame, bounds, header.seed);
+    let mut cpu = BakedPlayback::new(dynamics.clone(), &composer, header.frame);
+    let mut gpu = BakedPlayback::new(dynamics, &composer, header.frame);
+    gpu.use_gpu(ctx).expect("upload the networks");
+    let mut worst = (0.0f32, 0.0f32);
+    for r in &records {
+        composer.push(r);
+        cpu.advance(&composer);
+        gpu.advance(&composer);
+        let (a, b) = (cpu.weather_gaussians(&composer), gpu.weather_gaussians(&composer));
+        assert_eq!(a.len(), b.len());
+        for i in 0..a.len() {
+            worst.0 = worst.0.max((a.positions[i] - b.positions[i]).abs().max_element());
+            worst.1 = worst.1.max((a.opacity_logits[i] - b.opacity_logits[i]).abs());
+        }
+    }
+    assert!(gpu.gpu_error().is_none(), "{:?}", gpu.gpu_error());
+    eprintln!("40 frames: worst |Δx| {:e}, |Δ opacity logit| {:e}", worst.0, worst.1);
+    assert!(worst.0 < 1e-5 && worst.1 < 1e-4, "{worst:?}");
+    assert!(!cpu.is_physics(), "the networks changed the weather");
+}

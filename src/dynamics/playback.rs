@@ -11,6 +11,7 @@
 use glam::Vec3;
 
 use super::draw::{FrameStates, draw_weather, match_ids};
+use super::mlp::Activations;
 use super::model::NeuralDynamics;
 use super::recurrence::{ActiveState, AppearanceDelta, CollidedState, Recurrence};
 use crate::effects::compose::FrameComposer;
@@ -28,6 +29,47 @@ pub struct BakedPlayback {
     ids: Vec<u32>,
     active: Vec<ActiveState>,
     collided: Vec<CollidedState>,
+    /// The networks' inference on the GPU ([`BakedPlayback::use_gpu`]).
+    #[cfg(feature = "gpu")]
+    gpu: Option<std::sync::Arc<GpuNets>>,
+}
+
+/// Both networks on the GPU, and the last error that sent a forward pass back to the CPU.
+#[cfg(feature = "gpu")]
+struct GpuNets {
+    active: super::gpu::GpuMlp,
+    collided: super::gpu::GpuMlp,
+    error: std::sync::Mutex<Option<String>>,
+}
+
+#[cfg(feature = "gpu")]
+impl std::fmt::Debug for GpuNets {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("GpuNets")
+    }
+}
+
+#[cfg(feature = "gpu")]
+impl GpuNets {
+    /// `net`'s forward on the GPU as `Mlp::forward` gives it (no hidden activations kept);
+    /// the CPU's when the GPU fails.
+    fn forward(&self, gpu: &super::gpu::GpuMlp, cpu: &super::mlp::Mlp, rows: Vec<f32>, n: usize) -> Activations {
+        match gpu.forward(&rows, n) {
+            Ok(out) => Activations {
+                rows: n,
+                input: rows,
+                appearance: out.appearance,
+                motion: if cpu.motion_head.is_some() { out.motion } else { Vec::new() },
+                ..Activations::default()
+            },
+            Err(e) => {
+                if let Ok(mut slot) = self.error.lock() {
+                    *slot = Some(e.to_string());
+                }
+                cpu.forward(rows, n)
+            }
+        }
+    }
 }
 
 impl BakedPlayback {
@@ -42,7 +84,28 @@ impl BakedPlayback {
             ids: Vec::new(),
             active: Vec::new(),
             collided: Vec::new(),
+            #[cfg(feature = "gpu")]
+            gpu: None,
         }
+    }
+
+    /// Runs both networks' inference on the GPU of `context` from the next frame on (the
+    /// embeddings and the recurrence stay on the CPU).
+    #[cfg(feature = "gpu")]
+    pub fn use_gpu(
+        &mut self,
+        context: std::sync::Arc<crate::sim::gpu::GpuContext>,
+    ) -> Result<(), crate::sim::gpu::GpuError> {
+        let active = super::gpu::GpuMlp::new(context.clone(), &self.dynamics.active.mlp)?;
+        let collided = super::gpu::GpuMlp::new(context, &self.dynamics.collided.mlp)?;
+        self.gpu = Some(std::sync::Arc::new(GpuNets { active, collided, error: std::sync::Mutex::new(None) }));
+        Ok(())
+    }
+
+    /// The last GPU error that made a frame's inference fall back to the CPU, if any.
+    #[cfg(feature = "gpu")]
+    pub fn gpu_error(&self) -> Option<String> {
+        self.gpu.as_ref().and_then(|g| g.error.lock().ok().and_then(|e| e.clone()))
     }
 
     /// The networks.
@@ -68,7 +131,9 @@ impl BakedPlayback {
                 sim.push((p.position, p.rotation));
             }
         }
-        let tape = self.recurrence.step_active(&self.dynamics, t, prev, &sim, false);
+        let tape = self
+            .recurrence
+            .step_active_with(&self.dynamics, t, prev, &sim, false, &|rows, n| self.forward(true, rows, n));
         let mut next: Vec<ActiveState> =
             frame_active.iter().map(|p| ActiveState::fresh(p.position, p.rotation, Vec3::ZERO)).collect();
         for (k, s) in stepped_at.into_iter().zip(tape.next) {
@@ -80,7 +145,10 @@ impl BakedPlayback {
         let drawn = composer.collided();
         let old = if continuing { self.collided.len().min(drawn.len()) } else { 0 };
         let prev: Vec<CollidedState> = self.collided.drain(..).take(old).collect();
-        let mut collided = self.recurrence.step_collided(&self.dynamics, t, prev, false).next;
+        let mut collided = self
+            .recurrence
+            .step_collided_with(&self.dynamics, t, prev, false, &|rows, n| self.forward(false, rows, n))
+            .next;
         collided.extend(drawn[old..].iter().map(|s| CollidedState {
             position: s.position,
             rotation: s.rotation,
@@ -88,6 +156,17 @@ impl BakedPlayback {
         }));
         self.collided = collided;
         self.frame = Some(t);
+    }
+
+    /// One network's forward pass (`active`: the active network, else the collided one), on
+    /// the GPU when [`use_gpu`](Self::use_gpu) was called.
+    fn forward(&self, active: bool, rows: Vec<f32>, n: usize) -> Activations {
+        let cpu = if active { &self.dynamics.active.mlp } else { &self.dynamics.collided.mlp };
+        #[cfg(feature = "gpu")]
+        if let Some(g) = &self.gpu {
+            return g.forward(if active { &g.active } else { &g.collided }, cpu, rows, n);
+        }
+        cpu.forward(rows, n)
     }
 
     /// Drops the `n` oldest collided particles (endless mode, in step with

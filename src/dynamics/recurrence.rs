@@ -56,6 +56,10 @@ use crate::effects::look::WeatherSplat;
 use crate::scene::frame::SimFrame;
 use crate::splat::{logit, sigmoid};
 
+/// A network's forward pass over `rows × inputs` encoded rows: what [`super::mlp::Mlp::forward`]
+/// computes, on the CPU or elsewhere.
+pub type Forward<'a> = &'a (dyn Fn(Vec<f32>, usize) -> Activations + Sync);
+
 /// The preset's look of one class, before any delta.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BaseAppearance {
@@ -341,12 +345,26 @@ impl Recurrence {
         sim: &[(Vec3, Quat)],
         keep_hidden: bool,
     ) -> ActiveTape {
+        self.step_active_with(dynamics, t, prev, sim, keep_hidden, &|rows, n| dynamics.active.mlp.forward(rows, n))
+    }
+
+    /// [`step_active`](Self::step_active) with the network's forward pass given (e.g. on the
+    /// GPU; it must compute what `dynamics.active.mlp.forward` does).
+    pub fn step_active_with(
+        &self,
+        dynamics: &NeuralDynamics,
+        t: u32,
+        prev: Vec<ActiveState>,
+        sim: &[(Vec3, Quat)],
+        keep_hidden: bool,
+        forward: Forward<'_>,
+    ) -> ActiveTape {
         let net = &dynamics.active;
         let width = net.input_width();
         let inputs: Vec<ParticleInput> = prev.par_iter().map(|s| self.active_input(s)).collect();
         let mut rows = vec![0.0f32; inputs.len() * width];
         rows.par_chunks_mut(width.max(1)).zip(&inputs).for_each(|(row, input)| net.encode(input, t, row));
-        let mut acts = net.mlp.forward(rows, inputs.len());
+        let mut acts = forward(rows, inputs.len());
         let config = &dynamics.config;
         let next: Vec<ActiveState> = prev
             .par_iter()
@@ -386,6 +404,18 @@ impl Recurrence {
         prev: Vec<CollidedState>,
         keep_hidden: bool,
     ) -> CollidedTape {
+        self.step_collided_with(dynamics, t, prev, keep_hidden, &|rows, n| dynamics.collided.mlp.forward(rows, n))
+    }
+
+    /// [`step_collided`](Self::step_collided) with the network's forward pass given.
+    pub fn step_collided_with(
+        &self,
+        dynamics: &NeuralDynamics,
+        t: u32,
+        prev: Vec<CollidedState>,
+        keep_hidden: bool,
+        forward: Forward<'_>,
+    ) -> CollidedTape {
         if dynamics.config.shared_appearance {
             // Nothing is predicted: the shared appearance is drawn as is.
             return CollidedTape { frame: t, next: prev.clone(), prev, inputs: Vec::new(), acts: None };
@@ -395,7 +425,7 @@ impl Recurrence {
         let inputs: Vec<ParticleInput> = prev.par_iter().map(|s| self.collided_input(s)).collect();
         let mut rows = vec![0.0f32; inputs.len() * width];
         rows.par_chunks_mut(width.max(1)).zip(&inputs).for_each(|(row, input)| net.encode(input, t, row));
-        let mut acts = net.mlp.forward(rows, inputs.len());
+        let mut acts = forward(rows, inputs.len());
         let next = prev
             .par_iter()
             .enumerate()

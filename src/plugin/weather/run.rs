@@ -88,9 +88,13 @@ impl WeatherRun {
         })
     }
 
-    /// Runs the MPM substeps on the GPU of `context` from the next frame on.
+    /// Runs the MPM substeps, and a baked effect's inference, on the GPU of `context` from the
+    /// next frame on.
     #[cfg(feature = "gpu")]
     pub fn use_gpu(&mut self, context: std::sync::Arc<crate::sim::gpu::GpuContext>) -> Result<(), SimulationError> {
+        if let Some(p) = self.playback.as_mut() {
+            p.use_gpu(context.clone())?;
+        }
         self.sim.use_gpu(context)
     }
 
