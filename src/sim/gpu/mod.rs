@@ -27,6 +27,7 @@
 //! frame).
 
 pub mod fixed;
+mod setup;
 mod solver;
 #[cfg(test)]
 mod tests;
@@ -136,6 +137,6 @@ impl GpuSolver {
     /// A GPU solver holding a copy of `cpu`'s state (particles, materials, static mass,
     /// settings) on `context`'s device.
     pub fn from_cpu(context: std::sync::Arc<GpuContext>, cpu: &MpmSolver) -> Result<Self, GpuError> {
-        solver::upload(context, cpu, cpu.len())
+        setup::upload(context, cpu, cpu.len())
     }
 }

@@ -1,15 +1,14 @@
-//! Buffers, pipelines and the substep loop of [`GpuSolver`] (see the module notes of
-//! [`super`]).
+//! The substep loop, synchronisation with a CPU solver and read-back of [`GpuSolver`] (see
+//! the module notes of [`super`]; [`super::setup`] builds it).
 
 use std::sync::Arc;
 
-use bytemuck::{Pod, Zeroable};
+use bytemuck::Pod;
 use glam::{Mat3, Vec3, Vec4};
-use wgpu::util::DeviceExt;
 
+use super::setup::Params;
 use super::{GpuContext, GpuError, fixed};
-use crate::sim::material::{MaterialKind, MaterialParams};
-use crate::sim::solver::{CONTACT_CELLS, MAX_SUBSTEPS_PER_FRAME, REFERENCE_DT_PER_DX};
+use crate::sim::solver::{MAX_SUBSTEPS_PER_FRAME, REFERENCE_DT_PER_DX};
 use crate::sim::{CFL, MpmSolver, SolverConfig};
 
 /// Materials the kernels' uniform table holds.
@@ -19,75 +18,10 @@ const WORKGROUP: u32 = 64;
 /// Workgroups per dispatch at most (the kernels loop with a grid stride beyond it).
 const MAX_GROUPS: u32 = 65_535;
 /// `NO_GROUND` of the WGSL: the ground height when there is no plane.
-const NO_GROUND: f32 = -1.0e30;
-const FLAG_ACTIVE: u32 = 0x8000_0000;
+pub(super) const NO_GROUND: f32 = -1.0e30;
+pub(super) const FLAG_ACTIVE: u32 = 0x8000_0000;
 const FLAG_LEFT: u32 = 0x4000_0000;
-const MATERIAL_MASK: u32 = 0xffff;
-
-const COMMON: &str = include_str!("../../../shaders/mpm_common.wgsl");
-const P2G: &str = include_str!("../../../shaders/mpm_p2g.wgsl");
-const GRID: &str = include_str!("../../../shaders/mpm_grid.wgsl");
-const G2P: &str = include_str!("../../../shaders/mpm_g2p.wgsl");
-
-/// `Params` of the WGSL.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Pod, Zeroable)]
-struct Params {
-    n: u32,
-    count: u32,
-    walls: u32,
-    dispersed: u32,
-    dx: f32,
-    inv_dx: f32,
-    dt: f32,
-    stress_scale: f32,
-    gravity: [f32; 4],
-    mass_unit: f32,
-    momentum_unit: f32,
-    contact_cells: f32,
-    p_vol: f32,
-}
-
-/// `Material` of the WGSL.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Pod, Zeroable)]
-struct GpuMaterial {
-    kind: u32,
-    mu0: f32,
-    lambda0: f32,
-    density: f32,
-    hardening: f32,
-    critical_compression: f32,
-    critical_stretch: f32,
-    alpha: f32,
-}
-
-impl From<&MaterialParams> for GpuMaterial {
-    fn from(m: &MaterialParams) -> Self {
-        let kind = match m.kind {
-            MaterialKind::Snow => 0,
-            MaterialKind::Water => 1,
-            MaterialKind::Sand => 2,
-            MaterialKind::Stationary => 3,
-        };
-        Self {
-            kind,
-            mu0: m.mu0,
-            lambda0: m.lambda0,
-            density: m.density,
-            hardening: m.hardening,
-            critical_compression: m.critical_compression,
-            critical_stretch: m.critical_stretch,
-            alpha: m.alpha,
-        }
-    }
-}
-
-/// A 3×3 matrix as WGSL stores it: three columns of 16 bytes.
-fn mat_to_gpu(m: &Mat3) -> [f32; 12] {
-    let (a, b, c) = (m.x_axis, m.y_axis, m.z_axis);
-    [a.x, a.y, a.z, 0.0, b.x, b.y, b.z, 0.0, c.x, c.y, c.z, 0.0]
-}
+pub(super) const MATERIAL_MASK: u32 = 0xffff;
 
 fn mat_from_gpu(m: &[f32]) -> Mat3 {
     Mat3::from_cols(Vec3::new(m[0], m[1], m[2]), Vec3::new(m[4], m[5], m[6]), Vec3::new(m[8], m[9], m[10]))
@@ -114,288 +48,43 @@ pub struct GpuParticles {
     pub left: Vec<bool>,
 }
 
-/// A CPU solver's particle state in the kernels' layout, padded to `capacity` particles
-/// (the padding inactive).
-struct ParticleArrays {
-    x: Vec<[f32; 4]>,
-    v: Vec<[f32; 4]>,
-    c: Vec<[f32; 12]>,
-    f: Vec<[f32; 12]>,
-    tau: Vec<[f32; 12]>,
-    flags: Vec<u32>,
-}
-
-impl ParticleArrays {
-    fn of(cpu: &MpmSolver, capacity: usize) -> Self {
-        let p = &cpu.particles;
-        let pad = capacity.saturating_sub(p.len());
-        let vec4 = |v: &[Vec3], w: &dyn Fn(usize) -> f32| -> Vec<[f32; 4]> {
-            let mut out: Vec<[f32; 4]> = v.iter().enumerate().map(|(i, a)| [a.x, a.y, a.z, w(i)]).collect();
-            out.resize(out.len() + pad, [0.0; 4]);
-            out
-        };
-        let mats = |m: &[Mat3]| -> Vec<[f32; 12]> {
-            let mut out: Vec<[f32; 12]> = m.iter().map(mat_to_gpu).collect();
-            out.resize(out.len() + pad, mat_to_gpu(&Mat3::IDENTITY));
-            out
-        };
-        let mut flags: Vec<u32> = (0..p.len())
-            .map(|i| (p.material[i].index() as u32 & MATERIAL_MASK) | if p.active[i] { FLAG_ACTIVE } else { 0 })
-            .collect();
-        flags.resize(flags.len() + pad, 0);
-        Self {
-            x: vec4(&p.x, &|i| p.jp[i]),
-            v: vec4(&p.v, &|_| 0.0),
-            c: mats(&p.c),
-            f: mats(&p.f),
-            tau: mats(&p.tau),
-            flags,
-        }
-    }
-}
-
 /// The MLS-MPM solver on the GPU (module notes of [`super`]).
 pub struct GpuSolver {
-    ctx: Arc<GpuContext>,
+    pub(super) ctx: Arc<GpuContext>,
     /// Particles the buffers hold room for.
-    capacity: usize,
-    static_mass: wgpu::Buffer,
-    config: SolverConfig,
-    params: Params,
-    particle_mass: f32,
-    params_buf: wgpu::Buffer,
-    x: wgpu::Buffer,
-    v: wgpu::Buffer,
-    c: wgpu::Buffer,
-    f: wgpu::Buffer,
-    tau: wgpu::Buffer,
-    flags: wgpu::Buffer,
-    grid: wgpu::Buffer,
-    grid_v: wgpu::Buffer,
-    status: wgpu::Buffer,
-    p2g: Kernel,
-    grid_update: Kernel,
-    g2p: Kernel,
-    max_speed: Kernel,
-    svd_check: Kernel,
-    last_substeps: u32,
-    last_dt_cfl: f32,
+    pub(super) capacity: usize,
+    pub(super) static_mass: wgpu::Buffer,
+    pub(super) config: SolverConfig,
+    pub(super) params: Params,
+    pub(super) particle_mass: f32,
+    pub(super) params_buf: wgpu::Buffer,
+    pub(super) x: wgpu::Buffer,
+    pub(super) v: wgpu::Buffer,
+    pub(super) c: wgpu::Buffer,
+    pub(super) f: wgpu::Buffer,
+    pub(super) tau: wgpu::Buffer,
+    pub(super) flags: wgpu::Buffer,
+    pub(super) grid: wgpu::Buffer,
+    pub(super) grid_v: wgpu::Buffer,
+    pub(super) status: wgpu::Buffer,
+    pub(super) p2g: Kernel,
+    pub(super) grid_update: Kernel,
+    pub(super) g2p: Kernel,
+    pub(super) max_speed: Kernel,
+    pub(super) svd_check: Kernel,
+    pub(super) last_substeps: u32,
+    pub(super) last_dt_cfl: f32,
 }
 
 /// One compute pipeline and the bind group it runs with.
-struct Kernel {
-    pipeline: wgpu::ComputePipeline,
-    bind_group: wgpu::BindGroup,
-}
-
-/// Binding kinds of a kernel's layout.
-#[derive(Clone, Copy)]
-enum Slot {
-    Uniform,
-    Read,
-    Write,
-}
-
-fn layout(device: &wgpu::Device, label: &str, slots: &[Slot]) -> wgpu::BindGroupLayout {
-    let entries: Vec<wgpu::BindGroupLayoutEntry> = slots
-        .iter()
-        .enumerate()
-        .map(|(i, slot)| wgpu::BindGroupLayoutEntry {
-            binding: i as u32,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer {
-                ty: match slot {
-                    Slot::Uniform => wgpu::BufferBindingType::Uniform,
-                    Slot::Read => wgpu::BufferBindingType::Storage { read_only: true },
-                    Slot::Write => wgpu::BufferBindingType::Storage { read_only: false },
-                },
-                has_dynamic_offset: false,
-                min_binding_size: None,
-            },
-            count: None,
-        })
-        .collect();
-    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(label), entries: &entries })
-}
-
-fn kernel(
-    device: &wgpu::Device,
-    module: &wgpu::ShaderModule,
-    entry: &str,
-    slots: &[Slot],
-    buffers: &[&wgpu::Buffer],
-) -> Kernel {
-    let bgl = layout(device, entry, slots);
-    let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-        label: Some(entry),
-        bind_group_layouts: &[Some(&bgl)],
-        immediate_size: 0,
-    });
-    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-        label: Some(entry),
-        layout: Some(&pipeline_layout),
-        module,
-        entry_point: Some(entry),
-        compilation_options: Default::default(),
-        cache: None,
-    });
-    let entries: Vec<wgpu::BindGroupEntry> = buffers
-        .iter()
-        .enumerate()
-        .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
-        .collect();
-    let bind_group =
-        device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(entry), layout: &bgl, entries: &entries });
-    Kernel { pipeline, bind_group }
-}
-
-fn module(device: &wgpu::Device, label: &str, body: &str) -> wgpu::ShaderModule {
-    let source = format!("{COMMON}\n{body}");
-    device.create_shader_module(wgpu::ShaderModuleDescriptor {
-        label: Some(label),
-        source: wgpu::ShaderSource::Wgsl(source.into()),
-    })
+pub(super) struct Kernel {
+    pub(super) pipeline: wgpu::ComputePipeline,
+    pub(super) bind_group: wgpu::BindGroup,
 }
 
 /// Workgroups for `items` threads (the kernels loop beyond [`MAX_GROUPS`]).
 fn groups(items: usize) -> u32 {
     (items.div_ceil(WORKGROUP as usize) as u32).clamp(1, MAX_GROUPS)
-}
-
-/// Builds the GPU state from a CPU solver.
-pub(super) fn upload(ctx: Arc<GpuContext>, cpu: &MpmSolver, capacity: usize) -> Result<GpuSolver, GpuError> {
-    let device = &ctx.device;
-    let config = *cpu.config();
-    let materials: Vec<MaterialParams> = cpu.materials().to_vec();
-    if materials.len() > MAX_MATERIALS {
-        return Err(GpuError::TooManyMaterials(materials.len()));
-    }
-    let p = &cpu.particles;
-    let count = p.len();
-    let capacity = capacity.max(count).max(1);
-    let limit = device.limits().max_storage_buffer_binding_size;
-    let mat_bytes = (capacity * 48) as u64;
-    if mat_bytes > limit {
-        return Err(GpuError::TooLarge { what: "particle matrices", bytes: mat_bytes, limit });
-    }
-    let n = config.resolution;
-    let grid_bytes = (n * n * n * 16) as u64;
-    if grid_bytes > limit {
-        return Err(GpuError::TooLarge { what: "grid", bytes: grid_bytes, limit });
-    }
-    let dx = 1.0 / n as f32;
-    let p_vol = dx * dx * dx;
-    let particle_mass = materials.iter().map(|m| m.density * p_vol).fold(0.0f32, f32::max);
-    let (mass_unit, momentum_unit) = fixed::units(particle_mass);
-    let params = Params {
-        n: n as u32,
-        count: count as u32,
-        walls: u32::from(config.walls),
-        dispersed: u32::from(config.dispersed),
-        dx,
-        inv_dx: n as f32,
-        dt: 0.0,
-        stress_scale: 0.0,
-        gravity: config.gravity.extend(config.ground_height.unwrap_or(NO_GROUND)).to_array(),
-        mass_unit,
-        momentum_unit,
-        contact_cells: CONTACT_CELLS,
-        p_vol,
-    };
-    let mut table = [GpuMaterial::zeroed(); MAX_MATERIALS];
-    for (slot, m) in table.iter_mut().zip(&materials) {
-        *slot = m.into();
-    }
-    let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST;
-    let init = |label: &str, contents: &[u8], usage: wgpu::BufferUsages| {
-        // wgpu refuses empty bindings: at least one element.
-        let padded;
-        let contents = if contents.is_empty() {
-            padded = vec![0u8; 64];
-            &padded[..]
-        } else {
-            contents
-        };
-        device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage })
-    };
-    let state = ParticleArrays::of(cpu, capacity);
-    let params_buf =
-        init("mpm params", bytemuck::bytes_of(&params), wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST);
-    let materials_buf = init("mpm materials", bytemuck::cast_slice(&table), wgpu::BufferUsages::UNIFORM);
-    let x = init("mpm x", bytemuck::cast_slice(&state.x), storage);
-    let v = init("mpm v", bytemuck::cast_slice(&state.v), storage);
-    let c = init("mpm C", bytemuck::cast_slice(&state.c), storage);
-    let f = init("mpm F", bytemuck::cast_slice(&state.f), storage);
-    let tau = init("mpm tau", bytemuck::cast_slice(&state.tau), storage);
-    let flags_buf = init("mpm flags", bytemuck::cast_slice(&state.flags), storage);
-    let grid = device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("mpm grid sums"),
-        size: grid_bytes,
-        usage: storage,
-        mapped_at_creation: false,
-    });
-    let grid_v = device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("mpm grid velocities"),
-        size: grid_bytes,
-        usage: storage,
-        mapped_at_creation: false,
-    });
-    let static_mass = init("mpm static mass", bytemuck::cast_slice(cpu.static_mass().mass()), storage);
-    let status = init("mpm status", bytemuck::cast_slice(&[0u32; 4]), storage);
-
-    use Slot::{Read, Uniform, Write};
-    // Shader or pipeline errors come back as a `GpuError`, not as wgpu's panicking handler.
-    let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-    let p2g_module = module(device, "mpm_p2g", P2G);
-    let grid_module = module(device, "mpm_grid", GRID);
-    let g2p_module = module(device, "mpm_g2p", G2P);
-    let p2g = kernel(
-        device,
-        &p2g_module,
-        "p2g",
-        &[Uniform, Uniform, Read, Read, Read, Read, Read, Write, Write],
-        &[&params_buf, &materials_buf, &x, &v, &c, &tau, &flags_buf, &grid, &status],
-    );
-    let grid_update = kernel(
-        device,
-        &grid_module,
-        "grid_update",
-        &[Uniform, Read, Read, Write],
-        &[&params_buf, &grid, &static_mass, &grid_v],
-    );
-    let g2p_slots = [Uniform, Uniform, Write, Write, Write, Write, Write, Write, Read, Write];
-    let g2p_buffers = [&params_buf, &materials_buf, &x, &v, &c, &f, &tau, &flags_buf, &grid_v, &status];
-    let g2p = kernel(device, &g2p_module, "g2p", &g2p_slots, &g2p_buffers);
-    let max_speed = kernel(device, &g2p_module, "max_speed", &g2p_slots, &g2p_buffers);
-    let svd_check = kernel(device, &g2p_module, "svd_check", &g2p_slots, &g2p_buffers);
-    if let Some(e) = futures_lite::future::block_on(scope.pop()) {
-        return Err(GpuError::Device(format!("the MPM kernels do not build: {e}")));
-    }
-    Ok(GpuSolver {
-        ctx: ctx.clone(),
-        capacity,
-        static_mass,
-        config,
-        params,
-        particle_mass,
-        params_buf,
-        x,
-        v,
-        c,
-        f,
-        tau,
-        flags: flags_buf,
-        grid,
-        grid_v,
-        status,
-        p2g,
-        grid_update,
-        g2p,
-        max_speed,
-        svd_check,
-        last_substeps: 0,
-        last_dt_cfl: f32::INFINITY,
-    })
 }
 
 impl GpuSolver {
@@ -404,10 +93,10 @@ impl GpuSolver {
     pub fn sync_from(&mut self, cpu: &MpmSolver) -> Result<(), GpuError> {
         let count = cpu.particles.len();
         if count > self.capacity {
-            *self = upload(self.ctx.clone(), cpu, 2 * count)?;
+            *self = super::setup::upload(self.ctx.clone(), cpu, 2 * count)?;
             return Ok(());
         }
-        let state = ParticleArrays::of(cpu, count);
+        let state = super::setup::ParticleArrays::of(cpu, count);
         let q = &self.ctx.queue;
         if count > 0 {
             q.write_buffer(&self.x, 0, bytemuck::cast_slice(&state.x));
@@ -506,7 +195,7 @@ impl GpuSolver {
         self.dispatch(encoder, &self.g2p, count);
     }
 
-    /// Runs `k` substeps of `dt` seconds and returns the status words (overflow, max speed).
+    /// Runs `k` substeps of `dt` seconds; fails on a P2G fixed-point overflow.
     pub fn substeps(&mut self, k: u32, dt: f32) -> Result<(), GpuError> {
         self.set_dt(dt);
         let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
