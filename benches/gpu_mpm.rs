@@ -98,6 +98,14 @@ fn main() {
             gpu_rate / 1e6,
             gpu_rate / cpu_rate
         );
+        // The weather driver's path: the state goes up and comes back every frame.
+        let mut host = snow_block(n);
+        let t = Instant::now();
+        for _ in 0..frames {
+            gpu.run_frame(&mut host, 4e-3).expect("run_frame");
+        }
+        let round_trip = t.elapsed().as_secs_f64() * 1e3 / f64::from(frames as u32);
+        println!("{:>9} WeatherSimulation::use_gpu path (state up and back each frame): {round_trip:.1} ms/frame", "");
         println!(
             "{:>9} sustained at 60 frames/s × 13 substeps: CPU {:.0} particles, GPU {:.0} particles",
             "",
