@@ -276,6 +276,18 @@ fn intensity_scales_the_batches_and_wind_carries_new_flakes_ballistically() {
 
 #[test]
 fn endless_mode_keeps_snowing_within_its_particle_budget() {
+    endless_run(bevy_splat_weather::plugin::WeatherBackend::Cpu, 200);
+}
+
+/// The same on the GPU backend, over 2,000 frames.
+#[test]
+fn endless_mode_on_the_gpu_keeps_within_its_budget_over_2000_frames() {
+    endless_run(bevy_splat_weather::plugin::WeatherBackend::Gpu, 2_000);
+}
+
+/// Runs an endless snowfall within a 700-Gaussian budget for `frames` frames on `backend`
+/// and checks the budget every frame (a GPU backend that cannot open skips, not under CI).
+fn endless_run(backend: bevy_splat_weather::plugin::WeatherBackend, frames: u32) {
     let dir = tempfile::tempdir().expect("tempdir");
     let mut preset = small_snow(60, 20);
     preset.appearance.active.warmup_frames = 0; // every moving flake is drawn from frame 0
@@ -287,27 +299,42 @@ fn endless_mode_keeps_snowing_within_its_particle_budget() {
         .world_mut()
         .spawn(WeatherEffect {
             endless: Some(EndlessSettings { particle_budget: budget }),
+            backend,
             ..WeatherEffect::new(handle)
         })
         .id();
+    run_until(&mut app, "the build", |app| stats(app, effect).running);
+    let on = stats(&app, effect).backend;
+    if backend == bevy_splat_weather::plugin::WeatherBackend::Gpu && !on.starts_with("GPU") {
+        assert!(!in_ci(), "CI=true but the GPU backend fell back: {on}");
+        eprintln!("skipping: {on}");
+        return;
+    }
     let (mut max_drawn, mut max_live, mut last_frame, mut emitted_at_100) = (0, 0, 0, 0);
-    run_until(&mut app, "200 frames", |app| {
-        let s = stats(app, effect);
-        if s.frame != last_frame {
-            last_frame = s.frame;
-            let n = drawn(app, effect).len();
-            assert_eq!(n, s.particles_drawn);
-            assert!(n <= budget, "frame {}: {n} Gaussians drawn, budget {budget}", s.frame);
-            assert_eq!(n, s.live + s.collided, "snow has no clones");
-            max_drawn = max_drawn.max(n);
-            max_live = max_live.max(s.live);
-            if s.frame <= 100 {
-                emitted_at_100 = s.emitted;
+    let mut updates = 0;
+    while stats(&app, effect).frame < frames {
+        run_until(&mut app, "the next frame", |app| {
+            let s = stats(app, effect);
+            if s.frame != last_frame {
+                last_frame = s.frame;
+                let n = drawn(app, effect).len();
+                assert_eq!(n, s.particles_drawn);
+                assert!(n <= budget, "frame {}: {n} Gaussians drawn, budget {budget}", s.frame);
+                assert_eq!(n, s.live + s.collided, "snow has no clones");
+                max_drawn = max_drawn.max(n);
+                max_live = max_live.max(s.live);
+                if s.frame <= 100 {
+                    emitted_at_100 = s.emitted;
+                }
+                return true;
             }
-        }
-        s.frame >= 200
-    });
+            false
+        });
+        updates += 1;
+        assert!(updates <= 4 * frames, "the effect stopped stepping");
+    }
     let s = stats(&app, effect);
+    eprintln!("{on}: {} frames, {} emitted, {} recycled, at most {max_drawn} drawn", s.frame, s.emitted, s.recycled);
     assert!(!s.finished, "endless runs past the preset's {} frames", preset.frames);
     assert!(s.recycled > 0, "the oldest collided snow was recycled: {s:?}");
     assert!(s.emitted > emitted_at_100 + 600, "emission continues: {emitted_at_100} → {}", s.emitted);
