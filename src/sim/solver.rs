@@ -288,7 +288,7 @@ impl MpmSolver {
             return Err(SimError::InvalidFrameDt(frame_dt));
         }
         let dt_cfl = self.cfl_dt();
-        let substeps = self.substeps_for(frame_dt, dt_cfl)?;
+        let substeps = substeps_for(frame_dt, dt_cfl, self.dx)?;
         let dt = frame_dt / substeps as f32;
         for _ in 0..substeps {
             self.substep(dt);
@@ -312,18 +312,7 @@ impl MpmSolver {
                 mat.wave_speed(mat.hardening_factor(jp)).max(v.length())
             })
             .reduce(|| 0.0f32, f32::max);
-        if speed > 0.0 { CFL * self.dx / speed } else { f32::INFINITY }
-    }
-
-    /// Substeps for a frame: `max(⌈frame_dt / dt_cfl⌉, reference count)`.
-    fn substeps_for(&self, frame_dt: f32, dt_cfl: f32) -> Result<u32, SimError> {
-        let reference = (f64::from(frame_dt) / (REFERENCE_DT_PER_DX * f64::from(self.dx))).floor() + 1.0;
-        let cfl = (f64::from(frame_dt) / f64::from(dt_cfl)).ceil();
-        let needed = cfl.max(reference);
-        if needed.is_nan() || needed > f64::from(MAX_SUBSTEPS_PER_FRAME) {
-            return Err(SimError::TooManySubsteps { needed, max: MAX_SUBSTEPS_PER_FRAME });
-        }
-        Ok(needed as u32)
+        cfl_dt_for(speed, self.dx)
     }
 
     /// One substep of `dt` seconds: bin → P2G → grid update → G2P. Particles that leave the
@@ -738,6 +727,24 @@ impl MpmSolver {
             .map(|i| term(self.materials[p.material[i].index()].density * vol, p.v[i]))
             .sum()
     }
+}
+
+/// The CFL bound `CFL · dx / speed` of a grid whose fastest signal is `speed` (∞ at rest);
+/// shared by this solver and the GPU solver.
+pub(crate) fn cfl_dt_for(speed: f32, dx: f32) -> f32 {
+    if speed > 0.0 { CFL * dx / speed } else { f32::INFINITY }
+}
+
+/// Substeps for a frame: `max(⌈frame_dt / dt_cfl⌉, ⌊frame_dt / (0.02 dx)⌋ + 1)` (the
+/// reference's fixed count is a floor); shared by this solver and the GPU solver.
+pub(crate) fn substeps_for(frame_dt: f32, dt_cfl: f32, dx: f32) -> Result<u32, SimError> {
+    let reference = (f64::from(frame_dt) / (REFERENCE_DT_PER_DX * f64::from(dx))).floor() + 1.0;
+    let cfl = (f64::from(frame_dt) / f64::from(dt_cfl)).ceil();
+    let needed = cfl.max(reference);
+    if needed.is_nan() || needed > f64::from(MAX_SUBSTEPS_PER_FRAME) {
+        return Err(SimError::TooManySubsteps { needed, max: MAX_SUBSTEPS_PER_FRAME });
+    }
+    Ok(needed as u32)
 }
 
 /// Adds one particle's P2G contribution to its block's local buffer (see `p2g_scatter`).

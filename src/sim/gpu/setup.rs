@@ -232,15 +232,8 @@ pub(super) fn upload(ctx: Arc<GpuContext>, cpu: &MpmSolver, capacity: usize) -> 
         *slot = m.into();
     }
     let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST;
+    // Every buffer has at least one element (capacity ≥ 1), as wgpu requires of a binding.
     let init = |label: &str, contents: &[u8], usage: wgpu::BufferUsages| {
-        // wgpu refuses empty bindings: at least one element.
-        let padded;
-        let contents = if contents.is_empty() {
-            padded = vec![0u8; 64];
-            &padded[..]
-        } else {
-            contents
-        };
         device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage })
     };
     let state = ParticleArrays::of(cpu, capacity);

@@ -8,8 +8,8 @@ use glam::{Mat3, Vec3, Vec4};
 
 use super::setup::Params;
 use super::{GpuContext, GpuError, fixed};
-use crate::sim::solver::{MAX_SUBSTEPS_PER_FRAME, REFERENCE_DT_PER_DX};
-use crate::sim::{CFL, MpmSolver, SolverConfig};
+use crate::sim::solver::{cfl_dt_for, substeps_for};
+use crate::sim::{MpmSolver, SolverConfig};
 
 /// Materials the kernels' uniform table holds.
 pub const MAX_MATERIALS: usize = 8;
@@ -182,6 +182,13 @@ impl GpuSolver {
         pass.dispatch_workgroups(groups(items), 1, 1);
     }
 
+    /// Records commands with `record` and submits them.
+    fn submit(&self, record: impl FnOnce(&mut wgpu::CommandEncoder)) {
+        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+        record(&mut encoder);
+        self.ctx.queue.submit([encoder.finish()]);
+    }
+
     fn nodes(&self) -> usize {
         (self.params.n as usize).pow(3)
     }
@@ -198,20 +205,14 @@ impl GpuSolver {
     /// Runs `k` substeps of `dt` seconds; fails on a P2G fixed-point overflow.
     pub fn substeps(&mut self, k: u32, dt: f32) -> Result<(), GpuError> {
         self.set_dt(dt);
-        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-        for _ in 0..k {
-            self.encode_substep(&mut encoder);
-        }
-        self.ctx.queue.submit([encoder.finish()]);
+        self.submit(|e| (0..k).for_each(|_| self.encode_substep(e)));
         self.check_overflow()
     }
 
     /// The largest signal speed max(c(h(Jp)), |v|) of the active particles, m/s.
     pub fn max_speed(&mut self) -> Result<f32, GpuError> {
         self.ctx.queue.write_buffer(&self.status, 4, bytemuck::bytes_of(&0u32));
-        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-        self.dispatch(&mut encoder, &self.max_speed, self.len());
-        self.ctx.queue.submit([encoder.finish()]);
+        self.submit(|e| self.dispatch(e, &self.max_speed, self.len()));
         let status: Vec<u32> = self.read(&self.status, 16)?;
         Ok(f32::from_bits(status[1]))
     }
@@ -223,14 +224,9 @@ impl GpuSolver {
             return Err(GpuError::Step(format!("frame length {frame_dt} s: must be finite and positive")));
         }
         let speed = self.max_speed()?;
-        let dt_cfl = if speed > 0.0 { CFL * self.params.dx / speed } else { f32::INFINITY };
+        let dt_cfl = cfl_dt_for(speed, self.params.dx);
         self.last_dt_cfl = dt_cfl;
-        let reference = (f64::from(frame_dt) / (REFERENCE_DT_PER_DX * f64::from(self.params.dx))).floor() + 1.0;
-        let needed = (f64::from(frame_dt) / f64::from(dt_cfl)).ceil().max(reference);
-        if needed.is_nan() || needed > f64::from(MAX_SUBSTEPS_PER_FRAME) {
-            return Err(GpuError::Step(format!("{needed} substeps needed, at most {MAX_SUBSTEPS_PER_FRAME}")));
-        }
-        let k = needed as u32;
+        let k = substeps_for(frame_dt, dt_cfl, self.params.dx).map_err(|e| GpuError::Step(e.to_string()))?;
         self.substeps(k, frame_dt / k as f32)?;
         self.last_substeps = k;
         Ok(k)
@@ -310,35 +306,29 @@ impl GpuSolver {
     /// Runs only P2G for a substep of `dt` (kernel tests).
     pub fn p2g_only(&mut self, dt: f32) -> Result<(), GpuError> {
         self.set_dt(dt);
-        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-        encoder.clear_buffer(&self.grid, 0, None);
-        self.dispatch(&mut encoder, &self.p2g, self.len());
-        self.ctx.queue.submit([encoder.finish()]);
+        self.submit(|e| {
+            e.clear_buffer(&self.grid, 0, None);
+            self.dispatch(e, &self.p2g, self.len());
+        });
         self.check_overflow()
     }
 
     /// Runs only the grid update on the current sums (kernel tests).
     pub fn grid_update_only(&mut self, dt: f32) {
         self.set_dt(dt);
-        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-        self.dispatch(&mut encoder, &self.grid_update, self.nodes());
-        self.ctx.queue.submit([encoder.finish()]);
+        self.submit(|e| self.dispatch(e, &self.grid_update, self.nodes()));
     }
 
     /// Runs only G2P on the current grid velocities (kernel tests).
     pub fn g2p_only(&mut self, dt: f32) {
         self.set_dt(dt);
-        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-        self.dispatch(&mut encoder, &self.g2p, self.len());
-        self.ctx.queue.submit([encoder.finish()]);
+        self.submit(|e| self.dispatch(e, &self.g2p, self.len()));
     }
 
     /// The WGSL SVD of every particle's `F` (kernel tests): `(U, σ, V)` per particle. The
     /// particles' `C`, `τ` and `v` buffers are overwritten.
     pub fn svd_of_deformations(&mut self) -> Result<Vec<(Mat3, Vec3, Mat3)>, GpuError> {
-        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-        self.dispatch(&mut encoder, &self.svd_check, self.len());
-        self.ctx.queue.submit([encoder.finish()]);
+        self.submit(|e| self.dispatch(e, &self.svd_check, self.len()));
         let p = self.particles()?;
         Ok((0..self.len()).map(|i| (p.c[i], p.v[i], p.tau[i])).collect())
     }
