@@ -5,6 +5,8 @@
 //! within its particle budget; collision meshes load as assets.
 #![cfg(feature = "plugin")]
 
+mod common;
+
 use std::path::Path;
 use std::time::Duration;
 
@@ -306,7 +308,7 @@ fn endless_run(backend: bevy_splat_weather::plugin::WeatherBackend, frames: u32)
     run_until(&mut app, "the build", |app| stats(app, effect).running);
     let on = stats(&app, effect).backend;
     if backend == bevy_splat_weather::plugin::WeatherBackend::Gpu && !on.starts_with("GPU") {
-        assert!(!in_ci(), "CI=true but the GPU backend fell back: {on}");
+        assert!(!common::in_ci(), "CI=true but the GPU backend fell back: {on}");
         eprintln!("skipping: {on}");
         return;
     }
@@ -477,7 +479,7 @@ fn the_gpu_backend_runs_the_effect_and_auto_skips_software_adapters() {
     eprintln!("backends: {:?} / {:?} / {:?}", c.backend, g.backend, a.backend);
     assert_eq!(c.backend, "CPU");
     if !g.backend.starts_with("GPU: ") {
-        assert!(!in_ci(), "CI=true but the GPU backend fell back: {}", g.backend);
+        assert!(!common::in_ci(), "CI=true but the GPU backend fell back: {}", g.backend);
         eprintln!("skipping the GPU comparison: {}", g.backend);
         return;
     }
@@ -489,8 +491,4 @@ fn the_gpu_backend_runs_the_effect_and_auto_skips_software_adapters() {
     let near = |x: usize, y: usize| (x as f64 - y as f64).abs() <= 0.03 * x.max(y) as f64 + 2.0;
     assert!(near(c.live, g.live) && near(c.particles_drawn, g.particles_drawn), "{c:?} vs {g:?}");
     assert!(g.last_error.is_none() && g.running, "{g:?}");
-}
-
-fn in_ci() -> bool {
-    std::env::var("CI").is_ok_and(|v| v == "true")
 }

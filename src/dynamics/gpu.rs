@@ -203,14 +203,7 @@ mod tests {
     /// head made non-zero so each output is exercised.
     #[test]
     fn gpu_inference_equals_the_cpu_forward() {
-        let ctx = match GpuContext::headless() {
-            Ok(c) => Arc::new(c),
-            Err(e) => {
-                assert!(!std::env::var("CI").is_ok_and(|v| v == "true"), "CI=true but {e}");
-                eprintln!("skipping: {e}");
-                return;
-            }
-        };
+        let Some(ctx) = crate::sim::gpu::tests::context() else { return };
         let mut rng = SplitMix64::new(3);
         for (inputs, motion) in [(47, true), (35, false)] {
             let mut mlp = Mlp::new(inputs, 128, motion, &mut rng);

@@ -30,7 +30,7 @@ pub mod fixed;
 mod setup;
 mod solver;
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;
 
 pub use solver::{GpuParticles, GpuSolver};
 

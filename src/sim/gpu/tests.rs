@@ -9,7 +9,9 @@ use super::{GpuContext, GpuSolver};
 use crate::rng::SplitMix64;
 use crate::sim::{MaterialKind, MaterialParams, MaterialSpec, MpmSolver, SolverConfig};
 
-fn context() -> Option<Arc<GpuContext>> {
+/// The shared test device, or `None` (with a message) when no adapter opens — which fails
+/// under `CI=true`.
+pub(crate) fn context() -> Option<Arc<GpuContext>> {
     static CONTEXT: OnceLock<Option<Arc<GpuContext>>> = OnceLock::new();
     CONTEXT
         .get_or_init(|| match GpuContext::headless() {
