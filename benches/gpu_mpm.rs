@@ -1,6 +1,8 @@
 //! The GPU MLS-MPM solver against the CPU solver in the same run: particle-substeps per
 //! second for a block of falling snow on the 64³ grid (ground plane, dispersed airborne
-//! phase, the presets' solver settings), and the time of each GPU kernel.
+//! phase, the presets' solver settings), with P2G as the atomic scatter and as the binned
+//! gather, and the time of each GPU kernel (P2G of both methods; the gather's includes its
+//! binning).
 //!
 //! `cargo bench --bench gpu_mpm` (feature `gpu`, on by default). Env: `BSW_BENCH_PARTICLES`
 //! (comma-separated counts, default `20000,100000`), `BSW_BENCH_FRAMES` (3). On a machine
@@ -12,7 +14,7 @@ use std::time::Instant;
 
 use bevy_splat_weather::glam::Vec3;
 use bevy_splat_weather::rng::SplitMix64;
-use bevy_splat_weather::sim::gpu::{GpuContext, GpuSolver};
+use bevy_splat_weather::sim::gpu::{GpuContext, GpuSolver, P2gMethod};
 use bevy_splat_weather::sim::{MaterialParams, MpmSolver, SolverConfig};
 
 fn env_list(key: &str, default: &str) -> Vec<usize> {
@@ -52,28 +54,44 @@ fn main() {
     let frames = env_list("BSW_BENCH_FRAMES", "3").first().copied().unwrap_or(3).max(1);
     println!("GPU MLS-MPM vs the CPU solver, 64³, snow, {frames} frames of 4 ms; adapter: {}", context.adapter);
     println!(
-        "{:>9} {:>10} {:>14} {:>14} {:>7} {:>9} {:>9} {:>9}",
-        "particles", "substeps", "CPU Mp·s/s", "GPU Mp·s/s", "GPU/CPU", "P2G ms", "grid ms", "G2P ms"
+        "{:>9} {:>9} {:>11} {:>12} {:>11} {:>7} {:>11} {:>10} {:>8} {:>8}",
+        "particles",
+        "substeps",
+        "CPU Mp·s/s",
+        "GPU scatter",
+        "GPU gather",
+        "GPU/CPU",
+        "P2G scat ms",
+        "P2G gat ms",
+        "grid ms",
+        "G2P ms"
     );
     for n in env_list("BSW_BENCH_PARTICLES", "20000,100000") {
         let mut cpu = snow_block(n);
         let mut gpu = GpuSolver::from_cpu(context.clone(), &cpu).expect("upload");
-        // Warm up both (first dispatches compile pipelines in the driver).
+        let mut gather = GpuSolver::from_cpu(context.clone(), &cpu).expect("upload");
+        gather.set_p2g_method(P2gMethod::Gather);
+        // Warm up (first dispatches compile pipelines in the driver).
         cpu.step_frame(4e-3).expect("cpu");
         gpu.step_frame(4e-3).expect("gpu");
+        gather.step_frame(4e-3).expect("gpu");
         let t = Instant::now();
         let mut cpu_substeps = 0u64;
         for _ in 0..frames {
             cpu_substeps += u64::from(cpu.step_frame(4e-3).expect("cpu").substeps);
         }
         let cpu_rate = (n as f64 * cpu_substeps as f64) / t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        let mut gpu_substeps = 0u64;
-        for _ in 0..frames {
-            gpu_substeps += u64::from(gpu.step_frame(4e-3).expect("gpu"));
-        }
-        gpu.finish().expect("finish");
-        let gpu_rate = (n as f64 * gpu_substeps as f64) / t.elapsed().as_secs_f64();
+        let rate = |g: &mut GpuSolver| {
+            let t = Instant::now();
+            let mut substeps = 0u64;
+            for _ in 0..frames {
+                substeps += u64::from(g.step_frame(4e-3).expect("gpu"));
+            }
+            g.finish().expect("finish");
+            ((n as f64 * substeps as f64) / t.elapsed().as_secs_f64(), substeps)
+        };
+        let (gpu_rate, gpu_substeps) = rate(&mut gpu);
+        let (gather_rate, _) = rate(&mut gather);
         let time = |f: &mut dyn FnMut()| {
             let reps = 5;
             let t = Instant::now();
@@ -84,6 +102,7 @@ fn main() {
         };
         let dt = 3e-4;
         let p2g = time(&mut || gpu.p2g_only(dt).expect("p2g"));
+        let p2g_gather = time(&mut || gather.p2g_only(dt).expect("p2g"));
         let grid = time(&mut || {
             gpu.grid_update_only(dt);
             gpu.finish().expect("finish");
@@ -93,10 +112,11 @@ fn main() {
             gpu.finish().expect("finish");
         });
         println!(
-            "{n:>9} {gpu_substeps:>10} {:>14.2} {:>14.2} {:>7.2} {p2g:>9.2} {grid:>9.2} {g2p:>9.2}",
+            "{n:>9} {gpu_substeps:>9} {:>11.2} {:>12.2} {:>11.2} {:>7.2} {p2g:>11.2} {p2g_gather:>10.2} {grid:>8.2} {g2p:>8.2}",
             cpu_rate / 1e6,
             gpu_rate / 1e6,
-            gpu_rate / cpu_rate
+            gather_rate / 1e6,
+            gpu_rate.max(gather_rate) / cpu_rate
         );
         // The weather driver's path: the state goes up and comes back every frame.
         let mut host = snow_block(n);

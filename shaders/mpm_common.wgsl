@@ -103,3 +103,23 @@ fn stencil_inside(x: vec3<f32>, inv_dx: f32, n: u32) -> bool {
     let hi = f32(n) - 2.0;
     return all(g >= vec3<f32>(0.0)) && all(g < vec3<f32>(hi));
 }
+
+// Grid blocks of BLOCK³ nodes (CPU twin: `sim::blocks::BLOCK`): a particle belongs to the
+// block of its stencil base node, clamped to the grid.
+const BLOCK: u32 = 4u;
+
+fn blocks_per_axis(n: u32) -> u32 {
+    return (n + BLOCK - 1u) / BLOCK;
+}
+
+fn block_total(n: u32) -> u32 {
+    let nb = blocks_per_axis(n);
+    return nb * nb * nb;
+}
+
+fn block_of(x: vec3<f32>, inv_dx: f32, n: u32) -> u32 {
+    let base = clamp(vec3<i32>(floor(x * inv_dx - vec3<f32>(0.5))), vec3<i32>(0), vec3<i32>(i32(n) - 1));
+    let b = vec3<u32>(base) / BLOCK;
+    let nb = blocks_per_axis(n);
+    return (b.x * nb + b.y) * nb + b.z;
+}

@@ -5,6 +5,8 @@
 //! | kernel | WGSL | CPU twin |
 //! |---|---|---|
 //! | P2G scatter | `shaders/mpm_p2g.wgsl` | `MpmSolver::p2g_scatter` + gather |
+//! | binning by block (for the gather) | `shaders/mpm_bin.wgsl` | `sim::blocks::BlockBins::bin` |
+//! | P2G gather | `shaders/mpm_p2g_gather.wgsl` | `MpmSolver::p2g_scatter` + gather |
 //! | grid update | `shaders/mpm_grid.wgsl` | `sim::grid::update_node` |
 //! | G2P + constitutive | `shaders/mpm_g2p.wgsl` | `MpmSolver::g2p`, `sim::constitutive`, `sim::svd` |
 //! | signal speed (CFL) | `shaders/mpm_g2p.wgsl` `max_speed` | `MpmSolver::cfl_dt` |
@@ -12,15 +14,25 @@
 //! A [`GpuSolver`] starts from a CPU [`MpmSolver`] (its particles, materials, static scene
 //! mass and settings), so one setup feeds both and the GPU run is compared with the CPU run.
 //! Particle state, structure of arrays: `x` (xyz, w = Jp), `v`, `C`, `F`, `τ` (3×3, 48-byte
-//! stride), and a flag word (material index, active, left). Seven storage buffers per kernel
-//! at most, within wgpu's default limit of eight.
+//! stride), and a flag word (material index, active, left). Eight storage buffers per kernel
+//! at most, wgpu's default limit.
 //!
-//! **P2G: fixed-point atomics, chosen over a sorted gather.** WGSL has no `f32` atomics, so
-//! each P2G term is rounded to a multiple of a unit and added as an `i32` ([`fixed`]). A
-//! gather over block-sorted particles (as dimforge's slosh does) needs a GPU sort every
-//! substep; the scatter needs none, its sums are order-independent (deterministic), and the
-//! rounding error is bounded and far below the solver's own (see [`fixed`]). The choice is
-//! not yet backed by a measured comparison of both on lavapipe.
+//! **P2G: fixed-point atomics, chosen over a sorted gather by measurement.** WGSL has no
+//! `f32` atomics, so each P2G term is rounded to a multiple of a unit and summed as an `i32`
+//! ([`fixed`]). Both methods are built ([`P2gMethod`]) and give the same integer sums (up to
+//! ±1 unit where the two shaders' compiled f32 arithmetic rounds a term differently):
+//! - **scatter** (default): each particle adds its 27 terms with `atomicAdd`;
+//! - **gather** (dimforge's slosh, Gao et al. 2018): the particles are counting-sorted by
+//!   4³-node block every substep, and each node sums, without atomics, the terms of the
+//!   particles binned in the eight blocks that can reach it.
+//!
+//! On lavapipe (`cargo bench --bench gpu_mpm`, BENCHMARKS.md) the gather's P2G is 68–81×
+//! slower than the scatter's (1,444 ms vs 21 ms at 20k particles, 6,125 vs 75 at 100k):
+//! every particle is evaluated by the 64 nodes of each of eight blocks (512 evaluations for
+//! its 27 terms), while the scatter's atomics are cheap at weather densities (~1 particle
+//! per cell: little contention). The gather's advantage on real GPUs is dense piles, where
+//! many particles hit one node; no GPU was lent to measure it there, so the scatter stays
+//! the default and the benchmark compares both wherever it runs.
 //!
 //! Substeps: [`GpuSolver::step_frame`] takes the CPU's rule (`max(⌈frame_dt / dt_cfl⌉, the
 //! reference count)`) with the largest signal speed reduced on the GPU (one 4-byte read per
@@ -32,7 +44,7 @@ mod solver;
 #[cfg(test)]
 pub(crate) mod tests;
 
-pub use solver::{GpuParticles, GpuSolver};
+pub use solver::{GpuParticles, GpuSolver, P2gMethod};
 
 use super::MpmSolver;
 

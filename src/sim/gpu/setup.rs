@@ -7,9 +7,10 @@ use bytemuck::{Pod, Zeroable};
 use glam::{Mat3, Vec3};
 use wgpu::util::DeviceExt;
 
-use super::solver::{FLAG_ACTIVE, GpuSolver, Kernel, MATERIAL_MASK, MAX_MATERIALS, NO_GROUND};
+use super::solver::{FLAG_ACTIVE, GpuSolver, Kernel, MATERIAL_MASK, MAX_MATERIALS, NO_GROUND, P2gMethod};
 use super::{GpuContext, GpuError, fixed};
 use crate::sim::MpmSolver;
+use crate::sim::blocks::BLOCK;
 use crate::sim::material::{MaterialKind, MaterialParams};
 use crate::sim::solver::CONTACT_CELLS;
 
@@ -17,6 +18,8 @@ const COMMON: &str = include_str!("../../../shaders/mpm_common.wgsl");
 const P2G: &str = include_str!("../../../shaders/mpm_p2g.wgsl");
 const GRID: &str = include_str!("../../../shaders/mpm_grid.wgsl");
 const G2P: &str = include_str!("../../../shaders/mpm_g2p.wgsl");
+const BIN: &str = include_str!("../../../shaders/mpm_bin.wgsl");
+const P2G_GATHER: &str = include_str!("../../../shaders/mpm_p2g_gather.wgsl");
 
 /// `Params` of the WGSL.
 #[repr(C)]
@@ -208,6 +211,11 @@ pub(super) fn upload(ctx: Arc<GpuContext>, cpu: &MpmSolver, capacity: usize) -> 
     if grid_bytes > limit {
         return Err(GpuError::TooLarge { what: "grid", bytes: grid_bytes, limit });
     }
+    let blocks = n.div_ceil(BLOCK).pow(3);
+    let bins_bytes = ((blocks + 1 + capacity) * 4) as u64;
+    if bins_bytes > limit {
+        return Err(GpuError::TooLarge { what: "particle bins", bytes: bins_bytes, limit });
+    }
     let dx = 1.0 / n as f32;
     let p_vol = dx * dx * dx;
     let particle_mass = materials.iter().map(|m| m.density * p_vol).fold(0.0f32, f32::max);
@@ -260,6 +268,16 @@ pub(super) fn upload(ctx: Arc<GpuContext>, cpu: &MpmSolver, capacity: usize) -> 
     });
     let static_mass = init("mpm static mass", bytemuck::cast_slice(cpu.static_mass().mass()), storage);
     let status = init("mpm status", bytemuck::cast_slice(&[0u32; 4]), storage);
+    let buffer = |label: &str, size: u64| {
+        device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size,
+            usage: storage,
+            mapped_at_creation: false,
+        })
+    };
+    let counts = buffer("mpm block counts", (blocks * 4) as u64);
+    let bins = buffer("mpm particle bins", bins_bytes);
 
     use Slot::{Read, Uniform, Write};
     // Shader or pipeline errors come back as a `GpuError`, not as wgpu's panicking handler.
@@ -267,12 +285,26 @@ pub(super) fn upload(ctx: Arc<GpuContext>, cpu: &MpmSolver, capacity: usize) -> 
     let p2g_module = module(device, "mpm_p2g", P2G);
     let grid_module = module(device, "mpm_grid", GRID);
     let g2p_module = module(device, "mpm_g2p", G2P);
+    let bin_module = module(device, "mpm_bin", BIN);
+    let gather_module = module(device, "mpm_p2g_gather", P2G_GATHER);
     let p2g = kernel(
         device,
         &p2g_module,
         "p2g",
         &[Uniform, Uniform, Read, Read, Read, Read, Read, Write, Write],
         &[&params_buf, &materials_buf, &x, &v, &c, &tau, &flags_buf, &grid, &status],
+    );
+    let bin_slots = [Uniform, Read, Read, Write, Write];
+    let bin_buffers = [&params_buf, &x, &flags_buf, &counts, &bins];
+    let bin_count = kernel(device, &bin_module, "bin_count", &bin_slots, &bin_buffers);
+    let bin_scan = kernel(device, &bin_module, "bin_scan", &bin_slots, &bin_buffers);
+    let bin_place = kernel(device, &bin_module, "bin_place", &bin_slots, &bin_buffers);
+    let p2g_gather = kernel(
+        device,
+        &gather_module,
+        "p2g_gather",
+        &[Uniform, Uniform, Read, Read, Read, Read, Read, Write, Write, Read],
+        &[&params_buf, &materials_buf, &x, &v, &c, &tau, &flags_buf, &grid, &status, &bins],
     );
     let grid_update = kernel(
         device,
@@ -306,7 +338,15 @@ pub(super) fn upload(ctx: Arc<GpuContext>, cpu: &MpmSolver, capacity: usize) -> 
         grid,
         grid_v,
         status,
+        counts,
+        bins,
+        blocks,
+        p2g_method: P2gMethod::default(),
         p2g,
+        bin_count,
+        bin_scan,
+        bin_place,
+        p2g_gather,
         grid_update,
         g2p,
         max_speed,

@@ -27,6 +27,18 @@ fn mat_from_gpu(m: &[f32]) -> Mat3 {
     Mat3::from_cols(Vec3::new(m[0], m[1], m[2]), Vec3::new(m[4], m[5], m[6]), Vec3::new(m[8], m[9], m[10]))
 }
 
+/// How P2G sums the particles into the grid (both give the same fixed-point sums; module
+/// notes of [`super`] for the measured choice).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum P2gMethod {
+    /// Each particle adds its 27 terms with `i32` atomics (`shaders/mpm_p2g.wgsl`).
+    #[default]
+    Scatter,
+    /// Particles binned by block every substep (`shaders/mpm_bin.wgsl`), each node summing
+    /// the terms of the particles that reach it (`shaders/mpm_p2g_gather.wgsl`).
+    Gather,
+}
+
 /// The particle state read back from the GPU (index order, as uploaded).
 #[derive(Debug, Clone, Default)]
 pub struct GpuParticles {
@@ -67,7 +79,20 @@ pub struct GpuSolver {
     pub(super) grid: wgpu::Buffer,
     pub(super) grid_v: wgpu::Buffer,
     pub(super) status: wgpu::Buffer,
+    /// Particles per block (the binning's counters).
+    pub(super) counts: wgpu::Buffer,
+    /// Block starts, then the particle indices sorted by block (bound in the kernels' bind
+    /// groups; read here only by the kernel tests).
+    #[cfg_attr(not(test), allow(dead_code))]
+    pub(super) bins: wgpu::Buffer,
+    /// Blocks of the grid.
+    pub(super) blocks: usize,
+    pub(super) p2g_method: P2gMethod,
     pub(super) p2g: Kernel,
+    pub(super) bin_count: Kernel,
+    pub(super) bin_scan: Kernel,
+    pub(super) bin_place: Kernel,
+    pub(super) p2g_gather: Kernel,
     pub(super) grid_update: Kernel,
     pub(super) g2p: Kernel,
     pub(super) max_speed: Kernel,
@@ -93,7 +118,9 @@ impl GpuSolver {
     pub fn sync_from(&mut self, cpu: &MpmSolver) -> Result<(), GpuError> {
         let count = cpu.particles.len();
         if count > self.capacity {
+            let method = self.p2g_method;
             *self = super::setup::upload(self.ctx.clone(), cpu, 2 * count)?;
+            self.p2g_method = method;
             return Ok(());
         }
         let state = super::setup::ParticleArrays::of(cpu, count);
@@ -176,10 +203,14 @@ impl GpuSolver {
     }
 
     fn dispatch(&self, encoder: &mut wgpu::CommandEncoder, k: &Kernel, items: usize) {
+        self.dispatch_groups(encoder, k, groups(items));
+    }
+
+    fn dispatch_groups(&self, encoder: &mut wgpu::CommandEncoder, k: &Kernel, workgroups: u32) {
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
         pass.set_pipeline(&k.pipeline);
         pass.set_bind_group(0, &k.bind_group, &[]);
-        pass.dispatch_workgroups(groups(items), 1, 1);
+        pass.dispatch_workgroups(workgroups, 1, 1);
     }
 
     /// Records commands with `record` and submits them.
@@ -193,11 +224,28 @@ impl GpuSolver {
         (self.params.n as usize).pow(3)
     }
 
-    /// Records one substep: clear the sums, P2G, grid update, G2P.
-    fn encode_substep(&self, encoder: &mut wgpu::CommandEncoder) {
-        encoder.clear_buffer(&self.grid, 0, None);
+    /// Records P2G by the chosen method.
+    fn encode_p2g(&self, encoder: &mut wgpu::CommandEncoder) {
         let count = self.len();
-        self.dispatch(encoder, &self.p2g, count);
+        match self.p2g_method {
+            P2gMethod::Scatter => {
+                encoder.clear_buffer(&self.grid, 0, None);
+                self.dispatch(encoder, &self.p2g, count);
+            }
+            P2gMethod::Gather => {
+                encoder.clear_buffer(&self.counts, 0, None);
+                self.dispatch(encoder, &self.bin_count, count);
+                self.dispatch_groups(encoder, &self.bin_scan, 1);
+                self.dispatch(encoder, &self.bin_place, count);
+                self.dispatch_groups(encoder, &self.p2g_gather, (self.blocks as u32).min(MAX_GROUPS));
+            }
+        }
+    }
+
+    /// Records one substep: P2G, grid update, G2P.
+    fn encode_substep(&self, encoder: &mut wgpu::CommandEncoder) {
+        let count = self.len();
+        self.encode_p2g(encoder);
         self.dispatch(encoder, &self.grid_update, self.nodes());
         self.dispatch(encoder, &self.g2p, count);
     }
@@ -291,6 +339,26 @@ impl GpuSolver {
         (self.params.mass_unit, self.params.momentum_unit, self.particle_mass)
     }
 
+    /// How P2G runs.
+    pub fn p2g_method(&self) -> P2gMethod {
+        self.p2g_method
+    }
+
+    /// Chooses how P2G runs (the sums are the same; the speed differs by device).
+    pub fn set_p2g_method(&mut self, method: P2gMethod) {
+        self.p2g_method = method;
+    }
+
+    /// The particle bins of the last gather P2G: each block's range in the sorted list, and
+    /// the sorted particle indices (kernel tests).
+    #[cfg(test)]
+    pub(super) fn bins(&self) -> Result<(Vec<u32>, Vec<u32>), GpuError> {
+        let starts: Vec<u32> = self.read(&self.bins, ((self.blocks + 1) * 4) as u64)?;
+        let total = starts[self.blocks] as usize;
+        let all: Vec<u32> = self.read(&self.bins, ((self.blocks + 1 + total) * 4) as u64)?;
+        Ok((starts, all[self.blocks + 1..].to_vec()))
+    }
+
     /// The settings this solver was built with.
     pub fn config(&self) -> &SolverConfig {
         &self.config
@@ -306,10 +374,7 @@ impl GpuSolver {
     /// Runs only P2G for a substep of `dt` (kernel tests).
     pub fn p2g_only(&mut self, dt: f32) -> Result<(), GpuError> {
         self.set_dt(dt);
-        self.submit(|e| {
-            e.clear_buffer(&self.grid, 0, None);
-            self.dispatch(e, &self.p2g, self.len());
-        });
+        self.submit(|e| self.encode_p2g(e));
         self.check_overflow()
     }
 

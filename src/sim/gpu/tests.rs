@@ -5,7 +5,7 @@ use std::sync::{Arc, OnceLock};
 
 use glam::{Mat3, Vec3};
 
-use super::{GpuContext, GpuSolver};
+use super::{GpuContext, GpuSolver, P2gMethod};
 use crate::rng::SplitMix64;
 use crate::sim::{MaterialKind, MaterialParams, MaterialSpec, MpmSolver, SolverConfig};
 
@@ -273,12 +273,115 @@ fn fixed_point_overflow_is_reported_not_wrapped() {
     // 1,500 particles on one point: its nearest node gets 0.42 × 1,500 > 512 particle masses.
     let xs = vec![Vec3::splat(0.5); 1500];
     cpu.add_particles(&xs, &vec![Vec3::ZERO; xs.len()], water).expect("particles");
-    let mut gpu = GpuSolver::from_cpu(ctx.clone(), &cpu).expect("upload");
-    let err = gpu.p2g_only(1e-4).expect_err("overflow");
-    assert!(err.to_string().contains("overflow"), "{err}");
-    // 1,000 are within range.
     let mut ok = MpmSolver::new(config(16, None)).expect("solver");
     let water = ok.add_material(MaterialParams::paper_rain()).expect("water");
     ok.add_particles(&xs[..1000], &vec![Vec3::ZERO; 1000], water).expect("particles");
-    GpuSolver::from_cpu(ctx, &ok).expect("upload").p2g_only(1e-4).expect("in range");
+    for method in [P2gMethod::Scatter, P2gMethod::Gather] {
+        let mut gpu = GpuSolver::from_cpu(ctx.clone(), &cpu).expect("upload");
+        gpu.set_p2g_method(method);
+        let err = gpu.p2g_only(1e-4).expect_err("overflow");
+        assert!(err.to_string().contains("overflow"), "{method:?}: {err}");
+        // 1,000 are within range.
+        let mut gpu = GpuSolver::from_cpu(ctx.clone(), &ok).expect("upload");
+        gpu.set_p2g_method(method);
+        gpu.p2g_only(1e-4).unwrap_or_else(|e| panic!("{method:?}: in range: {e}"));
+    }
+}
+
+/// Block of a particle's stencil base, as `mpm_bin.wgsl` and `sim::blocks` bin it.
+fn block_of(x: Vec3, n: usize) -> usize {
+    let nb = n.div_ceil(crate::sim::blocks::BLOCK);
+    let b = crate::sim::kernel::stencil_base(x, n as f32).map(|c| c.clamp(0, n as i32 - 1) as usize / 4);
+    (b[0] * nb + b[1]) * nb + b[2]
+}
+
+#[test]
+fn the_gpu_bins_are_a_counting_sort_of_the_active_particles_by_block() {
+    let Some(ctx) = context() else { return };
+    let mut cpu = warmed(MaterialKind::Snow, 5000, 7);
+    // Some particles inactive: the bins leave them out.
+    for i in (0..cpu.particles.len()).step_by(7) {
+        cpu.particles.active[i] = false;
+    }
+    let mut gpu = GpuSolver::from_cpu(ctx, &cpu).expect("upload");
+    gpu.set_p2g_method(P2gMethod::Gather);
+    gpu.p2g_only(2e-4).expect("p2g");
+    let (starts, sorted) = gpu.bins().expect("bins");
+    let n = cpu.config().resolution;
+    let blocks = starts.len() - 1;
+    let mut want = vec![0u32; blocks + 1];
+    let active: Vec<usize> = (0..cpu.particles.len()).filter(|&i| cpu.particles.active[i]).collect();
+    for &i in &active {
+        want[block_of(cpu.particles.x[i], n) + 1] += 1;
+    }
+    for b in 0..blocks {
+        want[b + 1] += want[b];
+    }
+    assert_eq!(starts, want, "block starts are the prefix sums of the counts");
+    let mut seen = vec![false; cpu.particles.len()];
+    for b in 0..blocks {
+        for &p in &sorted[starts[b] as usize..starts[b + 1] as usize] {
+            assert_eq!(block_of(cpu.particles.x[p as usize], n), b, "particle {p} binned in block {b}");
+            assert!(!std::mem::replace(&mut seen[p as usize], true), "particle {p} twice");
+        }
+    }
+    assert_eq!(sorted.len(), active.len());
+    assert!(active.iter().all(|&i| seen[i]), "every active particle is binned");
+}
+
+#[test]
+fn the_gather_p2g_gives_the_scatter_sums() {
+    let Some(ctx) = context() else { return };
+    for kind in [MaterialKind::Snow, MaterialKind::Water, MaterialKind::Sand] {
+        let cpu = warmed(kind, 4000, 8);
+        let sums = |method: P2gMethod| {
+            let mut gpu = GpuSolver::from_cpu(ctx.clone(), &cpu).expect("upload");
+            gpu.set_p2g_method(method);
+            gpu.p2g_only(2e-4).expect("p2g");
+            gpu.grid_sums().expect("read")
+        };
+        let (scatter, gather) = (sums(P2gMethod::Scatter), sums(P2gMethod::Gather));
+        let (mu, qu) = {
+            let gpu = GpuSolver::from_cpu(ctx.clone(), &cpu).expect("upload");
+            let (mu, qu, _) = gpu.units();
+            (mu, qu)
+        };
+        let nonzero = scatter.iter().filter(|s| s.w != 0.0).count();
+        let differ = scatter.iter().zip(&gather).filter(|(a, b)| a != b).count();
+        // Worst difference in units of the fixed point (the sums are integers × unit).
+        let worst = scatter.iter().zip(&gather).fold(0.0f32, |w, (a, b)| {
+            let d = *a - *b;
+            w.max((d.w / mu).abs()).max((d.truncate() / qu).abs().max_element())
+        });
+        eprintln!("{kind:?}: {nonzero} nodes with mass; {differ} differ, by at most {worst} units");
+        assert!(nonzero > 1000, "{nonzero} nodes with mass");
+        // The same terms with the same rounding, summed as integers: the same sums, but for
+        // a term that the two shaders' compiled f32 arithmetic (fused multiply-adds placed
+        // differently) puts on the other side of a rounding boundary: ±1 unit per such term.
+        assert!(worst <= 3.0, "{kind:?}: gather and scatter sums differ by {worst} units");
+        assert!(differ * 100 <= nonzero, "{kind:?}: {differ} of {nonzero} nodes differ");
+    }
+}
+
+#[test]
+fn a_snowfall_with_the_gather_p2g_is_the_scatter_run() {
+    let Some(ctx) = context() else { return };
+    let mut cfg = config(32, Some(0.15));
+    cfg.dispersed = true;
+    let cpu = scene(MaterialKind::Snow, 2000, 9, cfg);
+    let run = |method: P2gMethod| {
+        let mut gpu = GpuSolver::from_cpu(ctx.clone(), &cpu).expect("upload");
+        gpu.set_p2g_method(method);
+        let substeps: Vec<u32> = (0..5).map(|_| gpu.step_frame(4e-3).expect("frame")).collect();
+        (substeps, gpu.particles().expect("read"))
+    };
+    let (a, b) = (run(P2gMethod::Scatter), run(P2gMethod::Gather));
+    assert_eq!(a.0, b.0, "substeps");
+    let dx = a.1.x.iter().zip(&b.1.x).map(|(p, q)| (*p - *q).length()).fold(0.0f32, f32::max);
+    let df = a.1.f.iter().zip(&b.1.f).map(|(p, q)| max_abs(*p - *q)).fold(0.0f32, f32::max);
+    eprintln!("after 5 frames, gather vs scatter: worst |Δx| {dx:e} m, |ΔF| {df:e}");
+    // Unit-sized differences of a few sums (see the test above) move particles by far less
+    // than the fixed point's own velocity bound integrated over the run (sim::gpu::fixed).
+    assert!(dx < 1e-5 && df < 1e-4, "|Δx| {dx}, |ΔF| {df}");
+    assert!(a.1.active == b.1.active, "the same particles active");
 }
