@@ -518,3 +518,60 @@ fn benchmark_closest_point_queries_on_the_demo_mesh() {
         bvh_qps / brute_qps
     );
 }
+
+#[test]
+fn gltf_buffer_uris_cannot_leave_the_files_folder() {
+    let root = tempfile::tempdir().expect("temp dir");
+    let dir = root.path().join("mesh");
+    std::fs::create_dir(&dir).expect("mesh dir");
+    std::fs::create_dir(dir.join("sub")).expect("sub dir");
+    let bin = triangle_buffer([0, 1, 2]);
+    // A buffer outside the mesh's folder, and one inside it.
+    write(root.path(), "outside.bin", &bin);
+    write(&dir.join("sub"), "inside.bin", &bin);
+    let outside = root.path().join("outside.bin");
+    let with_uri = |uri: &str| gltf_json(r#"[{"mesh": 0}]"#, "", Some(uri.to_owned()), 3);
+    for (uri, why) in [
+        ("../outside.bin", "leaves the glTF file's folder"),
+        ("sub/../../outside.bin", "leaves the glTF file's folder"),
+        ("%2e%2e/outside.bin", "leaves the glTF file's folder"),
+        ("sub%2F..%2F..%2Foutside.bin", "leaves the glTF file's folder"),
+        (outside.to_str().expect("utf-8"), "absolute path"),
+        ("bad%zzescape.bin", "malformed %-escape"),
+        ("nul%00.bin", "NUL"),
+    ] {
+        let message = load_error(&dir, "escape.gltf", with_uri(uri).as_bytes());
+        assert!(message.contains(why) && message.contains("buffer 0"), "{uri}: {message}");
+    }
+    // A link inside the folder that points out of it is refused too.
+    #[cfg(unix)]
+    {
+        std::os::unix::fs::symlink(&outside, dir.join("link.bin")).expect("symlink");
+        let message = load_error(&dir, "link.gltf", with_uri("link.bin").as_bytes());
+        assert!(message.contains("leads out of the glTF file's folder"), "{message}");
+    }
+    // Inside the folder, `..` that stays inside is fine.
+    let path = write(&dir, "ok.gltf", with_uri("sub/../sub/inside.bin").as_bytes());
+    assert_eq!(read_mesh_file(&path).expect("inside the folder").mesh.indices, vec![[0, 1, 2]]);
+}
+
+#[test]
+fn gltf_buffer_sizes_are_bounded_before_reading_or_decoding() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    // A declared length past the limit is refused before anything is read.
+    let huge = embedded(r#"[{"mesh": 0}]"#, "").replace(r#""byteLength": 44"#, r#""byteLength": 4000000000"#);
+    let message = load_error(dir.path(), "huge.gltf", huge.as_bytes());
+    assert!(message.contains("exceeds the limit"), "{message}");
+    // A data URI holding far more than its declared length is refused before decoding.
+    let long = format!("data:application/octet-stream;base64,{}", "A".repeat(4000));
+    let json = gltf_json(r#"[{"mesh": 0}]"#, "", Some(long), 3);
+    let message = load_error(dir.path(), "long.gltf", json.as_bytes());
+    assert!(message.contains("data URI holds") && message.contains("declares 44"), "{message}");
+    // An external file longer than declared: only the declared bytes are read, and it loads.
+    let mut bin = triangle_buffer([0, 1, 2]);
+    bin.resize(1 << 20, 7);
+    write(dir.path(), "padded.bin", &bin);
+    let json = gltf_json(r#"[{"mesh": 0}]"#, "", Some("padded.bin".into()), 3);
+    let path = write(dir.path(), "padded.gltf", json.as_bytes());
+    assert_eq!(read_mesh_file(&path).expect("declared bytes").mesh.indices, vec![[0, 1, 2]]);
+}

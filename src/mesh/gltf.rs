@@ -6,7 +6,13 @@
 //! here, with checked ranges, so a malformed file gives an error naming the chunk, buffer,
 //! accessor or index concerned instead of a panic:
 //! - the GLB container (§4.4: 12-byte header, then a JSON and an optional BIN chunk);
-//! - buffers: the BIN chunk, base64 `data:` URIs (decoded here) or files next to the `.gltf`;
+//! - buffers: the BIN chunk, base64 `data:` URIs (decoded here) or files next to the `.gltf`.
+//!   A buffer URI is percent-decoded (RFC 3986 §2.1) and must stay inside the file's folder:
+//!   an absolute path, a `..` that climbs out or a link that leads out is refused, so a mesh
+//!   cannot read arbitrary files. Every buffer's declared `byteLength` is bounded by
+//!   [`MAX_BUFFER_BYTES`] before anything is read or decoded, a data URI longer than its
+//!   declared length is refused before decoding, and only the declared bytes of a file are
+//!   read;
 //! - accessors: `FLOAT VEC3` positions, `UNSIGNED_BYTE/SHORT/INT` indices, with strides; each
 //!   range is checked against its buffer view and buffer before anything is allocated.
 //!
@@ -19,7 +25,8 @@
 //! with an error naming it: their accessors hold no plain data.
 
 use std::collections::HashSet;
-use std::path::Path;
+use std::io::Read;
+use std::path::{Component, Path, PathBuf};
 
 use glam::{Affine3A, Mat4, Quat, Vec3};
 use gltf::accessor::{DataType, Dimensions};
@@ -36,6 +43,11 @@ pub const GEOMETRY_EXTENSIONS: [&str; 4] =
 /// collision mesh we simulate against (2DGS meshes have ≤ ~10 M), so a file past it is one
 /// mesh instanced absurdly often, and is refused before it exhausts memory.
 pub const MAX_SCENE_VERTICES: usize = 1 << 27;
+
+/// Largest buffer a glTF file may declare: 1 GiB holds ~45 M triangles as f32 positions and
+/// u32 indices, beyond any collision mesh we simulate against; a larger `byteLength` is
+/// refused before any allocation.
+pub const MAX_BUFFER_BYTES: usize = 1 << 30;
 
 const GLB_MAGIC: &[u8; 4] = b"glTF";
 const GLB_HEADER_LEN: usize = 12;
@@ -164,6 +176,12 @@ fn load_buffer(
     ctx: &Ctx,
 ) -> Result<Vec<u8>, CollisionMeshError> {
     let index = buffer.index();
+    let declared = buffer.length();
+    if declared > MAX_BUFFER_BYTES {
+        return Err(
+            ctx.err(format!("buffer {index}: byteLength {declared} exceeds the limit of {MAX_BUFFER_BYTES} bytes"))
+        );
+    }
     let data = match buffer.source() {
         gltf::buffer::Source::Bin => bin
             .ok_or_else(|| ctx.err(format!("buffer {index} refers to the GLB binary chunk, which is missing")))?
@@ -172,6 +190,14 @@ fn load_buffer(
             let (_, payload) = uri
                 .split_once(";base64,")
                 .ok_or_else(|| ctx.err(format!("buffer {index}: data URI is not base64 (no `;base64,`)")))?;
+            // Base64 holds 3 bytes per 4 characters; a payload for more than the declared
+            // length (plus padding) is not this buffer.
+            let decoded = payload.trim_end_matches('=').len() / 4 * 3;
+            if decoded > declared + 3 {
+                return Err(ctx.err(format!(
+                    "buffer {index}: data URI holds ~{decoded} bytes but byteLength declares {declared}"
+                )));
+            }
             decode_base64(payload).map_err(|e| ctx.err(format!("buffer {index}: bad base64 data URI: {e}")))?
         }
         gltf::buffer::Source::Uri(uri) if uri.contains("://") => {
@@ -182,8 +208,9 @@ fn load_buffer(
         gltf::buffer::Source::Uri(uri) => {
             let dir = base_dir
                 .ok_or_else(|| ctx.err(format!("buffer {index}: external file `{uri}` but no folder to look in")))?;
-            let path = dir.join(uri.replace("%20", " "));
-            std::fs::read(&path).map_err(|e| ctx.err(format!("buffer {index}: cannot read {}: {e}", path.display())))?
+            let path = local_buffer_path(dir, uri).map_err(|e| ctx.err(format!("buffer {index}: URI `{uri}` {e}")))?;
+            read_declared(&path, declared)
+                .map_err(|e| ctx.err(format!("buffer {index}: cannot read {}: {e}", path.display())))?
         }
     };
     if data.len() < buffer.length() {
@@ -193,6 +220,65 @@ fn load_buffer(
             data.len()
         )));
     }
+    Ok(data)
+}
+
+/// The file a relative buffer URI names inside `dir`: percent-decoded, then refused when it is
+/// absolute, climbs out of `dir` with `..`, or (once both exist) resolves through a link to
+/// a place outside `dir`.
+fn local_buffer_path(dir: &Path, uri: &str) -> Result<PathBuf, String> {
+    let decoded = percent_decode(uri)?;
+    let relative = Path::new(&decoded);
+    let mut depth = 0usize;
+    for component in relative.components() {
+        match component {
+            Component::Normal(_) => depth += 1,
+            Component::CurDir => {}
+            Component::ParentDir if depth > 0 => depth -= 1,
+            Component::ParentDir => return Err("leaves the glTF file's folder (`..`)".into()),
+            Component::RootDir | Component::Prefix(_) => {
+                return Err("is an absolute path (only paths relative to the glTF file)".into());
+            }
+        }
+    }
+    let path = dir.join(relative);
+    // A link inside the folder may still lead out of it.
+    if let (Ok(real), Ok(root)) = (path.canonicalize(), dir.canonicalize())
+        && !real.starts_with(&root)
+    {
+        return Err(format!("leads out of the glTF file's folder (to {})", real.display()));
+    }
+    Ok(path)
+}
+
+/// `%XX` escapes decoded (RFC 3986 §2.1); the result must be UTF-8 without NUL.
+fn percent_decode(uri: &str) -> Result<String, String> {
+    let bytes = uri.as_bytes();
+    let mut out = Vec::with_capacity(bytes.len());
+    let mut i = 0;
+    while i < bytes.len() {
+        if bytes[i] == b'%' {
+            let hex = bytes.get(i + 1..i + 3).and_then(|h| std::str::from_utf8(h).ok());
+            let byte = hex.and_then(|h| u8::from_str_radix(h, 16).ok()).ok_or("has a malformed %-escape")?;
+            out.push(byte);
+            i += 3;
+        } else {
+            out.push(bytes[i]);
+            i += 1;
+        }
+    }
+    if out.contains(&0) {
+        return Err("contains a NUL byte".into());
+    }
+    String::from_utf8(out).map_err(|_| "is not UTF-8 once %-decoded".into())
+}
+
+/// The first `declared` bytes of a file (fewer when it is shorter; the caller checks), never
+/// more, whatever the file's size.
+fn read_declared(path: &Path, declared: usize) -> std::io::Result<Vec<u8>> {
+    let file = std::fs::File::open(path)?;
+    let mut data = Vec::new();
+    file.take(declared as u64).read_to_end(&mut data)?;
     Ok(data)
 }
 
