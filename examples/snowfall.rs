@@ -16,7 +16,9 @@
 //! auto-rotation, `1`–`4` switch snowfall / rainfall / sandstorm / fog, `P` saves a screenshot
 //! (`snowfall-N.png`). The panel sets the intensity and the wind and shows the particle
 //! count, the simulation's and the frame's milliseconds. Editing `assets/effects/*.weather.ron`
-//! while it runs hot-reloads the effect; a broken edit shows its error in the panel.
+//! while it runs hot-reloads the effect; a broken edit shows its error in the panel. Started
+//! where there is no `assets/effects` folder (e.g. the built binary run from elsewhere), it
+//! uses the presets embedded in the library.
 //!
 //! `SNOWFALL_SCREENSHOT=out.png` saves a screenshot after `SNOWFALL_SCREENSHOT_FRAMES`
 //! (default 240) frames and exits — for checking it headlessly (e.g. under `xvfb-run`).
@@ -29,17 +31,32 @@ use bevy::prelude::*;
 use bevy::render::view::screenshot::{Screenshot, ScreenshotCaptured};
 use bevy_egui::input::EguiWantsInput;
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
+use bevy_splat_weather::effects::BUILTIN_PRESETS;
 use bevy_splat_weather::mesh::{CollisionMesh, load_collision_mesh};
 use bevy_splat_weather::plugin::{
     CollisionMeshAsset, EndlessSettings, SplatCloud, SplatWeatherPlugin, WeatherBackend, WeatherEffect, WeatherPreset,
-    WeatherSettings, WeatherStats,
+    WeatherSettings, WeatherStats, builtin_preset_path,
 };
 use bevy_splat_weather::scene::demo::{DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::scene::ground::UpAxis;
 use bevy_splat_weather::splat::{Aabb, LoadOptions, NonFinitePolicy, SplatFormat, read_splat_file};
 
 /// The four built-in effects, in key order (`1`–`4`).
-const EFFECTS: [&str; 4] = ["snowfall", "rainfall", "sandstorm", "fog"];
+const EFFECTS: [&str; 4] = BUILTIN_PRESETS;
+
+/// The asset folder's copy of a built-in preset when there is one (edits hot-reload), else
+/// the copy embedded in the library: the example works from any working directory.
+fn preset_path(name: &str) -> String {
+    let file = format!("effects/{name}.weather.ron");
+    let folder = bevy::asset::io::file::FileAssetReader::get_base_path().join("assets");
+    match builtin_preset_path(name) {
+        Some(embedded) if !folder.join(&file).is_file() => {
+            info!("{file} not found under {}: using the built-in preset", folder.display());
+            embedded
+        }
+        _ => file,
+    }
+}
 /// Orbit speed of the auto-rotation, radians per second (a turn in ~50 s).
 const AUTO_ROTATE_SPEED: f32 = 0.125;
 /// Radians of orbit per pixel of mouse drag.
@@ -193,8 +210,7 @@ fn setup(
     mut clouds: ResMut<Assets<SplatCloud>>,
     mut meshes: ResMut<Assets<CollisionMeshAsset>>,
 ) {
-    let presets: Vec<Handle<WeatherPreset>> =
-        EFFECTS.iter().map(|name| server.load(format!("effects/{name}.weather.ron"))).collect();
+    let presets: Vec<Handle<WeatherPreset>> = EFFECTS.iter().map(|name| server.load(preset_path(name))).collect();
     let cloud = clouds.add(scene.cloud.clone());
     let mesh = scene.mesh.clone().map(|m| meshes.add(CollisionMeshAsset(m)));
     info!("{}: {} Gaussians, collision mesh: {}", scene.name, scene.cloud.cloud.len(), mesh.is_some());

@@ -2,7 +2,8 @@
 //! fixed tick and draws exactly what the core simulation and composer give for the same
 //! frames; intensity scales the batches and wind drifts new flakes by the ballistic amount;
 //! hot reload swaps in good preset edits and survives broken ones; endless mode keeps snowing
-//! within its particle budget; collision meshes load as assets.
+//! within its particle budget; collision meshes load as assets; the built-in presets load
+//! without an asset folder, and a preset or mesh that fails to load leaves the scene drawn.
 #![cfg(feature = "plugin")]
 
 mod common;
@@ -16,12 +17,13 @@ use bevy::time::TimeUpdateStrategy;
 use bevy_splat_weather::effects::compose::FrameComposer;
 use bevy_splat_weather::effects::look::Look;
 use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation, prepare_scene};
-use bevy_splat_weather::effects::{EffectPreset, builtin_preset};
+use bevy_splat_weather::effects::{BUILTIN_PRESETS, EffectPreset, builtin_preset};
 use bevy_splat_weather::mesh::{CollisionMesh, box_mesh};
 use bevy_splat_weather::plugin::DynamicSplats;
 use bevy_splat_weather::plugin::{
-    CollisionMeshAsset, EndlessSettings, SplatAssetPlugin, SplatCloud, WeatherEffect, WeatherParticles, WeatherPlugin,
-    WeatherPreset, WeatherPresetPlugin, WeatherStats,
+    CollisionMeshAsset, EndlessSettings, SplatAssetPlugin, SplatCloud, SplatCloudInstance, WeatherEffect,
+    WeatherParticles, WeatherPlugin, WeatherPreset, WeatherPresetPlugin, WeatherScene, WeatherStats,
+    builtin_preset_path,
 };
 use bevy_splat_weather::scene::ground::GroundOptions;
 use bevy_splat_weather::splat::{GaussianCloud, SplatFormat, rgb_to_sh_dc};
@@ -491,4 +493,71 @@ fn the_gpu_backend_runs_the_effect_and_auto_skips_software_adapters() {
     let near = |x: usize, y: usize| (x as f64 - y as f64).abs() <= 0.03 * x.max(y) as f64 + 2.0;
     assert!(near(c.live, g.live) && near(c.particles_drawn, g.particles_drawn), "{c:?} vs {g:?}");
     assert!(g.last_error.is_none() && g.running, "{g:?}");
+}
+
+#[test]
+fn built_in_presets_load_from_the_library_without_an_asset_folder() {
+    // An asset root that does not exist: only the embedded copies can load.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut app = app(&dir.path().join("no-assets-here"));
+    let server = app.world().resource::<AssetServer>().clone();
+    let handles: Vec<Handle<WeatherPreset>> =
+        BUILTIN_PRESETS.iter().map(|name| server.load(builtin_preset_path(name).expect("built-in"))).collect();
+    run_until(&mut app, "the embedded presets", |app| {
+        let assets = app.world().resource::<Assets<WeatherPreset>>();
+        handles.iter().all(|h| assets.contains(h))
+    });
+    let assets = app.world().resource::<Assets<WeatherPreset>>();
+    for (handle, name) in handles.iter().zip(BUILTIN_PRESETS) {
+        let loaded = &assets.get(handle).expect("loaded").0;
+        assert_eq!(loaded, &builtin_preset(name).expect("built-in"), "{name}: the CLI's preset, from the same file");
+    }
+    assert_eq!(builtin_preset_path("hail"), None);
+    // An effect on the embedded snowfall snows.
+    let effect = app.world_mut().spawn(WeatherEffect { seed: 2, ..WeatherEffect::new(handles[0].clone()) }).id();
+    run_until(&mut app, "a few frames", |app| stats(app, effect).frame >= 2);
+    let s = stats(&app, effect);
+    assert!(s.running && s.emitted > 0 && s.last_error.is_none(), "{s:?}");
+}
+
+/// The scene children of `effect` that draw the scene as it is.
+fn scene_instances(app: &mut App, effect: Entity) -> usize {
+    let world = app.world_mut();
+    let mut q = world.query_filtered::<&ChildOf, (With<WeatherScene>, With<SplatCloudInstance>)>();
+    q.iter(world).filter(|c| c.parent() == effect).count()
+}
+
+#[test]
+fn a_preset_or_mesh_that_fails_to_load_leaves_the_scene_drawn_and_says_why() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    std::fs::write(dir.path().join("broken.weather.ron"), "(name: \"snow\", frames: oops)").expect("write");
+    std::fs::write(dir.path().join("broken.glb"), b"glTF\x02\x00\x00\x00").expect("write");
+    let mut app = app(dir.path());
+    let (cloud, _) = block_scene();
+    let scene =
+        app.world_mut().resource_mut::<Assets<SplatCloud>>().add(SplatCloud { cloud, format: SplatFormat::InriaPly });
+    let server = app.world().resource::<AssetServer>().clone();
+    let broken_preset = WeatherEffect {
+        scene: Some(scene.clone()),
+        draw_scene: true,
+        ..WeatherEffect::new(server.load("broken.weather.ron"))
+    };
+    let broken_mesh = WeatherEffect {
+        scene: Some(scene),
+        mesh: Some(server.load("broken.glb")),
+        draw_scene: true,
+        ..WeatherEffect::new(server.load(builtin_preset_path("snowfall").expect("built-in")))
+    };
+    for (effect, file) in [(broken_preset, "broken.weather.ron"), (broken_mesh, "broken.glb")] {
+        let e = app.world_mut().spawn(effect).id();
+        run_until(&mut app, &format!("{file} to fail"), |app| stats(app, e).last_error.is_some());
+        for _ in 0..5 {
+            app.update();
+        }
+        let s = stats(&app, e);
+        let error = s.last_error.clone().expect("error");
+        assert!(error.contains(file), "the error names the file: {error}");
+        assert!(!s.running && s.frame == 0, "{file}: nothing simulated: {s:?}");
+        assert_eq!(scene_instances(&mut app, e), 1, "{file}: the scene is still drawn");
+    }
 }

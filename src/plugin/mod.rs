@@ -5,11 +5,9 @@
 //! | plugin | what it adds |
 //! |---|---|
 //! | [`SplatAssetPlugin`] | the [`SplatCloud`] asset and its loader for every readable splat format |
-//! | [`WeatherPresetPlugin`] | the [`WeatherPreset`] and [`BakedWeather`] assets and their `.weather.ron` / `.baked.ron` loaders |
+//! | [`WeatherPresetPlugin`] | the [`WeatherPreset`] and [`BakedWeather`] assets and their `.weather.ron` / `.baked.ron` loaders; the built-in presets embedded ([`builtin_preset_path`]) |
 //! | [`SplatRenderPlugin`] | GPU splatting: every visible cloud drawn by every 3D camera, depth-sorted together |
 //! | [`WeatherPlugin`] | live [`WeatherEffect`]s: the [`CollisionMeshAsset`] loader, fixed-tick simulation into [`DynamicSplats`] |
-//!
-//! Later stages (GPU splatting, the live simulation) add their own plugins here.
 
 mod assets;
 mod render;
@@ -56,7 +54,9 @@ impl Plugin for SplatAssetPlugin {
 }
 
 /// Registers [`WeatherPreset`] and [`BakedWeather`] with their `.weather.ron` and
-/// `.baked.ron` loaders.
+/// `.baked.ron` loaders, and embeds the four built-in presets (the CLI's, from the same
+/// files) so [`builtin_preset_path`] loads them from any working directory and in a shipped
+/// game, without an `assets/effects` folder.
 #[derive(Debug, Default)]
 pub struct WeatherPresetPlugin;
 
@@ -66,5 +66,27 @@ impl Plugin for WeatherPresetPlugin {
             .register_asset_loader(WeatherPresetLoader)
             .init_asset::<BakedWeather>()
             .register_asset_loader(BakedWeatherLoader);
+        let registry = app.world_mut().resource_mut::<bevy::asset::io::embedded::EmbeddedAssetRegistry>();
+        for name in crate::effects::BUILTIN_PRESETS {
+            if let Some(text) = crate::effects::builtin_preset_text(name) {
+                let file = format!("{name}.weather.ron");
+                // The file it was embedded from (watched with Bevy's `embedded_watcher`).
+                let source = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/effects").join(&file);
+                let path = std::path::Path::new(EMBEDDED_EFFECTS).join(&file);
+                registry.insert_asset(source, &path, text.as_bytes());
+            }
+        }
     }
+}
+
+/// Folder of the embedded built-in presets inside Bevy's `embedded://` asset source.
+const EMBEDDED_EFFECTS: &str = "bevy_splat_weather/effects";
+
+/// The asset path of a built-in preset (`snowfall`, `rainfall`, `sandstorm`, `fog`) embedded
+/// by [`WeatherPresetPlugin`] — `embedded://bevy_splat_weather/effects/NAME.weather.ron` — or
+/// `None` for another name. `asset_server.load(builtin_preset_path("snowfall")?)` works
+/// wherever the app runs; load `effects/NAME.weather.ron` from the asset folder instead to
+/// edit a copy with hot reload.
+pub fn builtin_preset_path(name: &str) -> Option<String> {
+    crate::effects::builtin_preset_text(name).map(|_| format!("embedded://{EMBEDDED_EFFECTS}/{name}.weather.ron"))
 }

@@ -3,7 +3,7 @@
 
 use std::time::{Duration, Instant};
 
-use bevy::asset::{AssetLoadError, AssetLoadFailedEvent};
+use bevy::asset::{AssetLoadError, AssetLoadFailedEvent, LoadState, UntypedAssetId};
 use bevy::ecs::system::SystemParam;
 use bevy::prelude::*;
 
@@ -232,6 +232,20 @@ pub(super) struct EffectAssets<'w> {
     baked: Res<'w, Assets<BakedWeather>>,
     scenes: Res<'w, Assets<SplatCloud>>,
     meshes: Res<'w, Assets<CollisionMeshAsset>>,
+    server: Res<'w, AssetServer>,
+}
+
+/// Records in `stats` why the asset `id` an effect waits for failed to load, if it did. The
+/// failure message reaches `track_changes` only once, so an effect spawned after it (or
+/// given the handle later) learns of it here.
+fn report_failed_load(entity: Entity, server: &AssetServer, id: UntypedAssetId, stats: &mut WeatherStats) {
+    if let Some(LoadState::Failed(error)) = server.get_load_state(id) {
+        let message = describe_load_error(&error);
+        if stats.last_error.as_ref() != Some(&message) {
+            warn!("weather effect {entity}: {message}");
+            stats.last_error = Some(message);
+        }
+    }
 }
 
 /// Builds (or rebuilds) the simulation of every effect whose inputs changed and are loaded.
@@ -243,18 +257,22 @@ pub(super) fn build_effects(
     mut effects: Query<(Entity, &WeatherEffect, &mut WeatherEffectState, &mut WeatherStats)>,
     mut gpu: Local<GpuSlot>,
 ) {
-    let EffectAssets { presets, baked, scenes, meshes } = &assets;
+    let EffectAssets { presets, baked, scenes, meshes, server } = &assets;
     for (entity, effect, mut state, mut stats) in &mut effects {
         let state = &mut state.0;
         let key = BuildKey::of(effect);
         if state.built.as_ref() == Some(&key) && !state.rebuild && !state.reprepare {
             continue;
         }
-        // Wait for every asset (a failed load is reported by `track_changes`).
+        // Wait for every asset; one that failed says why in the stats.
+        let mut waiting = |id: UntypedAssetId| report_failed_load(entity, server, id, &mut stats);
         let baked_effect = match &effect.baked {
             Some(h) => match baked.get(h) {
                 Some(b) => Some(&b.0),
-                None => continue,
+                None => {
+                    waiting(h.id().untyped());
+                    continue;
+                }
             },
             None => None,
         };
@@ -262,20 +280,29 @@ pub(super) fn build_effects(
             Some(b) => &b.preset,
             None => match presets.get(&effect.preset) {
                 Some(p) => &p.0,
-                None => continue,
+                None => {
+                    waiting(effect.preset.id().untyped());
+                    continue;
+                }
             },
         };
         let scene = match &effect.scene {
             Some(h) => match scenes.get(h) {
                 Some(s) => Some(s),
-                None => continue,
+                None => {
+                    waiting(h.id().untyped());
+                    continue;
+                }
             },
             None => None,
         };
         let mesh = match &effect.mesh {
             Some(h) => match meshes.get(h) {
                 Some(m) => Some(&m.0),
-                None => continue,
+                None => {
+                    waiting(h.id().untyped());
+                    continue;
+                }
             },
             None => None,
         };
@@ -486,8 +513,12 @@ pub(super) fn publish(
 ) {
     for (entity, effect, mut state, mut stats) in &mut effects {
         let state = &mut state.0;
-        let Some(run) = state.run.as_ref() else { continue };
-        if state.fresh {
+        // Without a run (assets still loading, or a preset or mesh that failed, reported in
+        // `WeatherStats::last_error`) the scene is still drawn, as it is.
+        let run = state.run.as_ref();
+        if let Some(run) = run
+            && state.fresh
+        {
             state.fresh = false;
             let cloud = run.weather_gaussians();
             stats.particles_drawn = cloud.len();
@@ -505,7 +536,8 @@ pub(super) fn publish(
             }
         }
         let handle = effect.scene.as_ref().filter(|_| effect.draw_scene);
-        let wanted = handle.map(|_| if run.changes_scene() { SceneDraw::Weathered } else { SceneDraw::Instance });
+        let weathered = run.is_some_and(|r| r.changes_scene());
+        let wanted = handle.map(|_| if weathered { SceneDraw::Weathered } else { SceneDraw::Instance });
         if state.scene_child.map(|(_, d)| d) != wanted {
             if let Some((child, _)) = state.scene_child.take()
                 && let Ok(mut c) = commands.get_entity(child)
@@ -522,7 +554,7 @@ pub(super) fn publish(
                 state.scene_frame = None;
             }
         }
-        if let (Some((child, SceneDraw::Weathered)), Some(h)) = (state.scene_child, handle) {
+        if let (Some((child, SceneDraw::Weathered)), Some(h), Some(run)) = (state.scene_child, handle, run) {
             let frame = run.frames_done();
             let due = state.scene_frame.is_none_or(|f| frame >= f + SCENE_REFRESH_FRAMES);
             if due
