@@ -122,7 +122,8 @@ fn demo_uses_the_cameras_json_beside_the_scene() {
     ok(&["demo-scene", "--out", &s(&ply), "--gaussians", "5000"]);
     let (scene_arg, out_arg) = (s(&ply), s(&dir.path().join("out")));
     let demo = || {
-        let args = ["--scene", &scene_arg, "--up", "+y", "--frames", "2", "--every", "2", "--size", "64x48"];
+        let args =
+            ["--scene", &scene_arg, "--mesh", "none", "--up", "+y", "--frames", "2", "--every", "2", "--size", "64x48"];
         ok(&[&["demo"], &args[..], &["--out", &out_arg]].concat())
     };
     let eye_text = demo();
@@ -164,6 +165,7 @@ fn simulate_writes_a_trajectory_that_sim_stats_reads() {
     let emitted = number_before(&text, " emitted");
     assert!(text.contains("simulated 3 frames") && (emitted - 2.0 * per_batch).abs() <= 1.0, "{text}");
     assert!(text.contains("300 particles/s per scene unit²"), "{text}");
+    assert!(text.contains("collider: the demo scene's exact mesh"), "{text}");
     let stats = ok(&["sim-stats", &out_s]);
     assert!(stats.contains("totals: 3 frames") && stats.contains("snowfall"), "{stats}");
     let e = fails(&["simulate", "--frames", "0", "--out", &out_s]);

@@ -420,12 +420,23 @@ fn cli_mesh_writes_a_loadable_mesh_and_simulate_reuses_the_auto_mesh() {
     let (ok, text) = cli(&["mesh", "--scene", scene_arg, "--out", "x.stl"], &cache);
     assert!(!ok && text.contains(".glb or .ply"), "{text}");
     let traj = dir.path().join("t.wtraj");
-    let sim =
-        ["simulate", "--scene", scene_arg, "--mesh", "auto", "--frames", "2", "--out", traj.to_str().expect("utf-8")];
+    let traj_arg = traj.to_str().expect("utf-8");
+    // Without --mesh, simulate extracts (and caches) the automatic mesh.
+    let sim = ["simulate", "--scene", scene_arg, "--frames", "2", "--out", traj_arg];
     let (ok, first) = cli(&sim, &cache);
     assert!(ok && first.contains("mesh:     extracted"), "{first}");
-    let (ok, second) = cli(&sim, &cache);
+    assert!(first.contains("collider: auto (extracted from the splats, cached)"), "{first}");
+    let (ok, second) = cli(&[&sim[..], &["--mesh", "auto"]].concat(), &cache);
     assert!(ok && second.contains("mesh:     reused"), "{second}");
+    // `render` of that run takes the same cached mesh by default.
+    let frames = dir.path().join("frames");
+    let render = ["render", "--scene", scene_arg, "--traj", traj_arg, "--size", "32x24", "--out"];
+    let (ok, text) = cli(&[&render[..], &[frames.to_str().expect("utf-8")]].concat(), &cache);
+    assert!(ok && text.contains("mesh:     reused"), "{text}");
+    // `--mesh none`: only the ground, said so, nothing extracted.
+    let (ok, ground) = cli(&[&sim[..], &["--mesh", "none"]].concat(), &cache);
+    assert!(ok && ground.contains("collider: none (only the ground plane collides)"), "{ground}");
+    assert!(!ground.contains("mesh:     "), "{ground}");
 }
 
 #[test]

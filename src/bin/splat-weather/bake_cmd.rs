@@ -25,7 +25,7 @@ use bevy_splat_weather::render::RenderOptions;
 use bevy_splat_weather::scene::camera::json::read_cameras;
 
 use crate::render_cmd::parse_size;
-use crate::{LoadedScene, ensure_parent, load_scene};
+use crate::{LoadedScene, MeshChoice, ensure_parent, load_scene};
 
 mod cogvideox;
 pub use cogvideox::CogVideoXArgs;
@@ -44,7 +44,9 @@ pub struct BakeArgs {
     /// The trajectory to train on (`simulate --out`).
     #[arg(long)]
     pub traj: PathBuf,
-    /// The collision mesh the trajectory was simulated with (rain's wetness needs its bounds).
+    /// The collision mesh the trajectory was simulated with (rain's wetness needs its bounds):
+    /// a file, `auto` or `none`. Default: `auto` when the trajectory collided with a mesh, else
+    /// `none`.
     #[arg(long)]
     pub mesh: Option<PathBuf>,
     /// The scene's up axis, as for `simulate`.
@@ -266,7 +268,8 @@ pub fn run(args: &BakeArgs) -> Result<()> {
     let header = TrajectoryReader::open(&args.traj)?.header().clone();
     let (guidance, guidance_settings) = guidance(args, &header, &options)?;
     ensure_parent(&args.out)?;
-    let scene: LoadedScene = load_scene(args.scene.as_deref(), args.mesh.as_deref(), args.up.as_deref())?;
+    let mesh = MeshChoice::from_arg(args.mesh.as_deref(), MeshChoice::default_for(&header));
+    let scene: LoadedScene = load_scene(args.scene.as_deref(), &mesh, args.up.as_deref())?;
     if header.scene_gaussians != 0 && header.scene_gaussians != scene.cloud.len() as u64 {
         bail!(
             "{}: simulated on a scene of {} Gaussians, but {} has {}: pass the scene the trajectory was simulated on",

@@ -15,7 +15,7 @@ use bevy_splat_weather::effects::trajectory::TrajectoryFileWriter;
 use bevy_splat_weather::render::RenderOptions;
 
 use crate::render_cmd::{FrameSink, load_baked, parse_size, scene_views, views_line};
-use crate::{emission_line, ensure_parent, load_preset_arg, load_scene, new_simulation, run_header};
+use crate::{MeshChoice, emission_line, ensure_parent, load_preset_arg, load_scene, new_simulation, run_header};
 
 /// Simulated frames of the default demo: 250 frames × 4 ms = 1 s of weather, long enough for
 /// snow emitted at the top of the box to fall (≈ 90 frames) and build up on the bench, and
@@ -31,7 +31,8 @@ pub struct DemoArgs {
     /// Scene splat file (default: the embedded demo scene with its exact collision mesh).
     #[arg(long)]
     pub scene: Option<PathBuf>,
-    /// Collision mesh for --scene (.glb, .gltf, .ply, .obj).
+    /// Collision mesh (.glb, .gltf, .ply, .obj); `auto` (the default): extracted from the
+    /// splats and cached (the demo scene: its exact mesh); `none`: only the ground collides.
     #[arg(long)]
     pub mesh: Option<PathBuf>,
     /// The scene's up axis (+y, -y, +z, ...).
@@ -93,7 +94,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     }
     preset.frames = frames;
     let stem = if args.baked.is_some() { format!("{}-baked", preset.name) } else { preset.name.clone() };
-    let mut scene = load_scene(args.scene.as_deref(), args.mesh.as_deref(), args.up.as_deref())?;
+    let mesh = MeshChoice::from_arg(args.mesh.as_deref(), MeshChoice::Auto);
+    let mut scene = load_scene(args.scene.as_deref(), &mesh, args.up.as_deref())?;
     if args.cameras.is_some() {
         scene.cameras.clone_from(&args.cameras);
     }

@@ -67,8 +67,9 @@ enum Command {
         /// Effect: snowfall, rainfall, sandstorm, fog, or a .weather.ron file.
         #[arg(long, default_value = "snowfall")]
         effect: String,
-        /// Collision mesh (.glb, .gltf, .ply, .obj), or `auto`: extract one from the splats (cached
-        /// by the scene's content). Without it only the ground plane collides.
+        /// Collision mesh (.glb, .gltf, .ply, .obj); `auto` (the default): extracted from the
+        /// splats, cached by the scene's content (the demo scene: its exact mesh); `none`: only
+        /// the ground plane collides (weather falls through the scene's objects).
         #[arg(long)]
         mesh: Option<PathBuf>,
         /// Number of frames (default: the preset's, 500).
@@ -136,7 +137,11 @@ fn main() -> ExitCode {
         Command::Effects { name, ron } => show_effects(name.as_deref(), ron),
         Command::Simulate { scene, effect, mesh, frames, seed, up, out, backend } => {
             parse_backend(&backend).and_then(|gpu| {
-                let loaded = load_scene(scene.as_deref(), mesh.as_deref(), up.as_deref())?;
+                let loaded = load_scene(
+                    scene.as_deref(),
+                    &MeshChoice::from_arg(mesh.as_deref(), MeshChoice::Auto),
+                    up.as_deref(),
+                )?;
                 simulate(&loaded, &effect, frames, seed, &out, gpu)
             })
         }
@@ -302,6 +307,8 @@ pub struct LoadedScene {
     pub cloud: GaussianCloud,
     /// The collision mesh, when there is one.
     pub mesh: Option<CollisionMesh>,
+    /// Where the mesh came from, for the summary (`auto …`, a file, `none …`).
+    pub mesh_source: String,
     /// For messages.
     pub name: String,
     /// Ground plane, simulation frame and stationary Gaussians.
@@ -322,40 +329,76 @@ fn cameras_beside(scene: &Path) -> Option<PathBuf> {
     scene.ancestors().skip(1).take(3).map(|dir| dir.join("cameras.json")).find(|p| p.is_file())
 }
 
-/// Load a scene file (or the embedded demo scene with its exact mesh), fit its ground and
-/// build the simulation frame.
-pub fn load_scene(scene: Option<&Path>, mesh_path: Option<&Path>, up: Option<&str>) -> Result<LoadedScene> {
+/// Which collision mesh a command runs with (`--mesh`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum MeshChoice {
+    /// `auto`: extracted from the splats and cached by the scene's content; the embedded demo
+    /// scene's exact mesh.
+    Auto,
+    /// `none`: only the ground plane collides.
+    Ground,
+    /// A mesh file (.glb, .gltf, .ply, .obj).
+    File(PathBuf),
+}
+
+impl MeshChoice {
+    /// `--mesh` as given (`auto`, `none` or a file), or `default` when it is absent.
+    pub fn from_arg(arg: Option<&Path>, default: MeshChoice) -> Self {
+        match arg {
+            None => default,
+            Some(p) if p == Path::new(mesh_cmd::AUTO_MESH) => Self::Auto,
+            Some(p) if p == Path::new(mesh_cmd::NO_MESH) => Self::Ground,
+            Some(p) => Self::File(p.to_path_buf()),
+        }
+    }
+
+    /// What a command reading `header`'s trajectory defaults to: the automatic mesh when the
+    /// run collided with a mesh, else none.
+    pub fn default_for(header: &TrajectoryHeader) -> Self {
+        if header.flags.collision_mesh { Self::Auto } else { Self::Ground }
+    }
+}
+
+/// Load a scene file (or the embedded demo scene), its collision mesh as `mesh` chooses, fit
+/// its ground and build the simulation frame.
+pub fn load_scene(scene: Option<&Path>, mesh: &MeshChoice, up: Option<&str>) -> Result<LoadedScene> {
     let mut up_axis = up.map(|u| u.parse::<UpAxis>()).transpose().map_err(|e| anyhow::anyhow!("--up: {e}"))?;
-    let (cloud, mesh, name, orbit) = match scene {
+    let (cloud, mesh, name, orbit, mesh_source) = match scene {
         Some(path) => {
             let loaded = splat::read_splat_file(path, LoadOptions { non_finite: NonFinitePolicy::Drop })?;
             if loaded.dropped > 0 {
                 eprintln!("warning: dropped {} unusable Gaussians", loaded.dropped);
             }
-            let mesh = match mesh_path {
-                Some(m) if m == Path::new(mesh_cmd::AUTO_MESH) => {
-                    Some(mesh_cmd::auto_mesh(path, &loaded.cloud, None, up_axis.map(UpAxis::vector))?)
-                }
-                m => m.map(load_collision_mesh).transpose()?,
+            let (mesh, source) = match mesh {
+                MeshChoice::Auto => (
+                    Some(mesh_cmd::auto_mesh(path, &loaded.cloud, None, up_axis.map(UpAxis::vector))?),
+                    "auto (extracted from the splats, cached)".to_string(),
+                ),
+                MeshChoice::Ground => (None, "none (only the ground plane collides)".to_string()),
+                MeshChoice::File(m) => (Some(load_collision_mesh(m)?), m.display().to_string()),
             };
-            (loaded.cloud, mesh, path.display().to_string(), None)
+            (loaded.cloud, mesh, path.display().to_string(), None, source)
         }
         None => {
             let demo = build_demo_scene(&DemoSceneOptions::default());
             up_axis = up_axis.or(Some(UpAxis::PosY));
-            let mesh = match mesh_path {
-                Some(p) if p != Path::new(mesh_cmd::AUTO_MESH) => Some(load_collision_mesh(p)?),
-                _ => Some(CollisionMesh::new(demo.mesh).context("demo scene mesh")?),
+            let (mesh, source) = match mesh {
+                MeshChoice::Auto => (
+                    Some(CollisionMesh::new(demo.mesh).context("demo scene mesh")?),
+                    "the demo scene's exact mesh".to_string(),
+                ),
+                MeshChoice::Ground => (None, "none (only the ground plane collides)".to_string()),
+                MeshChoice::File(m) => (Some(load_collision_mesh(m)?), m.display().to_string()),
             };
             let orbit = Some((demo.camera_target, demo.suggested_orbit_radius));
-            (demo.cloud, mesh, "embedded demo scene".to_string(), orbit)
+            (demo.cloud, mesh, "embedded demo scene".to_string(), orbit, source)
         }
     };
     let ground_options = GroundOptions { up: up_axis, ..GroundOptions::default() };
     let prepared = prepare_scene(&cloud, mesh.as_ref(), &ground_options).context("ground plane / simulation box")?;
     let wetness_bounds = mesh.as_ref().map(CollisionMesh::bounds);
     let cameras = scene.and_then(cameras_beside);
-    Ok(LoadedScene { cloud, mesh, name, prepared, orbit, wetness_bounds, cameras })
+    Ok(LoadedScene { cloud, mesh, mesh_source, name, prepared, orbit, wetness_bounds, cameras })
 }
 
 /// The weather simulation of `preset` on a loaded scene.
@@ -433,12 +476,10 @@ pub fn simulate(
         }
         preset.frames = f;
     }
-    if scene.mesh.is_none() {
-        println!("no --mesh given: only the ground plane collides (weather falls through the scene's objects)");
-    }
     let prepared = &scene.prepared;
     let cloud = &scene.cloud;
     println!("scene:    {} ({} Gaussians, {} stationary)", scene.name, cloud.len(), prepared.stationary.len());
+    println!("collider: {}", scene.mesh_source);
     println!("ground:   {}", prepared.ground);
     println!(
         "effect:   {} ({} frames × {} s, {}³ grid, seed {seed})",

@@ -22,6 +22,8 @@ use bevy_splat_weather::splat::{self, GaussianCloud, LoadOptions, NonFinitePolic
 
 /// The `--mesh` value that asks for an extracted mesh.
 pub const AUTO_MESH: &str = "auto";
+/// `--mesh none`: no collision mesh; only the ground plane collides.
+pub const NO_MESH: &str = "none";
 
 /// Arguments of `mesh`.
 #[derive(Args, Debug, Clone)]

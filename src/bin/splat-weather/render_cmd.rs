@@ -20,7 +20,7 @@ use bevy_splat_weather::scene::camera::path::CameraPath;
 use bevy_splat_weather::scene::{Camera, SimFrame};
 use bevy_splat_weather::splat::GaussianCloud;
 
-use crate::{LoadedScene, ensure_parent, load_scene};
+use crate::{LoadedScene, MeshChoice, ensure_parent, load_scene};
 
 /// Largest accepted image side (pixels): larger requests are almost certainly typos and would
 /// allocate gigabytes of frame buffers.
@@ -36,7 +36,8 @@ pub struct RenderArgs {
     #[arg(long)]
     pub traj: Option<PathBuf>,
     /// The collision mesh the trajectory was simulated with (its bounds place the rain
-    /// wetness grid; the demo scene has its own).
+    /// wetness grid): a file, `auto` or `none`. Default: `auto` (the cached extraction; the
+    /// demo scene's own mesh) when the trajectory collided with a mesh, else `none`.
     #[arg(long)]
     pub mesh: Option<PathBuf>,
     /// INRIA cameras.json: the camera moves from the first to the `--path-end`-th camera
@@ -189,7 +190,10 @@ pub fn run(args: &RenderArgs) -> Result<RenderSummary> {
     if args.every == 0 {
         bail!("--every 0: must be at least 1");
     }
-    let scene = load_scene(args.scene.as_deref(), args.mesh.as_deref(), args.up.as_deref())?;
+    let header = args.traj.as_deref().map(|t| TrajectoryReader::open(t).map(|r| r.header().clone())).transpose()?;
+    let default = header.as_ref().map_or(MeshChoice::Ground, MeshChoice::default_for);
+    let scene =
+        load_scene(args.scene.as_deref(), &MeshChoice::from_arg(args.mesh.as_deref(), default), args.up.as_deref())?;
     render_scene(args, &scene, width, height, background)
 }
 
