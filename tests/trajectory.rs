@@ -1,4 +1,5 @@
-//! The `.wtraj` format through the public API: exact round trips, precise errors for every
+//! The `.wtraj` format through the public API: round trips (exact in version 2, within the
+//! quantisation bound in version 3), precise errors for every
 //! kind of damage (magic, version, truncation anywhere, flipped bytes, absurd lengths,
 //! inconsistent counts, bad preset text), a bounded proptest of random mutations that must
 //! never panic, and the temporary-file writer that never leaves a partial file.
@@ -75,7 +76,11 @@ fn frames(seed: u64) -> Vec<FrameRecord> {
 }
 
 fn encode(frames: &[FrameRecord]) -> Vec<u8> {
-    let mut w = TrajectoryWriter::new(Vec::new(), &header()).unwrap_or_else(|e| panic!("{e}"));
+    encode_version(frames, VERSION)
+}
+
+fn encode_version(frames: &[FrameRecord], version: u32) -> Vec<u8> {
+    let mut w = TrajectoryWriter::with_version(Vec::new(), &header(), version).unwrap_or_else(|e| panic!("{e}"));
     frames.iter().for_each(|f| w.write_frame(f).unwrap_or_else(|e| panic!("{e}")));
     w.finish().unwrap_or_else(|e| panic!("{e}"))
 }
@@ -124,14 +129,35 @@ fn fix_checksums(bytes: &mut [u8]) {
     }
 }
 
+/// `got` is `want` within version 3's bound: positions within 2e-5 of the simulation box
+/// (½ of the 2⁻¹⁵ quantum, plus f32 rounding), velocities within ½ of 2⁻¹² box units/s;
+/// everything else exact.
+fn assert_within_bound(got: &[FrameRecord], want: &[FrameRecord]) {
+    let frame = header().frame;
+    assert_eq!(got.len(), want.len());
+    for (g, w) in got.iter().zip(want) {
+        assert_eq!((g.frame, g.time, &g.ids, &g.rotations), (w.frame, w.time, &w.ids, &w.rotations));
+        assert_eq!((&g.freezes, &g.wetness), (&w.freezes, &w.wetness));
+        for (a, b) in g.positions.iter().zip(&w.positions) {
+            let d = (frame.to_sim(*a) - frame.to_sim(*b)).abs().max_element();
+            assert!(d <= 2e-5, "position {a} vs {b}: {d} box units");
+        }
+        for (a, b) in g.velocities.iter().zip(&w.velocities) {
+            let d = (frame.vector_to_sim(*a) - frame.vector_to_sim(*b)).abs().max_element();
+            assert!(d <= 1.3e-4, "velocity {a} vs {b}: {d} box units/s");
+        }
+    }
+}
+
 #[test]
-fn write_read_round_trip_of_random_frames_is_exact() {
+fn write_read_round_trip_of_random_frames_is_within_the_bound_and_exact_in_version_2() {
     let fs = frames(1);
-    let bytes = encode(&fs);
     for sized in [true, false] {
-        let (h, back) = read_all(&bytes, sized).unwrap_or_else(|e| panic!("{e}"));
+        let (h, back) = read_all(&encode(&fs), sized).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(h, header());
-        assert_eq!(back, fs);
+        assert_within_bound(&back, &fs);
+        let (h, back) = read_all(&encode_version(&fs, 2), sized).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!((h, back), (header(), fs.clone()));
     }
 }
 
@@ -145,16 +171,16 @@ fn file_writer_round_trips_and_summarises() {
     assert!(!path.exists(), "nothing at the final path before finish");
     assert_eq!(w.finish().unwrap_or_else(|e| panic!("{e}")), 3);
     let mut r = TrajectoryReader::open(&path).unwrap_or_else(|e| panic!("{e}"));
-    for f in &fs {
-        assert_eq!(r.next_frame().unwrap_or_else(|e| panic!("{e}")).as_ref(), Some(f));
-    }
+    let back: Vec<FrameRecord> = fs.iter().filter_map(|_| r.next_frame().unwrap_or_else(|e| panic!("{e}"))).collect();
+    assert_within_bound(&back, &fs);
     assert!(r.next_frame().unwrap_or_else(|e| panic!("{e}")).is_none());
     let (_, summary) = summarize_trajectory(&path).unwrap_or_else(|e| panic!("{e}"));
     let live: Vec<u64> = fs.iter().map(|f| f.ids.len() as u64).collect();
     assert_eq!(summary.frames.iter().map(|s| s.live).collect::<Vec<_>>(), live);
     assert_eq!(summary.total_frozen, fs.iter().map(|f| f.freezes.len() as u64).sum::<u64>());
     let max = fs.iter().flat_map(|f| &f.velocities).map(|v| v.length()).fold(0.0, f32::max);
-    assert!((summary.max_speed - max).abs() <= 1e-6 * max);
+    // Velocities are quantised to 2⁻¹² box units/s (the box is 0.35 scene units).
+    assert!((summary.max_speed - max).abs() <= 1e-3 * max, "{} vs {max}", summary.max_speed);
     println!("{summary}");
 }
 
@@ -290,7 +316,26 @@ fn an_absurd_length_prefix_is_rejected_without_allocating() {
 #[test]
 fn counts_inconsistent_with_the_record_length_are_rejected() {
     let fs = frames(9);
+    // Version 3: an absurd count is refused before anything is decompressed; one off either
+    // way does not match the compressed stream.
     let bytes = encode(&fs);
+    let count_at = record_starts(&bytes)[1] + 12 + 4 + 8;
+    let with_count = |count: u32| {
+        let mut damaged = bytes.clone();
+        damaged[count_at..count_at + 4].copy_from_slice(&count.to_le_bytes());
+        fix_checksums(&mut damaged);
+        read_err(&damaged, true)
+    };
+    let err = with_count(u32::MAX);
+    assert_eq!((err.location, err.field), (Location::Frame(0), "ids"), "{err}");
+    assert!(err.to_string().contains("4294967295 particles in one frame, at most 16777216"), "{err}");
+    let n = fs[0].ids.len() as u32;
+    for count in [n + 1, n - 1] {
+        let err = with_count(count);
+        assert_eq!((err.location, err.field), (Location::Frame(0), "particles.zstd"), "{err}");
+    }
+    // Version 2: the count is checked against the record's length.
+    let bytes = encode_version(&fs, 2);
     let starts = record_starts(&bytes);
     let count_at = starts[1] + 12 + 4 + 8; // frame 0: after frame_index and time
     let with_count = |count: u32| {

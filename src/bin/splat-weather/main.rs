@@ -574,6 +574,15 @@ fn sim_stats(file: &Path, every: usize) -> Result<()> {
         summary.mean_speed,
         summary.max_speed
     );
+    let bytes = std::fs::metadata(file).map(|m| m.len()).unwrap_or(0);
+    let frames = summary.frames.len().max(1) as f64;
+    let particle_frames: u64 = summary.frames.iter().map(|f| f.live).sum();
+    println!(
+        "size:   {:.1} MB, {:.1} kB per frame, {:.2} bytes per moving particle per frame",
+        bytes as f64 / 1e6,
+        bytes as f64 / frames / 1e3,
+        bytes as f64 / particle_frames.max(1) as f64
+    );
     Ok(())
 }
 

@@ -4,6 +4,7 @@
 
 use glam::{Quat, Vec2, Vec3};
 
+use super::compact::{CompactState, decode_particles, encode_particles};
 use super::error::{Location, TrajectoryError, TrajectoryErrorKind as Kind};
 use super::{FrameRecord, FreezeEvent, MAX_WETNESS_RESOLUTION, TrajectoryFlags, TrajectoryHeader, WetnessState};
 use crate::effects::preset::{EffectPreset, EmissionRegion};
@@ -32,25 +33,25 @@ pub(crate) fn record_checksum(tag: [u8; 4], payload: &[u8]) -> u64 {
 pub(crate) struct Encoder(pub Vec<u8>);
 
 impl Encoder {
-    fn u8(&mut self, v: u8) {
+    pub(crate) fn u8(&mut self, v: u8) {
         self.0.push(v);
     }
-    fn u32(&mut self, v: u32) {
+    pub(crate) fn u32(&mut self, v: u32) {
         self.0.extend_from_slice(&v.to_le_bytes());
     }
-    fn u64(&mut self, v: u64) {
+    pub(crate) fn u64(&mut self, v: u64) {
         self.0.extend_from_slice(&v.to_le_bytes());
     }
-    fn f32(&mut self, v: f32) {
+    pub(crate) fn f32(&mut self, v: f32) {
         self.0.extend_from_slice(&v.to_le_bytes());
     }
-    fn f64(&mut self, v: f64) {
+    pub(crate) fn f64(&mut self, v: f64) {
         self.0.extend_from_slice(&v.to_le_bytes());
     }
-    fn vec3(&mut self, v: Vec3) {
+    pub(crate) fn vec3(&mut self, v: Vec3) {
         v.to_array().into_iter().for_each(|c| self.f32(c));
     }
-    fn quat(&mut self, q: Quat) {
+    pub(crate) fn quat(&mut self, q: Quat) {
         q.to_array().into_iter().for_each(|c| self.f32(c));
     }
 }
@@ -75,7 +76,7 @@ impl<'a> Decoder<'a> {
         TrajectoryError::new(self.location, field, kind)
     }
 
-    fn take(&mut self, n: usize, field: &'static str) -> Result<&'a [u8], TrajectoryError> {
+    pub(crate) fn take(&mut self, n: usize, field: &'static str) -> Result<&'a [u8], TrajectoryError> {
         if (n as u64) > self.remaining() {
             let kind = Kind::CountMismatch { count: n as u64, needed: n as u64, remaining: self.remaining() };
             return Err(self.error(field, kind));
@@ -91,31 +92,36 @@ impl<'a> Decoder<'a> {
         Ok(out)
     }
 
-    fn u8(&mut self, field: &'static str) -> Result<u8, TrajectoryError> {
+    pub(crate) fn u8(&mut self, field: &'static str) -> Result<u8, TrajectoryError> {
         Ok(self.array::<1>(field)?[0])
     }
-    fn u32(&mut self, field: &'static str) -> Result<u32, TrajectoryError> {
+    pub(crate) fn u32(&mut self, field: &'static str) -> Result<u32, TrajectoryError> {
         self.array(field).map(u32::from_le_bytes)
     }
-    fn u64(&mut self, field: &'static str) -> Result<u64, TrajectoryError> {
+    pub(crate) fn u64(&mut self, field: &'static str) -> Result<u64, TrajectoryError> {
         self.array(field).map(u64::from_le_bytes)
     }
-    fn f32(&mut self, field: &'static str) -> Result<f32, TrajectoryError> {
+    pub(crate) fn f32(&mut self, field: &'static str) -> Result<f32, TrajectoryError> {
         self.array(field).map(f32::from_le_bytes)
     }
-    fn f64(&mut self, field: &'static str) -> Result<f64, TrajectoryError> {
+    pub(crate) fn f64(&mut self, field: &'static str) -> Result<f64, TrajectoryError> {
         self.array(field).map(f64::from_le_bytes)
     }
-    fn vec3(&mut self, field: &'static str) -> Result<Vec3, TrajectoryError> {
+    pub(crate) fn vec3(&mut self, field: &'static str) -> Result<Vec3, TrajectoryError> {
         Ok(Vec3::new(self.f32(field)?, self.f32(field)?, self.f32(field)?))
     }
-    fn quat(&mut self, field: &'static str) -> Result<Quat, TrajectoryError> {
+    pub(crate) fn quat(&mut self, field: &'static str) -> Result<Quat, TrajectoryError> {
         Ok(Quat::from_xyzw(self.f32(field)?, self.f32(field)?, self.f32(field)?, self.f32(field)?))
     }
 
     /// Reads a count whose items take `item_bytes` each, checked against the bytes left
     /// (counting `reserve` bytes that must follow the items).
-    fn count(&mut self, field: &'static str, item_bytes: u64, reserve: u64) -> Result<usize, TrajectoryError> {
+    pub(crate) fn count(
+        &mut self,
+        field: &'static str,
+        item_bytes: u64,
+        reserve: u64,
+    ) -> Result<usize, TrajectoryError> {
         let count = u64::from(self.u32(field)?);
         let needed = count.saturating_mul(item_bytes);
         let remaining = self.remaining();
@@ -123,6 +129,23 @@ impl<'a> Decoder<'a> {
             return Err(self.error(field, Kind::CountMismatch { count, needed, remaining }));
         }
         Ok(count as usize)
+    }
+
+    /// Checks that `count` items of `item_bytes` each (and `reserve` bytes after them) fit
+    /// in what is left.
+    pub(crate) fn check_room(
+        &self,
+        count: u64,
+        item_bytes: u64,
+        reserve: u64,
+        field: &'static str,
+    ) -> Result<(), TrajectoryError> {
+        let needed = count.saturating_mul(item_bytes);
+        let remaining = self.remaining();
+        if needed.saturating_add(reserve) > remaining {
+            return Err(self.error(field, Kind::CountMismatch { count, needed, remaining }));
+        }
+        Ok(())
     }
 
     /// The footer's frame count.
@@ -273,20 +296,29 @@ fn check_wetness(w: &WetnessState) -> Result<(), String> {
     Ok(())
 }
 
-/// The frame payload (the frame must have passed [`check_frame`]).
-pub(crate) fn encode_frame(f: &FrameRecord) -> Vec<u8> {
+/// The frame payload (the frame must have passed [`check_frame`]): version 3's compact
+/// particles when `compact` holds the run's frame and the coder state, else version 2's.
+pub(crate) fn encode_frame(f: &FrameRecord, compact: Option<(&SimFrame, &mut CompactState)>) -> Vec<u8> {
     let n = f.ids.len() as u64;
     let m = f.freezes.len() as u64;
     let k = f.wetness.as_ref().map_or(0, |w| w.cells.len() as u64);
-    let size = 4 + 8 + 4 + n * PARTICLE_BYTES + 4 + m * FREEZE_BYTES + 1 + 8 + k * WETNESS_CELL_BYTES;
+    let particles = if compact.is_some() { n * 8 } else { n * PARTICLE_BYTES };
+    let size = 4 + 8 + 4 + 5 + particles + 4 + m * FREEZE_BYTES + 1 + 8 + k * WETNESS_CELL_BYTES;
     let mut e = Encoder(Vec::with_capacity(size as usize));
     e.u32(f.frame);
     e.f64(f.time);
     e.u32(n as u32);
-    f.ids.iter().for_each(|&id| e.u32(id));
-    f.positions.iter().for_each(|&p| e.vec3(p));
-    f.velocities.iter().for_each(|&v| e.vec3(v));
-    f.rotations.iter().for_each(|&q| e.quat(q));
+    match compact {
+        Some((frame, state)) => {
+            encode_particles(&mut e, frame, state, f.time, &f.ids, &f.positions, &f.velocities, &f.rotations);
+        }
+        None => {
+            f.ids.iter().for_each(|&id| e.u32(id));
+            f.positions.iter().for_each(|&p| e.vec3(p));
+            f.velocities.iter().for_each(|&v| e.vec3(v));
+            f.rotations.iter().for_each(|&q| e.quat(q));
+        }
+    }
     e.u32(m as u32);
     for ev in &f.freezes {
         e.u32(ev.id);
@@ -309,21 +341,32 @@ pub(crate) fn encode_frame(f: &FrameRecord) -> Vec<u8> {
     e.0
 }
 
-/// Parses a frame payload.
+/// Parses a frame payload: version 3's when `compact` holds the run's frame and the coder
+/// state, else version 2's.
 pub(crate) fn decode_frame(
     payload: &[u8],
     location: Location,
     flags: TrajectoryFlags,
+    compact: Option<(&SimFrame, &mut CompactState)>,
 ) -> Result<FrameRecord, TrajectoryError> {
     let mut d = Decoder::new(payload, location);
     let frame = d.u32("frame_index")?;
     let time = d.f64("time")?;
-    // After the particles: freeze count (4) and wetness tag (1).
-    let n = d.count("ids", PARTICLE_BYTES, 5)?;
-    let ids = (0..n).map(|_| d.u32("ids")).collect::<Result<Vec<_>, _>>()?;
-    let positions = (0..n).map(|_| d.vec3("positions")).collect::<Result<Vec<_>, _>>()?;
-    let velocities = (0..n).map(|_| d.vec3("velocities")).collect::<Result<Vec<_>, _>>()?;
-    let rotations = (0..n).map(|_| d.quat("rotations")).collect::<Result<Vec<_>, _>>()?;
+    let (ids, positions, velocities, rotations) = match compact {
+        Some((sim, state)) => {
+            let n = d.u32("ids")?;
+            decode_particles(&mut d, n, sim, state, time)?
+        }
+        None => {
+            // After the particles: freeze count (4) and wetness tag (1).
+            let n = d.count("ids", PARTICLE_BYTES, 5)?;
+            let ids = (0..n).map(|_| d.u32("ids")).collect::<Result<Vec<_>, _>>()?;
+            let positions = (0..n).map(|_| d.vec3("positions")).collect::<Result<Vec<_>, _>>()?;
+            let velocities = (0..n).map(|_| d.vec3("velocities")).collect::<Result<Vec<_>, _>>()?;
+            let rotations = (0..n).map(|_| d.quat("rotations")).collect::<Result<Vec<_>, _>>()?;
+            (ids, positions, velocities, rotations)
+        }
+    };
     let m = d.count("freezes", FREEZE_BYTES, 1)?;
     let freezes = (0..m).map(|_| decode_freeze(&mut d)).collect::<Result<Vec<_>, _>>()?;
     let wetness = decode_wetness(&mut d)?;

@@ -6,7 +6,7 @@
 //! checksum, so truncation and corruption are detected and reported with the file, the frame
 //! and the field; no length read from a file is trusted before it has been bounded.
 //!
-//! # Byte layout (version 2)
+//! # Byte layout (version 3; version 2 is read too)
 //!
 //! All integers and floats are little-endian; `f32×3` is x, y, z; quaternions are stored
 //! x, y, z, w (glam's order).
@@ -14,7 +14,7 @@
 //! ```text
 //! file    := magic version header-record frame-record* footer-record      (then end of file)
 //! magic   := b"WTRAJ\0\0\0"                                                 8 bytes
-//! version := u32 = 2                                                        4 bytes
+//! version := u32 = 3 (or 2)                                                 4 bytes
 //!
 //! record  := tag: [u8; 4]  length: u64  payload: [u8; length]  checksum: u64
 //!            tag is b"HEAD", b"FRAM" or b"FOOT"; checksum = FNV-1a 64 of tag ‖ length ‖ payload
@@ -35,6 +35,11 @@
 //! FRAM payload:
 //!   u32 frame_index  f64 time            time = simulated seconds at the end of the frame
 //!   u32 n                                active (moving) particles
+//!   version 3: the compact particle block ([`compact`]: a codec byte, then the ids as
+//!              gaps, positions and velocities quantised in the simulation box and predicted
+//!              from the previous frame, rotations only when not all identity, zstd; or the
+//!              version-2 arrays below when a value does not fit)
+//!   version 2:
 //!   n × u32 id                           emission-order particle ids
 //!   n × f32×3 position                   scene space
 //!   n × f32×3 velocity                   scene units per second
@@ -52,6 +57,8 @@
 //!   u64 frame_count                      frame records written
 //! ```
 //!
+//! **Size.** Version 2 spends 44 bytes per moving particle per frame, version 3 a few (its
+//! positions within 1.53e-5 box units of those written; see [`compact`] for the bounds).
 //! The wetness grid is stored **sparse**: rain wets only the cells near surfaces, so a 64³
 //! grid (262,144 cells, 1 MiB dense) typically has a few thousand nonzero cells, and a dense
 //! copy every frame would dominate the file.
@@ -79,6 +86,7 @@
 //! ```
 
 mod codec;
+pub mod compact;
 pub mod error;
 pub mod reader;
 pub mod summary;
@@ -101,9 +109,12 @@ pub use writer::{TrajectoryFileWriter, TrajectoryWriter};
 
 /// The first 8 bytes of every `.wtraj` file.
 pub const MAGIC: [u8; 8] = *b"WTRAJ\0\0\0";
-/// The format version this build writes and reads (version 1 had no weather volume, and its
-/// presets an older emitter).
-pub const VERSION: u32 = 2;
+/// The format version this build writes: 3, whose frames store the moving particles
+/// quantised, predicted and compressed ([`compact`]).
+pub const VERSION: u32 = 3;
+/// The oldest version this build reads: 2 (raw f32 particles; version 1 had no weather volume,
+/// and its presets an older emitter).
+pub const OLDEST_READABLE_VERSION: u32 = 2;
 /// File extension, without the dot.
 pub const TRAJECTORY_EXTENSION: &str = "wtraj";
 /// The largest record accepted, bytes (1 GiB). A frame at the reference solver's capacity of

@@ -8,9 +8,13 @@ use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 
 use super::codec::{Decoder, decode_frame, decode_header, record_checksum};
+use super::compact::CompactState;
 use super::error::{Location, TrajectoryError, TrajectoryErrorKind as Kind};
 use super::summary::TrajectorySummary;
-use super::{FrameRecord, MAGIC, MAX_RECORD_BYTES, TAG_FOOTER, TAG_FRAME, TAG_HEADER, TrajectoryHeader, VERSION};
+use super::{
+    FrameRecord, MAGIC, MAX_RECORD_BYTES, OLDEST_READABLE_VERSION, TAG_FOOTER, TAG_FRAME, TAG_HEADER, TrajectoryHeader,
+    VERSION,
+};
 
 /// Bytes a record has besides its payload: tag (4) + length (8) + checksum (8).
 const RECORD_OVERHEAD: u64 = 4 + 8 + 8;
@@ -122,6 +126,10 @@ pub struct TrajectoryReader<R: Read> {
     frames: u64,
     state: State,
     summary: TrajectorySummary,
+    /// The format version of the file.
+    version: u32,
+    /// Version 3's frame-to-frame coder state.
+    compact: CompactState,
 }
 
 impl TrajectoryReader<BufReader<File>> {
@@ -145,14 +153,28 @@ impl<R: Read> TrajectoryReader<R> {
     /// Reads the header of `reader`; `path` names it in errors, `size` (bytes) bounds lengths.
     pub fn with_source(reader: R, path: Option<&Path>, size: Option<u64>) -> Result<Self, TrajectoryError> {
         let mut stream = Stream { input: reader, size, position: 0 };
-        let header = read_preamble(&mut stream).map_err(|e| e.with_path(path))?;
+        let (version, header) = read_preamble(&mut stream).map_err(|e| e.with_path(path))?;
         let path = path.map(Path::to_path_buf);
-        Ok(Self { stream, path, header, frames: 0, state: State::Reading, summary: TrajectorySummary::default() })
+        Ok(Self {
+            stream,
+            path,
+            header,
+            frames: 0,
+            state: State::Reading,
+            summary: TrajectorySummary::default(),
+            version,
+            compact: CompactState::default(),
+        })
     }
 
     /// The header.
     pub fn header(&self) -> &TrajectoryHeader {
         &self.header
+    }
+
+    /// The file's format version (2 or 3).
+    pub fn version(&self) -> u32 {
+        self.version
     }
 
     /// The file, when known.
@@ -194,7 +216,8 @@ impl<R: Read> TrajectoryReader<R> {
         let (tag, payload) = self.stream.record(location)?;
         match tag {
             TAG_FRAME => {
-                let frame = decode_frame(&payload, location, self.header.flags)?;
+                let compact = (self.version >= 3).then_some((&self.header.frame, &mut self.compact));
+                let frame = decode_frame(&payload, location, self.header.flags, compact)?;
                 self.summary.add(&frame);
                 self.frames += 1;
                 Ok(Some(frame))
@@ -228,8 +251,8 @@ impl<R: Read> TrajectoryReader<R> {
     }
 }
 
-/// Reads and checks the magic, the version and the header record.
-fn read_preamble<R: Read>(stream: &mut Stream<R>) -> Result<TrajectoryHeader, TrajectoryError> {
+/// Reads and checks the magic, the version (2 or 3) and the header record.
+fn read_preamble<R: Read>(stream: &mut Stream<R>) -> Result<(u32, TrajectoryHeader), TrajectoryError> {
     let mut magic = [0u8; 8];
     let got = stream.fill(&mut magic, Location::Start, "magic")?;
     if magic[..got] != MAGIC[..got] {
@@ -239,7 +262,7 @@ fn read_preamble<R: Read>(stream: &mut Stream<R>) -> Result<TrajectoryHeader, Tr
         return Err(truncated(Location::Start, "magic", MAGIC.len() as u64, got as u64));
     }
     let version = u32::from_le_bytes(stream.exact(Location::Start, "version")?);
-    if version != VERSION {
+    if !(OLDEST_READABLE_VERSION..=VERSION).contains(&version) {
         return Err(TrajectoryError::new(Location::Start, "version", Kind::UnsupportedVersion { found: version }));
     }
     let (tag, payload) = stream.record(Location::Header)?;
@@ -247,7 +270,7 @@ fn read_preamble<R: Read>(stream: &mut Stream<R>) -> Result<TrajectoryHeader, Tr
         let kind = Kind::UnexpectedRecord { found: tag.to_vec(), expected: "header (HEAD)" };
         return Err(TrajectoryError::new(Location::Header, "record tag", kind));
     }
-    decode_header(&payload)
+    Ok((version, decode_header(&payload)?))
 }
 
 /// Reads a whole trajectory file and returns its header and statistics (`sim-stats`).

@@ -9,10 +9,14 @@ use std::path::{Path, PathBuf};
 
 use tempfile::TempPath;
 
+use crate::scene::frame::SimFrame;
+
 use super::codec::{check_frame, encode_frame, encode_header, record_checksum};
+use super::compact::CompactState;
 use super::error::{Location, TrajectoryError, TrajectoryErrorKind as Kind};
 use super::{
-    FrameRecord, MAGIC, MAX_RECORD_BYTES, TAG_FOOTER, TAG_FRAME, TAG_HEADER, TrajectoryFlags, TrajectoryHeader, VERSION,
+    FrameRecord, MAGIC, MAX_RECORD_BYTES, OLDEST_READABLE_VERSION, TAG_FOOTER, TAG_FRAME, TAG_HEADER, TrajectoryFlags,
+    TrajectoryHeader, VERSION,
 };
 
 /// Writes a trajectory to `W` as it is simulated: the header at [`TrajectoryWriter::new`], a
@@ -24,6 +28,10 @@ pub struct TrajectoryWriter<W: Write> {
     flags: TrajectoryFlags,
     frames: u64,
     stopped: bool,
+    /// The run's scene ↔ box transform (positions are quantised in the box).
+    frame: SimFrame,
+    /// Version 3's frame-to-frame coder state (`None`: version 2).
+    compact: Option<CompactState>,
 }
 
 fn io(location: Location, field: &'static str) -> impl FnOnce(std::io::Error) -> TrajectoryError {
@@ -48,16 +56,32 @@ fn write_record<W: Write>(
 }
 
 impl<W: Write> TrajectoryWriter<W> {
-    /// Starts a trajectory: writes the magic, the version and the header.
-    pub fn new(mut writer: W, header: &TrajectoryHeader) -> Result<Self, TrajectoryError> {
+    /// Starts a trajectory in the current [`VERSION`]: writes the magic, the version and the
+    /// header.
+    pub fn new(writer: W, header: &TrajectoryHeader) -> Result<Self, TrajectoryError> {
+        Self::with_version(writer, header, VERSION)
+    }
+
+    /// Starts a trajectory in `version` (2, for readers built before version 3, or 3).
+    pub fn with_version(mut writer: W, header: &TrajectoryHeader, version: u32) -> Result<Self, TrajectoryError> {
+        if !(OLDEST_READABLE_VERSION..=VERSION).contains(&version) {
+            return Err(TrajectoryError::new(Location::Start, "version", Kind::UnsupportedVersion { found: version }));
+        }
         header
             .preset
             .validate()
             .map_err(|e| TrajectoryError::new(Location::Header, "preset", Kind::InvalidPreset(e.to_string())))?;
         writer.write_all(&MAGIC).map_err(io(Location::Start, "magic"))?;
-        writer.write_all(&VERSION.to_le_bytes()).map_err(io(Location::Start, "version"))?;
+        writer.write_all(&version.to_le_bytes()).map_err(io(Location::Start, "version"))?;
         write_record(&mut writer, TAG_HEADER, &encode_header(header)?, Location::Header)?;
-        Ok(Self { out: writer, flags: header.flags, frames: 0, stopped: false })
+        Ok(Self {
+            out: writer,
+            flags: header.flags,
+            frames: 0,
+            stopped: false,
+            frame: header.frame,
+            compact: (version >= 3).then(CompactState::default),
+        })
     }
 
     /// Appends one frame. Its arrays must have equal lengths, and it may carry a wetness grid
@@ -66,7 +90,8 @@ impl<W: Write> TrajectoryWriter<W> {
         let location = Location::Frame(self.frames);
         self.check_running(location)?;
         check_frame(frame, self.flags, location)?;
-        let result = write_record(&mut self.out, TAG_FRAME, &encode_frame(frame), location);
+        let payload = encode_frame(frame, self.compact.as_mut().map(|c| (&self.frame, c)));
+        let result = write_record(&mut self.out, TAG_FRAME, &payload, location);
         self.stopped = result.is_err();
         self.frames += u64::from(result.is_ok());
         result
