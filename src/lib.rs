@@ -32,6 +32,8 @@ pub mod rng;
 pub mod scene;
 pub mod sim;
 pub mod splat;
+#[cfg(test)]
+pub(crate) mod wgsl_consts;
 
 #[cfg(feature = "plugin")]
 pub mod plugin;

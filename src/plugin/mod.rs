@@ -10,7 +10,7 @@
 //! | [`WeatherPlugin`] | live [`WeatherEffect`]s: the [`CollisionMeshAsset`] loader, fixed-tick simulation into [`DynamicSplats`] |
 
 mod assets;
-mod render;
+pub(crate) mod render;
 mod splats;
 mod weather;
 

@@ -38,9 +38,9 @@ pub const JP_MIN: f32 = 0.9;
 pub const JP_MAX: f32 = 20.0;
 
 /// Smallest |σ| whose logarithm the sand projection takes (the reference's 1e-4).
-const SAND_MIN_SIGMA: f32 = 1e-4;
+pub(crate) const SAND_MIN_SIGMA: f32 = 1e-4;
 /// Guard added to ‖ε̂‖ before dividing by it (the reference's 1e-20).
-const SAND_NORM_EPS: f32 = 1e-20;
+pub(crate) const SAND_NORM_EPS: f32 = 1e-20;
 
 /// The result of one constitutive update.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -47,6 +47,14 @@ mod pipelines;
 mod radix;
 mod view;
 
+/// The sizes the splatting shaders repeat (tested equal to them in `wgsl_consts`).
+#[cfg(test)]
+pub(crate) mod shader_sizes {
+    pub(crate) use super::pass::PROJECT_WORKGROUP;
+    pub(crate) use super::radix::{RADIX_BITS_PER_PASS, RADIX_BLOCK};
+    pub(crate) use super::view::CULLED_KEY;
+}
+
 use bevy::core_pipeline::core_3d::main_transparent_pass_3d;
 use bevy::core_pipeline::{Core3d, Core3dSystems};
 use bevy::prelude::*;

@@ -14,7 +14,7 @@ use crate::sim::{MpmSolver, SolverConfig};
 /// Materials the kernels' uniform table holds.
 pub const MAX_MATERIALS: usize = 8;
 /// Threads per workgroup of every kernel (`WORKGROUP` in the WGSL).
-const WORKGROUP: u32 = 64;
+pub(super) const WORKGROUP: u32 = 64;
 /// Workgroups per dispatch at most (the kernels loop with a grid stride beyond it).
 const MAX_GROUPS: u32 = 65_535;
 /// `NO_GROUND` of the WGSL: the ground height when there is no plane.

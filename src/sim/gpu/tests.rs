@@ -385,3 +385,47 @@ fn a_snowfall_with_the_gather_p2g_is_the_scatter_run() {
     assert!(dx < 1e-5 && df < 1e-4, "|Δx| {dx}, |ΔF| {df}");
     assert!(a.1.active == b.1.active, "the same particles active");
 }
+
+#[test]
+fn the_mpm_and_mlp_shaders_use_the_rust_constants() {
+    use crate::wgsl_consts::wgsl_constant;
+    let common = include_str!("../../../shaders/mpm_common.wgsl");
+    let g2p = include_str!("../../../shaders/mpm_g2p.wgsl");
+    let grid = include_str!("../../../shaders/mpm_grid.wgsl");
+    let mlp = include_str!("../../../shaders/dynamics_mlp.wgsl");
+    let value = |src: &str, name: &str| -> f64 {
+        let v = wgsl_constant(src, name).unwrap_or_else(|| panic!("no const {name} in the shader"));
+        assert_eq!(v.len(), 1, "{name} is a scalar");
+        v[0]
+    };
+    let f32s = [
+        (common, "NO_GROUND", super::solver::NO_GROUND),
+        (g2p, "JP_MIN", crate::sim::constitutive::JP_MIN),
+        (g2p, "JP_MAX", crate::sim::constitutive::JP_MAX),
+        (g2p, "SAND_MIN_SIGMA", crate::sim::constitutive::SAND_MIN_SIGMA),
+        (g2p, "SAND_NORM_EPS", crate::sim::constitutive::SAND_NORM_EPS),
+    ];
+    for (src, name, rust) in f32s {
+        assert_eq!(value(src, name) as f32, rust, "{name}");
+    }
+    let ints = [
+        (common, "FLAG_ACTIVE", u64::from(super::solver::FLAG_ACTIVE)),
+        (common, "MATERIAL_MASK", u64::from(super::solver::MATERIAL_MASK)),
+        (common, "WORKGROUP", u64::from(super::solver::WORKGROUP)),
+        (common, "BLOCK", crate::sim::blocks::BLOCK as u64),
+        (grid, "BOUNDARY_CELLS", crate::sim::grid::BOUNDARY_CELLS as u64),
+        (mlp, "MAX_HIDDEN", crate::dynamics::gpu::MAX_HIDDEN as u64),
+        (mlp, "APPEARANCE", crate::dynamics::mlp::APPEARANCE_OUTPUTS as u64),
+        (mlp, "MOTION", crate::dynamics::mlp::MOTION_OUTPUTS as u64),
+    ];
+    for (src, name, rust) in ints {
+        assert_eq!(value(src, name), rust as f64, "{name}");
+    }
+    // The materials table and the MLP's output row, sized on both sides.
+    let materials = common.split("array<Material, ").nth(1).and_then(|s| s.split('>').next());
+    assert_eq!(materials, Some(super::solver::MAX_MATERIALS.to_string().as_str()), "MAX_MATERIALS");
+    assert_eq!(
+        value(mlp, "OUT") as usize,
+        crate::dynamics::mlp::APPEARANCE_OUTPUTS + crate::dynamics::mlp::MOTION_OUTPUTS
+    );
+}
