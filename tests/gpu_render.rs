@@ -37,6 +37,9 @@ use bevy_splat_weather::plugin::{
     DynamicSplats, GpuRadixSort, SortMode, SplatAssetPlugin, SplatCloud, SplatCloudInstance, SplatRenderPlugin,
     SplatRenderSettings, bevy_camera_for, camera_from_bevy,
 };
+use bevy_splat_weather::plugin::{
+    WeatherBackend, WeatherEffect, WeatherPlugin, WeatherPreset, WeatherPresetPlugin, WeatherStats,
+};
 use bevy_splat_weather::render::{RenderOptions, render};
 use bevy_splat_weather::rng::SplitMix64;
 use bevy_splat_weather::scene::{Camera as PinholeCamera, DemoSceneOptions, build_demo_scene};
@@ -81,7 +84,7 @@ fn gpu_with(hdr: bool, msaa: Msaa) -> Option<Gpu> {
                 .disable::<LogPlugin>()
                 .disable::<TerminalCtrlCHandlerPlugin>(),
         )
-        .add_plugins((SplatAssetPlugin, SplatRenderPlugin));
+        .add_plugins((SplatAssetPlugin, SplatRenderPlugin, WeatherPresetPlugin, WeatherPlugin::default()));
         app.finish();
         app.cleanup();
         app
@@ -431,4 +434,37 @@ fn radix_sort_matches_a_cpu_sort_of_random_keys() {
         assert_eq!(got_keys, want_keys, "{n} keys");
         assert_eq!(got_values, want_values, "{n} values: the sort must be stable");
     }
+}
+
+/// The live weather's GPU backend in an app that renders runs the MPM on Bevy's own render
+/// device (one device for the solver and the splats), not on a second headless one.
+#[test]
+fn the_gpu_weather_backend_runs_on_bevys_render_device() {
+    let Some(mut gpu) = gpu(false) else { return };
+    let app = &mut gpu.app;
+    app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(4)));
+    let mut preset = bevy_splat_weather::effects::builtin_preset("snowfall").expect("snowfall");
+    preset.grid_resolution = 32;
+    preset.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(40);
+    let handle = app.world_mut().resource_mut::<Assets<WeatherPreset>>().add(WeatherPreset(preset));
+    let effect = app
+        .world_mut()
+        .spawn(WeatherEffect { seed: 3, backend: WeatherBackend::Gpu, ..WeatherEffect::new(handle) })
+        .id();
+    let stats = |app: &App| app.world().get::<WeatherStats>(effect).expect("stats").clone();
+    for _ in 0..2_000 {
+        app.update();
+        if stats(app).frame >= 6 {
+            break;
+        }
+    }
+    let s = stats(app);
+    if !s.backend.starts_with("GPU") {
+        assert!(!common::in_ci(), "CI=true but the GPU backend fell back: {}", s.backend);
+        eprintln!("skipping: {}", s.backend);
+        return;
+    }
+    eprintln!("backend: {}", s.backend);
+    assert!(s.backend.ends_with("Bevy's render device"), "{}", s.backend);
+    assert!(s.frame >= 6 && s.emitted > 0 && s.live > 0 && s.last_error.is_none(), "{s:?}");
 }

@@ -488,6 +488,8 @@ fn the_gpu_backend_runs_the_effect_and_auto_skips_software_adapters() {
     if g.backend.contains("llvmpipe") {
         assert!(a.backend.starts_with("CPU (") && a.backend.contains("software adapter"), "{}", a.backend);
     }
+    // No renderer in this app: the solver opened a device of its own.
+    assert!(g.backend.ends_with("its own headless device"), "{}", g.backend);
     assert_eq!(c.frame, g.frame, "both step on the same ticks");
     assert_eq!(c.emitted, g.emitted, "the same emitter");
     let near = |x: usize, y: usize| (x as f64 - y as f64).abs() <= 0.03 * x.max(y) as f64 + 2.0;

@@ -256,6 +256,7 @@ pub(super) fn build_effects(
     assets: EffectAssets,
     mut effects: Query<(Entity, &WeatherEffect, &mut WeatherEffectState, &mut WeatherStats)>,
     mut gpu: Local<GpuSlot>,
+    bevy_device: BevyDevice,
 ) {
     let EffectAssets { presets, baked, scenes, meshes, server } = &assets;
     for (entity, effect, mut state, mut stats) in &mut effects {
@@ -337,7 +338,7 @@ pub(super) fn build_effects(
         };
         match WeatherRun::new(setup, key.budget, baked_effect.map(|b| b.dynamics.clone())) {
             Ok(mut run) => {
-                let backend = choose_backend(entity, effect.backend, &mut gpu, &mut run);
+                let backend = choose_backend(entity, effect.backend, &mut gpu, &bevy_device, &mut run);
                 info!(
                     "weather effect {entity}: {} on a {}³ grid, {} stationary Gaussians{}",
                     preset.name,
@@ -370,30 +371,71 @@ pub(super) fn build_effects(
     }
 }
 
-/// The GPU device the effects share, opened on first need (`None` inside: it did not open).
+/// The GPU device the effects share, taken on first need: Bevy's render device when the app
+/// renders, else a headless device of its own (`Err` inside: none opened). The text says which.
 #[derive(Default)]
 pub(super) struct GpuSlot {
     #[cfg(feature = "gpu")]
-    opened: Option<Result<std::sync::Arc<crate::sim::gpu::GpuContext>, String>>,
+    opened: Option<Result<(std::sync::Arc<crate::sim::gpu::GpuContext>, &'static str), String>>,
 }
+
+/// Bevy's render device, when the app has a renderer (its main world holds these too).
+#[derive(SystemParam)]
+pub(super) struct BevyDevice<'w> {
+    #[cfg(feature = "gpu")]
+    device: Option<Res<'w, bevy::render::renderer::RenderDevice>>,
+    #[cfg(feature = "gpu")]
+    queue: Option<Res<'w, bevy::render::renderer::RenderQueue>>,
+    #[cfg(feature = "gpu")]
+    info: Option<Res<'w, bevy::render::renderer::RenderAdapterInfo>>,
+    #[cfg(not(feature = "gpu"))]
+    _none: std::marker::PhantomData<&'w ()>,
+}
+
+impl BevyDevice<'_> {
+    /// A solver context on Bevy's render device, if the app has one.
+    #[cfg(feature = "gpu")]
+    fn context(&self) -> Option<crate::sim::gpu::GpuContext> {
+        let (device, queue, info) = (self.device.as_ref()?, self.queue.as_ref()?, self.info.as_ref()?);
+        let queue: &wgpu::Queue = &queue.0;
+        Some(crate::sim::gpu::GpuContext::from_device(device.wgpu_device().clone(), queue.clone(), &info.0))
+    }
+}
+
+/// Where a [`GpuSlot`]'s device came from, for the log and the stats.
+#[cfg(feature = "gpu")]
+const ON_BEVY_DEVICE: &str = "Bevy's render device";
+#[cfg(feature = "gpu")]
+const ON_OWN_DEVICE: &str = "its own headless device";
 
 /// Moves `run` onto the GPU when `wanted` asks for it and a suitable adapter opens; returns
 /// the [`WeatherStats::backend`] text and logs the choice with its reason.
-fn choose_backend(entity: Entity, wanted: WeatherBackend, slot: &mut GpuSlot, run: &mut WeatherRun) -> String {
+fn choose_backend(
+    entity: Entity,
+    wanted: WeatherBackend,
+    slot: &mut GpuSlot,
+    bevy: &BevyDevice,
+    run: &mut WeatherRun,
+) -> String {
     if wanted == WeatherBackend::Cpu {
         return "CPU".to_string();
     }
     #[cfg(feature = "gpu")]
     {
-        let opened = slot.opened.get_or_insert_with(|| {
-            crate::sim::gpu::GpuContext::headless().map(std::sync::Arc::new).map_err(|e| e.to_string())
+        let opened = slot.opened.get_or_insert_with(|| match bevy.context() {
+            Some(ctx) => Ok((std::sync::Arc::new(ctx), ON_BEVY_DEVICE)),
+            None => crate::sim::gpu::GpuContext::headless()
+                .map(|c| (std::sync::Arc::new(c), ON_OWN_DEVICE))
+                .map_err(|e| e.to_string()),
         });
         let chosen = match opened {
             Err(e) => Err(format!("no GPU: {e}")),
-            Ok(ctx) if wanted == WeatherBackend::Auto && ctx.software => {
+            Ok((ctx, _)) if wanted == WeatherBackend::Auto && ctx.software => {
                 Err(format!("{} is a software adapter, slower than the CPU solver", ctx.adapter))
             }
-            Ok(ctx) => run.use_gpu(ctx.clone()).map(|()| ctx.adapter.clone()).map_err(|e| e.to_string()),
+            Ok((ctx, on)) => {
+                run.use_gpu(ctx.clone()).map(|()| format!("{}, {on}", ctx.adapter)).map_err(|e| e.to_string())
+            }
         };
         match chosen {
             Ok(adapter) => {
@@ -412,7 +454,7 @@ fn choose_backend(entity: Entity, wanted: WeatherBackend, slot: &mut GpuSlot, ru
     }
     #[cfg(not(feature = "gpu"))]
     {
-        let _ = (slot, run);
+        let _ = (slot, bevy, run);
         let why = "built without the `gpu` feature";
         if wanted == WeatherBackend::Gpu {
             warn!("weather effect {entity}: GPU backend asked for, running on the CPU: {why}");

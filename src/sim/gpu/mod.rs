@@ -116,8 +116,14 @@ impl GpuContext {
         };
         let (device, queue) = futures_lite::future::block_on(adapter.request_device(&descriptor))
             .map_err(|e| GpuError::Device(e.to_string()))?;
+        Ok(Self::from_device(device, queue, &info))
+    }
+
+    /// A context on a device that is already open — Bevy's render device, so the solver's
+    /// buffers live beside the renderer's — described by its adapter's `info`.
+    pub fn from_device(device: wgpu::Device, queue: wgpu::Queue, info: &wgpu::AdapterInfo) -> Self {
         let software = info.device_type == wgpu::DeviceType::Cpu;
-        Ok(Self { device, queue, adapter: format!("{} ({:?})", info.name, info.backend), software })
+        Self { device, queue, adapter: format!("{} ({:?})", info.name, info.backend), software }
     }
 }
 
