@@ -247,3 +247,55 @@ fn render_writes_frames_of_a_trajectory_and_rejects_bad_ranges() {
     let e = fails(&["render", "--traj", &traj_s, "--frames", "0..40", "--out", &frames_dir]);
     assert!(e.contains("trajectory ends before frame 12"), "{e}");
 }
+
+/// `render --cameras --views`: one image per camera, named by its `img_name`, at the
+/// camera's own size, of one trajectory frame; unsafe or duplicate names and absurd sizes
+/// are refused by camera.
+#[test]
+fn render_views_writes_one_image_per_camera_named_by_img_name() {
+    use bevy_splat_weather::scene::Camera;
+    use bevy_splat_weather::scene::camera::{NamedCamera, read_cameras, write_cameras};
+    let dir = tempfile::tempdir().expect("tempdir");
+    let s = |p: &Path| p.to_string_lossy().into_owned();
+    let traj = dir.path().join("run.wtraj");
+    ok(&["simulate", "--frames", "4", "--out", &s(&traj)]);
+    let camera = |i: u32, name: &str, w: u32, h: u32| {
+        let eye = glam::Vec3::new(3.0 + i as f32, 1.5, 2.0);
+        NamedCamera::new(i, name.to_string(), Camera::look_at(eye, glam::Vec3::ZERO, glam::Vec3::NEG_Y, w, h, 0.9))
+    };
+    let cams = [camera(0, "DSC_0001", 40, 30), camera(1, "DSC_0002", 48, 36), camera(2, "DSC_0003", 32, 32)];
+    let file = dir.path().join("cameras.json");
+    write_cameras(&file, &cams).expect("cameras.json");
+    let out = dir.path().join("views");
+    let render = |cameras: &Path, extra: &[&str]| {
+        let base = ["render", "--traj", &s(&traj), "--cameras", &s(cameras), "--views", "--out", &s(&out)];
+        [&base[..], extra].concat().iter().map(|a| a.to_string()).collect::<Vec<String>>()
+    };
+    let args = render(&file, &["--frames", "2..3"]);
+    let text = ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(text.contains("rendered 3 views of frame 2"), "{text}");
+    for c in &cams {
+        let png = std::fs::read(out.join(format!("{}.png", c.name))).expect("the view's image");
+        let size = |at: usize| u32::from_be_bytes([png[at], png[at + 1], png[at + 2], png[at + 3]]);
+        assert_eq!((size(16), size(20)), (c.camera.width, c.camera.height), "{}: the camera's own size", c.name);
+    }
+    let written = read_cameras(out.join("cameras.json")).expect("cameras.json of the views");
+    assert_eq!(written.iter().map(|c| c.name.as_str()).collect::<Vec<_>>(), ["DSC_0001", "DSC_0002", "DSC_0003"]);
+    // Without --frames: the last simulated frame.
+    let args = render(&file, &[]);
+    assert!(ok(&args.iter().map(String::as_str).collect::<Vec<_>>()).contains("views of frame 3"));
+    for (bad, why) in [
+        (camera(0, "../escape", 8, 8), "is not a plain file name"),
+        (camera(0, "DSC_0001", 20_000, 20_000), "pixel limit"),
+    ] {
+        let f = dir.path().join("bad.json");
+        write_cameras(&f, &[bad, camera(1, "DSC_0001", 8, 8)]).expect("write");
+        let args = render(&f, &[]);
+        let e = fails(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(e.contains(why) && e.contains("camera 0"), "{e}");
+    }
+    let f = dir.path().join("twice.json");
+    write_cameras(&f, &[camera(0, "A", 8, 8), camera(1, "A", 8, 8)]).expect("write");
+    let args = render(&f, &[]);
+    assert!(fails(&args.iter().map(String::as_str).collect::<Vec<_>>()).contains("appears twice"));
+}

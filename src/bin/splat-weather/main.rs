@@ -6,6 +6,7 @@ mod bake_cmd;
 mod demo_cmd;
 mod mesh_cmd;
 mod render_cmd;
+mod render_views;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;

@@ -44,6 +44,11 @@ pub struct RenderArgs {
     /// (SLERP rotation, LERP centre), as the paper's render.py does.
     #[arg(long, conflicts_with = "orbit")]
     pub cameras: Option<PathBuf>,
+    /// With --cameras: render every camera of the file as its own image, `<img_name>.png` at
+    /// the camera's own resolution (to set beside the captured photos), at one trajectory
+    /// frame — the first of --frames, else the last simulated — instead of the path.
+    #[arg(long, requires = "cameras")]
+    pub views: bool,
     /// Index of the last camera of the cameras.json path (the paper uses 0 → 10).
     #[arg(long, default_value_t = 10)]
     pub path_end: usize,
@@ -231,28 +236,22 @@ pub fn render_scene(
         _ => None,
     };
     let options = RenderOptions { background, ..RenderOptions::default() };
+    if let (true, Some(cameras_file)) = (args.views, &args.cameras) {
+        // One trajectory frame: the first of --frames, else the last one simulated.
+        let (target, to_end) = match &args.frames {
+            Some(r) => (parse_range(r)?.0, false),
+            None => (u32::MAX, true),
+        };
+        let mut next_record = 0u32;
+        let cloud = compose_at(&mut reader, &mut composer, &mut playback, scene, &mut next_record, target, to_end)?;
+        let shown = if reader.is_some() { next_record.saturating_sub(1) } else { 0 };
+        return crate::render_views::render_views(cameras_file, &cloud, shown, &options, &args.out, started);
+    }
     let mut sink = FrameSink::create(&args.out, args.gif.as_deref(), width, height, args.fps, options, count)?;
     let mut next_record = 0u32;
     for (k, &target_frame) in selected.iter().enumerate() {
-        let cloud: GaussianCloud = match (&mut reader, &mut composer) {
-            (Some(reader), Some(composer)) => {
-                while next_record <= target_frame {
-                    let record = reader.next_frame()?.with_context(|| {
-                        format!("trajectory ends before frame {target_frame} (--frames beyond the simulated range)")
-                    })?;
-                    composer.push(&record);
-                    if let Some(p) = playback.as_mut() {
-                        p.advance(composer);
-                    }
-                    next_record += 1;
-                }
-                match &playback {
-                    Some(p) => composer.compose_with(&scene.cloud, &p.weather_gaussians(composer)),
-                    None => composer.compose(&scene.cloud),
-                }
-            }
-            _ => scene.cloud.clone(),
-        };
+        let cloud =
+            compose_at(&mut reader, &mut composer, &mut playback, scene, &mut next_record, target_frame, false)?;
         sink.render_frame(&cloud, &cameras[k], target_frame)?;
     }
     let summary = sink.finish()?;
@@ -270,6 +269,38 @@ pub fn render_scene(
         println!("wrote {}", p.display());
     }
     Ok(summary)
+}
+
+/// The scene with the weather of trajectory frame `target` (reading on from `next_record`,
+/// the next unread frame); `to_end`: stop quietly at the trajectory's last frame instead.
+/// Without a trajectory, the scene alone.
+fn compose_at(
+    reader: &mut Option<TrajectoryReader<std::io::BufReader<std::fs::File>>>,
+    composer: &mut Option<FrameComposer>,
+    playback: &mut Option<BakedPlayback>,
+    scene: &LoadedScene,
+    next_record: &mut u32,
+    target: u32,
+    to_end: bool,
+) -> Result<GaussianCloud> {
+    let (Some(reader), Some(composer)) = (reader, composer) else { return Ok(scene.cloud.clone()) };
+    while *next_record <= target {
+        let Some(record) = reader.next_frame()? else {
+            if to_end && *next_record > 0 {
+                break;
+            }
+            bail!("trajectory ends before frame {target} (--frames beyond the simulated range)");
+        };
+        composer.push(&record);
+        if let Some(p) = playback.as_mut() {
+            p.advance(composer);
+        }
+        *next_record += 1;
+    }
+    Ok(match playback {
+        Some(p) => composer.compose_with(&scene.cloud, &p.weather_gaussians(composer)),
+        None => composer.compose(&scene.cloud),
+    })
 }
 
 /// Loads a baked effect and checks it against the run it will play over: the trajectory must
