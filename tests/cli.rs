@@ -1,6 +1,8 @@
 //! The `splat-weather` binary: every subcommand succeeds on good input with exit code 0 and
 //! fails on bad input with a non-zero exit code and a one-line cause naming the problem.
 
+#![cfg(feature = "cli")]
+
 mod common;
 
 use std::path::Path;

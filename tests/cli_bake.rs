@@ -3,6 +3,8 @@
 //! continues to the same bytes as an uninterrupted bake; bad combinations are refused before
 //! any work with a one-line cause; `render --baked` plays the result and refuses another scene.
 
+#![cfg(feature = "cli")]
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};

@@ -7,7 +7,7 @@ mod common;
 use std::path::Path;
 use std::sync::OnceLock;
 
-use bevy_splat_weather::glam::{Affine3A, Mat4, Quat, Vec3};
+use bevy_splat_weather::glam::{Affine3A, EulerRot, Mat4, Quat, Vec3};
 use bevy_splat_weather::mesh::{
     CollisionMesh, CollisionMeshError, MeshFormat, TriangleMesh, box_mesh, ellipsoid, load_collision_mesh,
     read_mesh_file,
@@ -105,7 +105,7 @@ fn bvh_matches_brute_force_on_a_torus_and_a_rotated_box() {
 
 #[test]
 fn inside_test_agrees_with_analytic_box_and_sphere_containment() {
-    let rotation = Quat::from_euler(bevy_splat_weather::glam::EulerRot::YXZ, 0.4, -0.3, 0.2);
+    let rotation = Quat::from_euler(EulerRot::YXZ, 0.4, -0.3, 0.2);
     let (center, half) = (Vec3::new(0.5, 1.0, -0.5), Vec3::new(0.8, 0.3, 0.5));
     let cube = CollisionMesh::new(box_mesh(center, half, rotation)).expect("box");
     // A UV sphere of 32 segments and 16 rings deviates from the true sphere by < 2 %:

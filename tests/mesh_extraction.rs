@@ -378,6 +378,7 @@ fn the_cache_reuses_a_mesh_for_the_same_scene_and_options() {
     assert!(!rebuilt.reused && load_collision_mesh(&rebuilt.path).is_ok());
 }
 
+#[cfg(feature = "cli")]
 fn cli(args: &[&str], cache: &std::path::Path) -> (bool, String) {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_splat-weather"))
         .args(args)
@@ -388,6 +389,7 @@ fn cli(args: &[&str], cache: &std::path::Path) -> (bool, String) {
     (out.status.success(), text)
 }
 
+#[cfg(feature = "cli")]
 #[test]
 fn cli_mesh_writes_a_loadable_mesh_and_simulate_reuses_the_auto_mesh() {
     let dir = tempfile::tempdir().expect("temp dir");

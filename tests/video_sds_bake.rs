@@ -111,6 +111,7 @@ fn a_bake_with_cogvideox_is_reproducible_moves_the_networks_and_plays() {
     assert!(drawn > 0 && !playback.is_physics());
 }
 
+#[cfg(feature = "cli")]
 fn cli(args: &[String], env: &[(&str, &str)]) -> Output {
     let mut c = Command::new(env!("CARGO_BIN_EXE_splat-weather"));
     c.args(args).env("SOURCE_DATE_EPOCH", "1800000000");
@@ -120,6 +121,7 @@ fn cli(args: &[String], env: &[(&str, &str)]) -> Output {
     c.output().expect("run splat-weather")
 }
 
+#[cfg(feature = "cli")]
 fn ok(args: &[String]) -> String {
     let out = cli(args, &[]);
     assert!(out.status.success(), "{args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
@@ -127,6 +129,7 @@ fn ok(args: &[String]) -> String {
 }
 
 /// Runs a command that must fail with a one-line cause; returns it.
+#[cfg(feature = "cli")]
 fn fails(args: &[String], env: &[(&str, &str)]) -> String {
     let out = cli(args, env);
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
@@ -135,11 +138,13 @@ fn fails(args: &[String], env: &[(&str, &str)]) -> String {
     err
 }
 
+#[cfg(feature = "cli")]
 fn s(p: &Path) -> String {
     p.to_string_lossy().into_owned()
 }
 
 /// A demo scene and a 14-frame small snowfall over it, as `simulate` writes them.
+#[cfg(feature = "cli")]
 fn setup(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
     let scene = dir.join("scene.ply");
     let mesh = dir.join("scene.obj");
@@ -173,6 +178,7 @@ fn setup(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
     (scene, mesh, traj)
 }
 
+#[cfg(feature = "cli")]
 #[test]
 fn the_cli_bakes_with_cogvideox_and_refuses_bad_setups_before_any_work() {
     if !onnxruntime() {

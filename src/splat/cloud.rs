@@ -404,10 +404,10 @@ mod tests {
         let mut c = GaussianCloud::with_degree(0);
         assert_eq!(c.median_center_and_distance(), None);
         for x in [-1.0, 1.0, 3.0] {
-            c.push(Vec3::new(x, 2.0, 0.0), Vec3::ZERO, glam::Quat::IDENTITY, 0.0, Vec3::ZERO, &[]);
+            c.push(Vec3::new(x, 2.0, 0.0), Vec3::ZERO, Quat::IDENTITY, 0.0, Vec3::ZERO, &[]);
         }
-        c.push(Vec3::splat(1.0e6), Vec3::ZERO, glam::Quat::IDENTITY, 0.0, Vec3::ZERO, &[]);
-        c.push(Vec3::splat(f32::NAN), Vec3::ZERO, glam::Quat::IDENTITY, 0.0, Vec3::ZERO, &[]);
+        c.push(Vec3::splat(1.0e6), Vec3::ZERO, Quat::IDENTITY, 0.0, Vec3::ZERO, &[]);
+        c.push(Vec3::splat(f32::NAN), Vec3::ZERO, Quat::IDENTITY, 0.0, Vec3::ZERO, &[]);
         // Finite x: -1, 1, 3, 1e6 → median (upper) 3; y: 2, 2, 2, 1e6 → 2; z: 0, 0, 0, 1e6 → 0.
         let (center, dist) = c.median_center_and_distance().expect("finite centres");
         assert_eq!(center, Vec3::new(3.0, 2.0, 0.0));

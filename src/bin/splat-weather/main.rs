@@ -298,6 +298,7 @@ fn demo_scene(out: &Path, mesh_out: Option<&Path>, seed: u64, gaussians: usize) 
     Ok(())
 }
 
+/// `--effect`: a built-in preset by name, or a `.weather.ron` file.
 pub fn load_preset_arg(name: &str) -> Result<EffectPreset> {
     Ok(if name.ends_with(".ron") { effects::load_preset(Path::new(name))? } else { effects::builtin_preset(name)? })
 }
@@ -587,6 +588,7 @@ fn sim_stats(file: &Path, every: usize) -> Result<()> {
     Ok(())
 }
 
+/// Creates the folder an output file goes into.
 pub fn ensure_parent(path: &Path) -> Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create directory", dir.display()))?;

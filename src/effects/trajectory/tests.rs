@@ -3,7 +3,7 @@
 
 use glam::{Quat, Vec3};
 
-use super::codec::{Decoder, PARTICLE_BYTES, decode_frame, encode_frame, record_checksum};
+use super::codec::{Decoder, PARTICLE_BYTES, decode_frame, encode_frame, encode_header, record_checksum};
 use super::compact::{CompactState, POSITION_STEP, VELOCITY_STEP};
 use super::*;
 use crate::effects::builtin_preset;
@@ -226,7 +226,7 @@ fn version_2_file(h: &TrajectoryHeader, frames: &[FrameRecord]) -> Vec<u8> {
         out.extend(&payload);
         out.extend(record_checksum(tag, &payload).to_le_bytes());
     };
-    record(TAG_HEADER, super::codec::encode_header(h).unwrap());
+    record(TAG_HEADER, encode_header(h).unwrap());
     for f in frames {
         record(TAG_FRAME, encode_frame(f, None));
     }

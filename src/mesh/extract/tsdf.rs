@@ -44,7 +44,7 @@ pub const BLOCK_EDGE: i32 = 8;
 /// Voxels per block.
 pub const BLOCK_VOXELS: usize = (BLOCK_EDGE * BLOCK_EDGE * BLOCK_EDGE) as usize;
 /// Bytes of voxel data per block: an f32 distance and an f32 weight per voxel.
-pub const BLOCK_BYTES: usize = BLOCK_VOXELS * 2 * std::mem::size_of::<f32>();
+pub const BLOCK_BYTES: usize = BLOCK_VOXELS * 2 * size_of::<f32>();
 
 /// FxHash (the rustc compiler's hasher): one multiply-rotate per word. The keys are block
 /// and edge coordinates that no one outside chooses, so a fast non-cryptographic hash is
@@ -223,9 +223,9 @@ impl TsdfVolume {
 
     /// Bytes held by the blocks and their index (an estimate of the hash map's overhead).
     pub fn memory_bytes(&self) -> usize {
-        let per_entry = std::mem::size_of::<(IVec3, u32)>() + 1;
-        self.blocks.capacity() * std::mem::size_of::<Block>()
-            + self.keys.capacity() * std::mem::size_of::<IVec3>()
+        let per_entry = size_of::<(IVec3, u32)>() + 1;
+        self.blocks.capacity() * size_of::<Block>()
+            + self.keys.capacity() * size_of::<IVec3>()
             + self.index.capacity() * per_entry
     }
 

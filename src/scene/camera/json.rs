@@ -43,28 +43,74 @@ pub const ORTHONORMAL_TOLERANCE: f64 = 1e-3;
 pub enum CameraError {
     /// The file could not be read.
     #[error("{}: cannot read: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
     /// The file is larger than [`MAX_FILE_BYTES`].
     #[error("{}: {size} bytes, more than the {MAX_FILE_BYTES} a cameras.json may have", path.display())]
-    TooLarge { path: PathBuf, size: u64 },
+    TooLarge {
+        /// The file.
+        path: PathBuf,
+        /// Its size, bytes.
+        size: u64,
+    },
     /// The file is not JSON.
     #[error("{}: not valid JSON: {source}", path.display())]
-    Json { path: PathBuf, source: serde_json::Error },
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        source: serde_json::Error,
+    },
     /// The top-level value is not a list.
     #[error("{}: expected a list of cameras, found {found}", path.display())]
-    NotAList { path: PathBuf, found: &'static str },
+    NotAList {
+        /// The file.
+        path: PathBuf,
+        /// What the top level is instead.
+        found: &'static str,
+    },
     /// The list is empty.
     #[error("{}: the camera list is empty", path.display())]
-    Empty { path: PathBuf },
+    Empty {
+        /// The file.
+        path: PathBuf,
+    },
     /// A camera lacks a field.
     #[error("{}: camera {index}: missing field `{field}`", path.display())]
-    MissingField { path: PathBuf, index: usize, field: &'static str },
+    MissingField {
+        /// The file.
+        path: PathBuf,
+        /// The camera's position in the list.
+        index: usize,
+        /// The field.
+        field: &'static str,
+    },
     /// A field has a bad value.
     #[error("{}: camera {index}: field `{field}` is {value}, expected {expected}", path.display())]
-    InvalidField { path: PathBuf, index: usize, field: String, value: String, expected: &'static str },
+    InvalidField {
+        /// The file.
+        path: PathBuf,
+        /// The camera's position in the list.
+        index: usize,
+        /// The field.
+        field: String,
+        /// The value found.
+        value: String,
+        /// What was expected.
+        expected: &'static str,
+    },
     /// The file could not be written.
     #[error("{}: cannot write: {source}", path.display())]
-    Write { path: PathBuf, source: std::io::Error },
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
     /// A camera path was given inconsistent keyframes.
     #[error("camera path: {0}")]
     InvalidPath(String),
