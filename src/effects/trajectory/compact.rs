@@ -45,7 +45,8 @@ pub const MAX_FRAME_PARTICLES: u32 = 1 << 24;
 /// Largest stream one particle can need: a 5-byte id gap, six 5-byte residuals, 16 bytes of
 /// rotation.
 pub const MAX_STREAM_BYTES_PER_PARTICLE: u64 = 5 + 6 * 5 + 16;
-/// zstd level of the particle streams (3: zstd's default, ~10× faster than 19 at ~10 % more).
+/// zstd level of the particle streams: zstd's default (the fox.ply run compresses to 4.5 bytes
+/// per particle-frame at it, BENCHMARKS.md).
 const ZSTD_LEVEL: i32 = 3;
 
 const CODEC_RAW: u8 = 0;
