@@ -484,41 +484,6 @@ fn malformed_ply_meshes_get_precise_errors() {
     assert!(message.contains("unrecognised mesh file"), "{message}");
 }
 
-/// Queries per second of the BVH and of brute force on the demo mesh:
-/// `cargo test --release --no-default-features --test collision_mesh -- --ignored --nocapture`.
-#[test]
-#[ignore = "benchmark: run in release with --ignored --nocapture"]
-fn benchmark_closest_point_queries_on_the_demo_mesh() {
-    use std::time::Instant;
-    let mesh = &demo().mesh;
-    let build = Instant::now();
-    let collision = CollisionMesh::new(mesh.clone()).expect("demo");
-    let build_s = build.elapsed().as_secs_f64();
-    let points = queries(mesh, 200_000, 9);
-    let timed = |f: &dyn Fn(&[Vec3]) -> f32, n: usize| {
-        let start = Instant::now();
-        let checksum = f(&points[..n]);
-        (n as f64 / start.elapsed().as_secs_f64(), checksum)
-    };
-    let (bvh_qps, a) = timed(&|p| p.iter().map(|&q| collision.closest_point(q).distance).sum(), points.len());
-    let (par_qps, b) = timed(&|p| collision.closest_points(p).iter().map(|h| h.distance).sum(), points.len());
-    let (brute_qps, _) = timed(&|p| p.iter().map(|&q| mesh.closest_point(q).map_or(0.0, |h| h.1)).sum(), 2_000);
-    let (inside_qps, _) = timed(&|p| p.iter().filter(|&&q| collision.contains(q)).count() as f32, 50_000);
-    let (snap_qps, _) =
-        timed(&|p| p.iter().map(|&q| collision.nearest_surface_point_outside(q, 0.003).position.x).sum(), 50_000);
-    assert!((a - b).abs() <= 1e-3 * a.abs());
-    let fallbacks =
-        points[..50_000].iter().filter(|&&q| collision.nearest_surface_point_outside(q, 0.003).fallback).count();
-    eprintln!(
-        "demo mesh: {} triangles, {} BVH nodes, built in {:.1} ms\n  BVH closest point: {bvh_qps:.0} queries/s (1 thread), {par_qps:.0} queries/s (rayon, {} threads)\n  brute force: {brute_qps:.0} queries/s, speed-up {:.0}x\n  contains: {inside_qps:.0}/s, nearest_surface_point_outside: {snap_qps:.0}/s ({fallbacks} of 50000 used a fallback)",
-        collision.triangle_count(),
-        collision.bvh_node_count(),
-        build_s * 1e3,
-        rayon::current_num_threads(),
-        bvh_qps / brute_qps
-    );
-}
-
 #[test]
 fn gltf_buffer_uris_cannot_leave_the_files_folder() {
     let root = tempfile::tempdir().expect("temp dir");

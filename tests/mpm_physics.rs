@@ -280,37 +280,3 @@ fn bad_inputs_are_rejected_with_precise_errors() {
     solver.add_particles(&[Vec3::splat(0.5)], &[Vec3::new(1e7, 0.0, 0.0)], snow).unwrap();
     assert!(matches!(solver.step_frame(4e-3), Err(SimError::TooManySubsteps { .. })));
 }
-
-/// Throughput of the paper's snow at 64³ with ~125k active particles (run with
-/// `cargo test --release --no-default-features --test mpm_physics -- --ignored --nocapture`).
-/// `MPM_BENCH_PARTICLES` and `MPM_BENCH_FRAMES` shrink the workload (e.g. for callgrind).
-#[test]
-#[ignore = "benchmark: run in release"]
-fn benchmark_snow_particle_substeps_per_second() {
-    let mut solver = MpmSolver::new(config(64, Some(0.05), true)).unwrap();
-    let snow = solver.add_material(MaterialParams::paper_snow()).unwrap();
-    let mut rng = SplitMix64::new(1);
-    let env = |name: &str, default: usize| std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default);
-    let count = env("MPM_BENCH_PARTICLES", 125_000);
-    let x: Vec<Vec3> = (0..count)
-        .map(|_| Vec3::new(rng.range_f32(0.05, 0.95), rng.range_f32(0.1, 0.95), rng.range_f32(0.05, 0.95)))
-        .collect();
-    let v: Vec<Vec3> =
-        x.iter().map(|_| Vec3::new(0.1 * rng.normal_f32(), -1.0 + 0.1 * rng.normal_f32(), 0.0)).collect();
-    solver.add_particles(&x, &v, snow).unwrap();
-    solver.step_frame(4e-3).unwrap(); // warm-up
-    let start = std::time::Instant::now();
-    let mut substeps = 0u64;
-    for _ in 0..env("MPM_BENCH_FRAMES", 5) {
-        substeps += u64::from(solver.step_frame(4e-3).unwrap().substeps);
-    }
-    let secs = start.elapsed().as_secs_f64();
-    let rate = substeps as f64 * solver.active_count() as f64 / secs;
-    println!(
-        "snow 64³: {} active particles, {substeps} substeps in {secs:.2} s: {:.2} M particle-substeps/s, {:.1} ms/substep, {} threads",
-        solver.active_count(),
-        rate / 1e6,
-        secs * 1e3 / substeps as f64,
-        rayon::current_num_threads()
-    );
-}

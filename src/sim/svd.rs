@@ -534,26 +534,3 @@ mod tests {
         }
     }
 }
-
-#[cfg(test)]
-mod bench {
-    use super::*;
-
-    /// Cost of one SVD of a near-identity deformation (run in release with `--ignored`).
-    #[test]
-    #[ignore = "timing: run in release"]
-    fn svd_throughput() {
-        let mut rng = crate::rng::SplitMix64::new(1);
-        let fs: Vec<Mat3> = (0..100_000)
-            .map(|_| Mat3::IDENTITY + 0.01 * Mat3::from_cols_array(&std::array::from_fn(|_| rng.range_f32(-1.0, 1.0))))
-            .collect();
-        let t = std::time::Instant::now();
-        let mut acc = 0.0;
-        for _ in 0..5 {
-            for f in &fs {
-                acc += svd3(*f).sigma.x;
-            }
-        }
-        println!("svd3: {:.1} ns/call ({acc})", t.elapsed().as_secs_f64() * 1e9 / 5e5);
-    }
-}
