@@ -1,6 +1,7 @@
 //! The constants the WGSL shaders repeat, tested equal to the Rust constants they mirror (one
 //! source of truth: the Rust definition; the shader must agree, checked here on every build of
-//! the tests). The MPM and MLP kernels' constants are checked in `sim::gpu::tests`.
+//! the tests). The MPM kernels' constants are checked in `sim::gpu::tests`, the MLP's in
+//! `dynamics::gpu`.
 //!
 //! Left out on purpose: the WGSL Jacobi SVD's sweep count and tolerances, which are tuned for
 //! its f32 arithmetic and differ from the CPU SVD's f64 ones (`sim::svd`; the kernel test

@@ -231,4 +231,16 @@ mod tests {
             assert!(GpuMlp::new(ctx.clone(), &mlp).expect("upload").forward(&features[1..], rows).is_err());
         }
     }
+
+    #[test]
+    fn the_mlp_shader_uses_the_rust_sizes() {
+        use crate::dynamics::mlp::{APPEARANCE_OUTPUTS, MOTION_OUTPUTS};
+        use crate::wgsl_consts::wgsl_constant;
+        let mlp = include_str!("../../shaders/dynamics_mlp.wgsl");
+        let value = |name: &str| wgsl_constant(mlp, name).unwrap_or_else(|| panic!("no const {name}"))[0] as usize;
+        assert_eq!(value("MAX_HIDDEN"), super::MAX_HIDDEN);
+        assert_eq!(value("APPEARANCE"), APPEARANCE_OUTPUTS);
+        assert_eq!(value("MOTION"), MOTION_OUTPUTS);
+        assert_eq!(value("OUT"), APPEARANCE_OUTPUTS + MOTION_OUTPUTS);
+    }
 }

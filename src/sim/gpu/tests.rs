@@ -387,12 +387,11 @@ fn a_snowfall_with_the_gather_p2g_is_the_scatter_run() {
 }
 
 #[test]
-fn the_mpm_and_mlp_shaders_use_the_rust_constants() {
+fn the_mpm_shaders_use_the_rust_constants() {
     use crate::wgsl_consts::wgsl_constant;
     let common = include_str!("../../../shaders/mpm_common.wgsl");
     let g2p = include_str!("../../../shaders/mpm_g2p.wgsl");
     let grid = include_str!("../../../shaders/mpm_grid.wgsl");
-    let mlp = include_str!("../../../shaders/dynamics_mlp.wgsl");
     let value = |src: &str, name: &str| -> f64 {
         let v = wgsl_constant(src, name).unwrap_or_else(|| panic!("no const {name} in the shader"));
         assert_eq!(v.len(), 1, "{name} is a scalar");
@@ -414,18 +413,11 @@ fn the_mpm_and_mlp_shaders_use_the_rust_constants() {
         (common, "WORKGROUP", u64::from(super::solver::WORKGROUP)),
         (common, "BLOCK", crate::sim::blocks::BLOCK as u64),
         (grid, "BOUNDARY_CELLS", crate::sim::grid::BOUNDARY_CELLS as u64),
-        (mlp, "MAX_HIDDEN", crate::dynamics::gpu::MAX_HIDDEN as u64),
-        (mlp, "APPEARANCE", crate::dynamics::mlp::APPEARANCE_OUTPUTS as u64),
-        (mlp, "MOTION", crate::dynamics::mlp::MOTION_OUTPUTS as u64),
     ];
     for (src, name, rust) in ints {
         assert_eq!(value(src, name), rust as f64, "{name}");
     }
-    // The materials table and the MLP's output row, sized on both sides.
+    // The materials table, sized on both sides.
     let materials = common.split("array<Material, ").nth(1).and_then(|s| s.split('>').next());
     assert_eq!(materials, Some(super::solver::MAX_MATERIALS.to_string().as_str()), "MAX_MATERIALS");
-    assert_eq!(
-        value(mlp, "OUT") as usize,
-        crate::dynamics::mlp::APPEARANCE_OUTPUTS + crate::dynamics::mlp::MOTION_OUTPUTS
-    );
 }
