@@ -5,7 +5,12 @@
 //! ```text
 //! cargo run --release --example headless_render -- [SCENE.ply] [--frames 12] [--size 720x480]
 //!     [--out headless_render] [--up y] [--sort gpu] [--timed 60]
+//!     [--effect snowfall [--backend auto|cpu|gpu] [--pre-roll 60]]
 //! ```
+//!
+//! `--effect` adds a built-in weather effect (`WeatherEffect` on the scene, one simulated 4 ms
+//! frame per app update, `--pre-roll` frames before the first image) and `--backend` picks
+//! where its MPM runs; the log of `WeatherStats` says which and how many particles.
 //!
 //! Without a file it renders the embedded demo scene. `--up` names the scene's up axis (`y`,
 //! `z`, `-y`; fox.ply is `z`, INRIA captures are usually `-y`). The timing runs `--timed` frames
@@ -14,7 +19,7 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use bevy::app::TerminalCtrlCHandlerPlugin;
@@ -31,12 +36,15 @@ use bevy::render::render_resource::{Extent3d, PollType, TextureDimension, Textur
 use bevy::render::renderer::{RenderAdapterInfo, RenderDevice};
 use bevy::render::view::Msaa;
 use bevy::render::{RenderApp, RenderPlugin};
+use bevy::time::TimeUpdateStrategy;
 use bevy::window::ExitCondition;
 use bevy_splat_weather::plugin::{
     DRAW_SPAN, PROJECT_SORT_SPAN, SortMode, SplatAssetPlugin, SplatCloud, SplatCloudInstance, SplatRenderPlugin,
-    SplatRenderSettings, bevy_camera_for,
+    SplatRenderSettings, WeatherBackend, WeatherEffect, WeatherPlugin, WeatherPresetPlugin, WeatherStats,
+    bevy_camera_for, builtin_preset_path,
 };
 use bevy_splat_weather::render::write_png;
+use bevy_splat_weather::scene::ground::UpAxis;
 use bevy_splat_weather::scene::{Camera as PinholeCamera, DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::splat::{self, GaussianCloud, LoadOptions, SplatFormat};
 use clap::Parser;
@@ -71,6 +79,15 @@ struct Args {
     /// Frames in the timed run.
     #[arg(long, default_value_t = 60)]
     timed: usize,
+    /// A built-in weather effect over the scene: snowfall, rainfall, sandstorm or fog.
+    #[arg(long)]
+    effect: Option<String>,
+    /// Where the effect's MPM runs: auto, cpu or gpu.
+    #[arg(long, default_value = "auto")]
+    backend: String,
+    /// Simulated frames before the first image.
+    #[arg(long, default_value_t = 60)]
+    pre_roll: usize,
 }
 
 fn parse_size(s: &str) -> anyhow::Result<UVec2> {
@@ -146,6 +163,23 @@ fn main() -> anyhow::Result<()> {
     )
     .add_plugins((SplatAssetPlugin, SplatRenderPlugin, RenderDiagnosticsPlugin))
     .insert_resource(SplatRenderSettings { sort, ..default() });
+    let backend = match args.backend.as_str() {
+        "auto" => WeatherBackend::Auto,
+        "cpu" => WeatherBackend::Cpu,
+        "gpu" => WeatherBackend::Gpu,
+        other => bail!("--backend {other:?}: expected auto, cpu or gpu"),
+    };
+    let effect = match &args.effect {
+        Some(name) => {
+            let path = builtin_preset_path(name)
+                .with_context(|| format!("--effect {name:?}: expected snowfall, rainfall, sandstorm or fog"))?;
+            // One simulated frame (the presets' 4 ms) per app update, however long it takes.
+            app.add_plugins((WeatherPresetPlugin, WeatherPlugin::default()))
+                .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_millis(4)));
+            Some(path)
+        }
+        None => None,
+    };
     app.finish();
     app.cleanup();
 
@@ -159,7 +193,23 @@ fn main() -> anyhow::Result<()> {
     let world = app.world_mut();
     let image = world.resource_mut::<Assets<Image>>().add(image);
     let handle = world.resource_mut::<Assets<SplatCloud>>().add(SplatCloud { cloud, format: SplatFormat::InriaPly });
-    world.spawn(SplatCloudInstance(handle));
+    world.spawn(SplatCloudInstance(handle.clone()));
+    let weather = match effect {
+        Some(path) => {
+            let preset = world.resource::<AssetServer>().load(path);
+            let signed = if args.up.starts_with(['+', '-']) { args.up.clone() } else { format!("+{}", args.up) };
+            let up_axis = signed.parse::<UpAxis>().map_err(|e| anyhow::anyhow!("--up: {e}"))?;
+            let effect = WeatherEffect {
+                scene: Some(handle),
+                up: Some(up_axis),
+                seed: 1,
+                backend,
+                ..WeatherEffect::new(preset)
+            };
+            Some(world.spawn(effect).id())
+        }
+        None => None,
+    };
     let camera = world
         .spawn((
             Camera3d::default(),
@@ -184,6 +234,19 @@ fn main() -> anyhow::Result<()> {
         let (transform, projection) = bevy_camera_for(&orbit_camera(target, radius, up, angle, size));
         app.world_mut().entity_mut(camera).insert((transform, Projection::Perspective(projection)));
     };
+    if let Some(e) = weather {
+        for _ in 0..args.pre_roll {
+            app.update();
+        }
+        let stats = app.world().get::<WeatherStats>(e).cloned().unwrap_or_default();
+        if let Some(error) = &stats.last_error {
+            bail!("the weather effect failed: {error}");
+        }
+        println!(
+            "weather: {} on {}; {} frames simulated, {} moving, {} settled, {} drawn",
+            stats.preset, stats.backend, stats.frame, stats.live, stats.frozen, stats.particles_drawn
+        );
+    }
     let frames = args.frames.max(1);
     for k in 0..frames {
         place(&mut app, std::f32::consts::TAU * k as f32 / frames as f32);
