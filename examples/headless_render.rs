@@ -12,8 +12,8 @@
 //! frame per app update, `--pre-roll` frames before the first image) and `--backend` picks
 //! where its MPM runs; the log of `WeatherStats` says which and how many particles.
 //!
-//! Without a file it renders the embedded demo scene. `--up` names the scene's up axis (`y`,
-//! `z`, `-y`; fox.ply is `z`, INRIA captures are usually `-y`). The timing runs `--timed` frames
+//! Without a file it renders the embedded demo scene. `--up` names the scene's up axis in the
+//! CLI's syntax (`+y`, `+z`, `-y`, …; fox.ply is `+z`, INRIA captures are usually `-y`). The timing runs `--timed` frames
 //! while the camera keeps orbiting, then waits for the GPU to finish, so it measures the
 //! throughput of whole rendered frames (main world + extraction + GPU work).
 
@@ -43,6 +43,7 @@ use bevy_splat_weather::plugin::{
     SplatRenderSettings, WeatherBackend, WeatherEffect, WeatherPlugin, WeatherPresetPlugin, WeatherStats,
     bevy_camera_for, builtin_preset_path,
 };
+use bevy_splat_weather::render::parse_image_size;
 use bevy_splat_weather::render::write_png;
 use bevy_splat_weather::scene::ground::UpAxis;
 use bevy_splat_weather::scene::{Camera as PinholeCamera, DemoSceneOptions, build_demo_scene};
@@ -70,8 +71,8 @@ struct Args {
     /// Output folder.
     #[arg(long, default_value = "headless_render")]
     out: PathBuf,
-    /// Up axis of the scene: y, z or -y.
-    #[arg(long, default_value = "y")]
+    /// Up axis of the scene, as for the CLI: +y, -y, +z, … (`y` is `+y`).
+    #[arg(long, default_value = "+y")]
     up: String,
     /// Depth sort: gpu or cpu.
     #[arg(long, default_value = "gpu")]
@@ -91,22 +92,18 @@ struct Args {
 }
 
 fn parse_size(s: &str) -> anyhow::Result<UVec2> {
-    let (w, h) = s.split_once('x').with_context(|| format!("--size {s:?}: expected WIDTHxHEIGHT"))?;
-    let size = UVec2::new(w.parse().context("--size width")?, h.parse().context("--size height")?);
-    if size.x == 0 || size.y == 0 || size.x > 8192 || size.y > 8192 {
-        bail!("--size {s}: each side must be 1–8192 pixels");
-    }
-    Ok(size)
+    let (w, h) = parse_image_size(s)?;
+    Ok(UVec2::new(w, h))
+}
+
+/// `--up`, in the CLI's syntax (`+y`, `-y`, `+z`, …; `y` is `+y`).
+fn up_axis(args: &Args) -> anyhow::Result<UpAxis> {
+    args.up.parse::<UpAxis>().map_err(|e| anyhow::anyhow!("--up: {e}"))
 }
 
 /// The cloud, the point to orbit, the orbit radius and the up axis.
 fn scene(args: &Args) -> anyhow::Result<(GaussianCloud, Vec3, f32, Vec3)> {
-    let up = match args.up.as_str() {
-        "y" => Vec3::Y,
-        "z" => Vec3::Z,
-        "-y" => Vec3::NEG_Y,
-        other => bail!("--up {other:?}: expected y, z or -y"),
-    };
+    let up = up_axis(args)?.vector();
     let Some(path) = &args.scene else {
         let demo = build_demo_scene(&DemoSceneOptions::default());
         return Ok((demo.cloud, demo.camera_target, demo.suggested_orbit_radius, up));

@@ -33,6 +33,7 @@ pub mod diff;
 pub mod image;
 pub mod project;
 pub mod raster;
+pub mod size;
 
 use glam::Vec3;
 use rayon::prelude::*;
@@ -43,6 +44,7 @@ use crate::splat::GaussianCloud;
 pub use image::{GifWriter, ImageError, write_png};
 pub use project::{ProjectedGaussian, ProjectionView, project_gaussian};
 pub use raster::{Footprint, MAX_ALPHA, TILE_SIZE, TRANSMITTANCE_THRESHOLD, TileBins, TileGrid};
+pub use size::{ImageSizeError, MAX_SIZE_SIDE, parse_image_size};
 
 /// Highest SH degree the renderer evaluates (INRIA 3DGS trains up to degree 3).
 pub const MAX_SH_DEGREE: u8 = 3;

@@ -13,7 +13,7 @@ use bevy_splat_weather::effects::compose::FrameComposer;
 use bevy_splat_weather::effects::trajectory::{TrajectoryHeader, TrajectoryReader};
 use bevy_splat_weather::glam::Vec3;
 use bevy_splat_weather::hash::{cloud_hash, hex};
-use bevy_splat_weather::render::{GifWriter, RenderOptions, render, write_png};
+use bevy_splat_weather::render::{GifWriter, RenderOptions, parse_image_size, render, write_png};
 use bevy_splat_weather::scene::camera::EyeOrbit;
 use bevy_splat_weather::scene::camera::json::{NamedCamera, read_cameras, write_cameras};
 use bevy_splat_weather::scene::camera::path::CameraPath;
@@ -21,10 +21,6 @@ use bevy_splat_weather::scene::{Camera, SimFrame};
 use bevy_splat_weather::splat::GaussianCloud;
 
 use crate::{LoadedScene, MeshChoice, ensure_parent, load_scene};
-
-/// Largest accepted image side (pixels): larger requests are almost certainly typos and would
-/// allocate gigabytes of frame buffers.
-const MAX_IMAGE_SIDE: u32 = 8192;
 
 /// Arguments of `render`.
 #[derive(Args, Debug, Clone)]
@@ -109,14 +105,7 @@ pub struct RenderSummary {
 
 /// Parse `WIDTHxHEIGHT`.
 pub fn parse_size(s: &str) -> Result<(u32, u32)> {
-    let (w, h) =
-        s.split_once(['x', 'X']).with_context(|| format!("--size {s}: expected WIDTHxHEIGHT, e.g. 720x480"))?;
-    let w: u32 = w.trim().parse().with_context(|| format!("--size {s}: width is not a number"))?;
-    let h: u32 = h.trim().parse().with_context(|| format!("--size {s}: height is not a number"))?;
-    if w == 0 || h == 0 || w > MAX_IMAGE_SIDE || h > MAX_IMAGE_SIDE {
-        bail!("--size {s}: each side must be between 1 and {MAX_IMAGE_SIDE} pixels");
-    }
-    Ok((w, h))
+    Ok(parse_image_size(s)?)
 }
 
 /// Parse `a..b` (b exclusive).
