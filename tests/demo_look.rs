@@ -12,18 +12,16 @@
 //!
 //! One 250-frame run (≈ 25 s in release) is shared by the tests.
 
+mod common;
+
 use std::sync::OnceLock;
 
 use bevy_splat_weather::effects::builtin_preset;
 use bevy_splat_weather::effects::compose::FrameComposer;
 use bevy_splat_weather::effects::look::{ActiveParticle, FrameParticles, Look, encode_splats};
-use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation, prepare_scene};
 use bevy_splat_weather::effects::trajectory::TrajectoryHeader;
-use bevy_splat_weather::mesh::CollisionMesh;
 use bevy_splat_weather::render::{RenderOptions, RenderOutput, render, rgba8_from_colors, write_png};
 use bevy_splat_weather::scene::camera::{Camera, EyeOrbit};
-use bevy_splat_weather::scene::demo::{DemoSceneOptions, build_demo_scene};
-use bevy_splat_weather::scene::ground::{GroundOptions, UpAxis};
 use bevy_splat_weather::splat::GaussianCloud;
 use glam::Vec3;
 
@@ -60,22 +58,10 @@ const BAND: usize = 8;
 fn demo() -> &'static DemoRun {
     static RUN: OnceLock<DemoRun> = OnceLock::new();
     RUN.get_or_init(|| {
-        let demo = build_demo_scene(&DemoSceneOptions::default());
-        let mesh = CollisionMesh::new(demo.mesh).expect("demo mesh");
-        let up = GroundOptions { up: Some(UpAxis::PosY), ..GroundOptions::default() };
-        let prepared = prepare_scene(&demo.cloud, Some(&mesh), &up).expect("prepare");
         let mut preset = builtin_preset("snowfall").expect("preset");
         preset.frames = FRAMES;
-        let mut sim = WeatherSimulation::new(SimulationSetup {
-            preset: &preset,
-            frame: prepared.frame,
-            stationary: &prepared.stationary,
-            mesh: Some(mesh.clone()),
-            footprint: prepared.footprint.clone(),
-            seed: 0,
-        })
-        .expect("setup");
-        let mut header = TrajectoryHeader::new(preset.clone(), prepared.frame);
+        let (demo, mesh, mut sim) = common::weather::demo_simulation(&preset, 0);
+        let mut header = TrajectoryHeader::new(preset.clone(), *sim.sim_frame());
         header.volume = sim.volume().clone();
         let mut composer = FrameComposer::new(Look::from_header(&header), Some(mesh.bounds()));
         let mut recent = Vec::new();
@@ -87,11 +73,11 @@ fn demo() -> &'static DemoRun {
         }
         let points: Vec<Vec3> =
             (0..demo.cloud.len()).filter(|&i| demo.cloud.is_usable_at(i)).map(|i| demo.cloud.positions[i]).collect();
-        let orbit = EyeOrbit::new(&points, &prepared.frame, ORBIT_DEGREES).expect("eye orbit");
+        let frame = *sim.sim_frame();
+        let orbit = EyeOrbit::new(&points, &frame, ORBIT_DEGREES).expect("eye orbit");
         let eye = orbit.cameras(VIEWS, ORBIT_DEGREES, SIZE.0, SIZE.1)[VIEWS - 1];
         // 30 box sides above the box's centre looking down, the field of view just the box:
         // nearly orthographic, so a side wall projects to a line, not a band.
-        let frame = prepared.frame;
         let centre = frame.to_scene(Vec3::new(0.5, 0.5, 0.5));
         let above = frame.to_scene(Vec3::new(0.5, 30.5, 0.5));
         let north = frame.to_scene(Vec3::new(0.5, 0.5, 0.0)) - centre;

@@ -6,35 +6,21 @@
 //! (`BSW_SOAK_FRAMES`, default 100 frames, ~1,300 substeps); the recorded long run
 //! (`BSW_SOAK_FRAMES=500 cargo test --release --test soak -- --nocapture`) is in BENCHMARKS.md.
 
+mod common;
+
 use std::collections::HashMap;
 
-use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation, prepare_scene};
 use bevy_splat_weather::effects::{EmissionRate, builtin_preset};
 use bevy_splat_weather::glam::Vec3;
-use bevy_splat_weather::mesh::CollisionMesh;
-use bevy_splat_weather::scene::ground::{GroundOptions, UpAxis};
-use bevy_splat_weather::scene::{DemoSceneOptions, build_demo_scene};
 
 #[test]
 fn ten_times_the_snowfall_on_the_demo_scene_stays_finite_outside_the_mesh_and_accounted_for() {
     let frames: u32 = std::env::var("BSW_SOAK_FRAMES").ok().and_then(|v| v.parse().ok()).unwrap_or(100);
-    let demo = build_demo_scene(&DemoSceneOptions::default());
-    let mesh = CollisionMesh::new(demo.mesh.clone()).expect("the demo mesh");
-    let ground = GroundOptions { up: Some(UpAxis::PosY), ..GroundOptions::default() };
-    let prepared = prepare_scene(&demo.cloud, Some(&mesh), &ground).expect("prepare");
     let mut preset = builtin_preset("snowfall").expect("snowfall");
     let EmissionRate::Density(rate) = preset.emitter.rate else { panic!("snowfall has a density") };
     preset.emitter.rate = EmissionRate::Density(10.0 * rate);
-    let mut sim = WeatherSimulation::new(SimulationSetup {
-        preset: &preset,
-        frame: prepared.frame,
-        stationary: &prepared.stationary,
-        mesh: Some(mesh.clone()),
-        footprint: prepared.footprint.clone(),
-        seed: 1,
-    })
-    .expect("setup");
-    let g = prepared.frame.vector_to_scene(preset.gravity);
+    let (_, mesh, mut sim) = common::weather::demo_simulation(&preset, 1);
+    let g = sim.sim_frame().vector_to_scene(preset.gravity);
     let mut previous: HashMap<u32, Vec3> = HashMap::new();
     let (mut substeps, mut worst_pull, mut snapped) = (0u64, 0.0f32, 0usize);
     let (mut inside_moving, mut checked_moving) = (0usize, 0usize);

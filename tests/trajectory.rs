@@ -313,45 +313,39 @@ fn an_absurd_length_prefix_is_rejected_without_allocating() {
     }
 }
 
+/// The error reading `bytes` with frame 0's particle count replaced by `count`.
+fn read_with_count(bytes: &[u8], count: u32) -> TrajectoryError {
+    let count_at = record_starts(bytes)[1] + 12 + 4 + 8; // frame 0: after frame_index and time
+    let mut damaged = bytes.to_vec();
+    damaged[count_at..count_at + 4].copy_from_slice(&count.to_le_bytes());
+    fix_checksums(&mut damaged);
+    read_err(&damaged, true)
+}
+
 #[test]
 fn counts_inconsistent_with_the_record_length_are_rejected() {
     let fs = frames(9);
+    let n = fs[0].ids.len() as u32;
+    assert!(n > 0, "frame 0 of seed 9 has particles");
     // Version 3: an absurd count is refused before anything is decompressed; one off either
     // way does not match the compressed stream.
     let bytes = encode(&fs);
-    let count_at = record_starts(&bytes)[1] + 12 + 4 + 8;
-    let with_count = |count: u32| {
-        let mut damaged = bytes.clone();
-        damaged[count_at..count_at + 4].copy_from_slice(&count.to_le_bytes());
-        fix_checksums(&mut damaged);
-        read_err(&damaged, true)
-    };
-    let err = with_count(u32::MAX);
+    let err = read_with_count(&bytes, u32::MAX);
     assert_eq!((err.location, err.field), (Location::Frame(0), "ids"), "{err}");
     assert!(err.to_string().contains("4294967295 particles in one frame, at most 16777216"), "{err}");
-    let n = fs[0].ids.len() as u32;
     for count in [n + 1, n - 1] {
-        let err = with_count(count);
+        let err = read_with_count(&bytes, count);
         assert_eq!((err.location, err.field), (Location::Frame(0), "particles.zstd"), "{err}");
     }
     // Version 2: the count is checked against the record's length.
     let bytes = encode_version(&fs, 2);
-    let starts = record_starts(&bytes);
-    let count_at = starts[1] + 12 + 4 + 8; // frame 0: after frame_index and time
-    let with_count = |count: u32| {
-        let mut damaged = bytes.clone();
-        damaged[count_at..count_at + 4].copy_from_slice(&count.to_le_bytes());
-        fix_checksums(&mut damaged);
-        read_err(&damaged, true)
-    };
+    let with_count = |count: u32| read_with_count(&bytes, count);
     // More particles than the record can hold: caught at the count, before allocating.
     let err = with_count(u32::MAX);
     assert!(matches!(err.kind, Kind::CountMismatch { count: 0xFFFF_FFFF, .. }), "{err}");
     assert_eq!((err.location, err.field), (Location::Frame(0), "ids"));
     assert!(err.to_string().contains("but the record has"), "{err}");
     // Off by one either way: the fields after the particles no longer fit the record.
-    let n = fs[0].ids.len() as u32;
-    assert!(n > 0, "frame 0 of seed 9 has particles");
     for count in [n + 1, n - 1] {
         let err = with_count(count);
         assert_eq!(err.location, Location::Frame(0), "{err}");

@@ -111,3 +111,28 @@ pub fn simulate(preset: &EffectPreset, frames: u32, seed: u64) -> (TrajectoryHea
 pub fn composer(preset: &EffectPreset, frame: &SimFrame, bounds: Option<Aabb>, seed: u64) -> FrameComposer {
     FrameComposer::new(Look::new(preset, *frame, WeatherVolume::of_preset(preset), seed), bounds)
 }
+
+/// The embedded demo scene (50,000 Gaussians, y up) prepared for `preset` with its exact
+/// collision mesh: the scene, the mesh, and the simulation seeded with `seed`.
+pub fn demo_simulation(
+    preset: &EffectPreset,
+    seed: u64,
+) -> (bevy_splat_weather::scene::DemoScene, CollisionMesh, WeatherSimulation) {
+    use bevy_splat_weather::effects::simulation::prepare_scene;
+    use bevy_splat_weather::scene::ground::{GroundOptions, UpAxis};
+    use bevy_splat_weather::scene::{DemoSceneOptions, build_demo_scene};
+    let demo = build_demo_scene(&DemoSceneOptions::default());
+    let mesh = CollisionMesh::new(demo.mesh.clone()).expect("the demo mesh");
+    let up = GroundOptions { up: Some(UpAxis::PosY), ..GroundOptions::default() };
+    let prepared = prepare_scene(&demo.cloud, Some(&mesh), &up).expect("prepare the demo scene");
+    let sim = WeatherSimulation::new(SimulationSetup {
+        preset,
+        frame: prepared.frame,
+        stationary: &prepared.stationary,
+        mesh: Some(mesh.clone()),
+        footprint: prepared.footprint,
+        seed,
+    })
+    .expect("setup");
+    (demo, mesh, sim)
+}

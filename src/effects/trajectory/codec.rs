@@ -310,7 +310,7 @@ pub(crate) fn encode_frame(f: &FrameRecord, compact: Option<(&SimFrame, &mut Com
     e.u32(n as u32);
     match compact {
         Some((frame, state)) => {
-            encode_particles(&mut e, frame, state, f.time, &f.ids, &f.positions, &f.velocities, &f.rotations);
+            encode_particles(&mut e, frame, state, f);
         }
         None => {
             f.ids.iter().for_each(|&id| e.u32(id));

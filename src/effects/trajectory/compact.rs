@@ -32,6 +32,7 @@ use std::io::Read;
 
 use glam::{Quat, Vec3};
 
+use super::FrameRecord;
 use super::codec::{Decoder, Encoder, PARTICLE_BYTES};
 use super::error::{TrajectoryError, TrajectoryErrorKind as Kind};
 use crate::scene::frame::SimFrame;
@@ -145,23 +146,13 @@ fn varint(out: &mut Vec<u8>, mut u: u64) {
 
 /// The particles of a frame as version 2 stores them (codec 0); the reader quantises what it
 /// reads the same way for the next frame's prediction.
-#[allow(clippy::too_many_arguments)]
-fn encode_raw(
-    e: &mut Encoder,
-    frame: &SimFrame,
-    state: &mut CompactState,
-    time: f64,
-    ids: &[u32],
-    positions: &[Vec3],
-    velocities: &[Vec3],
-    rotations: &[Quat],
-) {
+fn encode_raw(e: &mut Encoder, frame: &SimFrame, state: &mut CompactState, f: &FrameRecord) {
     e.u8(CODEC_RAW);
-    ids.iter().for_each(|&id| e.u32(id));
-    positions.iter().for_each(|&p| e.vec3(p));
-    velocities.iter().for_each(|&v| e.vec3(v));
-    rotations.iter().for_each(|&q| e.quat(q));
-    state.advance(time, raw_next(frame, ids, positions, velocities));
+    f.ids.iter().for_each(|&id| e.u32(id));
+    f.positions.iter().for_each(|&p| e.vec3(p));
+    f.velocities.iter().for_each(|&v| e.vec3(v));
+    f.rotations.iter().for_each(|&q| e.quat(q));
+    state.advance(f.time, raw_next(frame, &f.ids, &f.positions, &f.velocities));
 }
 
 /// The quantised particles of a raw frame (those in range) for the next prediction.
@@ -176,22 +167,13 @@ fn raw_next<'a>(
         .filter_map(|(&id, (&p, &v))| quantised(frame, p, v).map(|q| (id, q)))
 }
 
-/// Writes the particles of a frame (codec byte onward) and advances `state`.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn encode_particles(
-    e: &mut Encoder,
-    frame: &SimFrame,
-    state: &mut CompactState,
-    time: f64,
-    ids: &[u32],
-    positions: &[Vec3],
-    velocities: &[Vec3],
-    rotations: &[Quat],
-) {
+/// Writes the particles of frame `f` (codec byte onward) and advances `state`.
+pub(crate) fn encode_particles(e: &mut Encoder, frame: &SimFrame, state: &mut CompactState, f: &FrameRecord) {
+    let (ids, time, rotations) = (&f.ids, f.time, &f.rotations);
     let quantised: Option<Vec<Quantised>> =
-        positions.iter().zip(velocities).map(|(&p, &v)| quantised(frame, p, v)).collect();
+        f.positions.iter().zip(&f.velocities).map(|(&p, &v)| quantised(frame, p, v)).collect();
     let Some(quantised) = quantised else {
-        return encode_raw(e, frame, state, time, ids, positions, velocities, rotations);
+        return encode_raw(e, frame, state, f);
     };
     let mut stream = Vec::with_capacity(ids.len() * 10);
     let mut last = -1i64;
@@ -214,7 +196,7 @@ pub(crate) fn encode_particles(
     }
     // zstd fails only when it cannot allocate; the frame is then stored raw.
     let Ok(packed) = zstd::bulk::compress(&stream, ZSTD_LEVEL) else {
-        return encode_raw(e, frame, state, time, ids, positions, velocities, rotations);
+        return encode_raw(e, frame, state, f);
     };
     e.u8(CODEC_COMPACT);
     e.u32(packed.len() as u32);
