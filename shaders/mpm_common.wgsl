@@ -56,6 +56,9 @@ const MATERIAL_MASK: u32 = 0xffffu;
 const STATUS_OVERFLOW: u32 = 0u;
 const STATUS_MAX_SPEED: u32 = 1u;
 const WORKGROUP: u32 = 64u;
+// Largest |value / unit| a P2G term may have to become an i32 (below 2³¹ with margin for f32
+// rounding); shared by the scatter and the gather.
+const FIXED_LIMIT: f32 = 2147483000.0;
 
 struct Stencil {
     base: vec3<i32>,

@@ -19,8 +19,6 @@
 @group(0) @binding(7) var<storage, read_write> grid: array<atomic<i32>>;
 @group(0) @binding(8) var<storage, read_write> status: array<atomic<u32>>;
 
-// Largest |value / unit| converted: below 2³¹ with margin for f32 rounding.
-const FIXED_LIMIT: f32 = 2147483000.0;
 
 fn add_fixed(i: u32, value: f32, unit: f32) {
     let scaled = value / unit;

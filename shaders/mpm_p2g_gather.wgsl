@@ -26,8 +26,6 @@
 @group(0) @binding(8) var<storage, read_write> status: array<atomic<u32>>;
 @group(0) @binding(9) var<storage, read> bins: array<u32>;
 
-// Largest |value / unit| converted (as in mpm_p2g.wgsl).
-const FIXED_LIMIT: f32 = 2147483000.0;
 
 struct Loaded {
     base: vec3<i32>,
