@@ -19,7 +19,6 @@
 @group(0) @binding(7) var<storage, read_write> grid: array<atomic<i32>>;
 @group(0) @binding(8) var<storage, read_write> status: array<atomic<u32>>;
 
-
 fn add_fixed(i: u32, value: f32, unit: f32) {
     let scaled = value / unit;
     if !(abs(scaled) < FIXED_LIMIT) {

@@ -26,7 +26,6 @@
 @group(0) @binding(8) var<storage, read_write> status: array<atomic<u32>>;
 @group(0) @binding(9) var<storage, read> bins: array<u32>;
 
-
 struct Loaded {
     base: vec3<i32>,
     mass: f32,
