@@ -26,6 +26,7 @@ use bevy_splat_weather::bake::{
     Bake, BakeError, BakeInputs, BakeOptions, Guidance, GuidanceOutput, GuidanceStep, RenderedClip, StepTimings,
     TrainingRun,
 };
+use bevy_splat_weather::demo::{DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::dynamics::mlp::Mlp;
 use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation, prepare_scene};
 use bevy_splat_weather::effects::trajectory::{TrajectoryFileWriter, TrajectoryFlags, TrajectoryHeader, VERSION};
@@ -33,7 +34,6 @@ use bevy_splat_weather::effects::{EmissionRate, builtin_preset};
 use bevy_splat_weather::glam::Vec3;
 use bevy_splat_weather::mesh::CollisionMesh;
 use bevy_splat_weather::rng::SplitMix64;
-use bevy_splat_weather::scene::demo::{DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::scene::ground::{GroundOptions, UpAxis};
 use bevy_splat_weather::splat::{self, GaussianCloud, LoadOptions, NonFinitePolicy};
 

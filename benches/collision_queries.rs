@@ -6,10 +6,10 @@
 
 use std::time::Instant;
 
+use bevy_splat_weather::demo::{DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::glam::Vec3;
 use bevy_splat_weather::mesh::CollisionMesh;
 use bevy_splat_weather::rng::SplitMix64;
-use bevy_splat_weather::scene::{DemoSceneOptions, build_demo_scene};
 
 fn main() {
     let mesh = build_demo_scene(&DemoSceneOptions { seed: 0, target_gaussians: 10_000 }).mesh;

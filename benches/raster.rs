@@ -11,9 +11,10 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
+use bevy_splat_weather::demo::{DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::glam::Vec3;
 use bevy_splat_weather::render::{self, RenderOptions, RenderOutput};
-use bevy_splat_weather::scene::{Camera, DemoSceneOptions, build_demo_scene};
+use bevy_splat_weather::scene::Camera;
 use bevy_splat_weather::splat::{self, GaussianCloud, LoadOptions, SplatFormat};
 
 const WIDTH: u32 = 720;

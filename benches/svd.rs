@@ -1,4 +1,4 @@
-//! Cost of one 3×3 SVD (`sim::svd::svd3`) of a near-identity deformation, as MPM produces.
+//! Cost of one 3×3 SVD (`svd::svd3`) of a near-identity deformation, as MPM produces.
 //!
 //! `cargo bench --no-default-features --bench svd`. Results go into BENCHMARKS.md by hand.
 
@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use bevy_splat_weather::glam::Mat3;
 use bevy_splat_weather::rng::SplitMix64;
-use bevy_splat_weather::sim::svd::svd3;
+use bevy_splat_weather::svd::svd3;
 
 fn main() {
     let mut rng = SplitMix64::new(1);

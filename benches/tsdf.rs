@@ -19,11 +19,11 @@ use std::process::Command;
 use std::sync::atomic::Ordering;
 use std::time::Instant;
 
-use bevy_splat_weather::mesh::export::write_mesh;
-use bevy_splat_weather::mesh::extract::{
+use bevy_splat_weather::extract::{
     DepthMap, ExtractOptions, IntegrationScope, condition_depth, extract_mesh_from_depth_maps, render_depth,
     scene_bounds, scene_scale, views_for,
 };
+use bevy_splat_weather::mesh::export::write_mesh;
 use bevy_splat_weather::scene::Camera;
 use bevy_splat_weather::splat::{self, LoadOptions};
 

@@ -38,6 +38,7 @@ use bevy::render::view::Msaa;
 use bevy::render::{RenderApp, RenderPlugin};
 use bevy::time::TimeUpdateStrategy;
 use bevy::window::ExitCondition;
+use bevy_splat_weather::demo::{DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::plugin::{
     DRAW_SPAN, PROJECT_SORT_SPAN, SortMode, SplatAssetPlugin, SplatCloud, SplatCloudInstance, SplatRenderPlugin,
     SplatRenderSettings, WeatherBackend, WeatherEffect, WeatherPlugin, WeatherPresetPlugin, WeatherStats,
@@ -45,8 +46,8 @@ use bevy_splat_weather::plugin::{
 };
 use bevy_splat_weather::render::parse_image_size;
 use bevy_splat_weather::render::write_png;
+use bevy_splat_weather::scene::Camera as PinholeCamera;
 use bevy_splat_weather::scene::ground::UpAxis;
-use bevy_splat_weather::scene::{Camera as PinholeCamera, DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::splat::{self, GaussianCloud, LoadOptions, SplatFormat};
 use clap::Parser;
 

@@ -31,13 +31,13 @@ use bevy::prelude::*;
 use bevy::render::view::screenshot::{Screenshot, ScreenshotCaptured};
 use bevy_egui::input::EguiWantsInput;
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
+use bevy_splat_weather::demo::{DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::effects::BUILTIN_PRESETS;
 use bevy_splat_weather::mesh::{CollisionMesh, load_collision_mesh};
 use bevy_splat_weather::plugin::{
     CollisionMeshAsset, EndlessSettings, SplatCloud, SplatWeatherPlugin, WeatherBackend, WeatherEffect, WeatherPreset,
     WeatherSettings, WeatherStats, builtin_preset_path,
 };
-use bevy_splat_weather::scene::demo::{DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::scene::ground::UpAxis;
 use bevy_splat_weather::splat::{Aabb, LoadOptions, NonFinitePolicy, SplatFormat, read_splat_file};
 

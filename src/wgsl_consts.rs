@@ -1,10 +1,11 @@
-//! The constants the WGSL shaders repeat, tested equal to the Rust constants they mirror (one
-//! source of truth: the Rust definition; the shader must agree, checked here on every build of
-//! the tests). The MPM kernels' constants are checked in `sim::gpu::tests`, the MLP's in
-//! `dynamics::gpu`.
+//! Reading the constants the WGSL shaders repeat, so tests can hold them equal to the Rust
+//! constants they mirror (one source of truth: the Rust definition; the shader must agree,
+//! checked on every build of the tests). The splatting shaders' constants are checked in
+//! `render::project`, the plugin's pass sizes in `plugin::render`, the MPM kernels' in
+//! `sim::gpu::tests`, the MLP's in `dynamics::gpu`.
 //!
 //! Left out on purpose: the WGSL Jacobi SVD's sweep count and tolerances, which are tuned for
-//! its f32 arithmetic and differ from the CPU SVD's f64 ones (`sim::svd`; the kernel test
+//! its f32 arithmetic and differ from the CPU SVD's f64 ones (`svd`; the kernel test
 //! `the_wgsl_svd_agrees_with_the_cpu_svd` bounds the difference they make).
 
 /// The value(s) of `const NAME ... = VALUE;` in a WGSL source: a scalar (`1.0`, `3u`, `0xffu`,
@@ -41,45 +42,6 @@ fn parse_number(text: &str) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::wgsl_constant;
-
-    const PROJECT: &str = include_str!("../shaders/splat_project.wgsl");
-    const COMMON: &str = include_str!("../shaders/splat_common.wgsl");
-
-    /// The shader's f32 constant is the Rust one, to the bit.
-    fn same_f32(source: &str, name: &str, rust: &[f32]) {
-        let wgsl = wgsl_constant(source, name).unwrap_or_else(|| panic!("no const {name} in the shader"));
-        let wgsl: Vec<f32> = wgsl.iter().map(|&v| v as f32).collect();
-        assert_eq!(wgsl, rust, "{name}: the shader's value differs from the Rust constant");
-    }
-
-    #[test]
-    fn the_splatting_shaders_use_the_cpu_rasterisers_constants() {
-        use crate::render::project::{ALPHA_THRESHOLD, EIGEN_DISCRIMINANT_FLOOR, LOW_PASS_VARIANCE, RADIUS_SIGMAS};
-        use crate::splat::sh::{SH_C0, SH_C1, SH_C2, SH_C3};
-        same_f32(PROJECT, "LOW_PASS_VARIANCE", &[LOW_PASS_VARIANCE]);
-        same_f32(PROJECT, "RADIUS_SIGMAS", &[RADIUS_SIGMAS]);
-        same_f32(PROJECT, "EIGEN_DISCRIMINANT_FLOOR", &[EIGEN_DISCRIMINANT_FLOOR]);
-        same_f32(PROJECT, "SH_C0", &[SH_C0]);
-        same_f32(PROJECT, "SH_C1", &[SH_C1]);
-        same_f32(PROJECT, "SH_C2", &SH_C2);
-        same_f32(PROJECT, "SH_C3", &SH_C3);
-        same_f32(COMMON, "ALPHA_THRESHOLD", &[ALPHA_THRESHOLD]);
-        same_f32(COMMON, "MAX_ALPHA", &[crate::render::raster::MAX_ALPHA]);
-        same_f32(PROJECT, "F32_MAX", &[f32::MAX]);
-    }
-
-    #[cfg(feature = "plugin")]
-    #[test]
-    fn the_splatting_passes_use_the_plugins_sizes() {
-        use crate::plugin::render::shader_sizes::{CULLED_KEY, PROJECT_WORKGROUP, RADIX_BITS_PER_PASS, RADIX_BLOCK};
-        let sort = include_str!("../shaders/splat_radix_sort.wgsl");
-        let one = |src: &str, name: &str| wgsl_constant(src, name).unwrap_or_else(|| panic!("no const {name}"))[0];
-        assert_eq!(one(PROJECT, "CULLED_KEY"), f64::from(CULLED_KEY));
-        assert_eq!(one(PROJECT, "WORKGROUP"), f64::from(PROJECT_WORKGROUP));
-        assert_eq!(one(sort, "BLOCK"), f64::from(RADIX_BLOCK));
-        assert_eq!(one(sort, "DIGITS"), f64::from(1u32 << RADIX_BITS_PER_PASS));
-        assert_eq!(one(sort, "DIGIT_MASK"), f64::from((1u32 << RADIX_BITS_PER_PASS) - 1));
-    }
 
     #[test]
     fn the_parser_reads_scalars_hex_and_arrays_and_misses_absent_names() {

@@ -7,13 +7,13 @@ mod common;
 use std::path::Path;
 use std::sync::OnceLock;
 
+use bevy_splat_weather::demo::{DemoScene, DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::glam::{Affine3A, EulerRot, Mat4, Quat, Vec3};
 use bevy_splat_weather::mesh::{
     CollisionMesh, CollisionMeshError, MeshFormat, TriangleMesh, box_mesh, ellipsoid, load_collision_mesh,
     read_mesh_file,
 };
 use bevy_splat_weather::rng::SplitMix64;
-use bevy_splat_weather::scene::{DemoScene, DemoSceneOptions, build_demo_scene};
 
 /// Random queries per mesh compared with brute force.
 const BRUTE_FORCE_QUERIES: usize = 2_000;

@@ -3,10 +3,10 @@
 
 use std::sync::OnceLock;
 
+use bevy_splat_weather::demo::{DemoScene, DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::glam::Vec3;
 use bevy_splat_weather::mesh::{TriangleMesh, parse_obj};
 use bevy_splat_weather::rng::SplitMix64;
-use bevy_splat_weather::scene::{DemoScene, DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::splat::GaussianCloud;
 
 /// Gaussians checked against the mesh by brute force (each visits every triangle).

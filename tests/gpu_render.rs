@@ -33,6 +33,7 @@ use bevy::render::renderer::{RenderDevice, RenderQueue};
 use bevy::render::view::Msaa;
 use bevy::render::{RenderApp, RenderPlugin};
 use bevy::window::ExitCondition;
+use bevy_splat_weather::demo::{DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::plugin::{
     DynamicSplats, GpuRadixSort, SortMode, SplatAssetPlugin, SplatCloud, SplatCloudInstance, SplatRenderPlugin,
     SplatRenderSettings, bevy_camera_for, camera_from_bevy,
@@ -42,7 +43,7 @@ use bevy_splat_weather::plugin::{
 };
 use bevy_splat_weather::render::{RenderOptions, render};
 use bevy_splat_weather::rng::SplitMix64;
-use bevy_splat_weather::scene::{Camera as PinholeCamera, DemoSceneOptions, build_demo_scene};
+use bevy_splat_weather::scene::Camera as PinholeCamera;
 use bevy_splat_weather::splat::{self, GaussianCloud, LoadOptions, SplatFormat, rgb_to_sh_dc};
 
 /// Small images keep lavapipe and the CPU reference fast.

@@ -4,12 +4,12 @@
 
 mod common;
 
-use bevy_splat_weather::glam::{Quat, Vec3};
-use bevy_splat_weather::mesh::extract::cache::mesh_for_scene;
-use bevy_splat_weather::mesh::extract::{
+use bevy_splat_weather::extract::cache::mesh_for_scene;
+use bevy_splat_weather::extract::{
     DepthMap, ExtractError, ExtractOptions, ExtractReport, Units, covering_cameras, extract_mesh,
     extract_mesh_from_depth_maps, scene_bounds,
 };
+use bevy_splat_weather::glam::{Quat, Vec3};
 use bevy_splat_weather::mesh::{CollisionMesh, load_collision_mesh};
 use bevy_splat_weather::rng::SplitMix64;
 use bevy_splat_weather::scene::Camera;
@@ -18,7 +18,7 @@ use bevy_splat_weather::splat::{self, Aabb, GaussianCloud, LoadOptions, SplatFor
 /// The accuracy bound: Chamfer p95 within 1.5 voxels of the analytic surface.
 const CHAMFER_P95_VOXELS: f32 = 1.5;
 
-fn no_progress() -> impl FnMut(bevy_splat_weather::mesh::extract::Stage, usize, usize) {
+fn no_progress() -> impl FnMut(bevy_splat_weather::extract::Stage, usize, usize) {
     |_, _, _| {}
 }
 

@@ -384,7 +384,7 @@ fn a_baked_effect_plays_its_networks_after_every_step() {
     use bevy_splat_weather::bake::BakedEffect;
     use bevy_splat_weather::bake::asset::{BakeMetadata, FinalLosses};
     use bevy_splat_weather::dynamics::{BakedPlayback, DynamicsConfig, NeuralDynamics};
-    use bevy_splat_weather::hash::{cloud_hash, hex};
+    use bevy_splat_weather::hash::hex;
     use bevy_splat_weather::plugin::BakedWeather;
 
     let dir = tempfile::tempdir().expect("tempdir");
@@ -395,7 +395,7 @@ fn a_baked_effect_plays_its_networks_after_every_step() {
     dynamics.active.mlp.motion_head.as_mut().expect("motion head").bias[..3].copy_from_slice(&[0.3, 0.0, 0.0]);
     dynamics.active.mlp.appearance_head.bias[4..7].copy_from_slice(&[-0.01, -0.01, 0.0]);
     let metadata = BakeMetadata {
-        scene_hash: hex(cloud_hash(&cloud)),
+        scene_hash: hex(cloud.content_hash()),
         scene_gaussians: cloud.len() as u64,
         trajectory_hash: "0".into(),
         trajectory_seed: 0,

@@ -79,7 +79,7 @@ pub struct FinalLosses {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BakeMetadata {
-    /// Content hash of the scene's Gaussians ([`crate::hash::cloud_hash`]), hex.
+    /// Content hash of the scene's Gaussians ([`GaussianCloud::content_hash`](crate::splat::GaussianCloud::content_hash)), hex.
     pub scene_hash: String,
     /// Gaussians of the scene.
     pub scene_gaussians: u64,

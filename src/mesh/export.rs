@@ -274,7 +274,7 @@ mod tests {
     #[test]
     fn glb_and_ply_round_trip_through_the_loader() {
         let mesh = ellipsoid(Vec3::new(0.5, -1.0, 2.0), Vec3::new(1.0, 0.5, 0.25), 8, 12);
-        let normals = crate::mesh::extract::postprocess::vertex_normals(&mesh);
+        let normals = mesh.vertex_normals();
         let dir = tempfile::tempdir().expect("temp dir");
         for (name, with_normals) in [("m.glb", true), ("m.ply", true), ("n.glb", false), ("n.ply", false)] {
             let path = dir.path().join(name);

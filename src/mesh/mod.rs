@@ -12,13 +12,11 @@
 //! | [`collision`] | [`CollisionMesh`]: BVH closest-point, inside and snap queries; [`load_collision_mesh`] |
 //! | [`bvh`] | the binned-SAH BVH behind it |
 //! | [`gltf`], [`ply_mesh`] | glTF 2.0 and PLY mesh readers used by the loader |
-//! | [`extract`] | collision meshes from splats: depth maps, sparse TSDF fusion, marching cubes |
 //! | [`export`] | `.glb` and `.ply` writers |
 
 pub mod bvh;
 pub mod collision;
 pub mod export;
-pub mod extract;
 pub mod gltf;
 pub mod obj;
 pub mod ply_mesh;

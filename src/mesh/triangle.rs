@@ -23,6 +23,21 @@ pub struct TriangleMesh {
 }
 
 impl TriangleMesh {
+    /// Area-weighted vertex normals: the normalised sum of the unnormalised face normals
+    /// `(b − a) × (c − a)` of the triangles around each vertex (zero for a vertex no
+    /// triangle uses).
+    pub fn vertex_normals(&self) -> Vec<Vec3> {
+        let mut n = vec![Vec3::ZERO; self.positions.len()];
+        for &[a, b, c] in &self.indices {
+            let [pa, pb, pc] = [a, b, c].map(|i| self.positions[i as usize]);
+            let face = (pb - pa).cross(pc - pa);
+            for i in [a, b, c] {
+                n[i as usize] += face;
+            }
+        }
+        n.into_iter().map(Vec3::normalize_or_zero).collect()
+    }
+
     /// An empty mesh.
     pub fn new() -> Self {
         Self::default()

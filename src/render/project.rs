@@ -324,4 +324,32 @@ mod tests {
         let sigma_x = (view.fx * 0.3 / 4.0).hypot(LOW_PASS_VARIANCE.sqrt());
         assert_eq!(g.radius, (3.0 * sigma_x).ceil() as u32);
     }
+
+    use crate::wgsl_consts::wgsl_constant;
+
+    const PROJECT: &str = include_str!("../../shaders/splat_project.wgsl");
+    const COMMON: &str = include_str!("../../shaders/splat_common.wgsl");
+
+    /// The shader's f32 constant is the Rust one, to the bit.
+    fn same_f32(source: &str, name: &str, rust: &[f32]) {
+        let wgsl = wgsl_constant(source, name).unwrap_or_else(|| panic!("no const {name} in the shader"));
+        let wgsl: Vec<f32> = wgsl.iter().map(|&v| v as f32).collect();
+        assert_eq!(wgsl, rust, "{name}: the shader's value differs from the Rust constant");
+    }
+
+    #[test]
+    fn the_splatting_shaders_use_the_cpu_rasterisers_constants() {
+        use crate::render::project::{ALPHA_THRESHOLD, EIGEN_DISCRIMINANT_FLOOR, LOW_PASS_VARIANCE, RADIUS_SIGMAS};
+        use crate::splat::sh::{SH_C0, SH_C1, SH_C2, SH_C3};
+        same_f32(PROJECT, "LOW_PASS_VARIANCE", &[LOW_PASS_VARIANCE]);
+        same_f32(PROJECT, "RADIUS_SIGMAS", &[RADIUS_SIGMAS]);
+        same_f32(PROJECT, "EIGEN_DISCRIMINANT_FLOOR", &[EIGEN_DISCRIMINANT_FLOOR]);
+        same_f32(PROJECT, "SH_C0", &[SH_C0]);
+        same_f32(PROJECT, "SH_C1", &[SH_C1]);
+        same_f32(PROJECT, "SH_C2", &SH_C2);
+        same_f32(PROJECT, "SH_C3", &SH_C3);
+        same_f32(COMMON, "ALPHA_THRESHOLD", &[ALPHA_THRESHOLD]);
+        same_f32(COMMON, "MAX_ALPHA", &[crate::render::raster::MAX_ALPHA]);
+        same_f32(PROJECT, "F32_MAX", &[f32::MAX]);
+    }
 }

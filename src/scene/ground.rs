@@ -37,7 +37,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::rng::SplitMix64;
-use crate::sim::svd::svd3;
+use crate::svd::svd3;
 
 /// Default RANSAC seed (the ASCII bytes of "ground"): fixed so every run on the same scene
 /// finds the same plane.

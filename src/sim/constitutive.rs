@@ -22,7 +22,7 @@
 use glam::{Mat3, Vec3};
 
 use super::material::{MaterialKind, MaterialParams};
-use super::svd::{Svd3, svd3, svd3_warm};
+use crate::svd::{Svd3, svd3, svd3_warm};
 
 /// Lower clamp of the snow plastic volume ratio `Jp`. Hardening multiplies the wave speed by
 /// `√h = exp(ξ(1 − Jp)/2)`, so without a floor a compacted particle could demand an arbitrarily
@@ -67,7 +67,7 @@ pub fn update(material: &MaterialParams, f_trial: Mat3, jp: f32) -> ElasticState
 /// particle's previous update (see [`svd3_warm`]); returns the state and the new right singular
 /// vectors to pass next time (`v_guess` itself for materials that take no SVD). Agrees with
 /// [`update`] to `f32` rounding. (The solver does the same with the SVDs of four particles
-/// at a time: [`svd3_warm_batch`](super::svd::svd3_warm_batch) and [`update_with_svd`].)
+/// at a time: [`svd3_warm_batch`](crate::svd::svd3_warm_batch) and [`update_with_svd`].)
 #[inline]
 pub fn update_warm(material: &MaterialParams, f_trial: Mat3, jp: f32, v_guess: Mat3) -> (ElasticState, Mat3) {
     match material.kind {

@@ -12,9 +12,8 @@
 //! | submodule | what |
 //! |---|---|
 //! | [`kernel`] | quadratic B-spline weights and the stencil bounds check |
-//! | [`svd`] | robust 3 × 3 SVD with rotation factors |
 //! | [`material`] | material constants (`E = 1e6 · E_scale` Pa, ν, ρ, snow and sand parameters) |
-//! | [`constitutive`] | return mappings and Kirchhoff stresses |
+//! | [`constitutive`] | return mappings and Kirchhoff stresses (on [`crate::svd`]) |
 //! | [`grid`] | the grid, its boundary conditions and the stationary mass field |
 //! | [`blocks`] | particle binning and the parallel P2G scatter/gather |
 //! | [`solver`] | [`MpmSolver`]: substeps, CFL time step, particle management |
@@ -40,7 +39,6 @@ pub mod kernel;
 pub mod material;
 mod particles;
 pub mod solver;
-pub mod svd;
 
 #[cfg(test)]
 mod tests;

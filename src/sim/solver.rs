@@ -46,7 +46,7 @@ use super::grid::{DEFAULT_RESOLUTION, Grid, GridBoundary, StaticMass, update_nod
 use super::kernel::{STENCIL, Stencil, stencil_base, stencil_inside};
 use super::material::{MaterialKind, MaterialParams};
 use super::particles::{MaterialId, Particles};
-use super::svd::{self, Svd3, svd3_warm_batch};
+use crate::svd::{self, Svd3, svd3_warm_batch};
 
 /// Courant number of the time step (module notes).
 pub const CFL: f32 = 0.25;
@@ -537,7 +537,7 @@ impl MpmSolver {
     /// G2P, second pass: the return mapping and stress of the trial `F` left by
     /// [`g2p_gather`](Self::g2p_gather), the P2G records and block keys for the next substep.
     ///
-    /// Particles go in fixed groups of [`svd::LANES`] consecutive indices, whose SVDs are
+    /// Particles go in fixed groups of [`svd::LANES`](crate::svd::LANES) consecutive indices, whose SVDs are
     /// computed together ([`svd3_warm_batch`]); each particle's result is independent of its
     /// group, and the groups do not depend on the thread count.
     fn g2p_constitutive(&mut self, dt: f32) {

@@ -142,6 +142,23 @@ pub const SH_SIGNS_UNDER_X_FLIP: [f32; 15] =
 pub const ZERO_QUAT_NORM2: f32 = 1e-12;
 
 impl GaussianCloud {
+    /// Hash of the content: SH degree, count and every stored parameter's bits, in array
+    /// order (FNV-1a 64, [`crate::hash`]). Two clouds hash equal exactly when they hold the
+    /// same Gaussians in the same order (up to FNV collisions), whatever file format they
+    /// came from.
+    pub fn content_hash(&self) -> u64 {
+        use crate::hash::{FNV_OFFSET, fnv1a64_update};
+        let mut h = fnv1a64_update(FNV_OFFSET, &[self.sh_degree]);
+        h = fnv1a64_update(h, &(self.len() as u64).to_le_bytes());
+        h = fnv1a64_update(h, bytemuck::cast_slice(&self.positions));
+        h = fnv1a64_update(h, bytemuck::cast_slice(&self.log_scales));
+        let rotations: Vec<[f32; 4]> = self.rotations.iter().map(|q| q.to_array()).collect();
+        h = fnv1a64_update(h, bytemuck::cast_slice(&rotations));
+        h = fnv1a64_update(h, bytemuck::cast_slice(&self.opacity_logits));
+        h = fnv1a64_update(h, bytemuck::cast_slice(&self.sh_dc));
+        fnv1a64_update(h, bytemuck::cast_slice(&self.sh_rest))
+    }
+
     /// An empty cloud of the given SH degree.
     pub fn with_degree(sh_degree: u8) -> Self {
         Self { sh_degree, ..Self::default() }
@@ -482,5 +499,20 @@ mod tests {
         assert!((ax.dot(cov * ax) - 1.0).abs() < 1e-5);
         let ay = q * Vec3::Y;
         assert!((ay.dot(cov * ay) - 0.25).abs() < 1e-5);
+    }
+
+    #[test]
+    fn content_hash_changes_with_any_parameter() {
+        let mut c = GaussianCloud::with_degree(1);
+        let rest = [glam::Vec3::ZERO; 3];
+        c.push(glam::Vec3::ONE, glam::Vec3::ZERO, glam::Quat::IDENTITY, 0.5, glam::Vec3::ZERO, &rest);
+        let h = c.content_hash();
+        assert_eq!(h, c.clone().content_hash());
+        let mut d = c.clone();
+        d.sh_rest[2].y = 1e-6;
+        assert_ne!(h, d.content_hash());
+        let mut e = c.clone();
+        e.opacity_logits[0] = 0.25;
+        assert_ne!(h, e.content_hash());
     }
 }

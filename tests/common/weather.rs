@@ -117,10 +117,10 @@ pub fn composer(preset: &EffectPreset, frame: &SimFrame, bounds: Option<Aabb>, s
 pub fn demo_simulation(
     preset: &EffectPreset,
     seed: u64,
-) -> (bevy_splat_weather::scene::DemoScene, CollisionMesh, WeatherSimulation) {
+) -> (bevy_splat_weather::demo::DemoScene, CollisionMesh, WeatherSimulation) {
+    use bevy_splat_weather::demo::{DemoSceneOptions, build_demo_scene};
     use bevy_splat_weather::effects::simulation::prepare_scene;
     use bevy_splat_weather::scene::ground::{GroundOptions, UpAxis};
-    use bevy_splat_weather::scene::{DemoSceneOptions, build_demo_scene};
     let demo = build_demo_scene(&DemoSceneOptions::default());
     let mesh = CollisionMesh::new(demo.mesh.clone()).expect("the demo mesh");
     let up = GroundOptions { up: Some(UpAxis::PosY), ..GroundOptions::default() };

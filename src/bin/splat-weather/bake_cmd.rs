@@ -20,7 +20,7 @@ use bevy_splat_weather::bake::{
 };
 use bevy_splat_weather::dynamics::DynamicsConfig;
 use bevy_splat_weather::effects::trajectory::{TrajectoryHeader, TrajectoryReader};
-use bevy_splat_weather::hash::{cloud_hash, hex};
+use bevy_splat_weather::hash::hex;
 use bevy_splat_weather::render::RenderOptions;
 use bevy_splat_weather::scene::camera::json::read_cameras;
 
@@ -294,7 +294,7 @@ pub fn run(args: &BakeArgs) -> Result<()> {
         run.collided.len(),
         load_started.elapsed().as_secs_f64()
     );
-    let scene_hash = cloud_hash(&scene.cloud);
+    let scene_hash = scene.cloud.content_hash();
     let describe = guidance.describe();
     let mut bake = Bake::new(options.clone(), BakeInputs { scene: &scene.cloud, run: &run, cameras, guidance })?;
     // The guidance's gradient-changing settings belong to the fingerprint too (a resume with

@@ -15,6 +15,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 
+use bevy_splat_weather::demo::{DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::effects::{
     self, EffectPreset, EmissionRate,
     simulation::{PreparedScene, SimulationSetup, WeatherSimulation, prepare_scene},
@@ -22,7 +23,6 @@ use bevy_splat_weather::effects::{
 };
 use bevy_splat_weather::glam::Vec3;
 use bevy_splat_weather::mesh::{CollisionMesh, load_collision_mesh};
-use bevy_splat_weather::scene::demo::{DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::scene::ground::{GroundOptions, UpAxis};
 use bevy_splat_weather::splat::{
     self, Aabb, CloudStats, GaussianCloud, LoadOptions, NonFinitePolicy, SplatFormat, Summary,

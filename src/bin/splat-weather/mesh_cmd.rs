@@ -8,13 +8,13 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 
+use bevy_splat_weather::extract::cache::{default_cache_dir, mesh_for_scene};
+use bevy_splat_weather::extract::{
+    DepthMode, ExtractOptions, ExtractReport, SceneKind, Stage, Units, extract_mesh, scene_bounds, scene_scale,
+};
 use bevy_splat_weather::glam::Vec3;
 use bevy_splat_weather::mesh::CollisionMesh;
 use bevy_splat_weather::mesh::export::{ExportFormat, write_mesh};
-use bevy_splat_weather::mesh::extract::cache::{default_cache_dir, mesh_for_scene};
-use bevy_splat_weather::mesh::extract::{
-    DepthMode, ExtractOptions, ExtractReport, SceneKind, Stage, Units, extract_mesh, scene_bounds, scene_scale,
-};
 use bevy_splat_weather::scene::Camera;
 use bevy_splat_weather::scene::camera::json::read_cameras;
 use bevy_splat_weather::scene::ground::UpAxis;

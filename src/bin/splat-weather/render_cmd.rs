@@ -12,7 +12,7 @@ use bevy_splat_weather::dynamics::BakedPlayback;
 use bevy_splat_weather::effects::compose::FrameComposer;
 use bevy_splat_weather::effects::trajectory::{TrajectoryHeader, TrajectoryReader};
 use bevy_splat_weather::glam::Vec3;
-use bevy_splat_weather::hash::{cloud_hash, hex};
+use bevy_splat_weather::hash::hex;
 use bevy_splat_weather::render::{GifWriter, RenderOptions, parse_image_size, render, write_png};
 use bevy_splat_weather::scene::camera::EyeOrbit;
 use bevy_splat_weather::scene::camera::json::{NamedCamera, read_cameras, write_cameras};
@@ -316,7 +316,7 @@ pub fn load_baked(
             path.display()
         );
     }
-    let hash = hex(cloud_hash(scene));
+    let hash = hex(scene.content_hash());
     if hash != baked.metadata.scene_hash {
         let message = format!(
             "{}: baked on another scene (content hash {}, {} Gaussians; this scene {hash}, {} Gaussians)",

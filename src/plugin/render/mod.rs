@@ -47,14 +47,6 @@ mod pipelines;
 mod radix;
 mod view;
 
-/// The sizes the splatting shaders repeat (tested equal to them in `wgsl_consts`).
-#[cfg(test)]
-pub(crate) mod shader_sizes {
-    pub(crate) use super::pass::PROJECT_WORKGROUP;
-    pub(crate) use super::radix::{RADIX_BITS_PER_PASS, RADIX_BLOCK};
-    pub(crate) use super::view::CULLED_KEY;
-}
-
 use bevy::core_pipeline::core_3d::main_transparent_pass_3d;
 use bevy::core_pipeline::{Core3d, Core3dSystems};
 use bevy::prelude::*;
@@ -124,5 +116,27 @@ impl Plugin for SplatRenderPlugin {
                     .in_set(RenderSystems::PrepareResources),
             )
             .add_systems(Core3d, pass::draw_splats.after(main_transparent_pass_3d).in_set(Core3dSystems::MainPass));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    const PROJECT: &str = include_str!("../../../shaders/splat_project.wgsl");
+
+    /// The sizes the splatting passes dispatch with are the shaders' own.
+    #[test]
+    fn the_splatting_passes_use_the_plugins_sizes() {
+        use super::pass::PROJECT_WORKGROUP;
+        use super::radix::{RADIX_BITS_PER_PASS, RADIX_BLOCK};
+        use super::view::CULLED_KEY;
+        let sort = include_str!("../../../shaders/splat_radix_sort.wgsl");
+        let one = |src: &str, name: &str| {
+            crate::wgsl_consts::wgsl_constant(src, name).unwrap_or_else(|| panic!("no const {name}"))[0]
+        };
+        assert_eq!(one(PROJECT, "CULLED_KEY"), f64::from(CULLED_KEY));
+        assert_eq!(one(PROJECT, "WORKGROUP"), f64::from(PROJECT_WORKGROUP));
+        assert_eq!(one(sort, "BLOCK"), f64::from(RADIX_BLOCK));
+        assert_eq!(one(sort, "DIGITS"), f64::from(1u32 << RADIX_BITS_PER_PASS));
+        assert_eq!(one(sort, "DIGIT_MASK"), f64::from((1u32 << RADIX_BITS_PER_PASS) - 1));
     }
 }

@@ -319,7 +319,7 @@ pub(super) fn build_effects(
         }
         let Some(prepared) = &state.prepared else { continue };
         if let (Some(b), Some(scene)) = (baked_effect, scene) {
-            let hash = crate::hash::hex(crate::hash::cloud_hash(&scene.cloud));
+            let hash = crate::hash::hex(scene.cloud.content_hash());
             if hash != b.metadata.scene_hash {
                 warn!(
                     "weather effect {entity}: the baked effect was baked on another scene (content hash {}, this one {hash}); \

@@ -8,7 +8,7 @@
 //! | binning by block (for the gather) | `shaders/mpm_bin.wgsl` | `sim::blocks::BlockBins::bin` |
 //! | P2G gather | `shaders/mpm_p2g_gather.wgsl` | `MpmSolver::p2g_scatter` + gather |
 //! | grid update | `shaders/mpm_grid.wgsl` | `sim::grid::update_node` |
-//! | G2P + constitutive | `shaders/mpm_g2p.wgsl` | `MpmSolver::g2p`, `sim::constitutive`, `sim::svd` |
+//! | G2P + constitutive | `shaders/mpm_g2p.wgsl` | `MpmSolver::g2p`, `sim::constitutive`, `svd` |
 //! | signal speed (CFL) | `shaders/mpm_g2p.wgsl` `max_speed` | `MpmSolver::cfl_dt` |
 //!
 //! A [`GpuSolver`] starts from a CPU [`MpmSolver`] (its particles, materials, static scene

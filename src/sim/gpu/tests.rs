@@ -193,7 +193,7 @@ fn the_wgsl_svd_agrees_with_the_cpu_svd() {
     let mut gpu = GpuSolver::from_cpu(ctx, &cpu).expect("upload");
     let svds = gpu.svd_of_deformations().expect("svd");
     for (i, ((u, sigma, v), f)) in svds.iter().zip(&cpu.particles.f).enumerate() {
-        let want = crate::sim::svd::svd3(*f);
+        let want = crate::svd::svd3(*f);
         let s0 = want.sigma.x.abs().max(1e-6);
         assert!((*sigma - want.sigma).abs().max_element() <= 2e-5 * s0, "{i}: σ {sigma} vs {}", want.sigma);
         let back = *u * Mat3::from_diagonal(*sigma) * v.transpose();

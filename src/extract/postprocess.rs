@@ -136,7 +136,7 @@ pub fn clean_mesh(mesh: TriangleMesh, opts: &CleanOptions) -> CleanedMesh {
         }
     }
     out.indices = kept_tris.into_iter().map(|t| t.map(|i| new_index[i as usize])).collect();
-    let normals = vertex_normals(&out);
+    let normals = out.vertex_normals();
     CleanedMesh {
         mesh: out,
         normals,
@@ -146,19 +146,6 @@ pub fn clean_mesh(mesh: TriangleMesh, opts: &CleanOptions) -> CleanedMesh {
         components_dropped,
         dropped_triangles,
     }
-}
-
-/// Area-weighted vertex normals (step 5).
-pub fn vertex_normals(mesh: &TriangleMesh) -> Vec<Vec3> {
-    let mut n = vec![Vec3::ZERO; mesh.positions.len()];
-    for &[a, b, c] in &mesh.indices {
-        let [pa, pb, pc] = [a, b, c].map(|i| mesh.positions[i as usize]);
-        let face = (pb - pa).cross(pc - pa);
-        for i in [a, b, c] {
-            n[i as usize] += face;
-        }
-    }
-    n.into_iter().map(Vec3::normalize_or_zero).collect()
 }
 
 #[cfg(test)]
