@@ -82,6 +82,22 @@ impl Emitter {
         }
     }
 
+    /// The emitter's changing state, for checkpoints: (carry, generator state). Intensity,
+    /// wind and the batch bound are public fields.
+    pub fn state(&self) -> (f64, u64) {
+        (self.carry, self.rng.state())
+    }
+
+    /// Continues from a [`state`](Self::state). `carry` must be in [0, 1).
+    pub fn restore_state(&mut self, carry: f64, rng: u64) -> Result<(), String> {
+        if !(0.0..1.0).contains(&carry) {
+            return Err(format!("emitter carry {carry} is outside [0, 1)"));
+        }
+        self.carry = carry;
+        self.rng = SplitMix64::new(rng);
+        Ok(())
+    }
+
     /// True when a batch is released before stepping `frame`.
     pub fn emits_at(&self, frame: u32) -> bool {
         frame.is_multiple_of(self.settings.interval_frames.max(1))

@@ -29,6 +29,10 @@
 //! Output positions, velocities and normals are in **scene space**: the simulation box is
 //! only an internal frame ([`SimFrame`]).
 
+mod snapshot;
+
+pub use snapshot::{EmitterState, SimulationState, SurfaceState};
+
 use glam::{Quat, Vec3};
 use rayon::prelude::*;
 

@@ -119,6 +119,32 @@ pub struct SurfaceGrid {
 }
 
 impl SurfaceGrid {
+    /// The grid's changing state, for checkpoints: (values, idle frames, whether something
+    /// landed this frame).
+    pub fn state(&self) -> (&[f32], u32, bool) {
+        (&self.values, self.idle_frames, self.landed)
+    }
+
+    /// Continues from a [`state`](Self::state); `values` must have `resolution³` entries, each
+    /// finite and not negative.
+    pub fn restore_state(&mut self, values: Vec<f32>, idle_frames: u32, landed: bool) -> Result<(), String> {
+        if values.len() != self.values.len() {
+            return Err(format!(
+                "{} surface-grid values, the {}³ grid has {}",
+                values.len(),
+                self.resolution,
+                self.values.len()
+            ));
+        }
+        if let Some(v) = values.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
+            return Err(format!("surface-grid value {v} is not a finite amount ≥ 0"));
+        }
+        self.values = values;
+        self.idle_frames = idle_frames;
+        self.landed = landed;
+        Ok(())
+    }
+
     /// An empty grid over `mesh_bounds` (padded by [`BOX_PADDING`]).
     pub fn new(mesh_bounds: Aabb, params: &GridParams) -> Self {
         let pad = mesh_bounds.size().max_element().max(f32::EPSILON) * BOX_PADDING;

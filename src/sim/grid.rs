@@ -149,6 +149,14 @@ impl StaticMass {
         landed
     }
 
+    /// Replaces the field with `mass` (same layout and length) and its running `total`
+    /// (a checkpoint's, [`crate::sim::snapshot`]).
+    pub(super) fn replace(&mut self, mass: Vec<f32>, total: f64) {
+        debug_assert_eq!(mass.len(), self.mass.len());
+        self.mass = mass;
+        self.total = total;
+    }
+
     /// Mass per node, same layout as [`Grid::nodes`].
     pub fn mass(&self) -> &[f32] {
         &self.mass

@@ -17,6 +17,7 @@
 //! | [`grid`] | the grid, its boundary conditions and the stationary mass field |
 //! | [`blocks`] | particle binning and the parallel P2G scatter/gather |
 //! | [`solver`] | [`MpmSolver`]: substeps, CFL time step, particle management |
+//! | [`snapshot`] | [`SolverState`]: the state between frames, for checkpoints |
 //!
 //! ```
 //! use bevy_splat_weather::glam::Vec3;
@@ -38,6 +39,7 @@ pub mod grid;
 pub mod kernel;
 pub mod material;
 mod particles;
+pub mod snapshot;
 pub mod solver;
 
 #[cfg(test)]
@@ -46,6 +48,7 @@ mod tests;
 pub use grid::{BOUNDARY_CELLS, DEFAULT_RESOLUTION, Grid, StaticMass};
 pub use material::{MaterialKind, MaterialParams, MaterialSpec};
 pub use particles::MaterialId;
+pub use snapshot::SolverState;
 pub use solver::{CFL, FrameReport, MpmSolver, SolverConfig};
 
 /// Errors of the simulation API.
@@ -98,6 +101,14 @@ pub enum SimError {
         index: usize,
         /// Number of particles.
         len: usize,
+    },
+    /// A [`SolverState`] that does not fit this solver (a damaged or foreign checkpoint).
+    #[error("solver state `{field}`: {problem}")]
+    InvalidState {
+        /// The state's field.
+        field: &'static str,
+        /// What is wrong.
+        problem: String,
     },
     /// `frame_dt` is not a positive finite number.
     #[error("frame_dt = {0} s is invalid: expected a positive duration")]

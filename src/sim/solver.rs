@@ -122,23 +122,23 @@ pub struct FrameReport {
 #[derive(Debug, Clone)]
 pub struct MpmSolver {
     config: SolverConfig,
-    n: usize,
+    pub(super) n: usize,
     dx: f32,
     inv_dx: f32,
-    materials: Vec<MaterialParams>,
+    pub(super) materials: Vec<MaterialParams>,
     pub(super) particles: Particles,
-    next_id: u64,
+    pub(super) next_id: u64,
     grid: Grid,
-    static_mass: StaticMass,
+    pub(super) static_mass: StaticMass,
     pub(super) bins: BlockBins,
     left: Vec<usize>,
-    last_dt: f32,
-    last_substeps: u32,
+    pub(super) last_dt: f32,
+    pub(super) last_substeps: u32,
     /// Per particle (by index), what its next P2G scatters, built by G2P for substeps of
     /// length `records_dt` (see [`P2gRecord`]).
     records: Vec<P2gRecord>,
     /// The substep length the records were built for; `None` when particles changed since.
-    records_dt: Option<f32>,
+    pub(super) records_dt: Option<f32>,
 }
 
 /// Everything one particle's P2G reads, in one 64-byte cache line.

@@ -87,6 +87,35 @@ fn restored(frame: &SimFrame, q: Quantised) -> (Vec3, Vec3) {
 }
 
 impl CompactState {
+    /// Writes the state into a checkpoint ([`super::checkpoint`]).
+    pub(crate) fn encode(&self, e: &mut Encoder) {
+        e.f64(self.time);
+        e.u32(self.previous.len() as u32);
+        for (id, q) in &self.previous {
+            e.u32(*id);
+            q.x.iter().chain(&q.v).for_each(|&c| e.u32(c as u32));
+        }
+    }
+
+    /// Reads a state written by [`encode`](Self::encode); ids must be sorted.
+    pub(crate) fn decode(d: &mut Decoder<'_>) -> Result<Self, TrajectoryError> {
+        let time = d.f64("coder time")?;
+        let n = d.count("coder particles", 4 + 6 * 4, 0)?;
+        let mut previous = Vec::with_capacity(n);
+        for _ in 0..n {
+            let id = d.u32("coder id")?;
+            let mut c = [0i32; 6];
+            for v in &mut c {
+                *v = d.u32("coder value")? as i32;
+            }
+            if previous.last().is_some_and(|&(last, _)| last > id) {
+                return Err(d.error("coder id", Kind::InvalidValue(format!("id {id} after a larger one: not sorted"))));
+            }
+            previous.push((id, Quantised { x: [c[0], c[1], c[2]], v: [c[3], c[4], c[5]] }));
+        }
+        Ok(Self { previous, time })
+    }
+
     /// The predictions for particles `ids` at `time`: each previous particle moved on at its
     /// velocity, a new one at 0. Ids in increasing order (the simulation's) are matched in
     /// one merge pass; others by binary search.

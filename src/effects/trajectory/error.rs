@@ -23,6 +23,8 @@ pub enum Location {
     Frame(u64),
     /// The footer record.
     Footer,
+    /// A checkpoint file of a resumable run ([`super::checkpoint`]).
+    Checkpoint,
 }
 
 impl fmt::Display for Location {
@@ -32,6 +34,7 @@ impl fmt::Display for Location {
             Self::Header => f.write_str("header"),
             Self::Frame(i) => write!(f, "frame {i}"),
             Self::Footer => f.write_str("footer"),
+            Self::Checkpoint => f.write_str("checkpoint"),
         }
     }
 }

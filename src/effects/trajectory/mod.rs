@@ -85,6 +85,7 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+pub mod checkpoint;
 mod codec;
 pub mod compact;
 pub mod error;
@@ -101,6 +102,7 @@ use super::preset::EffectPreset;
 use super::volume::WeatherVolume;
 use crate::scene::frame::SimFrame;
 
+pub use checkpoint::Checkpoint;
 pub use codec::fnv1a64;
 pub use error::{Location, TrajectoryError, TrajectoryErrorKind};
 pub use reader::{TrajectoryReader, summarize_trajectory};
