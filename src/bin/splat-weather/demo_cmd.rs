@@ -15,7 +15,8 @@ use bevy_splat_weather::effects::trajectory::TrajectoryFileWriter;
 use bevy_splat_weather::render::RenderOptions;
 
 use crate::render_cmd::{FrameSink, load_baked, parse_size, scene_views, views_line};
-use crate::{MeshChoice, emission_line, ensure_parent, load_preset_arg, load_scene, new_simulation, run_header};
+use crate::simulate_cmd::{emission_line, new_simulation, run_header};
+use crate::{MeshChoice, ensure_parent, load_preset_arg, load_scene};
 
 /// Simulated frames of the default demo: 250 frames × 4 ms = 1 s of weather, long enough for
 /// snow emitted at the top of the box to fall (≈ 90 frames) and build up on the bench, and

@@ -7,6 +7,7 @@ mod demo_cmd;
 mod mesh_cmd;
 mod render_cmd;
 mod render_views;
+mod simulate_cmd;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -18,8 +19,8 @@ use clap::{Parser, Subcommand};
 use bevy_splat_weather::demo::{DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::effects::{
     self, EffectPreset, EmissionRate,
-    simulation::{PreparedScene, SimulationSetup, WeatherSimulation, prepare_scene},
-    trajectory::{TrajectoryFileWriter, TrajectoryFlags, TrajectoryHeader, summarize_trajectory},
+    simulation::{PreparedScene, prepare_scene},
+    trajectory::TrajectoryHeader,
 };
 use bevy_splat_weather::glam::Vec3;
 use bevy_splat_weather::mesh::{CollisionMesh, load_collision_mesh};
@@ -61,37 +62,7 @@ enum Command {
         ron: bool,
     },
     /// Simulate a weather effect on a scene (MLS-MPM) and write a .wtraj trajectory.
-    Simulate {
-        /// Scene splat file (default: the embedded demo scene, with its exact collision mesh).
-        #[arg(long)]
-        scene: Option<PathBuf>,
-        /// Effect: snowfall, rainfall, sandstorm, fog, or a .weather.ron file.
-        #[arg(long, default_value = "snowfall")]
-        effect: String,
-        /// Collision mesh (.glb, .gltf, .ply, .obj); `auto` (the default): extracted from the
-        /// splats, cached by the scene's content (the demo scene: its exact mesh); `none`: only
-        /// the ground plane collides (weather falls through the scene's objects).
-        #[arg(long)]
-        mesh: Option<PathBuf>,
-        /// Number of frames (default: the preset's, 500).
-        #[arg(long)]
-        frames: Option<u32>,
-        /// Emitter seed: the same seed gives a bit-identical trajectory.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// The scene's up axis (+y, -y, +z, ...). Default: the ground plane is searched at both
-        /// ends of the file's y axis (COLMAP/INRIA captures are often y-down); z-up scenes such
-        /// as fox.ply need `--up +z`.
-        #[arg(long)]
-        up: Option<String>,
-        /// Output trajectory.
-        #[arg(long, default_value = "out/simulation.wtraj")]
-        out: PathBuf,
-        /// Where the MPM substeps run: `cpu`, or `gpu` (a headless wgpu device; emission,
-        /// freezing and snapping stay on the CPU). Both write the same kind of .wtraj.
-        #[arg(long, default_value = "cpu")]
-        backend: String,
-    },
+    Simulate(simulate_cmd::SimulateArgs),
     /// Extract a collision mesh from a splat scene (depth maps → sparse TSDF → marching cubes)
     /// and write it as .glb or .ply.
     Mesh(mesh_cmd::MeshArgs),
@@ -136,21 +107,12 @@ fn main() -> ExitCode {
         Command::Info { file: None } => info_demo(),
         Command::Convert { input, output, drop_non_finite } => convert(&input, &output, drop_non_finite),
         Command::Effects { name, ron } => show_effects(name.as_deref(), ron),
-        Command::Simulate { scene, effect, mesh, frames, seed, up, out, backend } => {
-            parse_backend(&backend).and_then(|gpu| {
-                let loaded = load_scene(
-                    scene.as_deref(),
-                    &MeshChoice::from_arg(mesh.as_deref(), MeshChoice::Auto),
-                    up.as_deref(),
-                )?;
-                simulate(&loaded, &effect, frames, seed, &out, gpu)
-            })
-        }
+        Command::Simulate(args) => simulate_cmd::run(&args),
         Command::Render(args) => render_cmd::run(&args).map(|_| ()),
         Command::Demo(args) => demo_cmd::run(&args),
         Command::Bake(args) => bake_cmd::run(&args),
         Command::Mesh(args) => mesh_cmd::run(&args),
-        Command::SimStats { file, every } => sim_stats(&file, every),
+        Command::SimStats { file, every } => simulate_cmd::sim_stats(&file, every),
         Command::DemoScene { out, mesh_out, seed, gaussians } => demo_scene(&out, mesh_out.as_deref(), seed, gaussians),
     };
     match result {
@@ -401,191 +363,6 @@ pub fn load_scene(scene: Option<&Path>, mesh: &MeshChoice, up: Option<&str>) -> 
     let wetness_bounds = mesh.as_ref().map(CollisionMesh::bounds);
     let cameras = scene.and_then(cameras_beside);
     Ok(LoadedScene { cloud, mesh, mesh_source, name, prepared, orbit, wetness_bounds, cameras })
-}
-
-/// The weather simulation of `preset` on a loaded scene.
-pub fn new_simulation(scene: &LoadedScene, preset: &EffectPreset, seed: u64) -> Result<WeatherSimulation> {
-    Ok(WeatherSimulation::new(SimulationSetup {
-        preset,
-        frame: scene.prepared.frame,
-        stationary: &scene.prepared.stationary,
-        mesh: scene.mesh.clone(),
-        footprint: scene.prepared.footprint.clone(),
-        seed,
-    })?)
-}
-
-/// How many particles a run emits: the rate, the ground it falls on, the mean batch.
-pub fn emission_line(preset: &EffectPreset, sim: &WeatherSimulation) -> String {
-    let area = sim.volume().ground_area(sim.sim_frame());
-    format!(
-        "{:.0} particles/s per scene unit² over {area:.2} scene units² of ground: {:.2} per batch every {} frame(s)",
-        preset.density(area),
-        preset.mean_batch_size(area),
-        preset.emitter.interval_frames
-    )
-}
-
-/// The trajectory header of a run of `sim` on a loaded scene.
-pub fn run_header(scene: &LoadedScene, sim: &WeatherSimulation, preset: &EffectPreset, seed: u64) -> TrajectoryHeader {
-    let mut header = TrajectoryHeader::new(preset.clone(), *sim.sim_frame());
-    header.seed = seed;
-    header.scene_gaussians = scene.cloud.len() as u64;
-    header.flags =
-        TrajectoryFlags { has_wetness: preset.collision.wetness.is_some(), collision_mesh: scene.mesh.is_some() };
-    header.volume = sim.volume().clone();
-    header
-}
-
-/// `--backend cpu|gpu`: whether the MPM runs on the GPU.
-fn parse_backend(text: &str) -> Result<bool> {
-    match text {
-        "cpu" => Ok(false),
-        "gpu" if cfg!(feature = "gpu") => Ok(true),
-        "gpu" => bail!("--backend gpu: this build has no GPU solver (build with the `gpu` feature)"),
-        other => bail!("--backend {other}: expected cpu or gpu"),
-    }
-}
-
-/// Moves `sim`'s MPM onto a headless GPU device; returns the adapter's name.
-#[cfg(feature = "gpu")]
-fn simulate_on_gpu(sim: &mut WeatherSimulation) -> Result<String> {
-    let context = bevy_splat_weather::sim::gpu::GpuContext::headless()?;
-    let name = context.adapter.clone();
-    sim.use_gpu(std::sync::Arc::new(context))?;
-    Ok(name)
-}
-
-#[cfg(not(feature = "gpu"))]
-fn simulate_on_gpu(_: &mut WeatherSimulation) -> Result<String> {
-    bail!("this build has no GPU solver")
-}
-
-/// `simulate`: run the effect on a loaded scene and write the trajectory.
-pub fn simulate(
-    scene: &LoadedScene,
-    effect: &str,
-    frames: Option<u32>,
-    seed: u64,
-    out: &Path,
-    gpu: bool,
-) -> Result<()> {
-    let started = Instant::now();
-    let mut preset = load_preset_arg(effect)?;
-    if let Some(f) = frames {
-        if f == 0 {
-            bail!("--frames 0: must be at least 1");
-        }
-        preset.frames = f;
-    }
-    let prepared = &scene.prepared;
-    let cloud = &scene.cloud;
-    println!("scene:    {} ({} Gaussians, {} stationary)", scene.name, cloud.len(), prepared.stationary.len());
-    println!("collider: {}", scene.mesh_source);
-    println!("ground:   {}", prepared.ground);
-    println!(
-        "effect:   {} ({} frames × {} s, {}³ grid, seed {seed})",
-        preset.name, preset.frames, preset.frame_dt, preset.grid_resolution
-    );
-    let mut sim = new_simulation(scene, &preset, seed)?;
-    println!("emission: {}", emission_line(&preset, &sim));
-    if gpu {
-        println!("backend:  MPM on the GPU: {}", simulate_on_gpu(&mut sim)?);
-    }
-    let header = run_header(scene, &sim, &preset, seed);
-    ensure_parent(out)?;
-    let mut writer = TrajectoryFileWriter::create(out, &header)?;
-    let bar = indicatif::ProgressBar::new(u64::from(preset.frames));
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:30} frame {pos}/{len} {msg} ETA {eta}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
-    let sim_started = Instant::now();
-    for _ in 0..preset.frames {
-        let t = Instant::now();
-        let outcome = sim.step()?;
-        writer.write_frame(&outcome.record)?;
-        let totals = sim.totals();
-        bar.set_message(format!(
-            "live {:>6} frozen {:>7} {:>2} substeps {:>6.1} ms/frame",
-            sim.live(),
-            totals.frozen,
-            outcome.substeps,
-            t.elapsed().as_secs_f64() * 1e3
-        ));
-        bar.inc(1);
-    }
-    bar.finish_and_clear();
-    let sim_secs = sim_started.elapsed().as_secs_f64();
-    writer.finish()?;
-    let bytes = std::fs::metadata(out).map(|m| m.len()).unwrap_or(0);
-    let t = sim.totals();
-    println!(
-        "simulated {} frames in {:.1} s ({:.1} ms/frame): {} emitted, {} frozen on surfaces, {} left the box, {} still moving",
-        preset.frames,
-        sim_secs,
-        sim_secs * 1e3 / f64::from(preset.frames),
-        t.emitted,
-        t.frozen,
-        t.removed,
-        sim.live()
-    );
-    println!(
-        "solver:   {} substeps, {:.2} M particle-substeps/s",
-        t.substeps,
-        t.particle_substeps as f64 / sim_secs.max(1e-9) / 1e6
-    );
-    if let Some(w) = sim.wetness() {
-        println!("wetness:  {} wet cells (> 0.01), total {:.1}", w.cells_above(0.01), w.total());
-    }
-    println!(
-        "wrote {} ({:.1} MB) in {:.1} s total",
-        out.display(),
-        bytes as f64 / 1e6,
-        started.elapsed().as_secs_f64()
-    );
-    Ok(())
-}
-
-fn sim_stats(file: &Path, every: usize) -> Result<()> {
-    let (header, summary) = summarize_trajectory(file)?;
-    println!(
-        "{}: {} ({} frames planned, seed {}, {}³ grid, {} scene Gaussians)",
-        file.display(),
-        header.preset.name,
-        header.frames_planned,
-        header.seed,
-        header.grid_resolution,
-        header.scene_gaussians
-    );
-    println!("{:>6} {:>8} {:>8} {:>8} {:>10} {:>10}", "frame", "time s", "live", "frozen", "mean |v|", "max |v|");
-    let every = every.max(1);
-    for (k, f) in summary.frames.iter().enumerate() {
-        if k % every == 0 || k + 1 == summary.frames.len() {
-            println!(
-                "{:>6} {:>8.3} {:>8} {:>8} {:>10.4} {:>10.4}",
-                f.frame, f.time, f.live, f.frozen_total, f.mean_speed, f.max_speed
-            );
-        }
-    }
-    println!(
-        "totals: {} frames, {} frozen, peak {} live, mean speed {:.4}, max speed {:.4} (scene units/s)",
-        summary.frames.len(),
-        summary.total_frozen,
-        summary.peak_live,
-        summary.mean_speed,
-        summary.max_speed
-    );
-    let bytes = std::fs::metadata(file).map(|m| m.len()).unwrap_or(0);
-    let frames = summary.frames.len().max(1) as f64;
-    let particle_frames: u64 = summary.frames.iter().map(|f| f.live).sum();
-    println!(
-        "size:   {:.1} MB, {:.1} kB per frame, {:.2} bytes per moving particle per frame",
-        bytes as f64 / 1e6,
-        bytes as f64 / frames / 1e3,
-        bytes as f64 / particle_frames.max(1) as f64
-    );
-    Ok(())
 }
 
 /// Creates the folder an output file goes into.
