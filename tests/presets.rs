@@ -4,9 +4,10 @@
 use std::path::{Path, PathBuf};
 
 use bevy_splat_weather::effects::{
-    BUILTIN_PRESETS, EffectPreset, EmissionMode, EmissionRate, FreezeRule, MaterialKind, PRESET_EXTENSION, PresetError,
+    BUILTIN_PRESETS, EffectPreset, EmissionMode, EmissionRate, FreezeRule, PRESET_EXTENSION, PresetError,
     builtin_preset, builtin_preset_text, load_preset, save_preset,
 };
+use bevy_splat_weather::sim::MaterialKind;
 use glam::Vec3;
 
 fn asset_path(name: &str) -> PathBuf {
@@ -216,6 +217,24 @@ fn out_of_range_value_names_file_field_value_and_range() {
         err.to_string(),
         "rain-edit.weather.ron: `material.poisson_ratio` = 0.55 is out of range: must be in [0, 0.5)"
     );
+}
+
+#[test]
+fn the_stationary_material_is_refused_in_a_preset() {
+    let text = preset("snowfall").to_ron_string().replacen("kind: Snow", "kind: Stationary", 1);
+    assert!(text.contains("kind: Stationary"), "the edit applied");
+    let err = EffectPreset::from_ron_str(&text, "edit.weather.ron").unwrap_err();
+    match &err {
+        PresetError::Invalid { field, problem, .. } => {
+            assert_eq!(field, "material.kind");
+            assert!(problem.contains("Snow, Water or Sand"), "{problem}");
+        }
+        other => panic!("expected Invalid, got {other:?}"),
+    }
+    // And an unknown key inside the solver's material type is still named by its section.
+    let text = preset("snowfall").to_ron_string().replacen("hardening:", "hardenin:", 1);
+    let msg = EffectPreset::from_ron_str(&text, "edit.weather.ron").unwrap_err().to_string();
+    assert!(msg.contains("unknown key `material.hardenin`"), "{msg}");
 }
 
 #[test]

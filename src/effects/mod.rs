@@ -49,6 +49,5 @@ pub use format::{PRESET_EXTENSION, load_preset, save_preset};
 pub use preset::{
     ActiveAppearance, AppearanceSettings, BakeSettings, CloneSettings, CollidedAppearance, CollisionSettings,
     CoverSettings, EffectPreset, EmissionMode, EmissionRate, EmissionRegion, EmitterSettings, FreezeRule,
-    FreezeSettings, MaterialKind, MaterialSettings, RegularisationWeights, SCENE_DESCRIPTION_PLACEHOLDER,
-    WetnessSettings,
+    FreezeSettings, RegularisationWeights, SCENE_DESCRIPTION_PLACEHOLDER, WetnessSettings,
 };

@@ -23,6 +23,8 @@
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
+use crate::sim::MaterialSpec;
+
 /// A complete, self-contained description of one weather effect.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -32,7 +34,7 @@ pub struct EffectPreset {
     /// One sentence for users, shown by `splat-weather effects`.
     pub description: String,
     /// MPM material of the emitted particles (supplement §8.3, reference §1.3–1.4).
-    pub material: MaterialSettings,
+    pub material: MaterialSpec,
     /// Where, how many and how fast particles are emitted (supplement §8.3, reference §1.5).
     pub emitter: EmitterSettings,
     /// Gravity in simulation units per second² (supplement §8.3; reference configs `gravity`).
@@ -94,62 +96,6 @@ impl EffectPreset {
     pub fn simulated_seconds(&self) -> f32 {
         self.frames as f32 * self.frame_dt
     }
-}
-
-/// Constitutive model of the emitted particles.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-pub enum MaterialKind {
-    /// Stomakhin et al. 2013 snow: fixed-corotated elasticity with clamped singular values and
-    /// hardening (reference material id 2).
-    Snow,
-    /// Weakly compressible fluid: only the volume ratio J is kept, μ = 0 (reference id 0).
-    Water,
-    /// Drucker–Prager sand, Klár et al. 2016 return mapping (reference id 3).
-    Sand,
-}
-
-impl MaterialKind {
-    /// Lower-case name for messages and listings.
-    pub fn label(self) -> &'static str {
-        match self {
-            MaterialKind::Snow => "snow",
-            MaterialKind::Water => "water",
-            MaterialKind::Sand => "sand",
-        }
-    }
-}
-
-/// Material constants of the emitted particles. The scene particles are always the
-/// stationary material (reference §1.3) and are not configured here.
-///
-/// The snow- and sand-specific constants are present in every preset, as in the reference
-/// solver where they are global constants; each is read only for its own material kind, so
-/// switching `kind` needs no other edit.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct MaterialSettings {
-    /// Constitutive model (reference configs `material_type`; fog is water).
-    pub kind: MaterialKind,
-    /// Young's modulus E as a scale of 1e6 Pa: E = 1e6 · this (reference `E_scale`,
-    /// configs `youngs_modulus`; supplement §8.3: 0.14 snow, 0.08 rain, sand and fog).
-    pub youngs_modulus_scale: f32,
-    /// Poisson ratio ν, dimensionless (supplement §8.3: 0.2 snow, 0.45 rain, 0.3 sand and fog).
-    pub poisson_ratio: f32,
-    /// Rest density in kg/m³ (simulation units treated as metres). The reference gives every
-    /// particle the mass `p_rho · dx³` with `p_rho = 1000`, whatever the material.
-    pub density: f32,
-    /// Snow hardening coefficient ξ, dimensionless: the Lamé parameters are scaled by
-    /// exp(ξ(1 − Jp)) (reference solver constant 10, as Stomakhin 2013). Read only for snow.
-    pub hardening: f32,
-    /// Snow critical compression θc, dimensionless: singular values of the elastic deformation
-    /// are clamped below at 1 − θc (reference 2.5e-2). Read only for snow.
-    pub critical_compression: f32,
-    /// Snow critical stretch θs, dimensionless: singular values are clamped above at 1 + θs
-    /// (reference 4.5e-3, taichi_elements' value; Stomakhin 2013 uses 7.5e-3). Read only for snow.
-    pub critical_stretch: f32,
-    /// Drucker–Prager friction angle φ in degrees (reference hard-codes 45°, giving
-    /// α = √(2/3)·2 sinφ/(3 − sinφ) ≈ 0.5036). Read only for sand.
-    pub friction_angle_deg: f32,
 }
 
 /// Where emitted particles are placed in the emitter region.
@@ -507,7 +453,7 @@ pub struct RegularisationWeights {
 pub(crate) fn section_path(struct_name: &str) -> Option<&'static str> {
     Some(match struct_name {
         "EffectPreset" => "",
-        "MaterialSettings" => "material",
+        "MaterialSpec" => "material",
         "EmitterSettings" => "emitter",
         "EmissionRegion" => "emitter.region",
         "FreezeSettings" => "freeze",

@@ -38,14 +38,14 @@ use rayon::prelude::*;
 
 use super::collision::{FreezeReason, freeze_test};
 use super::emitter::Emitter;
-use super::preset::{EffectPreset, MaterialKind as PresetMaterial};
+use super::preset::EffectPreset;
 use super::surface::{GridParams, SurfaceGrid};
 use super::trajectory::{FrameRecord, FreezeEvent, WetnessState};
 use super::volume::{FOOTPRINT_RESOLUTION, Footprint, WeatherVolume};
 use crate::mesh::CollisionMesh;
 use crate::scene::frame::{SimFrame, SimFrameOptions};
 use crate::scene::ground::{GroundOptions, GroundPlane, SceneError, fit_ground_plane};
-use crate::sim::{MaterialId, MaterialKind, MaterialParams, MaterialSpec, MpmSolver, SimError, SolverConfig};
+use crate::sim::{MaterialId, MaterialParams, MpmSolver, SimError, SolverConfig};
 use crate::splat::Aabb;
 use crate::splat::GaussianCloud;
 
@@ -188,26 +188,6 @@ pub struct WeatherSimulation {
     gpu: Option<crate::sim::gpu::GpuSolver>,
 }
 
-/// The solver material of a preset.
-pub fn material_spec(preset: &EffectPreset) -> MaterialSpec {
-    let m = &preset.material;
-    let kind = match m.kind {
-        PresetMaterial::Snow => MaterialKind::Snow,
-        PresetMaterial::Water => MaterialKind::Water,
-        PresetMaterial::Sand => MaterialKind::Sand,
-    };
-    MaterialSpec {
-        kind,
-        youngs_modulus_scale: m.youngs_modulus_scale,
-        poisson_ratio: m.poisson_ratio,
-        density: m.density,
-        hardening: m.hardening,
-        critical_compression: m.critical_compression,
-        critical_stretch: m.critical_stretch,
-        friction_angle_deg: m.friction_angle_deg,
-    }
-}
-
 impl WeatherSimulation {
     /// Sets up the solver (materials, static scene mass, ground plane) and the emitter.
     pub fn new(setup: SimulationSetup<'_>) -> Result<Self, SimulationError> {
@@ -222,7 +202,7 @@ impl WeatherSimulation {
             dispersed: true,
         };
         let mut solver = MpmSolver::new(config)?;
-        let material = solver.add_material(MaterialParams::new(&material_spec(&preset))?)?;
+        let material = solver.add_material(MaterialParams::new(&preset.material)?)?;
         let particle_mass = solver.particle_mass(material)?;
         if !setup.stationary.is_empty() {
             let stationary = solver.add_material(MaterialParams::stationary(preset.material.density)?)?;

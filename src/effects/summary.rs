@@ -3,7 +3,8 @@
 
 use glam::Vec3;
 
-use super::preset::{EffectPreset, EmissionRate, MaterialKind};
+use super::preset::{EffectPreset, EmissionRate};
+use crate::sim::MaterialKind;
 
 /// `(x, y, z)` with the shortest exact float text.
 fn vec3(v: Vec3) -> String {
@@ -36,7 +37,7 @@ impl EffectPreset {
                 ));
             }
             MaterialKind::Sand => out.push(("material.friction_angle_deg", format!("{}°", m.friction_angle_deg))),
-            MaterialKind::Water => {}
+            MaterialKind::Water | MaterialKind::Stationary => {}
         }
         out.extend([
             ("emitter.mode", e.mode.label().to_owned()),

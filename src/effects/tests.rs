@@ -3,6 +3,7 @@
 use glam::Vec3;
 
 use super::*;
+use crate::sim::MaterialKind;
 
 fn snow() -> EffectPreset {
     builtin_preset("snowfall").expect("built-in snowfall preset is valid")

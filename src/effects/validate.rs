@@ -8,8 +8,9 @@ use glam::Vec3;
 use super::error::PresetError;
 use super::preset::{
     AppearanceSettings, BakeSettings, CloneSettings, CollisionSettings, CoverSettings, EffectPreset, EmissionRate,
-    EmitterSettings, MAX_PARTICLES_PER_BATCH, MaterialSettings, SCENE_DESCRIPTION_PLACEHOLDER, WetnessSettings,
+    EmitterSettings, MAX_PARTICLES_PER_BATCH, SCENE_DESCRIPTION_PLACEHOLDER, WetnessSettings,
 };
+use crate::sim::{MaterialKind, MaterialSpec};
 
 /// Poisson ratio must stay below 1/2: λ = Eν/((1+ν)(1−2ν)) diverges at ν = 0.5.
 const POISSON_RATIO_LIMIT: f32 = 0.5;
@@ -159,7 +160,11 @@ impl Checker<'_> {
         self.bake(&p.bake)
     }
 
-    fn material(&self, m: &MaterialSettings) -> Check {
+    fn material(&self, m: &MaterialSpec) -> Check {
+        if m.kind == MaterialKind::Stationary {
+            let why = "a preset emits Snow, Water or Sand; Stationary is the scene's own material";
+            return Err(self.invalid("material.kind", why));
+        }
         self.float("material.youngs_modulus_scale", m.youngs_modulus_scale, Allowed::POSITIVE)?;
         self.float("material.poisson_ratio", m.poisson_ratio, Allowed::new(0.0, false, POISSON_RATIO_LIMIT, true))?;
         self.float("material.density", m.density, Allowed::POSITIVE)?;

@@ -11,6 +11,8 @@
 //! does the same: `p_vol = dx³`, `p_mass = p_vol · p_rho`, independent of particles per cell),
 //! so `ρ` here is the density of one particle per cell.
 
+use serde::{Deserialize, Serialize};
+
 use super::SimError;
 
 /// Reference snow hardening coefficient ξ (Stomakhin et al. 2013, Table 2; taichi_elements).
@@ -23,38 +25,65 @@ pub const SNOW_CRITICAL_STRETCH: f32 = 4.5e-3;
 /// One "E scale" unit, in pascals.
 pub const PASCALS_PER_E_SCALE: f32 = 1e6;
 
-/// Constitutive model of a material.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+/// Constitutive model of a material. A weather preset emits snow, water or sand; the scene's
+/// particles are always [`MaterialKind::Stationary`] (reference §1.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum MaterialKind {
-    /// Fixed-corotated elasticity with Stomakhin et al. 2013 plasticity and hardening.
+    /// Stomakhin et al. 2013 snow: fixed-corotated elasticity with clamped singular values and
+    /// hardening (reference material id 2).
     Snow,
-    /// Weakly compressible fluid: only `J` is kept (`F = diag(J, 1, 1)`), `μ = 0`.
+    /// Weakly compressible fluid: only the volume ratio `J` is kept (`F = diag(J, 1, 1)`),
+    /// `μ = 0` (reference id 0).
     Water,
-    /// Drucker–Prager elastoplasticity with Hencky strain (Klár et al. 2016).
+    /// Drucker–Prager sand with Hencky strain, Klár et al. 2016 return mapping (reference id 3).
     Sand,
     /// The scene's Gaussians: mass with zero momentum, never moved (see `StaticMass`).
     Stationary,
 }
 
-/// Everything needed to build a [`MaterialParams`]; the snow and sand fields are read only by
-/// their own kind.
-#[derive(Debug, Clone, Copy, PartialEq)]
+impl MaterialKind {
+    /// Lower-case name for messages and listings.
+    pub fn label(self) -> &'static str {
+        match self {
+            MaterialKind::Snow => "snow",
+            MaterialKind::Water => "water",
+            MaterialKind::Sand => "sand",
+            MaterialKind::Stationary => "stationary",
+        }
+    }
+}
+
+/// A material as presets (the `material` section of a `.weather.ron`) and the solver take it;
+/// [`MaterialParams`] derives the solver's constants from it.
+///
+/// The snow- and sand-specific constants are present in every preset, as in the reference
+/// solver where they are global constants; each is read only for its own material kind, so
+/// switching `kind` needs no other edit.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct MaterialSpec {
-    /// Constitutive model.
+    /// Constitutive model (reference configs `material_type`; fog is water).
     pub kind: MaterialKind,
-    /// Young's modulus as a scale of 1e6 Pa.
+    /// Young's modulus E as a scale of 1e6 Pa: E = 1e6 · this (reference `E_scale`,
+    /// configs `youngs_modulus`; supplement §8.3: 0.14 snow, 0.08 rain, sand and fog).
     pub youngs_modulus_scale: f32,
-    /// Poisson's ratio ν ∈ [0, 0.5).
+    /// Poisson ratio ν ∈ [0, 0.5), dimensionless (supplement §8.3: 0.2 snow, 0.45 rain, 0.3
+    /// sand and fog).
     pub poisson_ratio: f32,
-    /// Rest density ρ, kg/m³.
+    /// Rest density in kg/m³ (simulation units treated as metres). The reference gives every
+    /// particle the mass `p_rho · dx³` with `p_rho = 1000`, whatever the material.
     pub density: f32,
-    /// Snow hardening ξ (dimensionless).
+    /// Snow hardening coefficient ξ, dimensionless: the Lamé parameters are scaled by
+    /// exp(ξ(1 − Jp)) (reference solver constant 10, as Stomakhin 2013). Read only for snow.
     pub hardening: f32,
-    /// Snow critical compression θc ∈ (0, 1).
+    /// Snow critical compression θc ∈ (0, 1): singular values of the elastic deformation are
+    /// clamped below at 1 − θc (reference 2.5e-2). Read only for snow.
     pub critical_compression: f32,
-    /// Snow critical stretch θs > 0.
+    /// Snow critical stretch θs > 0: singular values are clamped above at 1 + θs (reference
+    /// 4.5e-3, taichi_elements' value; Stomakhin 2013 uses 7.5e-3). Read only for snow.
     pub critical_stretch: f32,
-    /// Sand friction angle φ in degrees, in (0, 90).
+    /// Drucker–Prager friction angle φ in degrees, in (0, 90) (reference hard-codes 45°,
+    /// giving α = √(2/3)·2 sinφ/(3 − sinφ) ≈ 0.5036). Read only for sand.
     pub friction_angle_deg: f32,
 }
 
