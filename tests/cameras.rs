@@ -9,8 +9,9 @@ use std::path::Path;
 use bevy_splat_weather::scene::Camera;
 use bevy_splat_weather::scene::camera::json::{CameraError, NamedCamera, parse_cameras, read_cameras, write_cameras};
 use bevy_splat_weather::scene::camera::path::{
-    CameraPath, camera_rotation, evaluation_trajectories, orbit, scene_cameras_covering,
+    COVERING_VIEW_DISTANCE, CameraPath, camera_rotation, covering_cameras, evaluation_trajectories, orbit,
 };
+use bevy_splat_weather::splat::Aabb;
 use glam::{DMat3, DVec3, Vec3};
 use serde_json::Value;
 
@@ -255,21 +256,24 @@ fn evaluation_trajectories_join_seeded_pairs_of_distinct_training_views() {
 }
 
 #[test]
-fn covering_cameras_see_every_upward_and_side_surface() {
-    let (lo, hi) = (Vec3::new(-1.0, 0.0, -2.0), Vec3::new(1.0, 1.5, 2.0));
-    let cams = scene_cameras_covering(lo, hi, Vec3::Y, 320, 240);
-    assert_eq!(cams.len(), 3 * 12 + 1 + 32);
+fn covering_cameras_hold_the_box_and_see_every_surface_from_all_sides() {
+    let bounds = Aabb { min: Vec3::new(-1.0, 0.0, -2.0), max: Vec3::new(1.0, 1.5, 2.0) };
+    let (lo, hi, centre) = (bounds.min, bounds.max, bounds.center());
+    let cams = covering_cameras(bounds, Vec3::Y, 12, 32, 320, 240);
+    assert_eq!(cams.len(), 4 * 12 + 32);
+    let r = 0.5 * bounds.size().length();
     for c in &cams {
+        let p = c.project(centre).expect("centre in front");
+        assert!((p.x - 160.0).abs() < 1e-2 && (p.y - 120.0).abs() < 1e-2, "the centre is not centred: {p}");
         for k in 0..8 {
             let corner = Vec3::new([lo.x, hi.x][k & 1], [lo.y, hi.y][(k >> 1) & 1], [lo.z, hi.z][(k >> 2) & 1]);
-            let p = c.project(corner).expect("corner in front");
+            let p = c.project(corner).expect("corner in front of the near plane");
             assert!((0.0..320.0).contains(&p.x) && (0.0..240.0).contains(&p.y), "corner outside the image: {p}");
         }
-        assert!((c.center() - 0.5 * (lo + hi)).dot(Vec3::Y) >= -1e-4, "below the horizon");
+        assert!(((c.center() - centre).length() - COVERING_VIEW_DISTANCE * r).abs() < 1e-3);
     }
-    // Points on a sphere inside the box: each upper or equatorial one (normal·up ≥ 0) faces
-    // at least three cameras head-on (cos > 0.5), which for a convex body means seen.
-    let centre = 0.5 * (lo + hi);
+    // Points on a sphere inside the box: each one, underside included, faces at least three
+    // cameras head-on (cos > 0.5), which for a convex body means seen.
     let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());
     for k in 0..400 {
         let h = 1.0 - 2.0 * (k as f32 + 0.5) / 400.0;
@@ -278,9 +282,6 @@ fn covering_cameras_see_every_upward_and_side_surface() {
             h,
             (1.0 - h * h).sqrt() * (golden * k as f32).sin(),
         );
-        if n.y < 0.0 {
-            continue;
-        }
         let p = centre + 0.7 * n;
         let seeing =
             cams.iter().filter(|c| n.dot((c.center() - p).normalize()) > 0.5 && c.project(p).is_some()).count();

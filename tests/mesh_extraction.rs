@@ -6,13 +6,14 @@ mod common;
 
 use bevy_splat_weather::extract::cache::mesh_for_scene;
 use bevy_splat_weather::extract::{
-    DepthMap, ExtractError, ExtractOptions, ExtractReport, Units, covering_cameras, extract_mesh,
-    extract_mesh_from_depth_maps, scene_bounds,
+    DepthMap, ExtractError, ExtractOptions, ExtractReport, Units, extract_mesh, extract_mesh_from_depth_maps,
+    scene_bounds,
 };
 use bevy_splat_weather::glam::{Quat, Vec3};
 use bevy_splat_weather::mesh::{CollisionMesh, load_collision_mesh};
 use bevy_splat_weather::rng::SplitMix64;
 use bevy_splat_weather::scene::Camera;
+use bevy_splat_weather::scene::camera::covering_cameras;
 use bevy_splat_weather::splat::{self, Aabb, GaussianCloud, LoadOptions, SplatFormat, logit};
 
 /// The accuracy bound: Chamfer p95 within 1.5 voxels of the analytic surface.

@@ -8,10 +8,7 @@
 //! scenes and `r = 1` (median) for bounded ones. A pixel whose accumulated alpha is below
 //! `min_alpha`, or whose needed depth is missing (0), gets depth 0, which fusion skips.
 //!
-//! **Generated views** ([`covering_cameras`]): rings at several elevations around the up axis
-//! plus a Fibonacci sphere (González 2010, "Measurement of areas on a sphere using Fibonacci
-//! and latitude–longitude lattices"), all looking at the centre of the scene's bounds from
-//! [`VIEW_DISTANCE`] bounding radii, with a field of view that holds the bounding sphere.
+//! **Generated views** come from [`crate::scene::camera::covering_cameras`].
 //!
 //! **Depth truncation** ([`auto_depth_trunc`]): 2DGS's newer default `2·radius`, where radius
 //! is the least distance from a camera centre to the point nearest all optical axes
@@ -21,7 +18,7 @@ use glam::{DMat3, DVec3, Vec3};
 
 use crate::render::{RenderOptions, render};
 use crate::scene::Camera;
-use crate::splat::{Aabb, GaussianCloud};
+use crate::splat::GaussianCloud;
 
 /// A depth map: camera-space z per pixel, row-major, top row first; 0 where not valid.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -205,63 +202,6 @@ pub fn erode_silhouettes(map: &mut DepthMap, camera: &Camera, radius: u32, min_j
     }
 }
 
-/// Generated views stand this many bounding-sphere radii from the centre: near enough that
-/// the object fills the image, far enough that the near plane clears it.
-pub const VIEW_DISTANCE: f32 = 2.5;
-/// Elevations of the rings, degrees above the horizon.
-pub const RING_ELEVATIONS_DEG: [f32; 4] = [-30.0, 0.0, 30.0, 60.0];
-/// Field-of-view margin over the angle the bounding sphere subtends.
-const FOV_MARGIN: f32 = 1.1;
-
-/// Cameras that together see every outward-facing surface of the box `bounds`: `ring_views`
-/// per ring at [`RING_ELEVATIONS_DEG`] around `up`, plus `sphere_views` on a Fibonacci
-/// sphere, each `width × height`, looking at the box centre.
-pub fn covering_cameras(
-    bounds: Aabb,
-    up: Vec3,
-    ring_views: u32,
-    sphere_views: u32,
-    width: u32,
-    height: u32,
-) -> Vec<Camera> {
-    let up = up.normalize_or(Vec3::Y);
-    let centre = bounds.center();
-    let radius = (0.5 * bounds.size().length()).max(f32::MIN_POSITIVE);
-    let distance = VIEW_DISTANCE * radius;
-    // The sphere subtends asin(r / d) from the eye; the narrower image side must hold it.
-    let half = (1.0 / VIEW_DISTANCE).asin() * FOV_MARGIN;
-    let aspect = width as f32 / height.max(1) as f32;
-    let fov_y = if aspect >= 1.0 { 2.0 * half } else { 2.0 * (half.tan() / aspect).atan() };
-    // An orthonormal frame around `up`.
-    let side = up.any_orthonormal_vector();
-    let front = up.cross(side);
-    let mut dirs = Vec::new();
-    for &elev in &RING_ELEVATIONS_DEG {
-        let e = elev.to_radians();
-        for k in 0..ring_views {
-            let a = std::f32::consts::TAU * k as f32 / ring_views as f32;
-            dirs.push((side * a.cos() + front * a.sin()) * e.cos() + up * e.sin());
-        }
-    }
-    let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());
-    for k in 0..sphere_views {
-        let h = 1.0 - 2.0 * (k as f32 + 0.5) / sphere_views as f32;
-        let r = (1.0 - h * h).max(0.0).sqrt();
-        let a = golden * k as f32;
-        dirs.push((side * a.cos() + front * a.sin()) * r + up * h);
-    }
-    dirs.into_iter()
-        .map(|dir| {
-            let eye = centre + dir * distance;
-            // Views straight along ±up need another image-up vector.
-            let image_up = if dir.cross(up).length_squared() < 1e-6 { side } else { up };
-            let mut cam = Camera::look_at(eye, centre, image_up, width, height, fov_y);
-            cam.near = 0.5 * (distance - radius);
-            cam
-        })
-        .collect()
-}
-
 /// The point nearest, in least squares, to every camera's optical axis (`focus_point_fn`);
 /// `None` when the axes are (nearly) parallel or there are no cameras.
 pub fn focus_point(cameras: &[Camera]) -> Option<Vec3> {
@@ -293,32 +233,6 @@ pub fn auto_depth_trunc(cameras: &[Camera], fallback_centre: Vec3) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn unit_box() -> Aabb {
-        Aabb { min: Vec3::splat(-0.5), max: Vec3::splat(0.5) }
-    }
-
-    #[test]
-    fn covering_cameras_see_the_centre_and_hold_the_bounding_sphere() {
-        let bounds = unit_box();
-        let cams = covering_cameras(bounds, Vec3::Z, 8, 20, 64, 48);
-        assert_eq!(cams.len(), 4 * 8 + 20);
-        let r = 0.5 * bounds.size().length();
-        for cam in &cams {
-            let c = cam.project(Vec3::ZERO).expect("centre in front");
-            assert!((c.x - 32.0).abs() < 1e-2 && (c.y - 24.0).abs() < 1e-2, "{c}");
-            // Every box corner lands inside the image and in front of the near plane.
-            for k in 0..8 {
-                let corner = Vec3::new([-0.5, 0.5][k & 1], [-0.5, 0.5][(k >> 1) & 1], [-0.5, 0.5][k >> 2]);
-                let p = cam.project(corner).expect("corner in front");
-                assert!((0.0..64.0).contains(&p.x) && (0.0..48.0).contains(&p.y), "{p}");
-            }
-            assert!((cam.center().length() - VIEW_DISTANCE * r).abs() < 1e-4);
-        }
-        // The sphere views cover both poles' hemispheres.
-        assert!(cams.iter().any(|c| c.center().z > 0.9 * VIEW_DISTANCE * r));
-        assert!(cams.iter().any(|c| c.center().z < -0.9 * VIEW_DISTANCE * r));
-    }
 
     #[test]
     fn focus_point_is_where_the_axes_meet() {

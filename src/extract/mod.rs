@@ -4,7 +4,7 @@
 //!
 //! | stage | where | what |
 //! |---|---|---|
-//! | views | [`depth::covering_cameras`] | the training cameras, or generated rings + a sphere of views |
+//! | views | [`crate::scene::camera::covering_cameras`] | the training cameras, or generated rings + a sphere of views |
 //! | depth | [`depth::render_depth`] | expected / median depth of the splats; low-alpha pixels masked |
 //! | conditioning | [`condition_depth`] | grazing-angle mask, silhouette erosion (3DGS depth artefacts) |
 //! | fusion | [`tsdf`] | a hash map of 8³ blocks near the surface; Curless–Levoy running mean |
@@ -37,9 +37,8 @@
 //! al.'s voxel hashing), which carves more free space but costs 2–3× the fusion time on
 //! fox.ply for the same accuracy on the test shapes.
 //!
-//! **Generated views** are a full sphere ([`covering_cameras`]), not
-//! [`crate::scene::camera::path::scene_cameras_covering`]'s upper hemisphere: a closed object
-//! is only closed if its underside is seen too.
+//! **Generated views** are a full sphere ([`covering_cameras`]): a closed object is only
+//! closed if its underside is seen too.
 
 pub mod cache;
 pub mod depth;
@@ -52,12 +51,13 @@ use std::time::{Duration, Instant};
 
 use glam::Vec3;
 
-pub use depth::{DepthMap, DepthMode, covering_cameras, render_depth};
+pub use depth::{DepthMap, DepthMode, render_depth};
 pub use postprocess::{CleanOptions, clean_mesh};
 pub use tsdf::{IntegrationScope, TsdfError, TsdfVolume};
 
 use crate::mesh::TriangleMesh;
 use crate::scene::Camera;
+use crate::scene::camera::covering_cameras;
 use crate::splat::{Aabb, GaussianCloud};
 
 /// Quantile cut off at each end of each axis for [`scene_bounds`].

@@ -12,7 +12,7 @@ pub mod path;
 
 pub use eye::EyeOrbit;
 pub use json::{CameraError, NamedCamera, read_cameras, write_cameras};
-pub use path::{CameraPath, EVALUATION_TRAJECTORIES, evaluation_trajectories, orbit, scene_cameras_covering};
+pub use path::{CameraPath, EVALUATION_TRAJECTORIES, covering_cameras, evaluation_trajectories, orbit};
 
 use glam::{Affine3A, Mat3, Vec3};
 

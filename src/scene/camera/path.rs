@@ -20,23 +20,21 @@
 use glam::{Mat3, Quat, Vec3};
 
 use super::json::CameraError;
-use super::{Camera, DEFAULT_NEAR};
+use super::Camera;
 use crate::rng::SplitMix64;
+use crate::splat::Aabb;
 
 /// Number of evaluation trajectories per scene (supplement: 15).
 pub const EVALUATION_TRAJECTORIES: usize = 15;
 
-/// Vertical field of view of [`scene_cameras_covering`]'s cameras: 60°, wide enough that the
-/// scene's bounding sphere fills the view from a short distance.
-pub const COVERING_FOV_Y: f32 = std::f32::consts::FRAC_PI_3;
-/// Elevations of [`scene_cameras_covering`]'s rings, degrees above the horizon.
-pub const COVERING_RING_ELEVATIONS_DEG: [f32; 3] = [0.0, 30.0, 60.0];
-/// Cameras per ring (every 30°).
-pub const COVERING_RING_CAMERAS: usize = 12;
-/// Directions of the Fibonacci hemisphere of [`scene_cameras_covering`].
-pub const COVERING_SPHERE_CAMERAS: usize = 32;
-/// Distance margin over the fit distance of the bounding sphere (5 % border).
-const COVERING_MARGIN: f32 = 1.05;
+/// [`covering_cameras`] stand this many bounding-sphere radii from the centre: near enough
+/// that the object fills the image, far enough that the near plane clears it.
+pub const COVERING_VIEW_DISTANCE: f32 = 2.5;
+/// Elevations of [`covering_cameras`]'s rings, degrees above the horizon (below it too: a
+/// closed object is only closed if its underside is seen).
+pub const COVERING_RING_ELEVATIONS_DEG: [f32; 4] = [-30.0, 0.0, 30.0, 60.0];
+/// Field-of-view margin over the angle the bounding sphere subtends.
+const COVERING_FOV_MARGIN: f32 = 1.1;
 
 /// A camera at `eye` looking at `target` with `up` up in the image; when the view is along
 /// `up`, any horizontal direction serves as the image's up.
@@ -185,42 +183,49 @@ pub fn evaluation_trajectories(
     Ok(out)
 }
 
-/// Generated cameras that together see every outward-facing surface of the box
-/// `[bounds_min, bounds_max]` from above and from the sides: rings at
-/// [`COVERING_RING_ELEVATIONS_DEG`] (the horizon included, never below it), a top-down view
-/// and a Fibonacci hemisphere of [`COVERING_SPHERE_CAMERAS`] directions above the horizon,
-/// all looking at the box centre from where its bounding sphere fits the view
-/// ([`COVERING_FOV_Y`], 5 % margin). For mesh extraction when a scene has no cameras.json.
-pub fn scene_cameras_covering(bounds_min: Vec3, bounds_max: Vec3, up: Vec3, width: u32, height: u32) -> Vec<Camera> {
-    let (up, e1, e2) = horizontal_basis(up);
-    let centre = 0.5 * (bounds_min + bounds_max);
-    let radius = (0.5 * (bounds_max - bounds_min).length()).max(1e-6);
-    let aspect = width.max(1) as f32 / height.max(1) as f32;
-    let fov_x = 2.0 * ((COVERING_FOV_Y * 0.5).tan() * aspect).atan();
-    let half = 0.5 * COVERING_FOV_Y.min(fov_x);
-    let distance = COVERING_MARGIN * radius / half.sin();
-    // The nearest scene point is `distance − radius` away: keep it in front of the near plane.
-    let near = (0.5 * (distance - radius)).min(DEFAULT_NEAR);
-    let at = |dir: Vec3| {
-        let mut c = look_at_any(centre + distance * dir, centre, up, width, height, COVERING_FOV_Y);
-        c.near = near;
-        c
-    };
-    let mut cams = Vec::new();
+/// Generated cameras that together see every outward-facing surface of the box `bounds`
+/// (mesh extraction when a scene has no `cameras.json`): `ring_views` per ring at
+/// [`COVERING_RING_ELEVATIONS_DEG`] around `up`, plus `sphere_views` on a full Fibonacci
+/// sphere (González 2010, "Measurement of areas on a sphere using Fibonacci and
+/// latitude–longitude lattices"), each `width × height`, looking at the box centre from
+/// [`COVERING_VIEW_DISTANCE`] bounding radii with a field of view that holds the bounding
+/// sphere.
+pub fn covering_cameras(
+    bounds: Aabb,
+    up: Vec3,
+    ring_views: u32,
+    sphere_views: u32,
+    width: u32,
+    height: u32,
+) -> Vec<Camera> {
+    let (up, side, front) = horizontal_basis(up);
+    let centre = bounds.center();
+    let radius = (0.5 * bounds.size().length()).max(f32::MIN_POSITIVE);
+    let distance = COVERING_VIEW_DISTANCE * radius;
+    // The sphere subtends asin(r / d) from the eye; the narrower image side must hold it.
+    let half = (1.0 / COVERING_VIEW_DISTANCE).asin() * COVERING_FOV_MARGIN;
+    let aspect = width as f32 / height.max(1) as f32;
+    let fov_y = if aspect >= 1.0 { 2.0 * half } else { 2.0 * (half.tan() / aspect).atan() };
+    let mut dirs = Vec::new();
     for elevation in COVERING_RING_ELEVATIONS_DEG.map(f32::to_radians) {
-        for k in 0..COVERING_RING_CAMERAS {
-            let a = std::f32::consts::TAU * k as f32 / COVERING_RING_CAMERAS as f32;
-            cams.push(at((e1 * a.cos() + e2 * a.sin()) * elevation.cos() + up * elevation.sin()));
+        for k in 0..ring_views {
+            let a = std::f32::consts::TAU * k as f32 / ring_views as f32;
+            dirs.push((side * a.cos() + front * a.sin()) * elevation.cos() + up * elevation.sin());
         }
     }
-    cams.push(at(up));
-    // Fibonacci lattice on the upper hemisphere: heights (k + ½)/N, golden-angle azimuths.
+    // Heights 1 − 2(k + ½)/N, golden-angle azimuths.
     let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());
-    for k in 0..COVERING_SPHERE_CAMERAS {
-        let h = (k as f32 + 0.5) / COVERING_SPHERE_CAMERAS as f32;
-        let r = (1.0 - h * h).sqrt();
+    for k in 0..sphere_views {
+        let h = 1.0 - 2.0 * (k as f32 + 0.5) / sphere_views as f32;
+        let r = (1.0 - h * h).max(0.0).sqrt();
         let a = golden * k as f32;
-        cams.push(at((e1 * a.cos() + e2 * a.sin()) * r + up * h));
+        dirs.push((side * a.cos() + front * a.sin()) * r + up * h);
     }
-    cams
+    dirs.into_iter()
+        .map(|dir| {
+            let mut cam = look_at_any(centre + dir * distance, centre, up, width, height, fov_y);
+            cam.near = 0.5 * (distance - radius);
+            cam
+        })
+        .collect()
 }
