@@ -78,12 +78,12 @@ fn main() {
         rayon::current_num_threads()
     );
     println!(
-        "ours: {wall:.1} s total, {:.2} M particle-substeps/s overall, {} substeps ({:.1}/frame), {} emitted, {} frozen, {} live",
+        "ours: {wall:.1} s total, {:.2} M particle-substeps/s overall, {} substeps ({:.1}/frame), {} emitted, {} collided, {} live",
         rate(0..ms.len()) / 1e6,
         t.substeps,
         t.substeps as f64 / f64::from(frames),
         t.emitted,
-        t.frozen,
+        t.collided,
         sim.live()
     );
     for k in [100usize, 250, 500] {

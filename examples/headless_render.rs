@@ -241,8 +241,8 @@ fn main() -> anyhow::Result<()> {
             bail!("the weather effect failed: {error}");
         }
         println!(
-            "weather: {} on {}; {} frames simulated, {} moving, {} settled, {} drawn",
-            stats.preset, stats.backend, stats.frame, stats.live, stats.frozen, stats.particles_drawn
+            "weather: {} on {}; {} frames simulated, {} moving, {} collided, {} drawn",
+            stats.preset, stats.backend, stats.frame, stats.live, stats.collided_total, stats.particles_drawn
         );
     }
     let frames = args.frames.max(1);

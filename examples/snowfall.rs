@@ -288,7 +288,7 @@ fn measure_frame(
         && let Ok(s) = stats.get(effects.entity)
     {
         info!(
-            "frame {}: {} {} Gaussians drawn ({} moving, {} settled), sim {:.1} ms, frame {:.1} ms",
+            "frame {}: {} {} Gaussians drawn ({} moving, {} collided), sim {:.1} ms, frame {:.1} ms",
             shot.frames, s.preset, s.particles_drawn, s.live, s.collided, s.sim_ms_mean, frame.ms
         );
     }
@@ -326,7 +326,7 @@ fn panel(
         ui.separator();
         ui.label(format!("preset: {}", if stats.preset.is_empty() { "loading…" } else { &stats.preset }));
         ui.label(format!("particles drawn: {}", stats.particles_drawn));
-        ui.label(format!("moving: {}   settled: {}", stats.live, stats.collided));
+        ui.label(format!("moving: {}   collided: {}", stats.live, stats.collided));
         ui.label(format!("recycled: {}   frame: {}", stats.recycled, stats.frame));
         ui.label(format!("sim: {:.1} ms/frame ({} substeps)", stats.sim_ms_mean, stats.substeps));
         ui.label(format!("MPM: {}", stats.backend));

@@ -86,7 +86,7 @@ fn resume_is_identical(name: &str) {
     run(&mut sim, &mut w, 27, every);
     drop(w);
     let at = Checkpoint::read(&checkpoint_path(&out)).expect("the checkpoint");
-    assert!(at.state.totals.frozen > 0, "{name}: particles landed before the checkpoint (static mass, grids)");
+    assert!(at.state.totals.collided > 0, "{name}: particles landed before the checkpoint (static mass, grids)");
     drop(sim);
     assert!(!out.exists(), "no file at the destination before the run finishes");
     let mut sim = new_sim(&p, seed);

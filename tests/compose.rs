@@ -297,7 +297,7 @@ fn a_simulated_snowfall_composes_every_live_and_frozen_particle() {
         c.push(&r);
         again.push(&r);
         let live = if r.frame == 0 { 0 } else { r.ids.len() };
-        assert_eq!(c.collided_count() as u64, sim.totals().frozen);
+        assert_eq!(c.collided_count() as u64, sim.totals().collided);
         let w = c.weather_gaussians();
         assert_eq!(w.len(), live + c.collided_count(), "frame {}", r.frame);
         assert_all_finite(&w);
@@ -311,10 +311,10 @@ fn replayed_rain_wetness_matches_the_simulated_grid() {
     let rain = small("rainfall", 150);
     let mut sim = simulation(&rain, 5);
     let mut c = composer(&rain, sim.sim_frame(), Some(block().bounds()), 5);
-    let mut frozen = 0;
+    let mut landed = 0;
     for _ in 0..70 {
         let r = sim.step().expect("step").record;
-        frozen += r.freezes.len();
+        landed += r.freezes.len();
         c.push(&r);
         let (ours, theirs) = (c.wetness().expect("grid"), sim.wetness().expect("grid"));
         assert_eq!(ours.bounds, theirs.bounds);
@@ -325,7 +325,7 @@ fn replayed_rain_wetness_matches_the_simulated_grid() {
             assert!(diff < 1e-5, "frame {}: replay drifted by {diff}", r.frame);
         }
     }
-    assert!(frozen > 100 && c.collided_count() == 0, "{frozen} drops, none drawn");
+    assert!(landed > 100 && c.collided_count() == 0, "{landed} drops, none drawn");
     let top = Vec3::new(0.5, 0.2, 0.5);
     let scene = scene_at(&[top], 1);
     let f =

@@ -108,15 +108,15 @@ fn the_scene_stays_readable_through_the_falling_snow() {
     let run = demo();
     let c = &run.composer;
     let with = draw(&c.compose(&run.scene), &run.eye);
-    let settled = encode_splats(c.collided().iter().copied(), c.collided_count());
-    let without = draw(&c.compose_with(&run.scene, &settled), &run.eye);
+    let collided = encode_splats(c.collided().iter().copied(), c.collided_count());
+    let without = draw(&c.compose_with(&run.scene, &collided), &run.eye);
     keep("readability-with", &with);
     keep("readability-without", &without);
     let changed =
         with.color.iter().zip(&without.color).filter(|(a, b)| (**a - **b).abs().max_element() > CHANGE).count();
     let fraction = changed as f64 / with.color.len() as f64;
     eprintln!(
-        "frame {FRAMES}: {} falling flakes, {} settled; {:.2} % of the pixels changed by more than {CHANGE}",
+        "frame {FRAMES}: {} falling flakes, {} collided; {:.2} % of the pixels changed by more than {CHANGE}",
         c.active().len(),
         c.collided_count(),
         100.0 * fraction

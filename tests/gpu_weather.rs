@@ -1,8 +1,8 @@
 //! Whole weather runs with the MPM substeps on the GPU (`WeatherSimulation::use_gpu`) against
 //! the same runs on the CPU: snowfall, rainfall and a sandstorm over the block scene. The
-//! emitter is shared, so the emitted counts are equal; frozen and live counts, the centre of
-//! mass of the live particles and the settled snow's depth map on the block agree within the
-//! stated tolerances; no frozen particle ends inside the closed block mesh. Without a GPU
+//! emitter is shared, so the emitted counts are equal; collided and live counts, the centre of
+//! mass of the live particles and the collided snow's depth map on the block agree within the
+//! stated tolerances; no collided particle ends inside the closed block mesh. Without a GPU
 //! adapter the tests skip with a message (they fail under `CI=true`; `.ci/run` installs
 //! lavapipe).
 #![cfg(feature = "gpu")]
@@ -63,7 +63,7 @@ fn run(name: &str, frames: u32, gpu: Option<Arc<GpuContext>>) -> Run {
     Run { totals: sim.totals(), live_centre, live, freezes }
 }
 
-/// Settled particles per cell of a 8 × 8 map over the block's top (scene x, z ∈ [0.3, 0.7]).
+/// Collided particles per cell of a 8 × 8 map over the block's top (scene x, z ∈ [0.3, 0.7]).
 fn depth_map(freezes: &[FreezeEvent]) -> Vec<f32> {
     let mut map = vec![0.0; 64];
     for e in freezes.iter().filter(|e| e.position.y > 0.15) {
@@ -84,11 +84,11 @@ fn weather_on_the_gpu_follows_the_cpu_run() {
         let gpu = run(name, frames, Some(ctx.clone()));
         let (c, g) = (&cpu.totals, &gpu.totals);
         eprintln!(
-            "{name}: emitted {} / {}, frozen {} / {}, removed {} / {}, live {} / {}, substeps {} / {}, live centre Δ {:e}",
+            "{name}: emitted {} / {}, collided {} / {}, removed {} / {}, live {} / {}, substeps {} / {}, live centre Δ {:e}",
             c.emitted,
             g.emitted,
-            c.frozen,
-            g.frozen,
+            c.collided,
+            g.collided,
             c.removed,
             g.removed,
             cpu.live,
@@ -98,9 +98,9 @@ fn weather_on_the_gpu_follows_the_cpu_run() {
             (cpu.live_centre - gpu.live_centre).length()
         );
         assert_eq!(c.emitted, g.emitted, "{name}: the same emitter");
-        assert!(c.frozen > 50, "{name}: something settles ({})", c.frozen);
+        assert!(c.collided > 50, "{name}: something lands ({})", c.collided);
         let near = |a: u64, b: u64, rel: f64| (a as f64 - b as f64).abs() <= rel * a.max(b) as f64 + 2.0;
-        assert!(near(c.frozen, g.frozen, 0.03), "{name}: frozen {} vs {}", c.frozen, g.frozen);
+        assert!(near(c.collided, g.collided, 0.03), "{name}: collided {} vs {}", c.collided, g.collided);
         assert!(near(cpu.live as u64, gpu.live as u64, 0.03), "{name}: live {} vs {}", cpu.live, gpu.live);
         assert!((cpu.live_centre - gpu.live_centre).length() < 5e-3, "{name}: live centre");
         let (dc, dg) = (depth_map(&cpu.freezes), depth_map(&gpu.freezes));

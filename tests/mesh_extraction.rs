@@ -453,7 +453,7 @@ fn a_few_floaters_do_not_set_the_normalised_units() {
     assert!(b.size().min_element() > 1.9, "{b:?}: the 0.5 % quantiles still span the sphere");
 }
 
-/// Snow falling over a splat block settles on the block's top with the extracted mesh (the
+/// Snow falling over a splat block lands on the block's top with the extracted mesh (the
 /// purpose of `--mesh auto`), and falls through it to the ground without a mesh (the scene's
 /// Gaussians are stationary mass only inside a mesh's bounds).
 #[test]
@@ -510,7 +510,7 @@ fn snow_settles_on_the_extracted_mesh_of_a_splat_block() {
     let on_mesh = freezes_with(Some(&mesh), 70);
     assert!(on_mesh.len() > 100, "only {} froze", on_mesh.len());
     let on_top = on_mesh.iter().filter(|&&y| (y - top).abs() < 0.06).count();
-    assert!(on_top * 10 >= on_mesh.len() * 9, "{on_top} of {} settled on the block top", on_mesh.len());
+    assert!(on_top * 10 >= on_mesh.len() * 9, "{on_top} of {} landed on the block top", on_mesh.len());
     // Without the mesh the snow has twice as far to fall.
     let no_mesh = freezes_with(None, 130);
     assert!(!no_mesh.is_empty());

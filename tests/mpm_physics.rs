@@ -247,9 +247,9 @@ fn particles_leaving_the_box_are_reported_deactivated_and_never_indexed() {
     }
     assert_eq!(left, vec![1], "the fast particle left through the open side");
     assert_eq!(solver.active(), &[true, false, false, false]);
-    let frozen = solver.positions()[1];
+    let inactive = solver.positions()[1];
     solver.step_frame(4e-3).unwrap();
-    assert_eq!(solver.positions()[1], frozen, "inactive particles are not advected");
+    assert_eq!(solver.positions()[1], inactive, "inactive particles are not advected");
     assert_eq!(solver.remove_inactive(), 3);
     assert_eq!((solver.len(), solver.ids()), (1, &[0u64][..]));
 

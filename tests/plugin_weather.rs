@@ -151,7 +151,7 @@ fn snow_effect_falls_and_draws_exactly_what_the_core_simulation_gives() {
     let s = stats(&app, effect);
     assert!(s.running && s.last_error.is_none(), "{s:?}");
     assert_eq!((s.frame, s.builds), (40, 1), "a finite effect stops after its preset's frames");
-    assert!(s.frozen > 0 && s.collided as u64 == s.frozen, "{s:?}");
+    assert!(s.collided_total > 0 && s.collided as u64 == s.collided_total, "{s:?}");
     let early = history.iter().find(|h| h.0 >= 5).expect("frame 5");
     let late = history.iter().find(|h| h.0 >= 25).expect("frame 25");
     assert!(late.1 > early.1, "the drawn count grows: {early:?} → {late:?}");
@@ -267,7 +267,7 @@ fn intensity_scales_the_batches_and_wind_carries_new_flakes_ballistically() {
     assert_eq!(stats(&app, calm).frame, s.frame, "both step on the same ticks");
     let batches = u64::from(s.frame.div_ceil(preset.emitter.interval_frames));
     assert_eq!(s.emitted, batches * 15, "half of 30 per batch: {s:?}");
-    assert_eq!(s.frozen, 0, "nothing has landed yet");
+    assert_eq!(s.collided_total, 0, "nothing has landed yet");
     // A flake emitted before frame e has drifted wind · (frame − e) · frame_dt by now.
     let dt = preset.frame_dt;
     let ages: Vec<f32> = (0..s.frame).step_by(2).map(|e| (s.frame - e) as f32 * dt).collect();
@@ -344,8 +344,8 @@ fn endless_run(backend: bevy_splat_weather::plugin::WeatherBackend, frames: u32)
     assert!(s.emitted > emitted_at_100 + 600, "emission continues: {emitted_at_100} → {}", s.emitted);
     assert!(max_drawn > budget * 3 / 4, "the budget is used: at most {max_drawn} drawn");
     assert!(max_live <= budget / 2, "moving snow keeps to half the budget: {max_live}");
-    assert!(s.collided > 0, "settled snow stays drawn");
-    assert_eq!(s.frozen, s.recycled + s.collided as u64, "collided = frozen − recycled (none left the box)");
+    assert!(s.collided > 0, "collided snow stays drawn");
+    assert_eq!(s.collided_total, s.recycled + s.collided as u64, "drawn = collided − recycled (none left the box)");
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! Soak: the demo scene's snowfall at ten times the preset's emission, frame after frame —
 //! every particle finite, no particle inside the closed demo mesh (snapped ones every frame,
 //! moving ones every 10th), every emitted
-//! particle accounted for (moving + frozen + removed), and the moving particles' momentum
+//! particle accounted for (moving + collided + removed), and the moving particles' momentum
 //! changing by gravity plus contact impulses that push up, never pull down. Short here
 //! (`BSW_SOAK_FRAMES`, default 100 frames, ~1,300 substeps); the recorded long run
 //! (`BSW_SOAK_FRAMES=500 cargo test --release --test soak -- --nocapture`) is in BENCHMARKS.md.
@@ -47,7 +47,7 @@ fn ten_times_the_snowfall_on_the_demo_scene_stays_finite_outside_the_mesh_and_ac
             checked_moving += r.positions.len();
         }
         let t = sim.totals();
-        assert_eq!(t.emitted, (sim.live() as u64) + t.frozen + t.removed, "frame {f}: every particle accounted for");
+        assert_eq!(t.emitted, (sim.live() as u64) + t.collided + t.removed, "frame {f}: every particle accounted for");
         // The particles moving at both ends of the frame: their momentum changed by gravity
         // and by contacts (ground, walls, scene, piles), which only push them up or stop them.
         let now: HashMap<u32, Vec3> = r.ids.iter().copied().zip(r.velocities.iter().copied()).collect();
@@ -64,14 +64,14 @@ fn ten_times_the_snowfall_on_the_demo_scene_stays_finite_outside_the_mesh_and_ac
     }
     let t = sim.totals();
     eprintln!(
-        "{frames} frames, {substeps} substeps: {} emitted, {} frozen ({snapped} snapped outside the mesh), {} removed, {} moving ({inside_moving} of {checked_moving} checked inside the mesh); worst downward contact impulse {:.2e} of gravity's",
+        "{frames} frames, {substeps} substeps: {} emitted, {} collided ({snapped} snapped outside the mesh), {} removed, {} moving ({inside_moving} of {checked_moving} checked inside the mesh); worst downward contact impulse {:.2e} of gravity's",
         t.emitted,
-        t.frozen,
+        t.collided,
         t.removed,
         sim.live(),
         worst_pull
     );
-    assert!(t.emitted > 10_000 && t.frozen > 0, "{t:?}");
+    assert!(t.emitted > 10_000 && t.collided > 0, "{t:?}");
     assert_eq!(inside_moving, 0, "moving particles inside the closed mesh");
     // Momentum exchanged with particles that froze or were born this frame is not in the
     // survivors' sum; it is small next to gravity's impulse.

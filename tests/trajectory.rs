@@ -177,7 +177,7 @@ fn file_writer_round_trips_and_summarises() {
     let (_, summary) = summarize_trajectory(&path).unwrap_or_else(|e| panic!("{e}"));
     let live: Vec<u64> = fs.iter().map(|f| f.ids.len() as u64).collect();
     assert_eq!(summary.frames.iter().map(|s| s.live).collect::<Vec<_>>(), live);
-    assert_eq!(summary.total_frozen, fs.iter().map(|f| f.freezes.len() as u64).sum::<u64>());
+    assert_eq!(summary.total_collided, fs.iter().map(|f| f.freezes.len() as u64).sum::<u64>());
     let max = fs.iter().flat_map(|f| &f.velocities).map(|v| v.length()).fold(0.0, f32::max);
     // Velocities are quantised to 2⁻¹² box units/s (the box is 0.35 scene units).
     assert!((summary.max_speed - max).abs() <= 1e-3 * max, "{} vs {max}", summary.max_speed);

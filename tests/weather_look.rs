@@ -176,7 +176,7 @@ fn box_surface(centre: Vec3, half: Vec3, step: f32) -> Vec<Vec3> {
 
 /// An object capture (a long block of Gaussians, no ground of its own): the weather region
 /// hugs its footprint — narrow across the block — and snow that reaches the bare ground
-/// beside it is removed rather than piled into a white square; on the block it settles.
+/// beside it is removed rather than piled into a white square; on the block it lands.
 #[test]
 fn an_object_capture_gets_weather_around_it_and_no_white_square() {
     let (centre, half) = (Vec3::new(0.5, 0.1, 0.5), Vec3::new(0.4, 0.1, 0.08));
@@ -221,8 +221,8 @@ fn an_object_capture_gets_weather_around_it_and_no_white_square() {
         }
     }
     let t = sim.totals();
-    eprintln!("froze {} ({on_block} on the block), removed {}", t.frozen, t.removed);
-    assert!(on_block > 50, "only {on_block} flakes settled on the block");
+    eprintln!("froze {} ({on_block} on the block), removed {}", t.collided, t.removed);
+    assert!(on_block > 50, "only {on_block} flakes collided with the block");
     assert_eq!(on_ground, 0, "flakes piled on the bare ground beside the object");
     assert!(t.removed > 20, "the flakes that missed the block fall past the scene: {} removed", t.removed);
 }

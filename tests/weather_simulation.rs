@@ -42,15 +42,15 @@ fn snow_lands_on_the_block_top_and_is_snapped_outside_it() {
     let top = 0.2;
     for e in &freezes {
         assert!(!mesh.contains(e.position), "snapped inside the block at {}", e.position);
-        // Emitted above the block's top face, they settle on it (within a cell or two).
+        // Emitted above the block's top face, they land on it (within a cell or two).
         assert!((e.position.y - top).abs() < 0.05, "froze at {}", e.position);
         assert!(e.normal.y > 0.9, "normal {}", e.normal);
         let offset = preset.appearance.collided.surface_offset;
         assert!((e.position.y - top - offset).abs() < 2.0 / 32.0);
     }
-    assert_eq!(sim.totals().frozen, freezes.len() as u64);
+    assert_eq!(sim.totals().collided, freezes.len() as u64);
     let t = sim.totals();
-    assert_eq!(t.emitted, t.frozen + t.removed + sim.live() as u64, "every particle is accounted for");
+    assert_eq!(t.emitted, t.collided + t.removed + sim.live() as u64, "every particle is accounted for");
 }
 
 #[test]
@@ -99,16 +99,16 @@ fn blowing_sand_is_not_frozen_by_the_snow_rule_and_fog_never_freezes_on_contact(
     sand.emitter.region.min = Vec3::new(0.1, 0.5, 0.3);
     sand.emitter.region.max = Vec3::new(0.3, 0.7, 0.7);
     let (records, _) = run(&sand, None, 5, 3);
-    let frozen: usize = records.iter().map(|r| r.freezes.len()).sum();
-    assert_eq!(frozen, 0, "sand moving at ~1 unit/s froze in its first frames");
+    let landed: usize = records.iter().map(|r| r.freezes.len()).sum();
+    assert_eq!(landed, 0, "sand moving at ~1 unit/s landed in its first frames");
     assert_eq!(records[4].ids.len(), 3 * 150);
 
     let mut fog = small("fog", 200);
     fog.emitter.region.min = Vec3::new(0.2, 0.06, 0.2);
     fog.emitter.region.max = Vec3::new(0.8, 0.4, 0.8);
     let (records, sim) = run(&fog, Some(block()), 40, 4);
-    let frozen: usize = records.iter().map(|r| r.freezes.len()).sum();
-    assert_eq!(frozen, 0, "fog froze on contact");
+    let landed: usize = records.iter().map(|r| r.freezes.len()).sum();
+    assert_eq!(landed, 0, "fog landed on contact");
     assert!(sim.live() > 0);
 }
 

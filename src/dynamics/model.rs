@@ -1,5 +1,5 @@
 //! The two networks and their inputs: [`NeuralDynamics`] holds one [`ParticleNetwork`] for
-//! active (moving) particles and one for collided (settled) ones, as the authors' code does
+//! active (moving) particles and one for collided (landed) ones, as the authors' code does
 //! (`GaussianMatrices(mode='full')` and `mode='appearance'`).
 //!
 //! **Inputs** of one particle, in this order (widths for the default [`DynamicsConfig`]):
@@ -93,7 +93,7 @@ pub const STATE_INPUTS: usize = 11;
 pub enum ParticleClass {
     /// Moving particles: appearance and motion.
     Active,
-    /// Particles settled on a surface: appearance only.
+    /// Collided particles (landed on a surface): appearance only.
     Collided,
 }
 

@@ -16,7 +16,7 @@
 //! a bug we do not copy. "Left the box" is x or z outside [0, 1] or y below 0, as in the
 //! reference (particles may rise above the top of the box).
 //!
-//! **Collided appearance.** A frozen particle is snapped to the closest collision-mesh
+//! **Collided appearance.** A collided particle is snapped to the closest collision-mesh
 //! point plus normal × `surface_offset` and becomes a static Gaussian with the preset's
 //! collided scale, opacity and colour. Snow keeps an isotropic (or per-axis) scale; sand is
 //! **flattened along the surface normal**: its rotation takes the local z axis to the
@@ -32,7 +32,7 @@ use super::preset::{CollidedAppearance, EffectPreset, FreezeRule};
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FreezeReason {
     /// It stopped moving by the effect's rule: it landed on something.
-    Settled,
+    Landed,
     /// It left the simulation box.
     LeftBox,
 }
@@ -53,7 +53,7 @@ pub fn freeze_test(rule: FreezeRule, threshold: f32, prev: Vec3, now: Vec3) -> O
         FreezeRule::Displacement => now.distance(prev) < threshold,
         FreezeRule::LeaveBoxOnly => false,
     };
-    settled.then_some(FreezeReason::Settled)
+    settled.then_some(FreezeReason::Landed)
 }
 
 /// A collided (static) weather Gaussian, in scene space.
@@ -105,11 +105,11 @@ mod tests {
         let blowing = (Vec3::new(0.3, 0.5, 0.5), Vec3::new(0.304, 0.5, 0.5));
         let snow = FreezeRule::VerticalDisplacement;
         assert_eq!(freeze_test(snow, t, falling.0, falling.1), None);
-        assert_eq!(freeze_test(snow, t, landed.0, landed.1), Some(FreezeReason::Settled));
+        assert_eq!(freeze_test(snow, t, landed.0, landed.1), Some(FreezeReason::Landed));
         // The reference's single rule would freeze blowing sand at once; the sand rule does not.
-        assert_eq!(freeze_test(snow, t, blowing.0, blowing.1), Some(FreezeReason::Settled));
+        assert_eq!(freeze_test(snow, t, blowing.0, blowing.1), Some(FreezeReason::Landed));
         assert_eq!(freeze_test(FreezeRule::Displacement, t, blowing.0, blowing.1), None);
-        assert_eq!(freeze_test(FreezeRule::Displacement, t, landed.0, landed.1), Some(FreezeReason::Settled));
+        assert_eq!(freeze_test(FreezeRule::Displacement, t, landed.0, landed.1), Some(FreezeReason::Landed));
         // Fog never freezes on contact, only on leaving the box.
         assert_eq!(freeze_test(FreezeRule::LeaveBoxOnly, t, landed.0, landed.0), None);
         let out = Vec3::new(1.01, 0.5, 0.5);

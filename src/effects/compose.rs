@@ -192,7 +192,7 @@ impl FrameComposer {
         self.collided.len()
     }
 
-    /// Drops the `n` oldest collided Gaussians (endless mode recycles settled particles; they
+    /// Drops the `n` oldest collided Gaussians (endless mode recycles collided particles; they
     /// are stored in the order their freeze events arrived). Returns how many were dropped.
     pub fn drop_oldest_collided(&mut self, n: usize) -> usize {
         let n = n.min(self.collided.len());

@@ -49,7 +49,7 @@ pub struct EffectPreset {
     pub frame_dt: f32,
     /// When a moving particle stops and becomes a collided one (reference §1.6).
     pub freeze: FreezeSettings,
-    /// Look of active (moving) and collided (settled) particles (reference §2, §6).
+    /// Look of active (moving) and collided (landed) particles (reference §2, §6).
     pub appearance: AppearanceSettings,
     /// What happens to collided particles (supplement §8.2, reference §2).
     pub collision: CollisionSettings,
@@ -200,15 +200,15 @@ pub struct EmitterSettings {
 /// The test that turns an active particle into a collided ("static") one, run once per frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum FreezeRule {
-    /// Frozen when |Δy| over one frame is below the threshold, or when the particle leaves
+    /// Landed when |Δy| over one frame is below the threshold, or when the particle leaves
     /// the box (y < 0, x or z outside [0, 1]). Reference `update_active_snow_particles`,
     /// which the reference driver uses for every effect; ours for snow and rain.
     VerticalDisplacement,
-    /// Frozen when the full displacement ‖Δx‖ over one frame is below the threshold, or when
+    /// Landed when the full displacement ‖Δx‖ over one frame is below the threshold, or when
     /// the particle leaves the box. Reference `update_active_sand_particles` (not called by
     /// the reference driver, under whose snow rule wind-driven sand freezes at once).
     Displacement,
-    /// Never frozen by motion; a particle that leaves the unit box is removed, never snapped
+    /// Never landed by motion; a particle that leaves the unit box is removed, never snapped
     /// or accumulated. Our reading of the reference's fog rule, whose own test
     /// (`x > thr or y < 0 or z > thr`) compares coordinates with a displacement threshold.
     LeaveBoxOnly,
@@ -244,7 +244,7 @@ pub struct FreezeSettings {
 pub struct AppearanceSettings {
     /// Moving particles.
     pub active: ActiveAppearance,
-    /// Particles that have collided (frozen) and were snapped onto the surface.
+    /// Particles that have collided (landed) and were snapped onto the surface.
     pub collided: CollidedAppearance,
     /// Extra Gaussians drawn near each moving particle (sand only in the reference).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -337,7 +337,7 @@ pub struct CloneSettings {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CollisionSettings {
-    /// Frozen particles are snapped to the closest mesh point (plus the surface offset) and
+    /// Collided particles are snapped to the closest mesh point (plus the surface offset) and
     /// stay drawn from the next frame on with the collided appearance (snow, sand; rain too,
     /// at zero opacity). False: they are dropped (fog).
     pub accumulate: bool,

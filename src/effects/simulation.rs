@@ -13,16 +13,16 @@
 //!    - a particle that **left the box** is removed. (The reference snaps it onto the mesh
 //!      like a landed one, which piles snow along whatever mesh edge is nearest to where it
 //!      flew out; we drop it instead.)
-//!    - a **settled** particle is snapped to the nearer of the collision mesh (closest point,
+//!    - a particle that **landed** (the freeze rule fired) is snapped to the nearer of the collision mesh (closest point,
 //!      pushed outside a closed mesh, + normal × `surface_offset`) and the ground plane,
-//!      frozen, and reported as a [`FreezeEvent`]. A particle that satisfies the rule but is
+//!      collided, and reported as a [`FreezeEvent`]. A particle that satisfies the rule but is
 //!      farther than [`MAX_SNAP_DISTANCE_CELLS`] cells from every surface has not landed (it
 //!      hovers at the apex of a gust) and stays active — unless it rests on the scene's
 //!      stationary Gaussians (static mass at its node, e.g. a scene simulated without a mesh),
 //!      where it freezes in place. A particle that came to rest on the bare ground plane
 //!      outside the scene's footprint has fallen past the scene (an object capture has no
 //!      ground of its own there) and is removed, not accumulated. Accumulating effects (snow,
-//!      sand) add the frozen particle's mass to the static grid, so later flakes pile up on
+//!      sand) add the collided particle's mass to the static grid, so later flakes pile up on
 //!      earlier ones; rain deposits into the wetness [`SurfaceGrid`] instead.
 //! 4. the wetness grid dries.
 //!
@@ -50,12 +50,12 @@ use crate::splat::Aabb;
 use crate::splat::GaussianCloud;
 
 /// A particle that meets its freeze rule farther than this many grid cells from every
-/// surface is still in the air (e.g. at the top of an upward gust) and is not frozen. Four
+/// surface is still in the air (e.g. at the top of an upward gust) and is not collided. Four
 /// cells is beyond the 3-cell reach of the quadratic B-spline stencil through which the
 /// scene's static mass slows particles, so anything stopped *by* a surface is within it.
 pub const MAX_SNAP_DISTANCE_CELLS: f32 = 4.0;
 
-/// A settled particle with no mesh or ground surface nearby counts as resting on the scene's
+/// A landed particle with no mesh or ground surface nearby counts as resting on the scene's
 /// Gaussians when the static mass at its grid node is at least this fraction of its own mass
 /// (one stationary Gaussian puts 0.125–0.42 of its mass on its nearest node, so this needs a
 /// few scene Gaussians around the particle: a surface, not a lone floater).
@@ -158,8 +158,8 @@ pub struct FrameOutcome {
 pub struct SimulationTotals {
     /// Particles emitted.
     pub emitted: u64,
-    /// Particles frozen onto a surface.
-    pub frozen: u64,
+    /// Particles that have collided: landed on a surface (freeze events so far).
+    pub collided: u64,
     /// Particles that left the box.
     pub removed: u64,
     /// Particle-substeps simulated (particles active when a frame starts × its substeps).
@@ -284,20 +284,20 @@ impl WeatherSimulation {
         &mut self.emitter
     }
 
-    /// Whether frozen particles of this effect stay in the static grid as obstacles
+    /// Whether collided particles of this effect stay in the static grid as obstacles
     /// (accumulating effects whose collided particles are visible: snow, sand).
     pub fn accumulates_mass(&self) -> bool {
         self.preset.collision.accumulate && self.preset.appearance.collided.opacity > 0.0
     }
 
-    /// Takes the static mass of earlier frozen particles back out of the grid (endless mode
+    /// Takes the static mass of earlier collided particles back out of the grid (endless mode
     /// recycles the oldest collided particles): the exact P2G weights that added each one at
     /// its snapped position are subtracted again, so the pile they formed stops being an
     /// obstacle. Events of effects that do not accumulate added no mass and remove none.
     /// Returns the mass removed, kg. The f32 sums leave a residue of the order of one ulp of
     /// the node masses (a few 1e-7 of them); the grid update treats a node whose total mass is
     /// not positive as empty.
-    pub fn release_frozen(&mut self, events: &[FreezeEvent]) -> f32 {
+    pub fn release_collided(&mut self, events: &[FreezeEvent]) -> f32 {
         if !self.accumulates_mass() {
             return 0.0;
         }
@@ -319,7 +319,7 @@ impl WeatherSimulation {
         let report = self.step_solver()?;
         let (freezes, left_box) = self.freeze_and_snap(f)?;
         let removed = left_box + report.left.len();
-        // Compact (drop frozen and departed particles); `prev` becomes this frame's end.
+        // Compact (drop collided and departed particles); `prev` becomes this frame's end.
         self.solver.remove_inactive();
         self.prev.clear();
         self.prev.extend_from_slice(self.solver.positions());
@@ -332,7 +332,7 @@ impl WeatherSimulation {
         });
 
         self.totals.emitted += emitted as u64;
-        self.totals.frozen += freezes.len() as u64;
+        self.totals.collided += freezes.len() as u64;
         self.totals.removed += removed as u64;
         self.totals.substeps += u64::from(report.substeps);
         self.totals.particle_substeps += entering * u64::from(report.substeps);
@@ -382,7 +382,7 @@ impl WeatherSimulation {
             }
             match freeze_test(rule, threshold, prev, now) {
                 Some(FreezeReason::LeftBox) => removed.push(i),
-                Some(FreezeReason::Settled) => candidates.push(i),
+                Some(FreezeReason::Landed) => candidates.push(i),
                 None => {}
             }
         }
@@ -420,7 +420,7 @@ impl WeatherSimulation {
         Ok((events, removed.len()))
     }
 
-    /// Where a settled particle at `x` (simulation units) lands, or `None` if it is too far
+    /// Where a landed particle at `x` (simulation units) lands, or `None` if it is too far
     /// from every surface to have landed.
     fn snap(&self, x: Vec3) -> Option<Snap> {
         let max = MAX_SNAP_DISTANCE_CELLS / self.preset.grid_resolution as f32;
@@ -448,8 +448,8 @@ impl WeatherSimulation {
             }
             _ => (ground_distance <= max).then(ground),
         };
-        // Without a nearby mesh surface, a particle that settled *on the scene's stationary
-        // Gaussians* (static mass at its node) has landed on the scene: frozen where it is.
+        // Without a nearby mesh surface, a particle that stopped *on the scene's stationary
+        // Gaussians* (static mass at its node) has landed on the scene: collided where it is.
         snapped.or_else(|| {
             (self.solver.static_mass().mass_near(x) >= RESTING_STATIC_MASS_FRACTION * self.particle_mass).then(|| {
                 let p = self.frame.to_scene(x);
@@ -485,7 +485,7 @@ impl WeatherSimulation {
     }
 }
 
-/// Where a frozen particle ends up (scene space).
+/// Where a collided particle ends up (scene space).
 #[derive(Debug, Clone, Copy)]
 struct Snap {
     /// The surface point.
@@ -546,15 +546,18 @@ mod tests {
         assert!(events.len() > 50, "only {} froze", events.len());
         let added = sim.solver().static_mass().total();
         let expected = events.len() as f64 * f64::from(sim.particle_mass);
-        assert!((added - expected).abs() < 1e-4 * expected, "static mass {added} vs {expected} for the frozen flakes");
+        assert!(
+            (added - expected).abs() < 1e-4 * expected,
+            "static mass {added} vs {expected} for the collided flakes"
+        );
         let (old, new) = events.split_at(events.len() / 2);
-        let removed = sim.release_frozen(old);
+        let removed = sim.release_collided(old);
         let want = old.len() as f32 * sim.particle_mass;
         assert!((removed - want).abs() < 1e-4 * want, "removed {removed}, want {want}");
         let left = sim.solver().static_mass().total();
         let want_left = new.len() as f64 * f64::from(sim.particle_mass);
         assert!((left - want_left).abs() < 1e-4 * expected, "left {left}, want {want_left}");
-        sim.release_frozen(new);
+        sim.release_collided(new);
         let residue = sim.solver().static_mass().mass().iter().fold(0f32, |m, &x| m.max(x.abs()));
         assert!(residue < 1e-5 * sim.particle_mass, "residue {residue} on a node after releasing every flake");
     }
@@ -564,7 +567,7 @@ mod tests {
         let (mut sim, events) = small_run("rainfall", 40);
         assert!(!events.is_empty() && !sim.accumulates_mass());
         assert_eq!(sim.solver().static_mass().total(), 0.0);
-        assert_eq!(sim.release_frozen(&events), 0.0);
+        assert_eq!(sim.release_collided(&events), 0.0);
         assert_eq!(sim.solver().static_mass().total(), 0.0);
     }
 }

@@ -2,7 +2,7 @@
 //! queries of the weather simulation, and the loader that reads glTF, PLY and OBJ meshes.
 //!
 //! **Closest point** follows Open3D's `RaycastingScene.compute_closest_points`, which the
-//! reference implementation snaps frozen particles with: the nearest point of the surface and
+//! reference implementation snaps collided particles with: the nearest point of the surface and
 //! the *face normal of the triangle it lies on*, `(b − a) × (c − a)` normalised, with no
 //! orientation fix (for a closed, outward-wound mesh it points out; for a badly wound mesh it
 //! may point in). Ties between equidistant triangles go to the lowest triangle index, so a

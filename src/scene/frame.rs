@@ -27,7 +27,7 @@
 //! of the grid's cells (51 of 64).
 //!
 //! **Centring on the bounds, not the mean.** The reference centres x and z on the mean of
-//! the points, so a lopsided scene pokes outside [0, 1] and its Gaussians there are frozen
+//! the points, so a lopsided scene pokes outside [0, 1] and its Gaussians there are collided
 //! or dropped at once. Centring the bounds' midpoint on 0.5 guarantees the chosen points lie
 //! in [0, 1] in x and z (their extent is at most `L`).
 //!

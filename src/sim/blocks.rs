@@ -27,7 +27,7 @@ pub const BLOCK: usize = 4;
 pub const LOCAL: usize = BLOCK + 2;
 /// Nodes in one local buffer.
 pub const LOCAL_NODES: usize = LOCAL * LOCAL * LOCAL;
-/// Particle key: not simulated (frozen, or not yet placed).
+/// Particle key: not simulated (collided, or not yet placed).
 pub const KEY_INACTIVE: u32 = u32::MAX;
 /// Particle key: its stencil left the grid during the last substep; to be reported.
 pub const KEY_LEFT: u32 = u32::MAX - 1;

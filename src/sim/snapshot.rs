@@ -3,7 +3,7 @@
 //! A [`SolverState`] is everything a later frame reads: the particle arrays (position,
 //! velocity, APIC `C`, deformation `F`, plastic `Jp`, Kirchhoff stress, the SVD warm start,
 //! material, active flag, id), the next id, and the static mass field (the scene and, for
-//! accumulating effects, the frozen particles' piles). The grid and the block bins are
+//! accumulating effects, the collided particles' piles). The grid and the block bins are
 //! rebuilt from the particles every substep, the P2G records are rebuilt after any change
 //! of the particle set (which every frame ends with), and each particle's block key is a
 //! function of its position, so none of them is stored. Restoring into a solver built with

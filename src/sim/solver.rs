@@ -256,7 +256,7 @@ impl MpmSolver {
         Ok(positions.iter().map(|&x| self.static_mass.add(x, mass)).sum())
     }
 
-    /// Adds `mass` kg of static mass at `position` (e.g. a frozen snow particle that should keep
+    /// Adds `mass` kg of static mass at `position` (e.g. a collided snow particle that should keep
     /// acting as an obstacle). Returns the mass that landed on the grid.
     pub fn add_static_mass_at(&mut self, position: Vec3, mass: f32) -> f32 {
         self.static_mass.add(position, mass)

@@ -151,10 +151,10 @@ pub fn run(args: &DemoArgs) -> Result<()> {
             p.advance(&composer);
         }
         sink.bar().set_message(format!(
-            "sim frame {}/{frames}, {} live, {} frozen",
+            "sim frame {}/{frames}, {} live, {} collided",
             f + 1,
             sim.live(),
-            sim.totals().frozen
+            sim.totals().collided
         ));
         if rendered.get(next) == Some(&f) {
             let cloud = match &playback {
@@ -173,10 +173,10 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     println!("== summary");
     println!("effect:     {stem} on {}", scene.name);
     println!(
-        "simulation: {frames} frames in {sim_secs:.1} s ({:.0} ms/frame): {} emitted, {} settled on surfaces, {} still falling, {} left the box",
+        "simulation: {frames} frames in {sim_secs:.1} s ({:.0} ms/frame): {} emitted, {} collided with surfaces, {} still falling, {} left the box",
         sim_secs * 1e3 / f64::from(frames),
         totals.emitted,
-        totals.frozen,
+        totals.collided,
         sim.live(),
         totals.removed
     );

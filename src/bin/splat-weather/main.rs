@@ -66,7 +66,7 @@ enum Command {
     /// Extract a collision mesh from a splat scene (depth maps → sparse TSDF → marching cubes)
     /// and write it as .glb or .ply.
     Mesh(mesh_cmd::MeshArgs),
-    /// Print per-frame counts, frozen totals and speeds of a .wtraj trajectory.
+    /// Print per-frame counts, collided totals and speeds of a .wtraj trajectory.
     SimStats {
         /// The trajectory file.
         file: PathBuf,

@@ -210,9 +210,9 @@ fn simulate(scene: &LoadedScene, args: &SimulateArgs, gpu: bool) -> Result<()> {
         }
         let totals = sim.totals();
         bar.set_message(format!(
-            "live {:>6} frozen {:>7} {:>2} substeps {:>6.1} ms/frame",
+            "live {:>6} collided {:>7} {:>2} substeps {:>6.1} ms/frame",
             sim.live(),
-            totals.frozen,
+            totals.collided,
             outcome.substeps,
             t.elapsed().as_secs_f64() * 1e3
         ));
@@ -226,11 +226,11 @@ fn simulate(scene: &LoadedScene, args: &SimulateArgs, gpu: bool) -> Result<()> {
     let ran = preset.frames - first;
     let resumed = if first > 0 { format!(" (resumed at frame {first})") } else { String::new() };
     println!(
-        "simulated {ran} frames{resumed} in {:.1} s ({:.1} ms/frame): {} emitted, {} frozen on surfaces, {} left the box, {} still moving",
+        "simulated {ran} frames{resumed} in {:.1} s ({:.1} ms/frame): {} emitted, {} collided with surfaces, {} left the box, {} still moving",
         sim_secs,
         sim_secs * 1e3 / f64::from(ran.max(1)),
         t.emitted,
-        t.frozen,
+        t.collided,
         t.removed,
         sim.live()
     );
@@ -263,20 +263,20 @@ pub fn sim_stats(file: &Path, every: usize) -> Result<()> {
         header.grid_resolution,
         header.scene_gaussians
     );
-    println!("{:>6} {:>8} {:>8} {:>8} {:>10} {:>10}", "frame", "time s", "live", "frozen", "mean |v|", "max |v|");
+    println!("{:>6} {:>8} {:>8} {:>8} {:>10} {:>10}", "frame", "time s", "live", "collided", "mean |v|", "max |v|");
     let every = every.max(1);
     for (k, f) in summary.frames.iter().enumerate() {
         if k % every == 0 || k + 1 == summary.frames.len() {
             println!(
                 "{:>6} {:>8.3} {:>8} {:>8} {:>10.4} {:>10.4}",
-                f.frame, f.time, f.live, f.frozen_total, f.mean_speed, f.max_speed
+                f.frame, f.time, f.live, f.collided_total, f.mean_speed, f.max_speed
             );
         }
     }
     println!(
-        "totals: {} frames, {} frozen, peak {} live, mean speed {:.4}, max speed {:.4} (scene units/s)",
+        "totals: {} frames, {} collided, peak {} live, mean speed {:.4}, max speed {:.4} (scene units/s)",
         summary.frames.len(),
-        summary.total_frozen,
+        summary.total_collided,
         summary.peak_live,
         summary.mean_speed,
         summary.max_speed

@@ -150,7 +150,7 @@ fn encode_state(e: &mut Encoder, s: &SimulationState) -> Result<(), TrajectoryEr
     vec3s(e, &s.prev);
     e.u32(s.frame_index);
     let t = &s.totals;
-    [t.emitted, t.frozen, t.removed, t.particle_substeps, t.substeps].into_iter().for_each(|v| e.u64(v));
+    [t.emitted, t.collided, t.removed, t.particle_substeps, t.substeps].into_iter().for_each(|v| e.u64(v));
     Ok(())
 }
 
@@ -245,7 +245,7 @@ fn decode_state(d: &mut Decoder<'_>) -> Result<SimulationState, TrajectoryError>
         *v = d.u64("totals")?;
     }
     let totals =
-        SimulationTotals { emitted: t[0], frozen: t[1], removed: t[2], particle_substeps: t[3], substeps: t[4] };
+        SimulationTotals { emitted: t[0], collided: t[1], removed: t[2], particle_substeps: t[3], substeps: t[4] };
     Ok(SimulationState { solver, emitter, surface, prev, frame_index, totals })
 }
 

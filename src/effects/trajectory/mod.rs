@@ -44,7 +44,7 @@
 //!   n × f32×3 position                   scene space
 //!   n × f32×3 velocity                   scene units per second
 //!   n × f32×4 rotation                   quaternion, scene space
-//!   u32 m                                particles frozen this frame
+//!   u32 m                                particles that landed this frame
 //!   m × (u32 id, f32×3 position, f32×3 normal, u32 frame)
 //!                                        position snapped to the surface (scene space),
 //!                                        unit surface normal, frame it froze in

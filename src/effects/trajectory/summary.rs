@@ -15,9 +15,9 @@ pub struct FrameStats {
     /// Active (moving) particles.
     pub live: u64,
     /// Particles that froze this frame.
-    pub frozen: u64,
-    /// Particles frozen up to and including this frame.
-    pub frozen_total: u64,
+    pub collided: u64,
+    /// Particles collided up to and including this frame.
+    pub collided_total: u64,
     /// Mean speed of the active particles (0 when there are none), scene units / s.
     pub mean_speed: f32,
     /// Largest speed of the active particles, scene units / s.
@@ -29,8 +29,8 @@ pub struct FrameStats {
 pub struct TrajectorySummary {
     /// One entry per frame record, in file order.
     pub frames: Vec<FrameStats>,
-    /// Particles frozen over the run.
-    pub total_frozen: u64,
+    /// Particles collided over the run.
+    pub total_collided: u64,
     /// Most active particles in any frame.
     pub peak_live: u64,
     /// Largest speed in any frame, scene units / s.
@@ -47,8 +47,8 @@ impl TrajectorySummary {
         let speeds = frame.velocities.iter().map(|v| f64::from(v.length()));
         let (sum, max) = speeds.fold((0.0f64, 0.0f64), |(s, m), v| (s + v, m.max(v)));
         let live = frame.velocities.len() as u64;
-        let frozen = frame.freezes.len() as u64;
-        self.total_frozen += frozen;
+        let collided = frame.freezes.len() as u64;
+        self.total_collided += collided;
         self.peak_live = self.peak_live.max(live);
         self.max_speed = self.max_speed.max(max as f32);
         self.speed_sum += sum;
@@ -59,8 +59,8 @@ impl TrajectorySummary {
             frame: frame.frame,
             time: frame.time,
             live,
-            frozen,
-            frozen_total: self.total_frozen,
+            collided,
+            collided_total: self.total_collided,
             mean_speed: if live == 0 { 0.0 } else { (sum / live as f64) as f32 },
             max_speed: max as f32,
         });
@@ -73,21 +73,21 @@ impl fmt::Display for TrajectorySummary {
         writeln!(
             f,
             "{:>6} {:>9} {:>9} {:>8} {:>10} {:>10} {:>10}",
-            "frame", "time s", "live", "frozen", "frozen Σ", "mean v", "max v"
+            "frame", "time s", "live", "collided", "collided Σ", "mean v", "max v"
         )?;
         for s in &self.frames {
             writeln!(
                 f,
                 "{:>6} {:>9.4} {:>9} {:>8} {:>10} {:>10.4} {:>10.4}",
-                s.frame, s.time, s.live, s.frozen, s.frozen_total, s.mean_speed, s.max_speed
+                s.frame, s.time, s.live, s.collided, s.collided_total, s.mean_speed, s.max_speed
             )?;
         }
         write!(
             f,
-            "{} frames, peak live {}, frozen {}, mean speed {:.4}, max speed {:.4} (scene units/s)",
+            "{} frames, peak live {}, collided {}, mean speed {:.4}, max speed {:.4} (scene units/s)",
             self.frames.len(),
             self.peak_live,
-            self.total_frozen,
+            self.total_collided,
             self.mean_speed,
             self.max_speed
         )

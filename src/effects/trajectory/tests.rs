@@ -110,7 +110,7 @@ fn stream_round_trip_with_summary() {
     assert_eq!(r.next_frame().unwrap(), None);
     assert_eq!(r.next_frame().unwrap(), None);
     let s = r.summary();
-    assert_eq!((s.frames.len(), s.total_frozen, s.peak_live), (3, 3, 2));
+    assert_eq!((s.frames.len(), s.total_collided, s.peak_live), (3, 3, 2));
     // Velocities are quantised to 2⁻¹² box units/s (the header's box is 0.4 scene units).
     assert!((s.max_speed - 5.0).abs() < 1e-3, "{}", s.max_speed);
     assert!((s.frames[0].mean_speed - 2.5).abs() < 1e-3, "{}", s.frames[0].mean_speed);

@@ -17,7 +17,7 @@
 //! 3. **publish** (`Update`, [`WeatherSystems::Publish`]): after a step, the composer's
 //!    Gaussians go into the [`DynamicSplats`] of a child entity ([`WeatherParticles`]); the
 //!    render side uploads them through change detection. [`WeatherStats`] on the effect
-//!    entity reports live and frozen particles, drawn Gaussians and the simulation's
+//!    entity reports live and collided particles, drawn Gaussians and the simulation's
 //!    milliseconds per step.
 //!
 //! **Coordinates**: the scene's Gaussians, the mesh and the weather are in the effect
@@ -179,8 +179,8 @@ pub struct WeatherStats {
     pub frame: u32,
     /// Particles moving now.
     pub live: usize,
-    /// Particles frozen onto a surface since the last build.
-    pub frozen: u64,
+    /// Particles that collided with a surface since the last build (drawn or recycled).
+    pub collided_total: u64,
     /// Particles emitted since the last build.
     pub emitted: u64,
     /// Collided Gaussians drawn now.

@@ -12,7 +12,7 @@
 //! 2. if `per · (live + batch) + collided > budget`, the oldest collided particles are
 //!    recycled: dropped from the drawn set ([`FrameComposer::drop_oldest_collided`]) and
 //!    their static mass is taken back out of the grid
-//!    ([`WeatherSimulation::release_frozen`]), so the pile they formed stops being an
+//!    ([`WeatherSimulation::release_collided`]), so the pile they formed stops being an
 //!    obstacle. [`RECYCLE_SLACK_DIVISOR`] sets how far below the budget it recycles to.
 //!
 //! The frame then can only lower the count (a freeze turns `per` moving Gaussians into at
@@ -39,7 +39,7 @@ use crate::splat::GaussianCloud;
 pub const RECYCLE_SLACK_DIVISOR: usize = 8;
 
 /// Share of the budget that moving particles may fill when collided ones are drawn too: half,
-/// so a budget too small for the falling snow still leaves half of it to the settled snow
+/// so a budget too small for the falling snow still leaves half of it to the collided snow
 /// (with the reference snowfall — ~500 flakes per frame falling ~85 frames — the moving ones
 /// need ~42k, below half of [`super::DEFAULT_PARTICLE_BUDGET`]).
 pub const MOVING_SHARE_WHEN_ACCUMULATING: f32 = 0.5;
@@ -188,7 +188,7 @@ impl WeatherRun {
         }
         let keep = room.saturating_sub(budget / RECYCLE_SLACK_DIVISOR);
         let dropped: Vec<FreezeEvent> = self.collided.drain(..self.collided.len() - keep).collect();
-        self.sim.release_frozen(&dropped);
+        self.sim.release_collided(&dropped);
         self.recycled += dropped.len() as u64;
         self.composer.drop_oldest_collided(dropped.len());
         if let Some(p) = self.playback.as_mut() {

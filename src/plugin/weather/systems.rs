@@ -527,7 +527,7 @@ pub(super) fn step_effects(
                 stats.sim_ms = ms;
                 stats.frame = run.frames_done();
                 stats.live = run.live();
-                stats.frozen = totals.frozen;
+                stats.collided_total = totals.collided;
                 stats.emitted = totals.emitted;
                 stats.collided = run.collided_drawn();
                 stats.recycled = run.recycled();

@@ -19,8 +19,8 @@
 
 use glam::{Mat3, Quat, Vec3};
 
-use super::json::CameraError;
 use super::Camera;
+use super::json::CameraError;
 use crate::rng::SplitMix64;
 use crate::splat::Aabb;
 

@@ -8,7 +8,7 @@
 //! momentum unit  u_q = m_p · 1 m/s / 2²¹    range ±2¹⁰ = 1024 m_p·m/s per node
 //! ```
 //!
-//! A node's weights from one particle sum to at most 1 and a settled pile holds a few
+//! A node's weights from one particle sum to at most 1 and a collided pile holds a few
 //! particles per cell, so 512 masses is two orders of magnitude of headroom; 1024 m_p·m/s
 //! holds, e.g., 50 particles' worth of mass at 20 m/s, ten times the presets' fastest rain.
 //! The P2G sums are exact integers, so the only error is the rounding of each term, at most
