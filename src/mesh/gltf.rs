@@ -66,6 +66,31 @@ impl Ctx<'_> {
     }
 }
 
+/// Refuses a primitive whose attribute, index or morph-target accessor does not exist.
+/// gltf-json 1.4's validation indexes the POSITION accessor before it checks that the index is
+/// in range, so an out-of-range one would panic inside `Document::from_json` (found by
+/// `tests/fuzz_readers.rs`; regression input `tests/fixtures/fuzz/gltf/`).
+fn check_primitive_accessors(root: &gltf::json::Root, ctx: &Ctx<'_>) -> Result<(), CollisionMeshError> {
+    let count = root.accessors.len();
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for (p, primitive) in mesh.primitives.iter().enumerate() {
+            let targets = primitive.targets.iter().flatten().flat_map(|t| [&t.positions, &t.normals, &t.tangents]);
+            let indices = primitive
+                .attributes
+                .values()
+                .chain(primitive.indices.as_ref())
+                .chain(targets.flatten())
+                .map(|i| i.value());
+            if let Some(bad) = indices.into_iter().find(|&i| i >= count) {
+                return Err(ctx.err(format!(
+                    "meshes[{m}].primitives[{p}] uses accessor {bad}, but the file has {count} accessors"
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Parses a `.glb` (starts with `glTF`) or `.gltf` (JSON) file's bytes; `file` names it in
 /// errors and `base_dir` is where relative buffer URIs are looked up (`None`: refused).
 pub fn parse_gltf(bytes: &[u8], file: &str, base_dir: Option<&Path>) -> Result<LoadedMesh, CollisionMeshError> {
@@ -79,6 +104,7 @@ pub fn parse_gltf(bytes: &[u8], file: &str, base_dir: Option<&Path>) -> Result<L
     }
     // Other required extensions (materials, lights, texture transforms) do not touch geometry.
     root.extensions_required.clear();
+    check_primitive_accessors(&root, &ctx)?;
     let doc = gltf::Document::from_json(root).map_err(|e| ctx.err(e.to_string()))?;
     let buffers = doc.buffers().map(|b| load_buffer(&b, bin, base_dir, &ctx)).collect::<Result<Vec<_>, _>>()?;
     let mut scene =
@@ -547,5 +573,14 @@ mod tests {
         assert_eq!(dropped, 2, "the two joint triangles repeat vertex 3");
         assert_eq!(assemble(&[0, 1, 2, 3], Mode::TriangleFan).0, vec![[1, 2, 0], [2, 3, 0]]);
         assert_eq!(assemble(&[0, 1, 2, 3], Mode::Triangles), (vec![[0, 1, 2]], 1));
+    }
+
+    #[test]
+    fn a_primitive_naming_a_missing_accessor_is_an_error_not_a_panic() {
+        let json =
+            br#"{"asset":{"version":"2.0"},"meshes":[{"primitives":[{"attributes":{"POSITION":0},"indices":3}]}]}"#;
+        let e = parse_gltf(json, "bad.gltf", None).expect_err("no accessors");
+        let msg = e.to_string();
+        assert!(msg.contains("bad.gltf") && msg.contains("meshes[0].primitives[0] uses accessor"), "{msg}");
     }
 }
