@@ -9,7 +9,7 @@
 //!
 //! | module | stage |
 //! |---|---|
-//! | [`hash`], [`rng`], [`svd`] | basics every stage may use: FNV-1a content hashes, the seeded generator, the robust 3 × 3 SVD |
+//! | [`hash`], [`rng`], [`svd`], [`limits`] | basics every stage may use: FNV-1a content hashes, the seeded generator, the robust 3 × 3 SVD, the memory limit jobs plan with |
 //! | [`splat`] | Gaussian data and the file formats users have (INRIA PLY, compressed PLY, `.splat`, `.spz`) |
 //! | [`scene`] | ground-plane fit, the scene ↔ simulation-box frame, cameras |
 //! | [`mesh`] | collision meshes: the triangle mesh and shapes, loaders and writers, BVH queries |
@@ -26,6 +26,7 @@
 //! `cargo test --no-default-features` checks them without compiling the engine.
 
 pub mod hash;
+pub mod limits;
 pub mod rng;
 pub mod svd;
 

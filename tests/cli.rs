@@ -301,3 +301,45 @@ fn render_views_writes_one_image_per_camera_named_by_img_name() {
     let args = render(&f, &[]);
     assert!(fails(&args.iter().map(String::as_str).collect::<Vec<_>>()).contains("appears twice"));
 }
+
+fn with_limit(limit: &str, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_splat-weather"))
+        .env("SPLAT_WEATHER_MEMORY_LIMIT", limit)
+        .args(args)
+        .output()
+        .expect("run splat-weather")
+}
+
+#[test]
+fn jobs_over_the_memory_limit_are_refused_with_the_estimate_and_the_limit() {
+    // A render: refused before its first frame.
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = dir.path().join("frames");
+    let r = with_limit("64M", &["render", "--size", "4096x4096", "--out", out.to_str().expect("utf-8")]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success(), "a 4096² render ran in 64 MiB");
+    assert!(
+        err.contains("4096 × 4096 render")
+            && err.contains("over the limit of 64.0 MiB (from SPLAT_WEATHER_MEMORY_LIMIT)"),
+        "{err}"
+    );
+    assert!(!out.join("frame_0000.png").exists(), "nothing was rendered");
+    // A simulation: refused at the frame whose emission would pass the limit.
+    let traj = dir.path().join("run.wtraj");
+    let r = with_limit("8M", &["simulate", "--frames", "120", "--out", traj.to_str().expect("utf-8")]);
+    let (out_text, err) = (String::from_utf8_lossy(&r.stdout), String::from_utf8_lossy(&r.stderr));
+    assert!(!r.status.success(), "the run fit in 8 MiB: {out_text}");
+    assert!(out_text.contains("memory:   up to"), "{out_text}");
+    assert!(err.contains("particles on a 64³ grid needs about") && err.contains("limit of 8.0 MiB"), "{err}");
+    assert!(!traj.exists(), "no trajectory at the destination");
+    // A scene: refused before its Gaussians are allocated.
+    if let Some(fox) = common::testdata("splats/fox.ply") {
+        let r = with_limit("1M", &["info", fox.to_str().expect("utf-8")]);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(!r.status.success());
+        assert!(
+            err.contains("fox.ply") && err.contains("50,000 Gaussians of SH degree 0 needs about 2.7 MiB"),
+            "{err}"
+        );
+    }
+}

@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 /// The layers, lowest first; modules in one layer may use each other.
 const LAYERS: &[&[&str]] = &[
     // `wgsl_consts` (test-only) reads constants out of the shaders for the stages' tests.
-    &["hash", "rng", "svd", "wgsl_consts"],
+    &["hash", "limits", "rng", "svd", "wgsl_consts"],
     &["splat"],
     &["scene"],
     &["mesh"],

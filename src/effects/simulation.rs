@@ -78,6 +78,9 @@ pub enum SimulationError {
     /// The setup is inconsistent.
     #[error("simulation setup: {0}")]
     Setup(String),
+    /// The run would need more memory than the limit ([`crate::limits`]).
+    #[error(transparent)]
+    OverBudget(#[from] crate::limits::OverBudget),
     /// The GPU solver failed.
     #[cfg(feature = "gpu")]
     #[error("{0}")]
@@ -183,16 +186,57 @@ pub struct WeatherSimulation {
     prev: Vec<Vec3>,
     frame_index: u32,
     totals: SimulationTotals,
+    /// The most particles the memory limit allows the solver to hold ([`Self::plan_particles`]).
+    max_particles: usize,
+    /// The limit it was computed from.
+    limit: crate::limits::MemoryLimit,
     /// The GPU solver the frames run on, if any ([`WeatherSimulation::use_gpu`]).
     #[cfg(feature = "gpu")]
     gpu: Option<crate::sim::gpu::GpuSolver>,
 }
 
+/// Heap bytes per particle the driver adds to the solver's ([`crate::sim::BYTES_PER_PARTICLE`]):
+/// the previous position (12), the frame record (id, position, velocity, rotation: 44) and the
+/// trajectory encoder's copy of it (44).
+pub const DRIVER_BYTES_PER_PARTICLE: u64 = 100;
+
 impl WeatherSimulation {
+    /// Refuses, up front, a run on an `n`³ grid that would hold `particles` particles beyond
+    /// `limit` (the solver's grid and particles and the driver's per-particle copies).
+    pub fn plan_particles(
+        n: u32,
+        particles: usize,
+        limit: crate::limits::MemoryLimit,
+    ) -> Result<(), crate::limits::OverBudget> {
+        let estimate = crate::sim::solver_bytes(n as usize, particles)
+            .saturating_add((particles as u64).saturating_mul(DRIVER_BYTES_PER_PARTICLE));
+        let what = || format!("holding {} particles on a {n}³ grid", crate::limits::grouped(particles as u64));
+        crate::limits::check(what, estimate, limit)
+    }
+
+    /// The most particles the memory limit lets this run hold at once.
+    pub fn max_particles(&self) -> usize {
+        self.max_particles
+    }
+
+    /// The memory limit the run plans with (read at setup).
+    pub fn memory_limit(&self) -> crate::limits::MemoryLimit {
+        self.limit
+    }
+
     /// Sets up the solver (materials, static scene mass, ground plane) and the emitter.
     pub fn new(setup: SimulationSetup<'_>) -> Result<Self, SimulationError> {
         let preset = setup.preset.clone();
         let frame = setup.frame;
+        let limit = crate::limits::memory_limit();
+        Self::plan_particles(preset.grid_resolution, 0, limit)?;
+        if let Some(w) = &preset.collision.wetness {
+            let cells = u64::from(w.resolution).pow(3);
+            crate::limits::check(|| format!("a {}³ surface grid", w.resolution), cells * 4, limit)?;
+        }
+        let per = crate::sim::BYTES_PER_PARTICLE + DRIVER_BYTES_PER_PARTICLE;
+        let grid = crate::sim::solver_bytes(preset.grid_resolution as usize, 0);
+        let max_particles = usize::try_from(limit.bytes.saturating_sub(grid) / per).unwrap_or(usize::MAX);
         let config = SolverConfig {
             resolution: preset.grid_resolution as usize,
             gravity: preset.gravity,
@@ -227,6 +271,8 @@ impl WeatherSimulation {
             prev: Vec::new(),
             frame_index: 0,
             totals: SimulationTotals::default(),
+            max_particles,
+            limit,
             #[cfg(feature = "gpu")]
             gpu: None,
         })
@@ -351,6 +397,10 @@ impl WeatherSimulation {
         let mut batch = self.emitter.batch(f);
         if batch.is_empty() {
             return Ok(0);
+        }
+        let holding = self.solver.len() + batch.len();
+        if holding > self.max_particles {
+            Self::plan_particles(self.preset.grid_resolution, holding, self.limit)?;
         }
         if let Some(mesh) = &self.mesh {
             let frame = self.frame;

@@ -153,6 +153,32 @@ pub fn render(cloud: &GaussianCloud, camera: &Camera, options: &RenderOptions) -
     out
 }
 
+/// Heap bytes per pixel of a [`render`]: the tiles' colour, alpha and two depths (24), the
+/// assembled output's (24) and each 16 × 16 tile's buffer headers (under 1).
+pub const BYTES_PER_PIXEL: u64 = 49;
+/// Heap bytes per Gaussian of a [`render`]: its projection (48), footprint and tile rectangle
+/// (60) and its tile-list entries (4 each), with room for ~12 tiles per splat — measured on the
+/// demo scene at 4096² by `tests/resource_bounds.rs`; a view whose splats cover far more of the
+/// image each (a close-up) needs more.
+pub const BYTES_PER_GAUSSIAN: u64 = 160;
+
+/// Estimated heap of a [`render`] of `gaussians` Gaussians at `width × height`.
+pub fn estimate_bytes(gaussians: usize, width: u32, height: u32) -> u64 {
+    let pixels = u64::from(width) * u64::from(height);
+    pixels.saturating_mul(BYTES_PER_PIXEL).saturating_add((gaussians as u64).saturating_mul(BYTES_PER_GAUSSIAN))
+}
+
+/// Refuses, before anything is allocated, a render whose [`estimate_bytes`] exceeds `limit`.
+pub fn plan_render(
+    gaussians: usize,
+    width: u32,
+    height: u32,
+    limit: crate::limits::MemoryLimit,
+) -> Result<(), crate::limits::OverBudget> {
+    let what = || format!("a {width} × {height} render of {} Gaussians", crate::limits::grouped(gaussians as u64));
+    crate::limits::check(what, estimate_bytes(gaussians, width, height), limit)
+}
+
 /// How many leading Gaussians have an entry in every array of `cloud`.
 pub(crate) fn complete_gaussians(cloud: &GaussianCloud) -> usize {
     let rest = cloud.rest_coeffs();

@@ -17,6 +17,7 @@
 //! | [`grid`] | the grid, its boundary conditions and the stationary mass field |
 //! | [`blocks`] | particle binning and the parallel P2G scatter/gather |
 //! | [`solver`] | [`MpmSolver`]: substeps, CFL time step, particle management |
+//! | [`memory`] | bytes per node and per particle, for the up-front memory checks |
 //! | [`snapshot`] | [`SolverState`]: the state between frames, for checkpoints |
 //!
 //! ```
@@ -38,6 +39,7 @@ pub mod gpu;
 pub mod grid;
 pub mod kernel;
 pub mod material;
+pub mod memory;
 mod particles;
 pub mod snapshot;
 pub mod solver;
@@ -47,6 +49,7 @@ mod tests;
 
 pub use grid::{BOUNDARY_CELLS, DEFAULT_RESOLUTION, Grid, StaticMass};
 pub use material::{MaterialKind, MaterialParams, MaterialSpec};
+pub use memory::{BYTES_PER_NODE, BYTES_PER_PARTICLE, solver_bytes};
 pub use particles::MaterialId;
 pub use snapshot::SolverState;
 pub use solver::{CFL, FrameReport, MpmSolver, SolverConfig};

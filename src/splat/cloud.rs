@@ -179,6 +179,13 @@ impl GaussianCloud {
         }
     }
 
+    /// Heap bytes of `n` Gaussians of `sh_degree`: 56 per Gaussian (position, log-scale,
+    /// rotation, opacity, DC colour) plus 12 per rest coefficient (45 floats at degree 3).
+    pub fn bytes_for(sh_degree: u8, n: usize) -> u64 {
+        let per = 3 * 4 + 3 * 4 + 4 * 4 + 4 + 3 * 4 + 12 * sh_rest_coeffs(sh_degree) as u64;
+        (n as u64).saturating_mul(per)
+    }
+
     /// Number of Gaussians.
     pub fn len(&self) -> usize {
         self.positions.len()

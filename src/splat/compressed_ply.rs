@@ -117,6 +117,7 @@ pub fn decode(bytes: &[u8]) -> Result<Decoded, DecodeError> {
         ));
     }
     let plan = plan(bytes, &header)?;
+    super::plan_cloud(FORMAT, plan.sh.as_ref().map_or(0, |s| s.degree), plan.count, 0)?;
     let chunks = read_chunks(&plan);
     let cloud = decode_vertices(&plan, &chunks);
     let detail = format!(

@@ -72,6 +72,7 @@ fn record_is_plausible(r: &[u8; BYTES_PER_SPLAT]) -> bool {
 pub fn decode(bytes: &[u8]) -> Result<Decoded, DecodeError> {
     check_length(bytes.len())?;
     let (records, _) = bytes.as_chunks::<BYTES_PER_SPLAT>();
+    super::plan_cloud(SplatFormat::Splat, 0, records.len(), 0)?;
     let mut cloud = GaussianCloud::with_capacity(0, records.len());
     for r in records {
         let dc = Vec3::new(color_to_dc(r[24]), color_to_dc(r[25]), color_to_dc(r[26]));

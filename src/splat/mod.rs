@@ -162,6 +162,22 @@ fn describe_unknown(bytes: &[u8]) -> String {
     format!("{} bytes starting with {head}", bytes.len())
 }
 
+/// Checks, before a decoder allocates, that `count` Gaussians of `sh_degree` fit in the
+/// memory limit ([`crate::limits`]): the cloud ([`GaussianCloud::bytes_for`]) plus
+/// `transient_per_gaussian` bytes a decoder holds beside it (an SPZ's decompressed streams).
+pub(crate) fn plan_cloud(
+    format: SplatFormat,
+    sh_degree: u8,
+    count: usize,
+    transient_per_gaussian: u64,
+) -> Result<(), DecodeError> {
+    use crate::limits::{check, grouped, memory_limit};
+    let estimate = GaussianCloud::bytes_for(sh_degree, count)
+        .saturating_add((count as u64).saturating_mul(transient_per_gaussian));
+    check(|| format!("{} Gaussians of SH degree {sh_degree}", grouped(count as u64)), estimate, memory_limit())
+        .map_err(|e| DecodeError::field(format, "count", e.to_string()))
+}
+
 /// Reads and decodes a splat file of any supported format.
 pub fn read_splat_file(path: impl AsRef<Path>, options: LoadOptions) -> Result<LoadedCloud, SplatError> {
     let path = path.as_ref();

@@ -118,9 +118,7 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            // One line: the chain of causes joined.
-            let msg: Vec<String> = e.chain().map(|c| c.to_string()).collect();
-            eprintln!("error: {}", msg.join(": "));
+            eprintln!("error: {}", one_line(&e));
             ExitCode::FAILURE
         }
     }
@@ -363,6 +361,18 @@ pub fn load_scene(scene: Option<&Path>, mesh: &MeshChoice, up: Option<&str>) -> 
     let wetness_bounds = mesh.as_ref().map(CollisionMesh::bounds);
     let cameras = scene.and_then(cameras_beside);
     Ok(LoadedScene { cloud, mesh, mesh_source, name, prepared, orbit, wetness_bounds, cameras })
+}
+
+/// An error and its causes on one line, joined by `: `; a cause whose text its error's
+/// message already holds (an error that prints its source) is not repeated.
+fn one_line(e: &anyhow::Error) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    for cause in e.chain().map(|c| c.to_string()) {
+        if !parts.last().is_some_and(|last| last.contains(&cause)) {
+            parts.push(cause);
+        }
+    }
+    parts.join(": ")
 }
 
 /// Creates the folder an output file goes into.

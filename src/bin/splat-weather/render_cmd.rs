@@ -13,7 +13,8 @@ use bevy_splat_weather::effects::compose::FrameComposer;
 use bevy_splat_weather::effects::trajectory::{TrajectoryHeader, TrajectoryReader};
 use bevy_splat_weather::glam::Vec3;
 use bevy_splat_weather::hash::hex;
-use bevy_splat_weather::render::{GifWriter, RenderOptions, parse_image_size, render, write_png};
+use bevy_splat_weather::limits::{MemoryLimit, memory_limit};
+use bevy_splat_weather::render::{GifWriter, RenderOptions, parse_image_size, plan_render, render, write_png};
 use bevy_splat_weather::scene::camera::EyeOrbit;
 use bevy_splat_weather::scene::camera::json::{NamedCamera, read_cameras, write_cameras};
 use bevy_splat_weather::scene::camera::path::CameraPath;
@@ -353,6 +354,8 @@ pub struct FrameSink {
     max_gaussians: usize,
     /// The camera of every frame written, for `cameras.json`.
     cameras: Vec<NamedCamera>,
+    /// What a frame's render may plan to allocate (read once the scene is loaded).
+    limit: MemoryLimit,
 }
 
 impl FrameSink {
@@ -390,6 +393,7 @@ impl FrameSink {
             raster_secs: 0.0,
             max_gaussians: 0,
             cameras: Vec::new(),
+            limit: memory_limit(),
         })
     }
 
@@ -401,6 +405,7 @@ impl FrameSink {
     /// Render one frame and write `frame_<index>.png`.
     pub fn render_frame(&mut self, cloud: &GaussianCloud, camera: &Camera, index: u32) -> Result<()> {
         self.max_gaussians = self.max_gaussians.max(cloud.len());
+        plan_render(cloud.len(), self.width, self.height, self.limit)?;
         let t = Instant::now();
         let camera = camera.resized(self.width, self.height);
         let image = render(cloud, &camera, &self.options);

@@ -62,7 +62,9 @@ pub fn render_views(
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let mut raster_secs = 0.0;
+    let limit = bevy_splat_weather::limits::memory_limit();
     for c in &cameras {
+        bevy_splat_weather::render::plan_render(cloud.len(), c.camera.width, c.camera.height, limit)?;
         let t = Instant::now();
         let image = render(cloud, &c.camera, options);
         raster_secs += t.elapsed().as_secs_f64();

@@ -167,6 +167,11 @@ fn simulate(scene: &LoadedScene, args: &SimulateArgs, gpu: bool) -> Result<()> {
     );
     let mut sim = new_simulation(scene, &preset, seed)?;
     println!("emission: {}", emission_line(&preset, &sim));
+    println!(
+        "memory:   up to {} particles at once, within {}",
+        bevy_splat_weather::limits::grouped(sim.max_particles() as u64),
+        sim.memory_limit()
+    );
     let header = run_header(scene, &sim, &preset, seed);
     ensure_parent(out)?;
     let inputs = inputs_key(scene, gpu);
@@ -193,7 +198,7 @@ fn simulate(scene: &LoadedScene, args: &SimulateArgs, gpu: bool) -> Result<()> {
     let sim_started = Instant::now();
     let mut checkpointed = (every > 0).then_some(first);
     let resumable = |e: anyhow::Error, at: Option<u32>| match at {
-        Some(frame) if frame > 0 => e.context(format!("the run can continue from frame {frame} with --resume")),
+        Some(frame) if frame > 0 => anyhow::anyhow!("{e:#}; the run can continue from frame {frame} with --resume"),
         _ => e,
     };
     while sim.frame_index() < preset.frames {

@@ -36,6 +36,7 @@ pub(super) fn decode_ascii(
             format!("header declares {n} vertices but the {}-byte ASCII body can hold at most {bound}", body.len()),
         ));
     }
+    crate::splat::plan_cloud(FORMAT, map.degree, n, 0)?;
     let rest = map.rest();
     let mut cloud = GaussianCloud::with_capacity(map.degree, n);
     let mut values = vec![0.0f32; nprops];

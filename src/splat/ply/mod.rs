@@ -105,6 +105,8 @@ pub fn decode(bytes: &[u8]) -> Result<Decoded, DecodeError> {
         enc => {
             let ranges = header.binary_layout(bytes.len(), vertex_index, FORMAT)?;
             let body = &bytes[ranges[vertex_index].clone()];
+            // The count is bounded by the file by now; the memory limit comes next.
+            super::plan_cloud(FORMAT, map.degree, usize::try_from(vertex.count).unwrap_or(usize::MAX), 0)?;
             decode_binary(body, vertex, &map, enc == PlyEncoding::BinaryBigEndian)
         }
     };

@@ -239,7 +239,9 @@ impl Layout {
         })()
         .ok_or_else(|| err("numPoints", format!("{points} Gaussians overflow this platform's address space")))?;
         let layout = Self { sizes };
-        layout.total()?;
+        // Beside the cloud the decoder holds the decompressed streams.
+        let per_point = (layout.total()? / points.max(1)) as u64;
+        crate::splat::plan_cloud(SplatFormat::Spz, sh_degree, points, per_point)?;
         Ok(layout)
     }
 
