@@ -313,3 +313,4 @@ fn wtraj() {
 fn checkpoint() {
     fuzz("checkpoint", seeds::checkpoint);
 }
+

@@ -43,6 +43,8 @@ pub const POSITION_STEP: f64 = 1.0 / 32768.0;
 pub const VELOCITY_STEP: f64 = 1.0 / 4096.0;
 /// Most particles one frame may declare (8× the reference solver's capacity of 2²¹).
 pub const MAX_FRAME_PARTICLES: u32 = 1 << 24;
+/// Smallest stream one particle can take: a 1-byte id gap and six 1-byte residuals.
+const MIN_STREAM_BYTES_PER_PARTICLE: u64 = 7;
 /// Largest stream one particle can need: a 5-byte id gap, six 5-byte residuals, 16 bytes of
 /// rotation.
 pub const MAX_STREAM_BYTES_PER_PARTICLE: u64 = 5 + 6 * 5 + 16;
@@ -304,6 +306,11 @@ pub(crate) fn decode_particles(
                 return Err(bad(format!("decompresses past the {limit} bytes {n} particles can need")));
             }
             let short = || bad(format!("the stream ends before its {n} particles"));
+            // Every particle takes at least MIN_STREAM_BYTES_PER_PARTICLE bytes of the stream, so
+            // nothing below is sized by the count before the stream has shown it can hold it.
+            if (n as u64).saturating_mul(MIN_STREAM_BYTES_PER_PARTICLE) + 1 > stream.len() as u64 {
+                return Err(short());
+            }
             let mut s = Stream { bytes: &stream, pos: 0 };
             let mut ids = Vec::with_capacity(n);
             let mut last = -1i64;
