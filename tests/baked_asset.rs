@@ -2,31 +2,11 @@
 //! — syntax, unknown or missing keys, another format or version, an out-of-range preset, a
 //! layer of the wrong shape, a missing head, a non-finite weight — is a named error.
 
-use bevy_splat_weather::bake::asset::{BakeMetadata, FinalLosses};
-use bevy_splat_weather::bake::{BakedEffect, BakedError, Weighting};
+mod common;
+
+use bevy_splat_weather::bake::{BakedEffect, BakedError};
 use bevy_splat_weather::dynamics::{DynamicsConfig, NeuralDynamics};
 use bevy_splat_weather::effects::builtin_preset;
-
-fn metadata() -> BakeMetadata {
-    BakeMetadata {
-        scene_hash: "0123456789abcdef".into(),
-        scene_gaussians: 50_000,
-        trajectory_hash: "fedcba9876543210".into(),
-        trajectory_seed: 3,
-        trajectory_frames: 500,
-        steps: 1000,
-        guidance: "reference:frames".into(),
-        weighting: Weighting::Adaptive,
-        through_time: false,
-        clip_frames: 9,
-        size: (720, 480),
-        seed: 0,
-        final_losses: FinalLosses::default(),
-        avg_drift: Some(0.24),
-        created: "2026-12-16T00:00:00Z".into(),
-        software: "test".into(),
-    }
-}
 
 fn baked(config: DynamicsConfig) -> BakedEffect {
     let mut d = NeuralDynamics::new(config, 7);
@@ -38,7 +18,7 @@ fn baked(config: DynamicsConfig) -> BakedEffect {
             *v = (x - 0.5) * 1e-3_f32.powf(x);
         }
     }
-    BakedEffect::new(builtin_preset("snowfall").expect("preset"), d, metadata())
+    BakedEffect::new(builtin_preset("snowfall").expect("preset"), d, common::baked::metadata())
 }
 
 #[test]

@@ -9,28 +9,19 @@ use std::io::Write;
 use std::path::Path;
 
 use bevy_splat_weather::effects::EffectPreset;
-use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation};
+use bevy_splat_weather::effects::simulation::WeatherSimulation;
 use bevy_splat_weather::effects::trajectory::checkpoint::{checkpoint_path, partial_path};
 use bevy_splat_weather::effects::trajectory::{
     Checkpoint, Location, TrajectoryError, TrajectoryErrorKind as Kind, TrajectoryFileWriter, TrajectoryFlags,
     TrajectoryHeader, TrajectoryReader, TrajectoryWriter,
 };
-use common::weather::{block, block_gaussians, frame, small};
+use common::weather::{block_simulation, frame, small};
 
 /// What the header does not hold (the caller's inputs key): any fixed number here.
 const INPUTS: u64 = 0x5eed;
 
 fn new_sim(preset: &EffectPreset, seed: u64) -> WeatherSimulation {
-    let stationary = block_gaussians();
-    WeatherSimulation::new(SimulationSetup {
-        preset,
-        frame: frame(),
-        stationary: &stationary,
-        mesh: Some(block()),
-        footprint: None,
-        seed,
-    })
-    .expect("setup")
+    block_simulation(preset, seed)
 }
 
 fn header(preset: &EffectPreset, seed: u64) -> TrajectoryHeader {

@@ -4,11 +4,11 @@
 
 mod common;
 
-use common::weather::{block, block_gaussians, composer, frame, plain, small};
+use common::weather::{block, composer, frame, plain, small};
 
 use bevy_splat_weather::effects::collision::collided_gaussian;
 use bevy_splat_weather::effects::compose::{ComposeError, FrameComposer};
-use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation};
+use bevy_splat_weather::effects::simulation::WeatherSimulation;
 use bevy_splat_weather::effects::trajectory::{FrameRecord, FreezeEvent, TrajectoryHeader};
 use bevy_splat_weather::effects::{EffectPreset, builtin_preset};
 use bevy_splat_weather::rng::SplitMix64;
@@ -273,16 +273,7 @@ fn from_header_needs_the_mesh_bounds_only_for_mesh_wetness() {
 // --- a real short simulation -----------------------------------------------------------
 
 fn simulation(preset: &EffectPreset, seed: u64) -> WeatherSimulation {
-    let stationary = block_gaussians();
-    WeatherSimulation::new(SimulationSetup {
-        preset,
-        frame: frame(),
-        stationary: &stationary,
-        mesh: Some(block()),
-        footprint: None,
-        seed,
-    })
-    .expect("setup")
+    common::weather::block_simulation(preset, seed)
 }
 
 #[test]

@@ -9,7 +9,7 @@
 //! - **no panic**: a reader answers `Ok` or a named error;
 //! - **bounded memory**: the peak heap a parse adds is at most
 //!   `ratio × input bytes + 16 MiB` ([`Target::ratio`]; the counting allocator of
-//!   `fuzz/alloc.rs`), so no header can make a reader allocate what the file does not hold;
+//!   `benches/common/counting_alloc.rs`), so no header can make a reader allocate what the file does not hold;
 //! - **bounded time**: no input takes longer than [`TIME_LIMIT`].
 //!
 //! A failing input is written to `$CARGO_TARGET_TMPDIR/fuzz-failures/` with its seed, to be
@@ -17,7 +17,7 @@
 
 mod common;
 
-#[path = "fuzz/alloc.rs"]
+#[path = "../benches/common/counting_alloc.rs"]
 mod alloc;
 #[path = "fuzz/mutate.rs"]
 mod mutate;
@@ -38,9 +38,6 @@ use bevy_splat_weather::mesh::ply_mesh::parse_ply_mesh;
 use bevy_splat_weather::rng::SplitMix64;
 use bevy_splat_weather::scene::camera::json::parse_cameras;
 use bevy_splat_weather::splat::{LoadOptions, decode_bytes};
-
-#[global_allocator]
-static ALLOCATOR: alloc::Counting = alloc::Counting;
 
 /// The longest any one input may take to be read (the dev profile, one core).
 const TIME_LIMIT: Duration = Duration::from_secs(2);
@@ -313,4 +310,3 @@ fn wtraj() {
 fn checkpoint() {
     fuzz("checkpoint", seeds::checkpoint);
 }
-

@@ -5,7 +5,7 @@
 
 mod common;
 
-#[path = "fuzz/alloc.rs"]
+#[path = "../benches/common/counting_alloc.rs"]
 mod alloc;
 
 use bevy_splat_weather::demo::{DemoSceneOptions, build_demo_scene};
@@ -16,9 +16,6 @@ use bevy_splat_weather::scene::Camera;
 use bevy_splat_weather::sim::{BYTES_PER_NODE, BYTES_PER_PARTICLE, MaterialParams, MpmSolver, SolverConfig};
 use bevy_splat_weather::splat::{self, GaussianCloud, LoadOptions, SplatFormat};
 use glam::{Quat, Vec3};
-
-#[global_allocator]
-static ALLOCATOR: alloc::Counting = alloc::Counting;
 
 /// Heap besides what the estimates count: thread pools, rayon's buffers, small tables.
 const SLACK: usize = 8 << 20;

@@ -1,8 +1,11 @@
-//! A counting global allocator for the benchmarks: forwards to the system allocator and keeps
-//! the live heap bytes and their peak, so a run's peak heap can be read exactly
-//! (`PEAK.store(LIVE.load(..))` before a run, `PEAK.load(..)` after).
+//! A counting global allocator for the benchmarks and the tests that bound memory (the fuzz
+//! harness, `tests/resource_bounds.rs`): forwards to the system allocator and keeps the live
+//! heap bytes and their peak, so a run's peak heap can be read exactly ([`peak_during`]).
+//! Including this file installs it as the binary's global allocator. The counters are global
+//! (rayon's workers count too), so measurements take turns ([`serial`]).
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// Counts live heap bytes and their peak, so each run's peak can be read exactly.
@@ -52,3 +55,20 @@ unsafe impl GlobalAlloc for CountingAlloc {
 
 #[global_allocator]
 static ALLOC: CountingAlloc = CountingAlloc;
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+/// Runs `f` and returns its result with the peak heap it added above what was live before.
+#[allow(dead_code)] // each binary uses a subset
+pub fn peak_during<T>(f: impl FnOnce() -> T) -> (T, usize) {
+    let base = LIVE.load(Ordering::Relaxed);
+    PEAK.store(base, Ordering::Relaxed);
+    let out = f();
+    (out, PEAK.load(Ordering::Relaxed).saturating_sub(base))
+}
+
+/// Holds measurements to one at a time (the counters are global).
+#[allow(dead_code)]
+pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}

@@ -10,6 +10,7 @@
 
 use std::path::{Component, Path, PathBuf};
 
+pub mod baked;
 pub mod cogvideox;
 pub mod weather;
 

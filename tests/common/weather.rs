@@ -85,10 +85,10 @@ pub fn block_scene_cloud() -> GaussianCloud {
     cloud
 }
 
-/// `frames` frames of `preset` over the block, as a trajectory header and its records.
-pub fn simulate(preset: &EffectPreset, frames: u32, seed: u64) -> (TrajectoryHeader, Vec<FrameRecord>) {
+/// The simulation of `preset` over the block, its emitter seeded with `seed`.
+pub fn block_simulation(preset: &EffectPreset, seed: u64) -> WeatherSimulation {
     let stationary = block_gaussians();
-    let mut sim = WeatherSimulation::new(SimulationSetup {
+    WeatherSimulation::new(SimulationSetup {
         preset,
         frame: frame(),
         stationary: &stationary,
@@ -96,7 +96,12 @@ pub fn simulate(preset: &EffectPreset, frames: u32, seed: u64) -> (TrajectoryHea
         footprint: None,
         seed,
     })
-    .expect("setup");
+    .expect("setup")
+}
+
+/// `frames` frames of `preset` over the block, as a trajectory header and its records.
+pub fn simulate(preset: &EffectPreset, frames: u32, seed: u64) -> (TrajectoryHeader, Vec<FrameRecord>) {
+    let mut sim = block_simulation(preset, seed);
     let records = (0..frames).map(|_| sim.step().expect("step").record).collect();
     let mut header = TrajectoryHeader::new(preset.clone(), frame());
     header.seed = seed;

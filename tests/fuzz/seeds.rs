@@ -3,10 +3,7 @@
 //! and files this crate writes for the formats the test data has no sample of.
 
 use bevy_splat_weather::bake::BakedEffect;
-use bevy_splat_weather::bake::Weighting;
-use bevy_splat_weather::bake::asset::{BakeMetadata, FinalLosses};
 use bevy_splat_weather::dynamics::{DynamicsConfig, NeuralDynamics};
-use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation};
 use bevy_splat_weather::effects::trajectory::checkpoint::checkpoint_path;
 use bevy_splat_weather::effects::trajectory::{TrajectoryFileWriter, TrajectoryWriter};
 use bevy_splat_weather::mesh::export::ply_bytes;
@@ -14,7 +11,7 @@ use bevy_splat_weather::mesh::gltf::parse_gltf;
 use bevy_splat_weather::mesh::{box_mesh, ellipsoid};
 use glam::{Quat, Vec3};
 
-use crate::common::weather::{block, block_gaussians, frame, simulate, small};
+use crate::common::weather::{block_simulation, simulate, small};
 use crate::common::{testdata, testdata_bytes};
 
 /// Bytes per value of a PLY scalar type.
@@ -136,24 +133,7 @@ pub fn baked_ron() -> Seeds {
         time_embedding: 6,
         ..DynamicsConfig::default()
     };
-    let metadata = BakeMetadata {
-        scene_hash: "0123456789abcdef".into(),
-        scene_gaussians: 50_000,
-        trajectory_hash: "fedcba9876543210".into(),
-        trajectory_seed: 3,
-        trajectory_frames: 500,
-        steps: 10,
-        guidance: "reference:frames".into(),
-        weighting: Weighting::Adaptive,
-        through_time: false,
-        clip_frames: 9,
-        size: (720, 480),
-        seed: 0,
-        final_losses: FinalLosses::default(),
-        avg_drift: Some(0.24),
-        created: "2026-12-16T00:00:00Z".into(),
-        software: "fuzz seed".into(),
-    };
+    let metadata = crate::common::baked::metadata();
     let preset = bevy_splat_weather::effects::builtin_preset("snowfall").expect("preset");
     let baked = BakedEffect::new(preset, NeuralDynamics::new(config, 7), metadata);
     Some(vec![baked.to_ron_string().into_bytes()])
@@ -180,16 +160,7 @@ pub fn checkpoint() -> Seeds {
     if let Some(w) = p.collision.wetness.as_mut() {
         w.resolution = 16;
     }
-    let stationary = block_gaussians();
-    let setup = SimulationSetup {
-        preset: &p,
-        frame: frame(),
-        stationary: &stationary,
-        mesh: Some(block()),
-        footprint: None,
-        seed: 2,
-    };
-    let mut sim = WeatherSimulation::new(setup).expect("setup");
+    let mut sim = block_simulation(&p, 2);
     let (header, _) = simulate(&p, 1, 2);
     let mut w = TrajectoryFileWriter::create_resumable(&out, &header, 0).expect("writer");
     for _ in 0..4 {
