@@ -85,26 +85,19 @@ fn setup() -> Setup {
 }
 
 impl Setup {
+    /// `command` on `scene` (default: the setup's) with the setup's mesh, up axis and
+    /// trajectory at 48×32, then `rest`.
+    fn on_scene(&self, command: &str, scene: Option<&Path>, rest: &[&str]) -> Vec<String> {
+        let scene = s(scene.unwrap_or(&self.scene));
+        let (mesh, traj) = (s(&self.mesh), s(&self.traj));
+        let mut a =
+            args(&[command, "--scene", &scene, "--mesh", &mesh, "--up", "+y", "--traj", &traj, "--size", "48x32"]);
+        a.extend(rest.iter().map(|e| (*e).to_owned()));
+        a
+    }
+
     fn bake(&self, extra: &[&str], out: &Path) -> Vec<String> {
-        let mut a = args(&[
-            "bake",
-            "--scene",
-            &s(&self.scene),
-            "--mesh",
-            &s(&self.mesh),
-            "--up",
-            "+y",
-            "--traj",
-            &s(&self.traj),
-            "--size",
-            "48x32",
-            "--clip-frames",
-            "3",
-            "--lr",
-            "3e-3",
-            "--out",
-            &s(out),
-        ]);
+        let mut a = self.on_scene("bake", None, &["--clip-frames", "3", "--lr", "3e-3", "--out", &s(out)]);
         a.extend(extra.iter().map(|e| (*e).to_owned()));
         a
     }
@@ -115,24 +108,7 @@ fn bake_writes_an_effect_a_report_and_render_plays_it() {
     let st = setup();
     // A reference to bake toward: the physics frames from one static camera.
     let reference = st.dir.path().join("reference");
-    ok(&args(&[
-        "render",
-        "--scene",
-        &s(&st.scene),
-        "--mesh",
-        &s(&st.mesh),
-        "--up",
-        "+y",
-        "--traj",
-        &s(&st.traj),
-        "--orbit",
-        "--orbit-degrees",
-        "0",
-        "--size",
-        "48x32",
-        "--out",
-        &s(&reference),
-    ]));
+    ok(&st.on_scene("render", None, &["--orbit", "--orbit-degrees", "0", "--out", &s(&reference)]));
     assert!(reference.join("cameras.json").is_file() && reference.join("frame_0013.png").is_file());
     let out = st.dir.path().join("snow.baked.ron");
     let report = st.dir.path().join("report");
@@ -151,47 +127,13 @@ fn bake_writes_an_effect_a_report_and_render_plays_it() {
     assert_eq!(std::fs::read_to_string(report.join("loss.csv")).expect("csv").lines().count(), 5);
 
     let frames = st.dir.path().join("baked-frames");
-    let r = ok(&args(&[
-        "render",
-        "--scene",
-        &s(&st.scene),
-        "--mesh",
-        &s(&st.mesh),
-        "--up",
-        "+y",
-        "--traj",
-        &s(&st.traj),
-        "--baked",
-        &s(&out),
-        "--size",
-        "48x32",
-        "--every",
-        "4",
-        "--out",
-        &s(&frames),
-    ]));
+    let r = ok(&st.on_scene("render", None, &["--baked", &s(&out), "--every", "4", "--out", &s(&frames)]));
     assert!(r.contains("baked:") && frames.join("frame_0012.png").is_file(), "{r}");
 
     // Another scene is refused unless asked for.
     let other = st.dir.path().join("other.ply");
     ok(&args(&["demo-scene", "--out", &s(&other), "--gaussians", "4000", "--seed", "5"]));
-    let e = fails(&args(&[
-        "render",
-        "--scene",
-        &s(&other),
-        "--mesh",
-        &s(&st.mesh),
-        "--up",
-        "+y",
-        "--traj",
-        &s(&st.traj),
-        "--baked",
-        &s(&out),
-        "--size",
-        "48x32",
-        "--out",
-        &s(&frames),
-    ]));
+    let e = fails(&st.on_scene("render", Some(&other), &["--baked", &s(&out), "--out", &s(&frames)]));
     assert!(e.contains("baked on another scene") && e.contains("--allow-other-scene"), "{e}");
 }
 

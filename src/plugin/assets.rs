@@ -89,9 +89,9 @@ pub struct WeatherPreset(pub EffectPreset);
 #[derive(Debug, Default, TypePath)]
 pub struct WeatherPresetLoader;
 
-/// Why a preset asset failed to load.
+/// Why a RON asset (a preset or a baked effect) failed to load: `E` is its parser's error.
 #[derive(Debug, thiserror::Error)]
-pub enum PresetLoaderError {
+pub enum RonAssetError<E: std::error::Error + 'static> {
     /// The asset source could not be read.
     #[error("{path}: cannot read: {source}")]
     Io {
@@ -107,9 +107,28 @@ pub enum PresetLoaderError {
         /// Asset path.
         path: String,
     },
-    /// Parsing or validation failed (the message names file, line/column or field).
+    /// Parsing or validation failed (the message names the file, the line or field, and the
+    /// problem).
     #[error(transparent)]
-    Preset(#[from] PresetError),
+    Parse(E),
+}
+
+/// Why a preset asset failed to load.
+pub type PresetLoaderError = RonAssetError<PresetError>;
+/// Why a baked effect asset failed to load.
+pub type BakedLoaderError = RonAssetError<BakedError>;
+
+/// Reads a RON asset's text and parses it with `parse(text, path)`.
+async fn load_ron<T, E: std::error::Error + 'static>(
+    reader: &mut dyn Reader,
+    load_context: &LoadContext<'_>,
+    parse: impl FnOnce(&str, &str) -> Result<T, E>,
+) -> Result<T, RonAssetError<E>> {
+    let path = load_context.path().to_string();
+    let mut bytes = Vec::new();
+    reader.read_to_end(&mut bytes).await.map_err(|source| RonAssetError::Io { path: path.clone(), source })?;
+    let text = String::from_utf8(bytes).map_err(|_| RonAssetError::NotText { path: path.clone() })?;
+    parse(&text, &path).map_err(RonAssetError::Parse)
 }
 
 impl AssetLoader for WeatherPresetLoader {
@@ -123,11 +142,7 @@ impl AssetLoader for WeatherPresetLoader {
         _settings: &(),
         load_context: &mut LoadContext<'_>,
     ) -> Result<WeatherPreset, PresetLoaderError> {
-        let path = load_context.path().to_string();
-        let mut bytes = Vec::new();
-        reader.read_to_end(&mut bytes).await.map_err(|source| PresetLoaderError::Io { path: path.clone(), source })?;
-        let text = String::from_utf8(bytes).map_err(|_| PresetLoaderError::NotText { path: path.clone() })?;
-        Ok(WeatherPreset(EffectPreset::from_ron_str(&text, &path)?))
+        load_ron(reader, load_context, EffectPreset::from_ron_str).await.map(WeatherPreset)
     }
 
     fn extensions(&self) -> &[&str] {
@@ -143,29 +158,6 @@ pub struct BakedWeather(pub BakedEffect);
 #[derive(Debug, Default, TypePath)]
 pub struct BakedWeatherLoader;
 
-/// Why a baked effect asset failed to load.
-#[derive(Debug, thiserror::Error)]
-pub enum BakedLoaderError {
-    /// The asset source could not be read.
-    #[error("{path}: cannot read: {source}")]
-    Io {
-        /// Asset path.
-        path: String,
-        /// The I/O error.
-        #[source]
-        source: std::io::Error,
-    },
-    /// The file is not UTF-8.
-    #[error("{path}: not UTF-8 text")]
-    NotText {
-        /// Asset path.
-        path: String,
-    },
-    /// Parsing or validation failed (the message names the file, the field and the problem).
-    #[error(transparent)]
-    Baked(#[from] BakedError),
-}
-
 impl AssetLoader for BakedWeatherLoader {
     type Asset = BakedWeather;
     type Settings = ();
@@ -177,11 +169,7 @@ impl AssetLoader for BakedWeatherLoader {
         _settings: &(),
         load_context: &mut LoadContext<'_>,
     ) -> Result<BakedWeather, BakedLoaderError> {
-        let path = load_context.path().to_string();
-        let mut bytes = Vec::new();
-        reader.read_to_end(&mut bytes).await.map_err(|source| BakedLoaderError::Io { path: path.clone(), source })?;
-        let text = String::from_utf8(bytes).map_err(|_| BakedLoaderError::NotText { path: path.clone() })?;
-        Ok(BakedWeather(BakedEffect::from_ron_str(&text, &path)?))
+        load_ron(reader, load_context, BakedEffect::from_ron_str).await.map(BakedWeather)
     }
 
     fn extensions(&self) -> &[&str] {

@@ -29,7 +29,7 @@ pub use weather::{
 };
 
 pub use assets::{
-    BakedLoaderError, BakedWeather, BakedWeatherLoader, PresetLoaderError, SplatCloud, SplatCloudLoader,
+    BakedLoaderError, BakedWeather, BakedWeatherLoader, PresetLoaderError, RonAssetError, SplatCloud, SplatCloudLoader,
     SplatLoaderError, WeatherPreset, WeatherPresetLoader,
 };
 
