@@ -6,7 +6,7 @@
 //! particles need). On the closed demo mesh no particle is inside it (collided ones every
 //! frame, moving ones every 10th). Short here (`BSW_SOAK_FRAMES`, default 100 frames on the
 //! demo, 40 on the fox); the recorded long runs
-//! (`BSW_SOAK_FRAMES=500 cargo test --release --no-default-features --test soak -- --nocapture`)
+//! (`BSW_SOAK_FRAMES=750 cargo test --release --no-default-features --test soak -- --nocapture`)
 //! are in BENCHMARKS.md.
 
 mod common;
