@@ -22,22 +22,18 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use bevy::app::TerminalCtrlCHandlerPlugin;
 use bevy::asset::RenderAssetUsages;
 use bevy::camera::{Hdr, RenderTarget};
 use bevy::core_pipeline::tonemapping::{DebandDither, Tonemapping};
 use bevy::diagnostic::DiagnosticsStore;
-use bevy::log::LogPlugin;
 use bevy::prelude::*;
+use bevy::render::RenderApp;
 use bevy::render::diagnostic::RenderDiagnosticsPlugin;
 use bevy::render::gpu_readback::{Readback, ReadbackComplete};
-use bevy::render::pipelined_rendering::PipelinedRenderingPlugin;
 use bevy::render::render_resource::{Extent3d, PollType, TextureDimension, TextureFormat, TextureUsages};
 use bevy::render::renderer::{RenderAdapterInfo, RenderDevice};
 use bevy::render::view::Msaa;
-use bevy::render::{RenderApp, RenderPlugin};
 use bevy::time::TimeUpdateStrategy;
-use bevy::window::ExitCondition;
 use bevy_splat_weather::demo::{DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::plugin::{
     DRAW_SPAN, PROJECT_SORT_SPAN, SortMode, SplatAssetPlugin, SplatCloud, SplatCloudInstance, SplatRenderPlugin,
@@ -151,16 +147,9 @@ fn main() -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
 
     let mut app = App::new();
-    app.add_plugins(
-        DefaultPlugins
-            .set(WindowPlugin { primary_window: None, exit_condition: ExitCondition::DontExit, ..default() })
-            .set(RenderPlugin { synchronous_pipeline_compilation: true, ..default() })
-            .disable::<PipelinedRenderingPlugin>()
-            .disable::<LogPlugin>()
-            .disable::<TerminalCtrlCHandlerPlugin>(),
-    )
-    .add_plugins((SplatAssetPlugin, SplatRenderPlugin, RenderDiagnosticsPlugin))
-    .insert_resource(SplatRenderSettings { sort, ..default() });
+    app.add_plugins(bevy_splat_weather::plugin::headless_plugins())
+        .add_plugins((SplatAssetPlugin, SplatRenderPlugin, RenderDiagnosticsPlugin))
+        .insert_resource(SplatRenderSettings { sort, ..default() });
     let backend = match args.backend.as_str() {
         "auto" => WeatherBackend::Auto,
         "cpu" => WeatherBackend::Cpu,

@@ -20,19 +20,15 @@ mod common;
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::{Arc, Mutex, MutexGuard};
 
-use bevy::app::TerminalCtrlCHandlerPlugin;
 use bevy::asset::RenderAssetUsages;
 use bevy::camera::{Hdr, RenderTarget};
 use bevy::core_pipeline::tonemapping::{DebandDither, Tonemapping};
-use bevy::log::LogPlugin;
 use bevy::prelude::*;
+use bevy::render::RenderApp;
 use bevy::render::gpu_readback::{Readback, ReadbackComplete};
-use bevy::render::pipelined_rendering::PipelinedRenderingPlugin;
 use bevy::render::render_resource::{Extent3d, TextureDimension, TextureFormat, TextureUsages};
 use bevy::render::renderer::{RenderDevice, RenderQueue};
 use bevy::render::view::Msaa;
-use bevy::render::{RenderApp, RenderPlugin};
-use bevy::window::ExitCondition;
 use bevy_splat_weather::demo::{DemoSceneOptions, build_demo_scene};
 use bevy_splat_weather::plugin::{
     DynamicSplats, GpuRadixSort, SortMode, SplatAssetPlugin, SplatCloud, SplatCloudInstance, SplatRenderPlugin,
@@ -77,15 +73,12 @@ fn gpu_with(hdr: bool, msaa: Msaa) -> Option<Gpu> {
     let lock = GPU_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let built = catch_unwind(AssertUnwindSafe(|| {
         let mut app = App::new();
-        app.add_plugins(
-            DefaultPlugins
-                .set(WindowPlugin { primary_window: None, exit_condition: ExitCondition::DontExit, ..default() })
-                .set(RenderPlugin { synchronous_pipeline_compilation: true, ..default() })
-                .disable::<PipelinedRenderingPlugin>()
-                .disable::<LogPlugin>()
-                .disable::<TerminalCtrlCHandlerPlugin>(),
-        )
-        .add_plugins((SplatAssetPlugin, SplatRenderPlugin, WeatherPresetPlugin, WeatherPlugin::default()));
+        app.add_plugins(bevy_splat_weather::plugin::headless_plugins()).add_plugins((
+            SplatAssetPlugin,
+            SplatRenderPlugin,
+            WeatherPresetPlugin,
+            WeatherPlugin::default(),
+        ));
         app.finish();
         app.cleanup();
         app

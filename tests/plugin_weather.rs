@@ -114,6 +114,14 @@ fn block_scene() -> (GaussianCloud, CollisionMesh) {
     (cloud, CollisionMesh::new(mesh).expect("mesh"))
 }
 
+/// Spawns `effect` with `seed` over `cloud` and `mesh`, both added as assets.
+fn spawn_on(app: &mut App, cloud: &GaussianCloud, mesh: &CollisionMesh, seed: u64, effect: WeatherEffect) -> Entity {
+    let splats = SplatCloud { cloud: cloud.clone(), format: SplatFormat::InriaPly };
+    let scene = app.world_mut().resource_mut::<Assets<SplatCloud>>().add(splats);
+    let mesh = app.world_mut().resource_mut::<Assets<CollisionMeshAsset>>().add(CollisionMeshAsset(mesh.clone()));
+    app.world_mut().spawn(WeatherEffect { scene: Some(scene), mesh: Some(mesh), seed, ..effect }).id()
+}
+
 fn mean_height(cloud: &GaussianCloud) -> f32 {
     cloud.positions.iter().map(|p| p.y).sum::<f32>() / cloud.len().max(1) as f32
 }
@@ -126,17 +134,8 @@ fn snow_effect_falls_and_draws_exactly_what_the_core_simulation_gives() {
     let (cloud, mesh) = block_scene();
     let mut app = app(dir.path());
     let preset_handle: Handle<WeatherPreset> = app.world().resource::<AssetServer>().load("snow.weather.ron");
-    let scene = app
-        .world_mut()
-        .resource_mut::<Assets<SplatCloud>>()
-        .add(SplatCloud { cloud: cloud.clone(), format: SplatFormat::InriaPly });
-    let mesh_handle =
-        app.world_mut().resource_mut::<Assets<CollisionMeshAsset>>().add(CollisionMeshAsset(mesh.clone()));
     let seed = 11;
-    let effect = app
-        .world_mut()
-        .spawn(WeatherEffect { scene: Some(scene), mesh: Some(mesh_handle), seed, ..WeatherEffect::new(preset_handle) })
-        .id();
+    let effect = spawn_on(&mut app, &cloud, &mesh, seed, WeatherEffect::new(preset_handle));
 
     // While it snows, the drawn weather grows and sinks.
     let mut history: Vec<(u32, usize, f32)> = Vec::new();
@@ -382,7 +381,7 @@ fn collision_meshes_load_from_files_and_from_bevy_meshes() {
 #[test]
 fn a_baked_effect_plays_its_networks_after_every_step() {
     use bevy_splat_weather::bake::BakedEffect;
-    use bevy_splat_weather::bake::asset::{BakeMetadata, FinalLosses};
+    use bevy_splat_weather::bake::asset::BakeMetadata;
     use bevy_splat_weather::dynamics::{BakedPlayback, DynamicsConfig, NeuralDynamics};
     use bevy_splat_weather::hash::hex;
     use bevy_splat_weather::plugin::BakedWeather;
@@ -402,32 +401,16 @@ fn a_baked_effect_plays_its_networks_after_every_step() {
         trajectory_frames: 30,
         steps: 7,
         guidance: "test".into(),
-        weighting: bevy_splat_weather::bake::Weighting::Adaptive,
-        through_time: false,
-        clip_frames: 9,
-        size: (720, 480),
-        seed: 0,
-        final_losses: FinalLosses::default(),
         avg_drift: None,
-        created: "2026-12-16T00:00:00Z".into(),
-        software: "test".into(),
+        ..common::baked::metadata()
     };
     let baked = BakedEffect::new(preset.clone(), dynamics.clone(), metadata);
     baked.save(&dir.path().join("snow.baked.ron")).expect("save");
 
     let mut app = app(dir.path());
     let handle: Handle<BakedWeather> = app.world().resource::<AssetServer>().load("snow.baked.ron");
-    let scene = app
-        .world_mut()
-        .resource_mut::<Assets<SplatCloud>>()
-        .add(SplatCloud { cloud: cloud.clone(), format: SplatFormat::InriaPly });
-    let mesh_handle =
-        app.world_mut().resource_mut::<Assets<CollisionMeshAsset>>().add(CollisionMeshAsset(mesh.clone()));
     let seed = 4;
-    let effect = app
-        .world_mut()
-        .spawn(WeatherEffect { scene: Some(scene), mesh: Some(mesh_handle), seed, ..WeatherEffect::baked(handle) })
-        .id();
+    let effect = spawn_on(&mut app, &cloud, &mesh, seed, WeatherEffect::baked(handle));
     run_until(&mut app, "the baked run to finish", |app| stats(app, effect).finished);
     let s = stats(&app, effect);
     assert_eq!(s.baked.as_deref(), Some("7 steps, test"), "{s:?}");

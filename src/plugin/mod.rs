@@ -43,6 +43,21 @@ impl Plugin for SplatWeatherPlugin {
     }
 }
 
+/// Bevy's default plugins set up to render without a window — offline renders, servers,
+/// tests: no primary window and no exit when none is open, pipelines compiled before the
+/// first frame (so it is not blank), no pipelined rendering (a frame is done when `update`
+/// returns), and neither Bevy's log subscriber nor its Ctrl-C handler (the host process owns
+/// both). Add [`SplatWeatherPlugin`] after it.
+pub fn headless_plugins() -> bevy::app::PluginGroupBuilder {
+    use bevy::render::{RenderPlugin, pipelined_rendering::PipelinedRenderingPlugin};
+    DefaultPlugins
+        .set(WindowPlugin { primary_window: None, exit_condition: bevy::window::ExitCondition::DontExit, ..default() })
+        .set(RenderPlugin { synchronous_pipeline_compilation: true, ..default() })
+        .disable::<PipelinedRenderingPlugin>()
+        .disable::<bevy::log::LogPlugin>()
+        .disable::<bevy::app::TerminalCtrlCHandlerPlugin>()
+}
+
 /// Registers [`SplatCloud`] and its loader (`.ply`, `.splat`, `.spz`).
 #[derive(Debug, Default)]
 pub struct SplatAssetPlugin;
