@@ -17,6 +17,7 @@
 //! | [`grid`] | the grid, its boundary conditions and the stationary mass field |
 //! | [`blocks`] | particle binning and the parallel P2G scatter/gather |
 //! | [`solver`] | [`MpmSolver`]: substeps, CFL time step, particle management |
+//! | [`reorder`] | particles sorted into grid-block order for memory locality |
 //! | [`memory`] | bytes per node and per particle, for the up-front memory checks |
 //! | [`snapshot`] | [`SolverState`]: the state between frames, for checkpoints |
 //!
@@ -41,6 +42,7 @@ pub mod kernel;
 pub mod material;
 pub mod memory;
 mod particles;
+pub mod reorder;
 pub mod snapshot;
 pub mod solver;
 
