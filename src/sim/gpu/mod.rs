@@ -10,6 +10,7 @@
 //! | grid update | `shaders/mpm_grid.wgsl` | `sim::grid::update_node` |
 //! | G2P + constitutive | `shaders/mpm_g2p.wgsl` | `MpmSolver::g2p`, `sim::constitutive`, `svd` |
 //! | signal speed (CFL) | `shaders/mpm_g2p.wgsl` `max_speed` | `MpmSolver::cfl_dt` |
+//! | collision-mesh distance (φ, ∇φ) | `shaders/distance_grid.wgsl` | `mesh::DistanceGrid::sample` |
 //!
 //! A [`GpuSolver`] starts from a CPU [`MpmSolver`] (its particles, materials, static scene
 //! mass and settings), so one setup feeds both and the GPU run is compared with the CPU run.
@@ -38,12 +39,14 @@
 //! reference count)`) with the largest signal speed reduced on the GPU (one 4-byte read per
 //! frame).
 
+pub mod distance_grid;
 pub mod fixed;
 mod setup;
 mod solver;
 #[cfg(test)]
 pub(crate) mod tests;
 
+pub use distance_grid::GpuDistanceGrid;
 pub use solver::{GpuParticles, GpuSolver, P2gMethod};
 
 use super::MpmSolver;

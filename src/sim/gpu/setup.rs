@@ -123,7 +123,7 @@ impl ParticleArrays {
 
 /// Binding kinds of a kernel's layout.
 #[derive(Clone, Copy)]
-enum Slot {
+pub(super) enum Slot {
     Uniform,
     Read,
     Write,
@@ -151,7 +151,7 @@ fn layout(device: &wgpu::Device, label: &str, slots: &[Slot]) -> wgpu::BindGroup
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(label), entries: &entries })
 }
 
-fn kernel(
+pub(super) fn kernel(
     device: &wgpu::Device,
     module: &wgpu::ShaderModule,
     entry: &str,
