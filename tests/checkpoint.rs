@@ -102,6 +102,43 @@ fn read(path: &Path) -> Vec<u8> {
     std::fs::read(path).expect("read")
 }
 
+/// The GPU backend resumes too: the state is restored on the CPU and uploaded after. Both
+/// runs use the same fixed-point P2G, whose integer sums do not depend on the order.
+#[cfg(feature = "gpu")]
+#[test]
+fn a_resumed_gpu_run_is_byte_identical_to_an_uninterrupted_one() {
+    use bevy_splat_weather::sim::gpu::GpuContext;
+    let ctx = match GpuContext::headless() {
+        Ok(c) => std::sync::Arc::new(c),
+        Err(e) => {
+            assert!(!common::in_ci(), "CI=true but {e}");
+            eprintln!("skipping: no GPU adapter ({e})");
+            return;
+        }
+    };
+    let (frames, seed, every) = (20, 3, 5);
+    let p = preset("snowfall", frames);
+    let dir = tempfile::tempdir().expect("temp dir");
+    let go = |out: &Path, until: u32, resume: bool| {
+        let mut sim = new_sim(&p, seed);
+        let mut w = if resume {
+            TrajectoryFileWriter::resume(out, &header(&p, seed), INPUTS, &mut sim).expect("resume")
+        } else {
+            TrajectoryFileWriter::create_resumable(out, &header(&p, seed), INPUTS).expect("create")
+        };
+        sim.use_gpu(ctx.clone()).expect("gpu");
+        run(&mut sim, &mut w, until, every);
+        if until == frames {
+            w.finish().expect("finish");
+        }
+    };
+    let (whole, killed) = (dir.path().join("whole.wtraj"), dir.path().join("killed.wtraj"));
+    go(&whole, frames, false);
+    go(&killed, 13, false);
+    go(&killed, frames, true);
+    assert!(read(&whole) == read(&killed), "the resumed GPU trajectory differs");
+}
+
 #[test]
 fn a_resumed_snowfall_is_byte_identical_to_an_uninterrupted_one() {
     resume_is_identical("snowfall");
