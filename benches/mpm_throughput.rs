@@ -2,7 +2,7 @@
 //! ~125k particles falling through the box.
 //!
 //! The same run in emission order and with the particles sorted by grid block every frame
-//! (`MpmSolver::sort_by_block`), in one process. `cargo bench --no-default-features --bench
+//! (`MpmSolver::sort_by_block`), in one process. `MPM_BENCH_RESOLUTION` sets the grid (64). `cargo bench --no-default-features --bench
 //! mpm_throughput`. `MPM_BENCH_PARTICLES` and
 //! `MPM_BENCH_FRAMES` shrink the workload (e.g. for callgrind). Results go into BENCHMARKS.md
 //! by hand.
@@ -15,9 +15,9 @@ use bevy_splat_weather::sim::{MaterialParams, MpmSolver, SolverConfig};
 
 /// Particle-substeps per second of `frames` frames after a warm-up frame, the particles put
 /// back into grid-block order after every frame when `sort` is set.
-fn run(count: usize, frames: usize, sort: bool) -> (f64, usize, u64, f64) {
+fn run(resolution: usize, count: usize, frames: usize, sort: bool) -> (f64, usize, u64, f64) {
     let config = SolverConfig {
-        resolution: 64,
+        resolution,
         gravity: Vec3::new(0.0, -9.8, 0.0),
         ground_height: Some(0.05),
         walls: true,
@@ -48,11 +48,12 @@ fn run(count: usize, frames: usize, sort: bool) -> (f64, usize, u64, f64) {
 fn main() {
     let env = |name: &str, default: usize| std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default);
     let (count, frames) = (env("MPM_BENCH_PARTICLES", 125_000), env("MPM_BENCH_FRAMES", 5));
+    let n = env("MPM_BENCH_RESOLUTION", 64);
     let mut rates = Vec::new();
     for (label, sort) in [("emission order", false), ("sorted by block every frame", true)] {
-        let (rate, active, substeps, secs) = run(count, frames, sort);
+        let (rate, active, substeps, secs) = run(n, count, frames, sort);
         println!(
-            "snow 64³, {label}: {active} active particles, {substeps} substeps in {secs:.2} s: {:.2} M particle-substeps/s, {:.1} ms/substep, {} threads",
+            "snow {n}³, {label}: {active} active particles, {substeps} substeps in {secs:.2} s: {:.2} M particle-substeps/s, {:.1} ms/substep, {} threads",
             rate / 1e6,
             secs * 1e3 / substeps as f64,
             rayon::current_num_threads()
