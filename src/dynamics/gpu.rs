@@ -1,7 +1,8 @@
 //! The neural-dynamics MLP on the GPU (feature `gpu`): `shaders/dynamics_mlp.wgsl`, the twin
 //! of [`Mlp::forward`], tested against it. The weights of a network (e.g. from a `.baked.ron`)
 //! are uploaded once; each call runs every row (one particle's features) in one dispatch.
-//! The embeddings and the recurrence around it stay on the CPU for now.
+//! The input rows can be built on the GPU too ([`super::gpu_encode`]); the recurrence around
+//! the network stays on the CPU for now.
 
 use std::sync::Arc;
 
@@ -142,17 +143,28 @@ impl GpuMlp {
         if rows == 0 {
             return Ok(GpuOutputs::default());
         }
+        let input = self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("dynamics features"),
+            contents: bytemuck::cast_slice(features),
+            usage: wgpu::BufferUsages::STORAGE,
+        });
+        self.run(&input, rows, |_| {})
+    }
+
+    /// Records `before` (e.g. the encoder writing `input`), then the network over `rows` rows
+    /// of `input`, submits, and reads the outputs back.
+    pub(super) fn run(
+        &self,
+        input: &wgpu::Buffer,
+        rows: usize,
+        before: impl FnOnce(&mut wgpu::CommandEncoder),
+    ) -> Result<GpuOutputs, GpuError> {
         let device = &self.ctx.device;
         let shape = Shape { rows: rows as u32, ..self.shape };
         let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("dynamics shape"),
             contents: bytemuck::bytes_of(&shape),
             usage: wgpu::BufferUsages::UNIFORM,
-        });
-        let input = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("dynamics features"),
-            contents: bytemuck::cast_slice(features),
-            usage: wgpu::BufferUsages::STORAGE,
         });
         let bytes = (rows * OUTPUTS * 4) as u64;
         let output = device.create_buffer(&wgpu::BufferDescriptor {
@@ -172,6 +184,7 @@ impl GpuMlp {
             ],
         });
         let mut encoder = device.create_command_encoder(&Default::default());
+        before(&mut encoder);
         {
             let mut pass =
                 encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });

@@ -12,6 +12,7 @@
 //! | [`draw`] | the weather Gaussians of a frame from the states, and their gradient back |
 //! | [`optim`] | Adam and the cosine learning-rate schedule |
 //! | [`playback`] | baked networks played over a simulated run, frame by frame |
+//! | `gpu`, `gpu_encode` | (feature `gpu`) the MLP and the encoding of its input rows as WGSL kernels, tested against the CPU |
 //!
 //! Everything is f32, batched over particles, parallel (rayon) and deterministic: the same
 //! inputs give the same bits on any thread count.
@@ -20,6 +21,8 @@ pub mod draw;
 pub mod embedding;
 #[cfg(feature = "gpu")]
 pub mod gpu;
+#[cfg(feature = "gpu")]
+pub mod gpu_encode;
 pub mod mlp;
 pub mod model;
 pub mod optim;

@@ -11,9 +11,10 @@
 use glam::Vec3;
 
 use super::draw::{FrameStates, draw_weather, match_ids};
+#[cfg(feature = "gpu")]
 use super::mlp::Activations;
 use super::model::NeuralDynamics;
-use super::recurrence::{ActiveState, AppearanceDelta, CollidedState, Recurrence};
+use super::recurrence::{ActiveState, AppearanceDelta, CollidedState, Forward, Recurrence};
 use crate::effects::compose::FrameComposer;
 use crate::effects::look::encode_splats;
 use crate::scene::frame::SimFrame;
@@ -34,11 +35,12 @@ pub struct BakedPlayback {
     gpu: Option<std::sync::Arc<GpuNets>>,
 }
 
-/// Both networks on the GPU, and the last error that sent a forward pass back to the CPU.
+/// Both networks on the GPU (encoder and MLP), and the last error that sent a forward pass
+/// back to the CPU.
 #[cfg(feature = "gpu")]
 struct GpuNets {
-    active: super::gpu::GpuMlp,
-    collided: super::gpu::GpuMlp,
+    active: super::gpu_encode::GpuNetwork,
+    collided: super::gpu_encode::GpuNetwork,
     error: std::sync::Mutex<Option<String>>,
 }
 
@@ -51,22 +53,30 @@ impl std::fmt::Debug for GpuNets {
 
 #[cfg(feature = "gpu")]
 impl GpuNets {
-    /// `net`'s forward on the GPU as `Mlp::forward` gives it (no hidden activations kept);
-    /// the CPU's when the GPU fails.
-    fn forward(&self, gpu: &super::gpu::GpuMlp, cpu: &super::mlp::Mlp, rows: Vec<f32>, n: usize) -> Activations {
-        match gpu.forward(&rows, n) {
+    /// `net`'s inputs encoded and run on the GPU, as `Mlp::forward` gives it (no hidden
+    /// activations or input rows kept); the CPU's when the GPU fails.
+    fn forward(
+        &self,
+        gpu: &super::gpu_encode::GpuNetwork,
+        cpu: &super::model::ParticleNetwork,
+        inputs: &[super::model::ParticleInput],
+        t: u32,
+    ) -> Activations {
+        match gpu.forward_inputs(inputs, t) {
             Ok(out) => Activations {
-                rows: n,
-                input: rows,
+                rows: inputs.len(),
                 appearance: out.appearance,
-                motion: if cpu.motion_head.is_some() { out.motion } else { Vec::new() },
+                motion: if cpu.mlp.motion_head.is_some() { out.motion } else { Vec::new() },
                 ..Activations::default()
             },
             Err(e) => {
                 if let Ok(mut slot) = self.error.lock() {
                     *slot = Some(e.to_string());
                 }
-                cpu.forward(rows, n)
+                let width = cpu.input_width();
+                let mut rows = vec![0.0f32; inputs.len() * width];
+                rows.chunks_mut(width.max(1)).zip(inputs).for_each(|(row, input)| cpu.encode(input, t, row));
+                cpu.mlp.forward(rows, inputs.len())
             }
         }
     }
@@ -89,15 +99,16 @@ impl BakedPlayback {
         }
     }
 
-    /// Runs both networks' inference on the GPU of `context` from the next frame on (the
-    /// embeddings and the recurrence stay on the CPU).
+    /// Runs both networks on the GPU of `context` from the next frame on: the input rows
+    /// (embeddings included) are built there and fed to the MLP kernel (the recurrence stays
+    /// on the CPU).
     #[cfg(feature = "gpu")]
     pub fn use_gpu(
         &mut self,
         context: std::sync::Arc<crate::sim::gpu::GpuContext>,
     ) -> Result<(), crate::sim::gpu::GpuError> {
-        let active = super::gpu::GpuMlp::new(context.clone(), &self.dynamics.active.mlp)?;
-        let collided = super::gpu::GpuMlp::new(context, &self.dynamics.collided.mlp)?;
+        let active = super::gpu_encode::GpuNetwork::new(context.clone(), &self.dynamics.active)?;
+        let collided = super::gpu_encode::GpuNetwork::new(context, &self.dynamics.collided)?;
         self.gpu = Some(std::sync::Arc::new(GpuNets { active, collided, error: std::sync::Mutex::new(None) }));
         Ok(())
     }
@@ -131,9 +142,9 @@ impl BakedPlayback {
                 sim.push((p.position, p.rotation));
             }
         }
-        let tape = self
-            .recurrence
-            .step_active_with(&self.dynamics, t, prev, &sim, false, &|rows, n| self.forward(true, rows, n));
+        let tape = self.with_forward(true, |forward| {
+            self.recurrence.step_active_with(&self.dynamics, t, prev, &sim, false, forward)
+        });
         let mut next: Vec<ActiveState> =
             frame_active.iter().map(|p| ActiveState::fresh(p.position, p.rotation, Vec3::ZERO)).collect();
         for (k, s) in stepped_at.into_iter().zip(tape.next) {
@@ -146,8 +157,7 @@ impl BakedPlayback {
         let old = if continuing { self.collided.len().min(drawn.len()) } else { 0 };
         let prev: Vec<CollidedState> = self.collided.drain(..).take(old).collect();
         let mut collided = self
-            .recurrence
-            .step_collided_with(&self.dynamics, t, prev, false, &|rows, n| self.forward(false, rows, n))
+            .with_forward(false, |forward| self.recurrence.step_collided_with(&self.dynamics, t, prev, false, forward))
             .next;
         collided.extend(drawn[old..].iter().map(|s| CollidedState {
             position: s.position,
@@ -158,15 +168,18 @@ impl BakedPlayback {
         self.frame = Some(t);
     }
 
-    /// One network's forward pass (`active`: the active network, else the collided one), on
-    /// the GPU when [`use_gpu`](Self::use_gpu) was called.
-    fn forward(&self, active: bool, rows: Vec<f32>, n: usize) -> Activations {
-        let cpu = if active { &self.dynamics.active.mlp } else { &self.dynamics.collided.mlp };
+    /// Calls `step` with the active (or collided) network's forward pass: on the GPU from
+    /// the raw inputs after [`use_gpu`](Self::use_gpu), else on the CPU.
+    fn with_forward<T>(&self, active: bool, step: impl FnOnce(Forward<'_>) -> T) -> T {
+        let net = if active { &self.dynamics.active } else { &self.dynamics.collided };
         #[cfg(feature = "gpu")]
         if let Some(g) = &self.gpu {
-            return g.forward(if active { &g.active } else { &g.collided }, cpu, rows, n);
+            let gpu = if active { &g.active } else { &g.collided };
+            let forward = |inputs: &[super::model::ParticleInput], t: u32| g.forward(gpu, net, inputs, t);
+            return step(Forward::Inputs(&forward));
         }
-        cpu.forward(rows, n)
+        let cpu = |rows, n| net.mlp.forward(rows, n);
+        step(Forward::Rows(&cpu))
     }
 
     /// Drops the `n` oldest collided particles (endless mode, in step with

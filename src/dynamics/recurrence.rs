@@ -56,9 +56,31 @@ use crate::effects::look::WeatherSplat;
 use crate::scene::frame::SimFrame;
 use crate::splat::{logit, sigmoid};
 
-/// A network's forward pass over `rows × inputs` encoded rows: what [`super::mlp::Mlp::forward`]
-/// computes, on the CPU or elsewhere.
-pub type Forward<'a> = &'a (dyn Fn(Vec<f32>, usize) -> Activations + Sync);
+/// How a step runs its network: what [`super::mlp::Mlp::forward`] computes, on the CPU or
+/// elsewhere.
+#[derive(Clone, Copy)]
+pub enum Forward<'a> {
+    /// Over the rows the step encodes on the CPU (`rows × inputs`, and the row count).
+    Rows(&'a (dyn Fn(Vec<f32>, usize) -> Activations + Sync)),
+    /// From the particles' raw inputs at frame `t`, encoded where the network runs (the GPU
+    /// encoder, `dynamics::gpu_encode`).
+    Inputs(&'a (dyn Fn(&[ParticleInput], u32) -> Activations + Sync)),
+}
+
+impl Forward<'_> {
+    /// The network's activations for `inputs` at frame `t`, encoding them first for `Rows`.
+    fn run(self, net: &super::model::ParticleNetwork, inputs: &[ParticleInput], t: u32) -> Activations {
+        match self {
+            Forward::Rows(forward) => {
+                let width = net.input_width();
+                let mut rows = vec![0.0f32; inputs.len() * width];
+                rows.par_chunks_mut(width.max(1)).zip(inputs).for_each(|(row, input)| net.encode(input, t, row));
+                forward(rows, inputs.len())
+            }
+            Forward::Inputs(forward) => forward(inputs, t),
+        }
+    }
+}
 
 /// The preset's look of one class, before any delta.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -345,7 +367,8 @@ impl Recurrence {
         sim: &[(Vec3, Quat)],
         keep_hidden: bool,
     ) -> ActiveTape {
-        self.step_active_with(dynamics, t, prev, sim, keep_hidden, &|rows, n| dynamics.active.mlp.forward(rows, n))
+        let cpu = |rows, n| dynamics.active.mlp.forward(rows, n);
+        self.step_active_with(dynamics, t, prev, sim, keep_hidden, Forward::Rows(&cpu))
     }
 
     /// [`step_active`](Self::step_active) with the network's forward pass given (e.g. on the
@@ -359,12 +382,8 @@ impl Recurrence {
         keep_hidden: bool,
         forward: Forward<'_>,
     ) -> ActiveTape {
-        let net = &dynamics.active;
-        let width = net.input_width();
         let inputs: Vec<ParticleInput> = prev.par_iter().map(|s| self.active_input(s)).collect();
-        let mut rows = vec![0.0f32; inputs.len() * width];
-        rows.par_chunks_mut(width.max(1)).zip(&inputs).for_each(|(row, input)| net.encode(input, t, row));
-        let mut acts = forward(rows, inputs.len());
+        let mut acts = forward.run(&dynamics.active, &inputs, t);
         let config = &dynamics.config;
         let next: Vec<ActiveState> = prev
             .par_iter()
@@ -404,7 +423,8 @@ impl Recurrence {
         prev: Vec<CollidedState>,
         keep_hidden: bool,
     ) -> CollidedTape {
-        self.step_collided_with(dynamics, t, prev, keep_hidden, &|rows, n| dynamics.collided.mlp.forward(rows, n))
+        let cpu = |rows, n| dynamics.collided.mlp.forward(rows, n);
+        self.step_collided_with(dynamics, t, prev, keep_hidden, Forward::Rows(&cpu))
     }
 
     /// [`step_collided`](Self::step_collided) with the network's forward pass given.
@@ -420,12 +440,8 @@ impl Recurrence {
             // Nothing is predicted: the shared appearance is drawn as is.
             return CollidedTape { frame: t, next: prev.clone(), prev, inputs: Vec::new(), acts: None };
         }
-        let net = &dynamics.collided;
-        let width = net.input_width();
         let inputs: Vec<ParticleInput> = prev.par_iter().map(|s| self.collided_input(s)).collect();
-        let mut rows = vec![0.0f32; inputs.len() * width];
-        rows.par_chunks_mut(width.max(1)).zip(&inputs).for_each(|(row, input)| net.encode(input, t, row));
-        let mut acts = forward(rows, inputs.len());
+        let mut acts = forward.run(&dynamics.collided, &inputs, t);
         let next = prev
             .par_iter()
             .enumerate()

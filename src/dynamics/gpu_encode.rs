@@ -1,0 +1,227 @@
+//! A particle network on the GPU from its raw inputs: `shaders/dynamics_encode.wgsl` builds
+//! the input rows (state, time features, Fourier features of position and velocity) — the
+//! twin of [`ParticleNetwork::encode`] — straight into the buffer the MLP kernel reads, so a
+//! step uploads 17 floats per particle instead of its whole row (47 for the authors' active
+//! network) and the CPU computes no sines.
+
+use std::sync::Arc;
+
+use bytemuck::{Pod, Zeroable};
+use wgpu::util::DeviceExt;
+
+use super::embedding::time_embedding;
+use super::gpu::{GpuMlp, GpuOutputs};
+use super::model::{ParticleInput, ParticleNetwork};
+use crate::sim::gpu::{GpuContext, GpuError};
+
+const SHADER: &str = include_str!("../../shaders/dynamics_encode.wgsl");
+/// Raw inputs per particle (`RAW` of the WGSL): σ̃, s̃ (3), c (3), q (4), position (3),
+/// velocity (3).
+pub const RAW_INPUTS: usize = 17;
+
+/// `EncodeInfo` of the WGSL.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct EncodeInfo {
+    rows: u32,
+    width: u32,
+    time_width: u32,
+    position_freqs: u32,
+    velocity_freqs: u32,
+    position_scale: f32,
+    velocity_scale: f32,
+    pad: u32,
+}
+
+/// A [`ParticleNetwork`] on the GPU: the encoder and the MLP.
+pub struct GpuNetwork {
+    ctx: Arc<GpuContext>,
+    mlp: GpuMlp,
+    info: EncodeInfo,
+    /// The Fourier frequencies, position then velocity.
+    frequencies: Vec<f32>,
+    pipeline: wgpu::ComputePipeline,
+    layout: wgpu::BindGroupLayout,
+}
+
+/// One particle's raw inputs in the kernel's order (the rotation as w, x, y, z).
+fn raw(input: &ParticleInput) -> [f32; RAW_INPUTS] {
+    let (s, c, q, x, v) = (input.log_scale, input.color, input.rotation, input.position, input.velocity);
+    [input.opacity_logit, s.x, s.y, s.z, c.x, c.y, c.z, q.w, q.x, q.y, q.z, x.x, x.y, x.z, v.x, v.y, v.z]
+}
+
+impl GpuNetwork {
+    /// Uploads `net`'s weights and builds its encoder.
+    pub fn new(ctx: Arc<GpuContext>, net: &ParticleNetwork) -> Result<Self, GpuError> {
+        let mlp = GpuMlp::new(ctx.clone(), &net.mlp)?;
+        let width = net.input_width();
+        if width != net.mlp.inputs() {
+            return Err(GpuError::Step(format!("the rows are {width} wide, the network takes {}", net.mlp.inputs())));
+        }
+        let mut frequencies = net.position.frequencies.clone();
+        let (velocity_freqs, velocity_scale) = match &net.velocity {
+            Some(v) => {
+                frequencies.extend_from_slice(&v.frequencies);
+                (v.frequencies.len() as u32, v.input_scale)
+            }
+            None => (0, 0.0),
+        };
+        let info = EncodeInfo {
+            rows: 0,
+            width: width as u32,
+            time_width: net.time_width as u32,
+            position_freqs: net.position.frequencies.len() as u32,
+            velocity_freqs,
+            position_scale: net.position.input_scale,
+            velocity_scale,
+            pad: 0,
+        };
+        let device = &ctx.device;
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("dynamics_encode"),
+            source: wgpu::ShaderSource::Wgsl(SHADER.into()),
+        });
+        let entry = |binding, ty| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer { ty, has_dynamic_offset: false, min_binding_size: None },
+            count: None,
+        };
+        let storage = |read_only| wgpu::BufferBindingType::Storage { read_only };
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("dynamics_encode"),
+            entries: &[
+                entry(0, wgpu::BufferBindingType::Uniform),
+                entry(1, storage(true)),
+                entry(2, storage(true)),
+                entry(3, storage(false)),
+            ],
+        });
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("dynamics_encode"),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("dynamics_encode"),
+            layout: Some(&pipeline_layout),
+            module: &module,
+            entry_point: Some("encode"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        if let Some(e) = futures_lite::future::block_on(scope.pop()) {
+            return Err(GpuError::Device(format!("the encoder kernel does not build: {e}")));
+        }
+        Ok(Self { ctx, mlp, info, frequencies, pipeline, layout })
+    }
+
+    /// The network on the rows of `inputs` at frame `t`: [`ParticleNetwork::encode`] and
+    /// [`super::mlp::Mlp::forward`] in one submission.
+    pub fn forward_inputs(&self, inputs: &[ParticleInput], t: u32) -> Result<GpuOutputs, GpuError> {
+        let rows = inputs.len();
+        if rows == 0 {
+            return Ok(GpuOutputs::default());
+        }
+        if rows > 65_535 * 64 {
+            return Err(GpuError::Step(format!("{rows} rows in one dispatch, at most {}", 65_535 * 64)));
+        }
+        let device = &self.ctx.device;
+        let info = EncodeInfo { rows: rows as u32, ..self.info };
+        let mut table = vec![0.0f32; self.info.time_width as usize];
+        time_embedding(t, table.len(), &mut table);
+        table.extend_from_slice(&self.frequencies);
+        let raw: Vec<[f32; RAW_INPUTS]> = inputs.iter().map(raw).collect();
+        let buffer = |label, contents: &[u8], usage| {
+            device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage })
+        };
+        let uniform = buffer("encode info", bytemuck::bytes_of(&info), wgpu::BufferUsages::UNIFORM);
+        let table = buffer("encode table", bytemuck::cast_slice(&table), wgpu::BufferUsages::STORAGE);
+        let raw = buffer("encode raw", bytemuck::cast_slice(&raw), wgpu::BufferUsages::STORAGE);
+        let features = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("encoded rows"),
+            size: (rows * self.info.width as usize * 4) as u64,
+            usage: wgpu::BufferUsages::STORAGE,
+            mapped_at_creation: false,
+        });
+        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("dynamics_encode"),
+            layout: &self.layout,
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 1, resource: table.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 2, resource: raw.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 3, resource: features.as_entire_binding() },
+            ],
+        });
+        self.mlp.run(&features, rows, |encoder| {
+            let mut pass =
+                encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
+            pass.set_pipeline(&self.pipeline);
+            pass.set_bind_group(0, &bind_group, &[]);
+            pass.dispatch_workgroups(rows.div_ceil(64) as u32, 1, 1);
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use glam::{Quat, Vec3};
+
+    use super::*;
+    use crate::dynamics::model::STATE_INPUTS;
+    use crate::dynamics::model::{DynamicsConfig, ParticleClass};
+    use crate::rng::SplitMix64;
+    use crate::wgsl_consts::wgsl_constant;
+
+    /// GPU rows and inference from raw inputs equal the CPU's encode + forward: the active
+    /// network (motion, velocity features) and the collided one, at an early and a late frame.
+    #[test]
+    fn gpu_encoding_and_inference_equal_the_cpu() {
+        let Some(ctx) = crate::sim::gpu::tests::context() else { return };
+        let mut rng = SplitMix64::new(8);
+        let config = DynamicsConfig::default();
+        for class in [ParticleClass::Active, ParticleClass::Collided] {
+            let mut net = ParticleNetwork::new(&config, class, &mut rng);
+            let mut randomise = |t: &mut [f32]| t.iter_mut().for_each(|w| *w = rng.range_f32(-0.2, 0.2));
+            randomise(&mut net.mlp.appearance_head.weight);
+            if let Some(m) = net.mlp.motion_head.as_mut() {
+                randomise(&mut m.weight);
+            }
+            let inputs: Vec<ParticleInput> = (0..777)
+                .map(|_| ParticleInput {
+                    opacity_logit: rng.range_f32(-3.0, 3.0),
+                    log_scale: Vec3::new(rng.range_f32(-6.0, -2.0), rng.range_f32(-6.0, -2.0), -4.0),
+                    color: Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()),
+                    rotation: Quat::from_rotation_y(rng.range_f32(0.0, 6.0)),
+                    position: Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()),
+                    velocity: Vec3::new(rng.range_f32(-1.0, 1.0), rng.range_f32(-3.0, 0.0), rng.range_f32(-1.0, 1.0)),
+                })
+                .collect();
+            let gpu = GpuNetwork::new(ctx.clone(), &net).expect("upload");
+            for t in [0, 499] {
+                let width = net.input_width();
+                let mut rows = vec![0.0f32; inputs.len() * width];
+                rows.chunks_mut(width).zip(&inputs).for_each(|(row, input)| net.encode(input, t, row));
+                let cpu = net.mlp.forward(rows, inputs.len());
+                let got = gpu.forward_inputs(&inputs, t).expect("forward");
+                let scale = cpu.appearance.iter().chain(&cpu.motion).fold(0.0f32, |a, b| a.max(b.abs()));
+                let worst = |a: &[f32], b: &[f32]| a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+                let wa = worst(&cpu.appearance, &got.appearance);
+                assert!(wa <= 1e-5 * scale, "{class:?} t {t}: appearance off by {wa} (scale {scale})");
+                if class == ParticleClass::Active {
+                    let wm = worst(&cpu.motion, &got.motion);
+                    assert!(wm <= 1e-5 * scale, "{class:?} t {t}: motion off by {wm} (scale {scale})");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_encoder_shader_uses_the_rust_sizes() {
+        let value = |name: &str| wgsl_constant(SHADER, name).unwrap_or_else(|| panic!("no const {name}"))[0] as usize;
+        assert_eq!(value("RAW"), RAW_INPUTS);
+        assert_eq!(value("STATE"), STATE_INPUTS);
+    }
+}
