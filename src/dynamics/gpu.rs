@@ -10,6 +10,7 @@ use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
 
 use super::mlp::{APPEARANCE_OUTPUTS, MOTION_OUTPUTS, Mlp};
+use crate::sim::gpu::pipeline::{ComputeKernel, Slot};
 use crate::sim::gpu::{GpuContext, GpuError};
 
 const SHADER: &str = include_str!("../../shaders/dynamics_mlp.wgsl");
@@ -41,8 +42,7 @@ pub struct GpuMlp {
     ctx: Arc<GpuContext>,
     shape: Shape,
     weights: wgpu::Buffer,
-    pipeline: wgpu::ComputePipeline,
-    layout: wgpu::BindGroupLayout,
+    kernel: ComputeKernel,
 }
 
 /// One forward pass's outputs, row-major: `rows × 7` and `rows × 6` (zeros without a motion
@@ -94,44 +94,9 @@ impl GpuMlp {
             contents: bytemuck::cast_slice(&weights),
             usage: wgpu::BufferUsages::STORAGE,
         });
-        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("dynamics_mlp"),
-            source: wgpu::ShaderSource::Wgsl(SHADER.into()),
-        });
-        let entry = |binding, ty| wgpu::BindGroupLayoutEntry {
-            binding,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer { ty, has_dynamic_offset: false, min_binding_size: None },
-            count: None,
-        };
-        let storage = |read_only| wgpu::BufferBindingType::Storage { read_only };
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("dynamics_mlp"),
-            entries: &[
-                entry(0, wgpu::BufferBindingType::Uniform),
-                entry(1, storage(true)),
-                entry(2, storage(true)),
-                entry(3, storage(false)),
-            ],
-        });
-        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("dynamics_mlp"),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
-        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some("dynamics_mlp"),
-            layout: Some(&pipeline_layout),
-            module: &module,
-            entry_point: Some("mlp"),
-            compilation_options: Default::default(),
-            cache: None,
-        });
-        if let Some(e) = futures_lite::future::block_on(scope.pop()) {
-            return Err(GpuError::Device(format!("the dynamics kernel does not build: {e}")));
-        }
-        Ok(Self { ctx, shape, weights, pipeline, layout })
+        let slots = [Slot::Uniform, Slot::Read, Slot::Read, Slot::Write];
+        let kernel = ComputeKernel::new(&ctx, "dynamics_mlp", SHADER, "mlp", &slots)?;
+        Ok(Self { ctx, shape, weights, kernel })
     }
 
     /// The network on `rows` rows of `features` (`rows × inputs`, row-major).
@@ -173,25 +138,10 @@ impl GpuMlp {
             usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
             mapped_at_creation: false,
         });
-        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("dynamics_mlp"),
-            layout: &self.layout,
-            entries: &[
-                wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 1, resource: self.weights.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 2, resource: input.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 3, resource: output.as_entire_binding() },
-            ],
-        });
+        let bind_group = self.kernel.bind(&self.ctx, &[&uniform, &self.weights, input, &output]);
         let mut encoder = device.create_command_encoder(&Default::default());
         before(&mut encoder);
-        {
-            let mut pass =
-                encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
-            pass.set_pipeline(&self.pipeline);
-            pass.set_bind_group(0, &bind_group, &[]);
-            pass.dispatch_workgroups((rows.div_ceil(64) as u32).clamp(1, 65_535), 1, 1);
-        }
+        self.kernel.dispatch(&mut encoder, &bind_group, (rows.div_ceil(64) as u32).clamp(1, 65_535));
         self.ctx.queue.submit([encoder.finish()]);
         let out: Vec<f32> = self.ctx.read_buffer(&output, bytes)?;
         let mut result = GpuOutputs {

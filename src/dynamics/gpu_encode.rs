@@ -12,6 +12,7 @@ use wgpu::util::DeviceExt;
 use super::embedding::time_embedding;
 use super::gpu::{GpuMlp, GpuOutputs};
 use super::model::{ParticleInput, ParticleNetwork};
+use crate::sim::gpu::pipeline::{ComputeKernel, Slot};
 use crate::sim::gpu::{GpuContext, GpuError};
 
 const SHADER: &str = include_str!("../../shaders/dynamics_encode.wgsl");
@@ -40,8 +41,7 @@ pub struct GpuNetwork {
     info: EncodeInfo,
     /// The Fourier frequencies, position then velocity.
     frequencies: Vec<f32>,
-    pipeline: wgpu::ComputePipeline,
-    layout: wgpu::BindGroupLayout,
+    kernel: ComputeKernel,
 }
 
 /// One particle's raw inputs in the kernel's order (the rotation as w, x, y, z).
@@ -76,45 +76,9 @@ impl GpuNetwork {
             velocity_scale,
             pad: 0,
         };
-        let device = &ctx.device;
-        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("dynamics_encode"),
-            source: wgpu::ShaderSource::Wgsl(SHADER.into()),
-        });
-        let entry = |binding, ty| wgpu::BindGroupLayoutEntry {
-            binding,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer { ty, has_dynamic_offset: false, min_binding_size: None },
-            count: None,
-        };
-        let storage = |read_only| wgpu::BufferBindingType::Storage { read_only };
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("dynamics_encode"),
-            entries: &[
-                entry(0, wgpu::BufferBindingType::Uniform),
-                entry(1, storage(true)),
-                entry(2, storage(true)),
-                entry(3, storage(false)),
-            ],
-        });
-        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("dynamics_encode"),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
-        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some("dynamics_encode"),
-            layout: Some(&pipeline_layout),
-            module: &module,
-            entry_point: Some("encode"),
-            compilation_options: Default::default(),
-            cache: None,
-        });
-        if let Some(e) = futures_lite::future::block_on(scope.pop()) {
-            return Err(GpuError::Device(format!("the encoder kernel does not build: {e}")));
-        }
-        Ok(Self { ctx, mlp, info, frequencies, pipeline, layout })
+        let slots = [Slot::Uniform, Slot::Read, Slot::Read, Slot::Write];
+        let kernel = ComputeKernel::new(&ctx, "dynamics_encode", SHADER, "encode", &slots)?;
+        Ok(Self { ctx, mlp, info, frequencies, kernel })
     }
 
     /// The network on the rows of `inputs` at frame `t`: [`ParticleNetwork::encode`] and
@@ -145,23 +109,8 @@ impl GpuNetwork {
             usage: wgpu::BufferUsages::STORAGE,
             mapped_at_creation: false,
         });
-        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("dynamics_encode"),
-            layout: &self.layout,
-            entries: &[
-                wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 1, resource: table.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 2, resource: raw.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 3, resource: features.as_entire_binding() },
-            ],
-        });
-        self.mlp.run(&features, rows, |encoder| {
-            let mut pass =
-                encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
-            pass.set_pipeline(&self.pipeline);
-            pass.set_bind_group(0, &bind_group, &[]);
-            pass.dispatch_workgroups(rows.div_ceil(64) as u32, 1, 1);
-        })
+        let bind_group = self.kernel.bind(&self.ctx, &[&uniform, &table, &raw, &features]);
+        self.mlp.run(&features, rows, |encoder| self.kernel.dispatch(encoder, &bind_group, rows.div_ceil(64) as u32))
     }
 }
 

@@ -8,7 +8,7 @@ use bytemuck::{Pod, Zeroable};
 use glam::Vec3;
 use wgpu::util::DeviceExt;
 
-use super::setup::{Slot, kernel};
+use super::pipeline::{ComputeKernel, Slot};
 use super::{GpuContext, GpuError};
 use crate::mesh::DistanceGrid;
 
@@ -33,7 +33,7 @@ pub struct GpuDistanceGrid {
     ctx: Arc<GpuContext>,
     info: GridInfo,
     values: wgpu::Buffer,
-    module: wgpu::ShaderModule,
+    kernel: ComputeKernel,
 }
 
 impl GpuDistanceGrid {
@@ -49,17 +49,11 @@ impl GpuDistanceGrid {
             contents: bytemuck::cast_slice(&grid.values),
             usage: wgpu::BufferUsages::STORAGE,
         });
-        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("distance_grid"),
-            source: wgpu::ShaderSource::Wgsl(SHADER.into()),
-        });
-        if let Some(e) = futures_lite::future::block_on(scope.pop()) {
-            return Err(GpuError::Device(format!("the distance-grid kernel does not build: {e}")));
-        }
+        let slots = [Slot::Uniform, Slot::Read, Slot::Read, Slot::Write];
+        let kernel = ComputeKernel::new(&ctx, "distance_grid", SHADER, "sample", &slots)?;
         let info =
             GridInfo { origin: grid.origin.to_array(), spacing: grid.spacing, dims: grid.dims.to_array(), count: 0 };
-        Ok(Self { ctx, info, values, module })
+        Ok(Self { ctx, info, values, kernel })
     }
 
     /// `(φ, ∇φ)` at each point, `None` outside the grid: [`DistanceGrid::sample`] on the GPU.
@@ -95,16 +89,9 @@ impl GpuDistanceGrid {
             usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
             mapped_at_creation: false,
         });
-        let slots = [Slot::Uniform, Slot::Read, Slot::Read, Slot::Write];
-        let k = kernel(device, &self.module, "sample", &slots, &[&uniform, &self.values, &input, &output]);
+        let bind_group = self.kernel.bind(&self.ctx, &[&uniform, &self.values, &input, &output]);
         let mut encoder = device.create_command_encoder(&Default::default());
-        {
-            let mut pass =
-                encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
-            pass.set_pipeline(&k.pipeline);
-            pass.set_bind_group(0, &k.bind_group, &[]);
-            pass.dispatch_workgroups(groups, 1, 1);
-        }
+        self.kernel.dispatch(&mut encoder, &bind_group, groups);
         self.ctx.queue.submit([encoder.finish()]);
         let out: Vec<[f32; 4]> = self.ctx.read_buffer(&output, bytes)?;
         Ok(out.into_iter().map(|[x, y, z, phi]| (phi != OUTSIDE).then_some((phi, Vec3::new(x, y, z)))).collect())

@@ -41,6 +41,7 @@
 
 pub mod distance_grid;
 pub mod fixed;
+pub mod pipeline;
 mod setup;
 mod solver;
 #[cfg(test)]

@@ -7,6 +7,7 @@ use bytemuck::{Pod, Zeroable};
 use glam::{Mat3, Vec3};
 use wgpu::util::DeviceExt;
 
+use super::pipeline::{Slot, bind_group_layout};
 use super::solver::{FLAG_ACTIVE, GpuSolver, Kernel, MATERIAL_MASK, MAX_MATERIALS, NO_GROUND, P2gMethod};
 use super::{GpuContext, GpuError, fixed};
 use crate::sim::MpmSolver;
@@ -121,44 +122,14 @@ impl ParticleArrays {
     }
 }
 
-/// Binding kinds of a kernel's layout.
-#[derive(Clone, Copy)]
-pub(super) enum Slot {
-    Uniform,
-    Read,
-    Write,
-}
-
-fn layout(device: &wgpu::Device, label: &str, slots: &[Slot]) -> wgpu::BindGroupLayout {
-    let entries: Vec<wgpu::BindGroupLayoutEntry> = slots
-        .iter()
-        .enumerate()
-        .map(|(i, slot)| wgpu::BindGroupLayoutEntry {
-            binding: i as u32,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer {
-                ty: match slot {
-                    Slot::Uniform => wgpu::BufferBindingType::Uniform,
-                    Slot::Read => wgpu::BufferBindingType::Storage { read_only: true },
-                    Slot::Write => wgpu::BufferBindingType::Storage { read_only: false },
-                },
-                has_dynamic_offset: false,
-                min_binding_size: None,
-            },
-            count: None,
-        })
-        .collect();
-    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(label), entries: &entries })
-}
-
-pub(super) fn kernel(
+fn kernel(
     device: &wgpu::Device,
     module: &wgpu::ShaderModule,
     entry: &str,
     slots: &[Slot],
     buffers: &[&wgpu::Buffer],
 ) -> Kernel {
-    let bgl = layout(device, entry, slots);
+    let bgl = bind_group_layout(device, entry, slots);
     let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
         label: Some(entry),
         bind_group_layouts: &[Some(&bgl)],
