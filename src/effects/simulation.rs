@@ -13,8 +13,9 @@
 //!    - a particle that **left the box** is removed. (The reference snaps it onto the mesh
 //!      like a landed one, which piles snow along whatever mesh edge is nearest to where it
 //!      flew out; we drop it instead.)
-//!    - a particle that **landed** (the freeze rule fired) is snapped to the nearer of the collision mesh (closest point,
-//!      pushed outside a closed mesh, + normal × `surface_offset`) and the ground plane,
+//!    - a particle that **landed** (the freeze rule fired) is snapped to the nearer of the
+//!      collision mesh (closest point, pushed outside a closed mesh, + normal ×
+//!      `surface_offset`) and the ground plane,
 //!      collided, and reported as a [`FreezeEvent`]. A particle that satisfies the rule but is
 //!      farther than [`MAX_SNAP_DISTANCE_CELLS`] cells from every surface has not landed (it
 //!      hovers at the apex of a gust) and stays active — unless it rests on the scene's
@@ -29,8 +30,10 @@
 //! Output positions, velocities and normals are in **scene space**: the simulation box is
 //! only an internal frame ([`SimFrame`]).
 
+mod budget;
 mod snapshot;
 
+pub use budget::DRIVER_BYTES_PER_PARTICLE;
 pub use snapshot::{EmitterState, SimulationState, SurfaceState};
 
 use glam::{Quat, Vec3};
@@ -195,35 +198,7 @@ pub struct WeatherSimulation {
     gpu: Option<crate::sim::gpu::GpuSolver>,
 }
 
-/// Heap bytes per particle the driver adds to the solver's ([`crate::sim::BYTES_PER_PARTICLE`]):
-/// the previous position (12), the frame record (id, position, velocity, rotation: 44) and the
-/// trajectory encoder's copy of it (44).
-pub const DRIVER_BYTES_PER_PARTICLE: u64 = 100;
-
 impl WeatherSimulation {
-    /// Refuses, up front, a run on an `n`³ grid that would hold `particles` particles beyond
-    /// `limit` (the solver's grid and particles and the driver's per-particle copies).
-    pub fn plan_particles(
-        n: u32,
-        particles: usize,
-        limit: crate::limits::MemoryLimit,
-    ) -> Result<(), crate::limits::OverBudget> {
-        let estimate = crate::sim::solver_bytes(n as usize, particles)
-            .saturating_add((particles as u64).saturating_mul(DRIVER_BYTES_PER_PARTICLE));
-        let what = || format!("holding {} particles on a {n}³ grid", crate::limits::grouped(particles as u64));
-        crate::limits::check(what, estimate, limit)
-    }
-
-    /// The most particles the memory limit lets this run hold at once.
-    pub fn max_particles(&self) -> usize {
-        self.max_particles
-    }
-
-    /// The memory limit the run plans with (read at setup).
-    pub fn memory_limit(&self) -> crate::limits::MemoryLimit {
-        self.limit
-    }
-
     /// Sets up the solver (materials, static scene mass, ground plane) and the emitter.
     pub fn new(setup: SimulationSetup<'_>) -> Result<Self, SimulationError> {
         let preset = setup.preset.clone();
