@@ -120,14 +120,6 @@ pub fn render(cloud: &GaussianCloud, camera: &Camera, options: &RenderOptions) -
 
     let grid = TileGrid::new(width, height);
     let bins = TileBins::new(&splats, &grid);
-    let tiles: Vec<raster::TilePixels> = (0..grid.tile_count())
-        .into_par_iter()
-        .map(|t| {
-            let (tx, ty) = (t as u32 % grid.tiles_x, t as u32 / grid.tiles_x);
-            raster::composite_tile(&grid, tx, ty, &bins, &splats, options.background)
-        })
-        .collect();
-
     let n = width as usize * height as usize;
     let mut out = RenderOutput {
         width,
@@ -137,25 +129,37 @@ pub fn render(cloud: &GaussianCloud, camera: &Camera, options: &RenderOptions) -
         expected_depth: vec![0.0; n],
         median_depth: vec![0.0; n],
     };
-    for (t, tile) in tiles.iter().enumerate() {
-        let (x0, y0) = ((t as u32 % grid.tiles_x) * TILE_SIZE, (t as u32 / grid.tiles_x) * TILE_SIZE);
-        let w = TILE_SIZE.min(width - x0) as usize;
-        let h = TILE_SIZE.min(height - y0) as usize;
-        for row in 0..h {
-            let dst = (y0 as usize + row) * width as usize + x0 as usize;
-            let src = row * w;
-            out.color[dst..dst + w].copy_from_slice(&tile.color[src..src + w]);
-            out.alpha[dst..dst + w].copy_from_slice(&tile.alpha[src..src + w]);
-            out.expected_depth[dst..dst + w].copy_from_slice(&tile.expected_depth[src..src + w]);
-            out.median_depth[dst..dst + w].copy_from_slice(&tile.median_depth[src..src + w]);
+    // One task per band of TILE_SIZE image rows: its tiles are composited in turn and copied
+    // into the band, so no image-sized buffer of tiles is held beside the output.
+    let band = width as usize * TILE_SIZE as usize;
+    let bands = (
+        out.color.par_chunks_mut(band),
+        out.alpha.par_chunks_mut(band),
+        out.expected_depth.par_chunks_mut(band),
+        out.median_depth.par_chunks_mut(band),
+    );
+    bands.into_par_iter().enumerate().for_each(|(ty, (color, alpha, expected, median))| {
+        let h = TILE_SIZE.min(height - ty as u32 * TILE_SIZE) as usize;
+        for tx in 0..grid.tiles_x {
+            let tile = raster::composite_tile(&grid, tx, ty as u32, &bins, &splats, options.background);
+            let x0 = (tx * TILE_SIZE) as usize;
+            let w = TILE_SIZE.min(width - tx * TILE_SIZE) as usize;
+            for row in 0..h {
+                let (dst, src) = (row * width as usize + x0, row * w);
+                color[dst..dst + w].copy_from_slice(&tile.color[src..src + w]);
+                alpha[dst..dst + w].copy_from_slice(&tile.alpha[src..src + w]);
+                expected[dst..dst + w].copy_from_slice(&tile.expected_depth[src..src + w]);
+                median[dst..dst + w].copy_from_slice(&tile.median_depth[src..src + w]);
+            }
         }
-    }
+    });
     out
 }
 
-/// Heap bytes per pixel of a [`render`]: the tiles' colour, alpha and two depths (24), the
-/// assembled output's (24) and each 16 × 16 tile's buffer headers (under 1).
-pub const BYTES_PER_PIXEL: u64 = 49;
+/// Heap bytes per pixel of a [`render`]: the output's colour, alpha and two depths (24), with
+/// a byte to spare (the tiles are composited band by band into it, one 16 × 16 tile per
+/// thread at a time).
+pub const BYTES_PER_PIXEL: u64 = 25;
 /// Heap bytes per Gaussian of a [`render`]: its projection (48), footprint and tile rectangle
 /// (60) and its tile-list entries (4 each), with room for ~12 tiles per splat — measured on the
 /// demo scene at 4096² by `tests/resource_bounds.rs`; a view whose splats cover far more of the
