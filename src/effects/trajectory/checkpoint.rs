@@ -26,7 +26,6 @@
 //! ```
 //! Every count is bounded by the bytes that remain before anything is allocated.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use glam::{Mat3, Vec3};
@@ -314,18 +313,7 @@ impl Checkpoint {
     /// Writes the checkpoint to `path` atomically: a synced temporary file renamed over it.
     pub(crate) fn write_atomically(&self, path: &Path) -> Result<(), TrajectoryError> {
         let bytes = self.encode()?;
-        let named = |field, e: std::io::Error| {
-            TrajectoryError::new(Location::Checkpoint, field, e.into()).with_path(Some(path))
-        };
-        let dir = match path.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p,
-            _ => Path::new("."),
-        };
-        let mut temp =
-            tempfile::Builder::new().suffix(".tmp").tempfile_in(dir).map_err(|e| named("temporary file", e))?;
-        temp.write_all(&bytes).map_err(|e| named("write", e))?;
-        temp.as_file().sync_all().map_err(|e| named("sync", e))?;
-        temp.persist(path).map_err(|e| named("rename", e.error))?;
-        Ok(())
+        crate::splat::write_atomically(path, &bytes)
+            .map_err(|e| TrajectoryError::new(Location::Checkpoint, "file", e.into()).with_path(Some(path)))
     }
 }
