@@ -12,10 +12,10 @@ use bevy_splat_weather::effects::EffectPreset;
 use bevy_splat_weather::effects::simulation::WeatherSimulation;
 use bevy_splat_weather::effects::trajectory::checkpoint::{checkpoint_path, partial_path};
 use bevy_splat_weather::effects::trajectory::{
-    Checkpoint, Location, TrajectoryError, TrajectoryErrorKind as Kind, TrajectoryFileWriter, TrajectoryFlags,
-    TrajectoryHeader, TrajectoryReader, TrajectoryWriter,
+    Checkpoint, Location, TrajectoryError, TrajectoryErrorKind as Kind, TrajectoryFileWriter, TrajectoryHeader,
+    TrajectoryReader, TrajectoryWriter,
 };
-use common::weather::{block_simulation, frame, small};
+use common::weather::{block_simulation, small};
 
 /// What the header does not hold (the caller's inputs key): any fixed number here.
 const INPUTS: u64 = 0x5eed;
@@ -25,11 +25,7 @@ fn new_sim(preset: &EffectPreset, seed: u64) -> WeatherSimulation {
 }
 
 fn header(preset: &EffectPreset, seed: u64) -> TrajectoryHeader {
-    let mut h = TrajectoryHeader::new(preset.clone(), frame());
-    h.seed = seed;
-    h.frames_planned = preset.frames;
-    h.flags = TrajectoryFlags { has_wetness: preset.collision.wetness.is_some(), collision_mesh: true };
-    h
+    common::weather::block_header(preset, preset.frames, seed)
 }
 
 /// Simulates `sim` from its current frame to `until`, checkpointing every `every` frames.

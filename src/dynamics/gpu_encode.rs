@@ -150,10 +150,7 @@ mod tests {
                 .collect();
             let gpu = GpuNetwork::new(ctx.clone(), &net).expect("upload");
             for t in [0, 499] {
-                let width = net.input_width();
-                let mut rows = vec![0.0f32; inputs.len() * width];
-                rows.chunks_mut(width).zip(&inputs).for_each(|(row, input)| net.encode(input, t, row));
-                let cpu = net.mlp.forward(rows, inputs.len());
+                let cpu = net.mlp.forward(net.encode_rows(&inputs, t), inputs.len());
                 let got = gpu.forward_inputs(&inputs, t).expect("forward");
                 let scale = cpu.appearance.iter().chain(&cpu.motion).fold(0.0f32, |a, b| a.max(b.abs()));
                 let worst = |a: &[f32], b: &[f32]| a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));

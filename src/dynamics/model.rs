@@ -188,6 +188,15 @@ impl ParticleNetwork {
         }
     }
 
+    /// The input rows of `inputs` at frame `t` (`inputs.len() × input_width()`, row-major).
+    pub fn encode_rows(&self, inputs: &[ParticleInput], t: u32) -> Vec<f32> {
+        use rayon::prelude::*;
+        let width = self.input_width();
+        let mut rows = vec![0.0f32; inputs.len() * width];
+        rows.par_chunks_mut(width.max(1)).zip(inputs).for_each(|(row, input)| self.encode(input, t, row));
+        rows
+    }
+
     /// ∂L/∂input from ∂L/∂row (the time embedding has no gradient).
     pub fn encode_backward(&self, input: &ParticleInput, d_row: &[f32]) -> ParticleInputGrad {
         let mut g = ParticleInputGrad {

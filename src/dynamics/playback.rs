@@ -73,10 +73,7 @@ impl GpuNets {
                 if let Ok(mut slot) = self.error.lock() {
                     *slot = Some(e.to_string());
                 }
-                let width = cpu.input_width();
-                let mut rows = vec![0.0f32; inputs.len() * width];
-                rows.chunks_mut(width.max(1)).zip(inputs).for_each(|(row, input)| cpu.encode(input, t, row));
-                cpu.mlp.forward(rows, inputs.len())
+                cpu.mlp.forward(cpu.encode_rows(inputs, t), inputs.len())
             }
         }
     }

@@ -71,12 +71,7 @@ impl Forward<'_> {
     /// The network's activations for `inputs` at frame `t`, encoding them first for `Rows`.
     fn run(self, net: &super::model::ParticleNetwork, inputs: &[ParticleInput], t: u32) -> Activations {
         match self {
-            Forward::Rows(forward) => {
-                let width = net.input_width();
-                let mut rows = vec![0.0f32; inputs.len() * width];
-                rows.par_chunks_mut(width.max(1)).zip(inputs).for_each(|(row, input)| net.encode(input, t, row));
-                forward(rows, inputs.len())
-            }
+            Forward::Rows(forward) => forward(net.encode_rows(inputs, t), inputs.len()),
             Forward::Inputs(forward) => forward(inputs, t),
         }
     }

@@ -103,11 +103,16 @@ pub fn block_simulation(preset: &EffectPreset, seed: u64) -> WeatherSimulation {
 pub fn simulate(preset: &EffectPreset, frames: u32, seed: u64) -> (TrajectoryHeader, Vec<FrameRecord>) {
     let mut sim = block_simulation(preset, seed);
     let records = (0..frames).map(|_| sim.step().expect("step").record).collect();
+    (block_header(preset, frames, seed), records)
+}
+
+/// The trajectory header of a run of `frames` frames of `preset` over the block.
+pub fn block_header(preset: &EffectPreset, frames: u32, seed: u64) -> TrajectoryHeader {
     let mut header = TrajectoryHeader::new(preset.clone(), frame());
     header.seed = seed;
     header.frames_planned = frames;
     header.flags = TrajectoryFlags { has_wetness: preset.collision.wetness.is_some(), collision_mesh: true };
-    (header, records)
+    header
 }
 
 /// A composer for `preset` in `frame` with the preset's own region and no footprint (the

@@ -161,7 +161,7 @@ pub fn checkpoint() -> Seeds {
         w.resolution = 16;
     }
     let mut sim = block_simulation(&p, 2);
-    let (header, _) = simulate(&p, 1, 2);
+    let header = crate::common::weather::block_header(&p, p.frames, 2);
     let mut w = TrajectoryFileWriter::create_resumable(&out, &header, 0).expect("writer");
     for _ in 0..4 {
         w.write_frame(&sim.step().expect("step").record).expect("frame");
