@@ -20,7 +20,8 @@
 
 use glam::{Vec3, Vec4};
 
-use super::kernel::{STENCIL, Stencil};
+use super::blocks::BLOCK;
+use super::kernel::{STENCIL, Stencil, round3};
 
 /// Default grid resolution per axis (the paper's 64³).
 pub const DEFAULT_RESOLUTION: usize = 64;
@@ -112,13 +113,31 @@ pub struct StaticMass {
     n: usize,
     inv_dx: f32,
     mass: Vec<f32>,
+    /// Per 4³-node region (the layout of [`crate::sim::blocks`]): whether any of its nodes was
+    /// ever given mass. A `false` region's nodes are all zero, which lets
+    /// [`mass_near`](Self::mass_near) answer the common case (a flake in open air, every
+    /// substep) from this 4 kB table instead of a cache miss in the 1 MB field.
+    touched: Vec<bool>,
     total: f64,
 }
 
 impl StaticMass {
     /// An empty field on an `n`³ grid.
     pub fn new(n: usize) -> Self {
-        Self { n, inv_dx: n as f32, mass: vec![0.0; n * n * n], total: 0.0 }
+        Self {
+            n,
+            inv_dx: n as f32,
+            mass: vec![0.0; n * n * n],
+            touched: vec![false; n.div_ceil(BLOCK).pow(3)],
+            total: 0.0,
+        }
+    }
+
+    /// The region of node `[i, j, k]` in [`touched`](Self::touched).
+    #[inline]
+    fn region(&self, ijk: [usize; 3]) -> usize {
+        let nb = self.n.div_ceil(BLOCK);
+        ((ijk[0] / BLOCK) * nb + ijk[1] / BLOCK) * nb + ijk[2] / BLOCK
     }
 
     /// Adds the P2G mass of one stationary particle of mass `mass` at `x`:
@@ -140,6 +159,8 @@ impl StaticMass {
                     if (0..n).contains(&i) && (0..n).contains(&j) && (0..n).contains(&k) {
                         let w = s.weight([ox, oy, oz]) * mass;
                         self.mass[((i * n + j) * n + k) as usize] += w;
+                        let region = self.region([i, j, k].map(|c| c as usize));
+                        self.touched[region] = true;
                         landed += w;
                     }
                 }
@@ -155,6 +176,12 @@ impl StaticMass {
         debug_assert_eq!(mass.len(), self.mass.len());
         self.mass = mass;
         self.total = total;
+        self.touched.fill(false);
+        let n = self.n;
+        for (idx, _) in self.mass.iter().enumerate().filter(|(_, m)| **m != 0.0) {
+            let region = self.region([idx / (n * n), (idx / n) % n, idx % n]);
+            self.touched[region] = true;
+        }
     }
 
     /// Mass per node, same layout as [`Grid::nodes`].
@@ -169,16 +196,61 @@ impl StaticMass {
             return 0.0;
         }
         let n = self.n as f32;
-        let r = g.round();
+        let r = round3(g);
         if r.min_element() < 0.0 || r.max_element() > n - 1.0 {
             return 0.0;
         }
-        let (i, j, k) = (r.x as usize, r.y as usize, r.z as usize);
-        self.mass[(i * self.n + j) * self.n + k]
+        let ijk = [r.x as usize, r.y as usize, r.z as usize];
+        if !self.touched[self.region(ijk)] {
+            return 0.0;
+        }
+        self.mass[(ijk[0] * self.n + ijk[1]) * self.n + ijk[2]]
     }
 
     /// Total stationary mass on the grid, kg.
     pub fn total(&self) -> f64 {
         self.total
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::SplitMix64;
+
+    /// `mass_near` is the field at the nearest node, whatever the region table says: after
+    /// scattered additions, at random points in and out of the grid, and after `replace`.
+    #[test]
+    fn mass_near_is_the_nearest_nodes_mass() {
+        let n = 30; // not a multiple of the block edge: partial regions at the far faces
+        let mut rng = SplitMix64::new(5);
+        let mut field = StaticMass::new(n);
+        for _ in 0..40 {
+            let x = Vec3::new(rng.range_f32(0.0, 1.0), rng.range_f32(0.0, 0.3), rng.range_f32(0.6, 1.0));
+            field.add(x, 2.0);
+        }
+        let nearest = |f: &StaticMass, x: Vec3| {
+            let r = (x * n as f32).to_array().map(f32::round);
+            if r.iter().any(|&c| c < 0.0 || c > (n - 1) as f32) {
+                0.0
+            } else {
+                f.mass()[((r[0] as usize) * n + r[1] as usize) * n + r[2] as usize]
+            }
+        };
+        let check = |f: &StaticMass| {
+            let mut rng = SplitMix64::new(6);
+            let mut nonzero = 0;
+            for _ in 0..20_000 {
+                let x = Vec3::new(rng.range_f32(-0.1, 1.1), rng.range_f32(-0.1, 1.1), rng.range_f32(-0.1, 1.1));
+                let m = f.mass_near(x);
+                assert_eq!(m.to_bits(), nearest(f, x).to_bits(), "at {x}");
+                nonzero += usize::from(m != 0.0);
+            }
+            assert!(nonzero > 100, "{nonzero} points near mass");
+        };
+        check(&field);
+        let mut restored = StaticMass::new(n);
+        restored.replace(field.mass().to_vec(), field.total());
+        check(&restored);
     }
 }
