@@ -16,7 +16,8 @@
 //! | [`constitutive`] | return mappings and Kirchhoff stresses (on [`crate::svd`]) |
 //! | [`grid`] | the grid, its boundary conditions and the stationary mass field |
 //! | [`blocks`] | particle binning and the parallel P2G scatter/gather |
-//! | [`solver`] | [`MpmSolver`]: substeps, CFL time step, particle management |
+//! | [`solver`] | [`MpmSolver`]: substeps, CFL time step, P2G, particle management |
+//! | `g2p` | G2P: the gather, advection and the return mapping, in one pass per chunk |
 //! | [`reorder`] | particles sorted into grid-block order for memory locality |
 //! | [`memory`] | bytes per node and per particle, for the up-front memory checks |
 //! | [`snapshot`] | [`SolverState`]: the state between frames, for checkpoints |
@@ -35,6 +36,7 @@
 
 pub mod blocks;
 pub mod constitutive;
+mod g2p;
 #[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod grid;

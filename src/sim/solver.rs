@@ -26,11 +26,12 @@
 //! **Performance.** The particles are in insertion order, which is random in space, so each
 //! pass is arranged around its memory traffic: G2P reads the grid rows a few particles ahead
 //! (prefetch) and writes each particle's whole P2G input into one 64-byte record; P2G,
-//! which visits particles block by block, prefetches those records; the P2G gather and the
+//! which visits particles block by block and adds them straight into the grid
+//! ([`BlockBins::scatter_and_update`]), prefetches those records; the last P2G phase and the
 //! grid update are one pass over the grid nodes that the occupied blocks cover (the only nodes
 //! G2P reads; the rest of the grid is left zero and its static mass unread). The SVDs of the
 //! return mapping are warm-started from each particle's previous `V` and computed four at a
-//! time ([`svd3_warm_batch`]). None of this changes the physics: the
+//! time ([`crate::svd::svd3_warm_batch`]). None of this changes the physics: the
 //! summation orders are fixed (bit-identical results for any thread count) and the SVD agrees
 //! with the robust one to `f32` rounding.
 
@@ -40,13 +41,11 @@ use glam::{Mat3, Vec3, Vec4};
 use rayon::prelude::*;
 
 use super::SimError;
-use super::blocks::{BlockBins, KEY_INACTIVE, KEY_LEFT, LOCAL};
-use super::constitutive;
+use super::blocks::{BlockBins, KEY_INACTIVE, KEY_LEFT};
 use super::grid::{DEFAULT_RESOLUTION, Grid, GridBoundary, StaticMass, update_node};
 use super::kernel::{STENCIL, Stencil, stencil_base, stencil_inside};
 use super::material::{MaterialKind, MaterialParams};
 use super::particles::{MaterialId, Particles};
-use crate::svd::{self, Svd3, svd3_warm_batch};
 
 /// Courant number of the time step (module notes).
 pub const CFL: f32 = 0.25;
@@ -60,9 +59,9 @@ const MIN_RESOLUTION: usize = 8;
 /// Largest grid accepted (1024³ nodes is already 16 GiB of grid).
 const MAX_RESOLUTION: usize = 1024;
 /// Particles per rayon task in the per-particle passes (amortises task overhead).
-const PARTICLES_PER_TASK: usize = 512;
+pub(super) const PARTICLES_PER_TASK: usize = 512;
 /// How many particles ahead P2G and G2P prefetch what they will read.
-const PREFETCH_AHEAD: usize = 6;
+pub(super) const PREFETCH_AHEAD: usize = 6;
 
 /// Solver settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -128,7 +127,7 @@ pub struct MpmSolver {
     pub(super) materials: Vec<MaterialParams>,
     pub(super) particles: Particles,
     pub(super) next_id: u64,
-    grid: Grid,
+    pub(super) grid: Grid,
     pub(super) static_mass: StaticMass,
     pub(super) bins: BlockBins,
     left: Vec<usize>,
@@ -136,7 +135,7 @@ pub struct MpmSolver {
     pub(super) last_substeps: u32,
     /// Per particle (by index), what its next P2G scatters, built by G2P for substeps of
     /// length `records_dt` (see [`P2gRecord`]).
-    records: Vec<P2gRecord>,
+    pub(super) records: Vec<P2gRecord>,
     /// The substep length the records were built for; `None` when particles changed since.
     pub(super) records_dt: Option<f32>,
 }
@@ -160,7 +159,7 @@ pub(super) struct P2gRecord {
 
 impl P2gRecord {
     #[inline]
-    fn new(x: Vec3, v: Vec3, c: Mat3, tau: Mat3, mass: f32, stress_scale: f32, dx: f32) -> Self {
+    pub(super) fn new(x: Vec3, v: Vec3, c: Mat3, tau: Mat3, mass: f32, stress_scale: f32, dx: f32) -> Self {
         Self { x, mass, momentum: v * mass, a_dx: (c * mass - tau * stress_scale) * dx }
     }
 }
@@ -318,34 +317,30 @@ impl MpmSolver {
     /// One substep of `dt` seconds: bin → P2G → grid update → G2P. Particles that leave the
     /// grid are queued for [`take_left`](Self::take_left).
     pub fn substep(&mut self, dt: f32) {
-        self.collect_left();
-        self.bins.bin(&self.particles.key);
-        self.p2g_scatter(dt);
-        // The gather of P2G and the grid update in one pass over the nodes that G2P reads, the
-        // union of the occupied blocks' local buffers (the same values there as `p2g` followed
-        // by `grid_update`; every other node is zero).
-        let (n, dx) = (self.n, self.dx);
-        let (dt_g, bc) = (self.config.gravity * dt, self.boundary());
-        let static_mass = self.static_mass.mass();
-        self.bins.gather_occupied_with(&mut self.grid.nodes, n, |sum, i, ijk| {
-            update_node(sum, static_mass[i], ijk, n, dx, dt_g, bc)
-        });
+        self.p2g_and_grid_update(dt, false);
         self.g2p(dt);
     }
 
-    /// [`substep`](Self::substep) with the gather and grid update over every grid node (the
-    /// slow reference of the occupied-region pass).
+    /// [`substep`](Self::substep) with the grid update over every grid node (the slow
+    /// reference of the live-region pass).
     #[cfg(test)]
     pub(super) fn substep_full_grid(&mut self, dt: f32) {
+        self.p2g_and_grid_update(dt, true);
+        self.g2p(dt);
+    }
+
+    /// Bin, P2G and the grid update in one pass over the nodes that G2P reads, the union of
+    /// the occupied blocks' footprints (`full`: over every node; the same values there, and
+    /// every other node zero).
+    fn p2g_and_grid_update(&mut self, dt: f32, full: bool) {
         self.collect_left();
         self.bins.bin(&self.particles.key);
-        self.p2g_scatter(dt);
         let (n, dx) = (self.n, self.dx);
         let (dt_g, bc) = (self.config.gravity * dt, self.boundary());
+        self.prepare_records(dt);
         let static_mass = self.static_mass.mass();
-        self.bins
-            .gather_with(&mut self.grid.nodes, n, |sum, i, ijk| update_node(sum, static_mass[i], ijk, n, dx, dt_g, bc));
-        self.g2p(dt);
+        let node_fn = |sum, i: usize, ijk| update_node(sum, static_mass[i], ijk, n, dx, dt_g, bc);
+        p2g_scatter(&mut self.bins, &mut self.grid.nodes, &self.records, n, self.inv_dx, full, node_fn);
     }
 
     fn boundary(&self) -> GridBoundary {
@@ -375,44 +370,26 @@ impl MpmSolver {
         if stencil_inside(x, self.inv_dx, self.n) { self.bins.key(stencil_base(x, self.inv_dx)) } else { KEY_LEFT }
     }
 
-    /// P2G: scatter mass and APIC momentum (with the stress impulse) into the grid
-    /// ([`substep`](Self::substep) fuses the gather with the grid update instead).
+    /// P2G alone: mass and APIC momentum (with the stress impulse) on the grid
+    /// ([`substep`](Self::substep) applies the grid update in the same pass instead).
     #[cfg(test)]
     pub(super) fn p2g(&mut self, dt: f32) {
         self.records_dt = None; // the tests edit the particle arrays directly
         self.collect_left();
         self.bins.bin(&self.particles.key);
-        self.p2g_scatter(dt);
-        self.bins.gather(&mut self.grid.nodes, self.n);
+        self.prepare_records(dt);
+        p2g_scatter(&mut self.bins, &mut self.grid.nodes, &self.records, self.n, self.inv_dx, false, |sum, _, _| sum);
     }
 
-    /// The scatter half of P2G, into the blocks' local buffers.
-    ///
-    /// Node `o` receives `w_o · (m v + A (o − fx) dx)` with `A = m C − dt V (4/dx²) τ` and
-    /// `w_o = wx wy wz`. Per particle the `z` factors `wz` and `wz · oz · A_z dx` are formed
-    /// once, so a node costs `wxy · (wz · q_xy + t_z)`: two multiplies and two adds.
-    fn p2g_scatter(&mut self, dt: f32) {
+    /// The P2G records for `dt` (rebuilt unless G2P left them for this `dt`).
+    fn prepare_records(&mut self, dt: f32) {
         if self.records_dt != Some(dt) {
             self.build_records(dt);
         }
-        let inv_dx = self.inv_dx;
-        let records = &self.records;
-        self.bins.scatter_blocks(PREFETCH_AHEAD, |particles, ahead, local, origin| {
-            // The records lie scattered in memory (binned order is not index order): prefetch
-            // the record a few particles ahead so its cache miss overlaps the work in between.
-            for (j, &i) in particles.iter().enumerate() {
-                let next =
-                    particles.get(j + PREFETCH_AHEAD).or_else(|| ahead.get(j + PREFETCH_AHEAD - particles.len()));
-                if let Some(&k) = next {
-                    prefetch(&records[k as usize]);
-                }
-                scatter_particle(&records[i as usize], local, origin, inv_dx);
-            }
-        });
     }
 
     /// `dt V (4/dx²)`, the factor of `τ` in the P2G affine term.
-    fn stress_scale(&self, dt: f32) -> f32 {
+    pub(super) fn stress_scale(&self, dt: f32) -> f32 {
         let p_vol = self.dx * self.dx * self.dx;
         dt * p_vol * 4.0 * self.inv_dx * self.inv_dx
     }
@@ -447,159 +424,6 @@ impl MpmSolver {
                 }
             },
         );
-    }
-
-    /// G2P: interpolate `v` and `C`, advect, update `F` with the return mapping, and compute the
-    /// stress and block key for the next substep.
-    ///
-    /// The gather is factored per axis: along each `z` row of 3 nodes the sums `Σ wz v` and
-    /// `Σ wz oz v` are formed once, then weighted by `wy` (and `wy oy`), then by `wx` (and
-    /// `wx ox`), giving `Σ w v` and the three first moments `Σ w o_d v` of the APIC `C`.
-    pub(super) fn g2p(&mut self, dt: f32) {
-        self.g2p_gather(dt);
-        self.g2p_constitutive(dt);
-    }
-
-    /// G2P, first pass: interpolate `v` and `C`, advect, and leave the trial deformation
-    /// gradient `(I + dt C) F` in `f`.
-    ///
-    /// The gather is factored per axis: along each `z` row of 3 nodes the sums `Σ wz v` and
-    /// `Σ wz oz v` are formed once, then weighted by `wy` (and `wy oy`), then by `wx` (and
-    /// `wx ox`), giving `Σ w v` and the three first moments `Σ w o_d v` of the APIC `C`.
-    fn g2p_gather(&mut self, dt: f32) {
-        let (n, inv_dx) = (self.n, self.inv_dx);
-        let nodes = &self.grid.nodes;
-        let p = &mut self.particles;
-        let chunks = (
-            p.x.par_chunks_mut(PARTICLES_PER_TASK),
-            p.v.par_chunks_mut(PARTICLES_PER_TASK),
-            p.c.par_chunks_mut(PARTICLES_PER_TASK),
-            p.f.par_chunks_mut(PARTICLES_PER_TASK),
-            p.active.par_chunks(PARTICLES_PER_TASK),
-        );
-        chunks.into_par_iter().for_each(|(xs, vs, cs, fs, actives)| {
-            for i in 0..xs.len() {
-                // The grid rows a few particles ahead (particles are not sorted in space).
-                if let (Some(&ahead), Some(true)) = (xs.get(i + PREFETCH_AHEAD), actives.get(i + PREFETCH_AHEAD))
-                    && stencil_inside(ahead, inv_dx, n)
-                {
-                    let b = stencil_base(ahead, inv_dx).map(|c| c as usize);
-                    for ox in 0..STENCIL {
-                        for oy in 0..STENCIL {
-                            let row = ((b[0] + ox) * n + b[1] + oy) * n + b[2];
-                            prefetch(&nodes[row]);
-                            prefetch(&nodes[row + STENCIL - 1]);
-                        }
-                    }
-                }
-                if !actives[i] {
-                    continue;
-                }
-                let (x, v, c, f) = (&mut xs[i], &mut vs[i], &mut cs[i], &mut fs[i]);
-                let s = Stencil::new(*x, inv_dx);
-                let wz = [0, 1, 2].map(|o| Vec4::splat(s.w[o][2]));
-                let (mut sum, mut mx, mut my, mut mz) = (Vec4::ZERO, Vec4::ZERO, Vec4::ZERO, Vec4::ZERO);
-                for ox in 0..STENCIL {
-                    let (mut sx, mut myx, mut mzx) = (Vec4::ZERO, Vec4::ZERO, Vec4::ZERO);
-                    for oy in 0..STENCIL {
-                        let row = ((s.base[0] as usize + ox) * n + s.base[1] as usize + oy) * n + s.base[2] as usize;
-                        let r = &nodes[row..row + STENCIL];
-                        let (p1, p2) = (r[1] * wz[1], r[2] * wz[2]);
-                        let sz = r[0] * wz[0] + p1 + p2;
-                        let mzr = p1 + p2 + p2;
-                        let wy = Vec4::splat(s.w[oy][1]);
-                        sx += wy * sz;
-                        mzx += wy * mzr;
-                        if oy > 0 {
-                            myx += Vec4::splat(oy as f32 * s.w[oy][1]) * sz;
-                        }
-                    }
-                    let wx = Vec4::splat(s.w[ox][0]);
-                    sum += wx * sx;
-                    my += wx * myx;
-                    mz += wx * mzx;
-                    if ox > 0 {
-                        mx += Vec4::splat(ox as f32 * s.w[ox][0]) * sx;
-                    }
-                }
-                // C = (4/dx²) Σ w v_i (x_i − x_p)ᵀ with x_i − x_p = (o − fx) dx.
-                let vp = sum.truncate();
-                let scale = 4.0 * inv_dx;
-                let col = |m: Vec4, fx: f32| (m.truncate() - vp * fx) * scale;
-                *c = Mat3::from_cols(col(mx, s.fx.x), col(my, s.fx.y), col(mz, s.fx.z));
-                *v = vp;
-                *x += dt * vp;
-                *f = (Mat3::IDENTITY + dt * *c) * *f;
-            }
-        });
-    }
-
-    /// G2P, second pass: the return mapping and stress of the trial `F` left by
-    /// [`g2p_gather`](Self::g2p_gather), the P2G records and block keys for the next substep.
-    ///
-    /// Particles go in fixed groups of [`svd::LANES`](crate::svd::LANES) consecutive indices, whose SVDs are
-    /// computed together ([`svd3_warm_batch`]); each particle's result is independent of its
-    /// group, and the groups do not depend on the thread count.
-    fn g2p_constitutive(&mut self, dt: f32) {
-        let (n, dx, inv_dx) = (self.n, self.dx, self.inv_dx);
-        let stress_scale = self.stress_scale(dt);
-        let p_vol = dx * dx * dx;
-        let (materials, bins, static_mass) = (&self.materials, &self.bins, &self.static_mass);
-        let (dispersed, ground) = (self.config.dispersed, self.config.ground_height);
-        let airborne = |x: Vec3| {
-            dispersed && static_mass.mass_near(x) == 0.0 && ground.is_none_or(|h| x.y - h > CONTACT_CELLS * dx)
-        };
-        let p = &mut self.particles;
-        self.records.resize(p.len(), P2gRecord::default());
-        const L: usize = svd::LANES;
-        (
-            self.records.par_chunks_mut(L),
-            p.f.par_chunks_mut(L),
-            p.jp.par_chunks_mut(L),
-            p.tau.par_chunks_mut(L),
-            p.svd_v.par_chunks_mut(L),
-            p.key.par_chunks_mut(L),
-            p.x.par_chunks(L),
-            p.v.par_chunks(L),
-            p.c.par_chunks(L),
-            p.material.par_chunks(L),
-            p.active.par_chunks(L),
-        )
-            .into_par_iter()
-            .with_min_len(PARTICLES_PER_TASK / L)
-            .for_each(|(records, f, jp, tau, svd_v, key, x, v, c, material, active)| {
-                let mat = |k: usize| &materials[material[k].index()];
-                let mut fs = [Mat3::IDENTITY; L];
-                let mut vs = [Mat3::IDENTITY; L];
-                let mut any = false;
-                let mut free = [false; L];
-                for k in 0..f.len() {
-                    free[k] = active[k] && airborne(x[k]);
-                    if active[k] && !free[k] && constitutive::needs_svd(mat(k).kind) {
-                        (fs[k], vs[k], any) = (f[k], svd_v[k], true);
-                    }
-                }
-                let svds = if any { svd3_warm_batch(&fs, &vs) } else { [Svd3::default(); L] };
-                for k in 0..f.len() {
-                    if !active[k] {
-                        continue;
-                    }
-                    let m = mat(k);
-                    if free[k] {
-                        (f[k], tau[k]) = (Mat3::IDENTITY, Mat3::ZERO);
-                    } else {
-                        let state = constitutive::update_with_svd(m, f[k], jp[k], &svds[k]);
-                        if constitutive::needs_svd(m.kind) {
-                            svd_v[k] = svds[k].v;
-                        }
-                        (f[k], jp[k], tau[k]) = (state.f, state.jp, state.tau);
-                    }
-                    records[k] = P2gRecord::new(x[k], v[k], c[k], tau[k], m.density * p_vol, stress_scale, dx);
-                    key[k] =
-                        if stencil_inside(x[k], inv_dx, n) { bins.key(stencil_base(x[k], inv_dx)) } else { KEY_LEFT };
-                }
-            });
-        self.records_dt = Some(dt);
     }
 
     // ---- read access -------------------------------------------------------------------
@@ -680,7 +504,7 @@ impl MpmSolver {
         &self.particles.id
     }
     /// The grid after the last substep (node velocities and masses, the static mass included),
-    /// on the nodes the occupied blocks' local buffers cover; every other node is zero.
+    /// on the nodes of the regions the occupied blocks' footprints overlap; every other node is zero.
     pub fn grid(&self) -> &Grid {
         &self.grid
     }
@@ -747,23 +571,53 @@ pub(crate) fn substeps_for(frame_dt: f32, dt_cfl: f32, dx: f32) -> Result<u32, S
     Ok(needed as u32)
 }
 
-/// Adds one particle's P2G contribution to its block's local buffer (see `p2g_scatter`).
+/// P2G of `records` into the grid `nodes`, block row by block row
+/// ([`BlockBins::scatter_and_update`]), then `node_fn` on the live nodes.
+///
+/// Node `o` receives `w_o · (m v + A (o − fx) dx)` with `A = m C − dt V (4/dx²) τ` and
+/// `w_o = wx wy wz`. Per particle the `z` factors `wz` and `wz · oz · A_z dx` are formed
+/// once, so a node costs `wxy · (wz · q_xy + t_z)`: two multiplies and two adds.
+fn p2g_scatter(
+    bins: &mut BlockBins,
+    nodes: &mut [Vec4],
+    records: &[P2gRecord],
+    n: usize,
+    inv_dx: f32,
+    full: bool,
+    node_fn: impl Fn(Vec4, usize, [usize; 3]) -> Vec4 + Sync,
+) {
+    let scatter = |particles: &[u32], ahead: &[u32], slab: &mut [Vec4], x0: usize| {
+        // The records lie scattered in memory (binned order is not index order): prefetch
+        // the record a few particles ahead so its cache miss overlaps the work in between.
+        for (j, &i) in particles.iter().enumerate() {
+            let next = particles.get(j + PREFETCH_AHEAD).or_else(|| ahead.get(j + PREFETCH_AHEAD - particles.len()));
+            if let Some(&k) = next {
+                prefetch(&records[k as usize]);
+            }
+            scatter_particle(&records[i as usize], slab, x0, n, inv_dx);
+        }
+    };
+    bins.scatter_and_update(nodes, n, PREFETCH_AHEAD, full, scatter, node_fn);
+}
+
+/// Adds one particle's P2G contribution to the grid slab of whole planes from `x0` that
+/// holds its stencil (see `p2g_scatter`).
 #[inline(always)]
-fn scatter_particle(r: &P2gRecord, local: &mut [Vec4], origin: [i32; 3], inv_dx: f32) {
+fn scatter_particle(r: &P2gRecord, slab: &mut [Vec4], x0: usize, n: usize, inv_dx: f32) {
     let s = Stencil::new(r.x, inv_dx);
     let a_dx = r.a_dx;
     let q0 = (r.momentum - a_dx * s.fx).extend(r.mass);
     let cols = [a_dx.x_axis.extend(0.0), a_dx.y_axis.extend(0.0), a_dx.z_axis.extend(0.0)];
     let wz = [0, 1, 2].map(|o| Vec4::splat(s.w[o][2]));
     let tz = [Vec4::ZERO, cols[2] * s.w[1][2], cols[2] * (2.0 * s.w[2][2])];
-    let l = [0, 1, 2].map(|d| (s.base[d] - origin[d]) as usize);
+    let l = [s.base[0] as usize - x0, s.base[1] as usize, s.base[2] as usize];
     for ox in 0..STENCIL {
         let qx = q0 + cols[0] * ox as f32;
         for oy in 0..STENCIL {
             let qxy = qx + cols[1] * oy as f32;
             let wxy = Vec4::splat(s.w[ox][0] * s.w[oy][1]);
-            let row = ((l[0] + ox) * LOCAL + l[1] + oy) * LOCAL + l[2];
-            for ((node, wz), tz) in local[row..row + STENCIL].iter_mut().zip(&wz).zip(&tz) {
+            let row = ((l[0] + ox) * n + l[1] + oy) * n + l[2];
+            for ((node, wz), tz) in slab[row..row + STENCIL].iter_mut().zip(&wz).zip(&tz) {
                 *node += wxy * (*wz * qxy + *tz);
             }
         }
@@ -772,7 +626,7 @@ fn scatter_particle(r: &P2gRecord, local: &mut [Vec4], origin: [i32; 3], inv_dx:
 
 /// Hints the CPU to fetch the cache line holding `r` (no effect on the program's results).
 #[inline(always)]
-fn prefetch<T>(r: &T) {
+pub(super) fn prefetch<T>(r: &T) {
     #[cfg(target_arch = "x86_64")]
     // SAFETY: `_mm_prefetch` is a pure hint: it never faults, reads nothing architecturally and
     // writes nothing; the pointer comes from a live reference anyway.
