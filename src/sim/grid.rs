@@ -20,8 +20,7 @@
 
 use glam::{Vec3, Vec4};
 
-use super::blocks::BLOCK;
-use super::kernel::{STENCIL, Stencil, round3};
+use super::kernel::{STENCIL, Stencil, nearest_node};
 
 /// Default grid resolution per axis (the paper's 64³).
 pub const DEFAULT_RESOLUTION: usize = 64;
@@ -113,31 +112,28 @@ pub struct StaticMass {
     n: usize,
     inv_dx: f32,
     mass: Vec<f32>,
-    /// Per 4³-node region (the layout of [`crate::sim::blocks`]): whether any of its nodes was
-    /// ever given mass. A `false` region's nodes are all zero, which lets
-    /// [`mass_near`](Self::mass_near) answer the common case (a flake in open air, every
-    /// substep) from this 4 kB table instead of a cache miss in the 1 MB field.
-    touched: Vec<bool>,
     total: f64,
 }
 
 impl StaticMass {
     /// An empty field on an `n`³ grid.
     pub fn new(n: usize) -> Self {
-        Self {
-            n,
-            inv_dx: n as f32,
-            mass: vec![0.0; n * n * n],
-            touched: vec![false; n.div_ceil(BLOCK).pow(3)],
-            total: 0.0,
-        }
+        Self { n, inv_dx: n as f32, mass: vec![0.0; n * n * n], total: 0.0 }
     }
 
-    /// The region of node `[i, j, k]` in [`touched`](Self::touched).
+    /// The index of the node nearest to `x` (`round(x/dx)` per axis), or `None` off the grid.
     #[inline]
-    fn region(&self, ijk: [usize; 3]) -> usize {
-        let nb = self.n.div_ceil(BLOCK);
-        ((ijk[0] / BLOCK) * nb + ijk[1] / BLOCK) * nb + ijk[2] / BLOCK
+    fn nearest_index(&self, x: Vec3) -> Option<usize> {
+        let g = x * self.inv_dx;
+        // `g ≤ −0.5` rounds below node 0 (and NaN, ±∞ have no node).
+        if !g.is_finite() || g.min_element() <= -0.5 {
+            return None;
+        }
+        let r = nearest_node(x, self.inv_dx);
+        if r.max_element() > (self.n - 1) as f32 {
+            return None;
+        }
+        Some((r.x as usize * self.n + r.y as usize) * self.n + r.z as usize)
     }
 
     /// Adds the P2G mass of one stationary particle of mass `mass` at `x`:
@@ -159,8 +155,6 @@ impl StaticMass {
                     if (0..n).contains(&i) && (0..n).contains(&j) && (0..n).contains(&k) {
                         let w = s.weight([ox, oy, oz]) * mass;
                         self.mass[((i * n + j) * n + k) as usize] += w;
-                        let region = self.region([i, j, k].map(|c| c as usize));
-                        self.touched[region] = true;
                         landed += w;
                     }
                 }
@@ -176,12 +170,6 @@ impl StaticMass {
         debug_assert_eq!(mass.len(), self.mass.len());
         self.mass = mass;
         self.total = total;
-        self.touched.fill(false);
-        let n = self.n;
-        for (idx, _) in self.mass.iter().enumerate().filter(|(_, m)| **m != 0.0) {
-            let region = self.region([idx / (n * n), (idx / n) % n, idx % n]);
-            self.touched[region] = true;
-        }
     }
 
     /// Mass per node, same layout as [`Grid::nodes`].
@@ -190,21 +178,9 @@ impl StaticMass {
     }
 
     /// Stationary mass at the grid node nearest to `x` (0 outside the grid), kg.
+    #[inline]
     pub fn mass_near(&self, x: Vec3) -> f32 {
-        let g = x * self.inv_dx;
-        if !g.is_finite() {
-            return 0.0;
-        }
-        let n = self.n as f32;
-        let r = round3(g);
-        if r.min_element() < 0.0 || r.max_element() > n - 1.0 {
-            return 0.0;
-        }
-        let ijk = [r.x as usize, r.y as usize, r.z as usize];
-        if !self.touched[self.region(ijk)] {
-            return 0.0;
-        }
-        self.mass[(ijk[0] * self.n + ijk[1]) * self.n + ijk[2]]
+        self.nearest_index(x).map_or(0.0, |i| self.mass[i])
     }
 
     /// Total stationary mass on the grid, kg.
@@ -218,16 +194,20 @@ mod tests {
     use super::*;
     use crate::rng::SplitMix64;
 
-    /// `mass_near` is the field at the nearest node, whatever the region table says: after
+    /// `mass_near` is the field at the nearest node (`f32::round` of `x/dx`, which it computes
+    /// another way): after
     /// scattered additions, at random points in and out of the grid, and after `replace`.
     #[test]
     fn mass_near_is_the_nearest_nodes_mass() {
         let n = 30; // not a multiple of the block edge: partial regions at the far faces
         let mut rng = SplitMix64::new(5);
         let mut field = StaticMass::new(n);
-        for _ in 0..40 {
+        for k in 0..40 {
             let x = Vec3::new(rng.range_f32(0.0, 1.0), rng.range_f32(0.0, 0.3), rng.range_f32(0.6, 1.0));
             field.add(x, 2.0);
+            if k % 10 == 0 {
+                field.add(x, -2.0); // back to zero (or to rounding dust) on these nodes
+            }
         }
         let nearest = |f: &StaticMass, x: Vec3| {
             let r = (x * n as f32).to_array().map(f32::round);

@@ -80,22 +80,18 @@ fn floor3(v: Vec3) -> Vec3 {
     Vec3::new(floor1(v.x), floor1(v.y), floor1(v.z))
 }
 
-/// Component-wise `round` (half away from zero), bit-identical to `f32::round` for every
-/// input, without its libm call on baseline x86-64 (as [`floor3`]): below 2²³ in magnitude
-/// the fraction `x − trunc(x)` is exact, and the value steps away from zero where it is at
-/// least one half; from 2²³ on (and for ±∞, NaN) the value is already integral.
-#[inline(always)]
-pub fn round3(v: Vec3) -> Vec3 {
-    #[inline(always)]
-    fn round1(x: f32) -> f32 {
-        if x.abs() < 8_388_608.0 {
-            let t = (x as i32 as f32).copysign(x);
-            if (x - t).abs() >= 0.5 { t + 1.0f32.copysign(x) } else { t }
-        } else {
-            x
-        }
-    }
-    Vec3::new(round1(v.x), round1(v.y), round1(v.z))
+/// `round(x/dx)` per axis (half away from zero): the grid node nearest to `x`, computed
+/// branch-free from the stencil base as `floor(x/dx − 0.5) + 1`.
+///
+/// The two agree wherever `−0.5 < x/dx < 2²²`: with `g = x/dx`, `g − 0.5` is exact for
+/// `g ≥ 0.25` (Sterbenz; below, both sides give 0), and `floor(g − 0.5) + 1` is `k` for
+/// `g ∈ (k − 0.5, k + 0.5)` and `k + 1` at `g = k + 0.5 ≥ 0.5`, which is `round`. Outside that
+/// range `round` lies off any grid ([`super::solver`] accepts at most 1024³). (`f32::round` is a libm
+/// call on baseline x86-64 and a hand-written one branches on the fraction, which a flake's
+/// position makes unpredictable.)
+#[inline]
+pub fn nearest_node(x: Vec3, inv_dx: f32) -> Vec3 {
+    floor3(x * inv_dx - Vec3::splat(0.5)) + Vec3::ONE
 }
 
 /// Whether the whole stencil of a particle at `x` lies on an `n`³ grid of spacing `1/inv_dx`:
@@ -141,7 +137,7 @@ mod tests {
     }
 
     #[test]
-    fn fast_floor_and_round_are_bit_identical_to_f32_floor_and_round() {
+    fn fast_floor_is_bit_identical_to_f32_floor_and_nearest_node_to_round() {
         let mut rng = SplitMix64::new(17);
         let special = [0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 8_388_607.5, -8_388_607.5, 8_388_608.0, 1e30, -1e30];
         let specials = special.into_iter().chain([f32::INFINITY, f32::NEG_INFINITY, f32::MIN_POSITIVE, -f32::EPSILON]);
@@ -150,13 +146,21 @@ mod tests {
             assert_eq!(floor3(Vec3::splat(x)).x.to_bits(), x.floor().to_bits(), "floor({x})");
         }
         assert!(floor3(Vec3::splat(f32::NAN)).x.is_nan());
-        let halves = [0.49999997, -0.49999997, 1.5, -1.5, 2.5, 8_388_607.0, 4_194_303.5, -4_194_303.5];
+        // The nearest node equals `round` at random points, at half-integers and at their
+        // neighbours one ulp either side.
         let mut rng = SplitMix64::new(18);
-        let randoms = (0..20_000).map(|k| rng.range_f32(-100.0, 100.0) * if k % 2 == 0 { 1.0 } else { 1e-3 });
-        for x in special.into_iter().chain(halves).chain([f32::INFINITY, f32::NEG_INFINITY]).chain(randoms) {
-            assert_eq!(round3(Vec3::splat(x)).x.to_bits(), x.round().to_bits(), "round({x})");
+        let halves = (0..2048).map(|k| k as f32 * 0.5 - 1.0);
+        let ulps =
+            halves.flat_map(|g| [g, f32::from_bits(g.to_bits() + 1), f32::from_bits(g.to_bits().wrapping_sub(1))]);
+        let randoms = (0..20_000).map(|k| rng.range_f32(-2.0, 1030.0) * if k % 2 == 0 { 1.0 } else { 1e-3 });
+        for g in ulps.filter(|g| g.is_finite()).chain(randoms).chain([0.0, -0.0, 0.49999997, 4_194_303.5]) {
+            let got = nearest_node(Vec3::splat(g), 1.0).x;
+            if g <= -0.5 {
+                assert!(g.round() < 0.0, "round({g}) is off the grid");
+                continue;
+            }
+            assert!(got == g.round() || (got == 0.0 && g.round() == 0.0), "nearest({g}) = {got}, round {}", g.round());
         }
-        assert!(round3(Vec3::splat(f32::NAN)).x.is_nan());
         for x in [Vec3::new(0.3, 0.71, 0.999), Vec3::splat(0.02), Vec3::new(-0.1, 2.0, 0.5)] {
             assert_eq!(stencil_base(x, 64.0), Stencil::new(x, 64.0).base);
         }

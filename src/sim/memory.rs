@@ -3,7 +3,7 @@
 //! `tests/resource_bounds.rs` (a million particles on a 64³ grid, one frame).
 
 /// Heap bytes per grid node: the node (momentum and mass, 16), its static mass (4) and the
-/// block bins' share (under 4).
+/// block bins' share (under 1).
 pub const BYTES_PER_NODE: u64 = 24;
 
 /// Heap bytes per particle while the solver steps: the state arrays (position, velocity,
