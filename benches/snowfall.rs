@@ -91,7 +91,7 @@ fn main() {
             println!("ours: frame {k}: {w:.1} ms/frame (mean of frames {}..{k}), {} substeps", k - 9, substeps[k - 1]);
         }
     }
-    let matched = (taichi_frames as usize).min(ms.len());
+    let matched = (taichi_frames as usize).min(ms.len()).max(1);
     let ours_matched = rate(1..matched);
     println!("ours: frames 1..{matched}: {:.2} M particle-substeps/s", ours_matched / 1e6);
 
@@ -122,20 +122,30 @@ fn main() {
                 let text = String::from_utf8_lossy(&out.stdout);
                 let line = text.lines().last().unwrap_or("");
                 println!("taichi: {line}");
-                let peer = line
-                    .split("\"particle_substeps_per_s\": ")
-                    .nth(1)
-                    .and_then(|s| s.split([',', '}']).next())
-                    .and_then(|s| s.trim().parse::<f64>().ok());
+                let field = |name: &str| {
+                    line.split(&format!("\"{name}\": "))
+                        .nth(1)
+                        .and_then(|s| s.split([',', '}']).next())
+                        .and_then(|s| s.trim().parse::<f64>().ok())
+                };
+                let peer = field("particle_substeps_per_s");
+                let what =
+                    if static_grid { "both with a static-mass grid" } else { "Taichi iterating stationary particles" };
                 if let Some(p) = peer {
                     println!(
-                        "ratio ({}): {:.2}x Taichi's particle-substeps/s (frames 1..{matched})",
-                        if static_grid {
-                            "both with a static-mass grid"
-                        } else {
-                            "Taichi iterating stationary particles"
-                        },
+                        "ratio ({what}): {:.2}x Taichi's particle-substeps/s (frames 1..{matched})",
                         ours_matched / p
+                    );
+                }
+                // The measure: wall time for the same simulated frames (ours at its CFL
+                // substeps, Taichi at its fixed 13).
+                if let (Some(seconds), Some(frames)) = (field("seconds"), field("frames"))
+                    && frames as usize == matched
+                {
+                    let ours_s = ms[1..matched].iter().sum::<f64>() / 1e3;
+                    println!(
+                        "ratio ({what}): {:.2}x Taichi's wall time for frames 1..{matched} ({ours_s:.1} s vs {seconds:.1} s)",
+                        seconds / ours_s
                     );
                 }
             }

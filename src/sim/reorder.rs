@@ -15,9 +15,10 @@
 //! particles; the order is deterministic.
 //!
 //! **Measured** (`cargo bench --no-default-features --bench mpm_throughput`, 125,000 snow
-//! particles at 64³, this 2-core machine): 0.95–1.04× the throughput of emission order —
-//! the solver's prefetching of P2G records and grid rows already hides the cache misses the
-//! sort removes, so the weather simulation does not sort (BENCHMARKS.md).
+//! particles, this 2-core machine): 0.95–1.04× the throughput of emission order with the
+//! old per-block P2G buffers; 1.04–1.11× (64³–256³) since P2G adds straight into the grid.
+//! The weather simulation does not sort: the effect layer's per-particle state is indexed
+//! by particle, and the gain does not yet pay for renumbering it (BENCHMARKS.md).
 
 use super::MpmSolver;
 use super::blocks::KEY_LEFT;
