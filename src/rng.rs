@@ -13,7 +13,29 @@ pub struct SplitMix64 {
 }
 
 /// The golden-ratio increment of SplitMix64 (2^64 / φ, odd).
-const GOLDEN_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+pub const GOLDEN_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// SplitMix64's output function (a 3-round mix of the state).
+#[inline]
+fn mix(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Draw `j` (from 0) of a generator in state `state`, without stepping it: SplitMix64 is
+/// counter-based (draw `j` is `mix(state + (j + 1) γ)`), so parallel code — a GPU thread per
+/// particle — draws exactly the sequence the serial generator would.
+#[inline]
+pub fn draw_at(state: u64, j: u64) -> u64 {
+    mix(state.wrapping_add(j.wrapping_add(1).wrapping_mul(GOLDEN_GAMMA)))
+}
+
+/// 64 random bits as a uniform `f32` in [0, 1): the top 24 bits, each value exact.
+#[inline]
+pub fn unit_f32(bits: u64) -> f32 {
+    (bits >> 40) as f32 * (1.0 / (1u64 << 24) as f32)
+}
 
 impl SplitMix64 {
     /// A generator whose sequence is fully determined by `seed`.
@@ -30,15 +52,17 @@ impl SplitMix64 {
     /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
         self.state = self.state.wrapping_add(GOLDEN_GAMMA);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        mix(self.state)
+    }
+
+    /// Steps the generator past `draws` draws at once (what [`draw_at`] readers consumed).
+    pub fn skip(&mut self, draws: u64) {
+        self.state = self.state.wrapping_add(draws.wrapping_mul(GOLDEN_GAMMA));
     }
 
     /// Uniform in [0, 1), with 24 bits of precision (every value exactly representable).
     pub fn next_f32(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 * (1.0 / (1u64 << 24) as f32)
+        unit_f32(self.next_u64())
     }
 
     /// Uniform in [lo, hi).
@@ -62,6 +86,21 @@ impl SplitMix64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn counter_draws_and_skip_follow_the_serial_sequence() {
+        for seed in [0, 7, u64::MAX - 3] {
+            let mut serial = SplitMix64::new(seed);
+            for j in 0..1000 {
+                assert_eq!(serial.next_u64(), draw_at(seed, j), "seed {seed}, draw {j}");
+            }
+            let mut skipped = SplitMix64::new(seed);
+            skipped.skip(1000);
+            assert_eq!(skipped.next_u64(), serial.next_u64());
+        }
+        // The published first output of SplitMix64 seeded with 0 (Vigna's splitmix64.c).
+        assert_eq!(draw_at(0, 0), 0xE220_A839_7B1D_CDAF);
+    }
 
     #[test]
     fn same_seed_gives_same_sequence_and_uniform_mean() {

@@ -17,13 +17,16 @@
 //! *mean* of the batch to `add_particles`, so every particle of a batch moves identically
 //! and the variation averages away (≈ 0 for 1,000 particles); that is a bug, and here each
 //! particle keeps its own draw. All draws come from one seeded [`SplitMix64`], so a seed
-//! fixes the whole run.
+//! fixes the whole run. Particle `i` of a batch takes the generator's draws `6i … 6i + 5`
+//! (position x, y, z, then the variation's x, y, z); SplitMix64 is counter-based, so a
+//! [`BatchPlan`] lets a GPU thread per particle draw the same batch
+//! (`effects::gpu_emit`, feature `gpu`) as [`BatchPlan::draw`] does here.
 
 use glam::Vec3;
 
 use super::preset::{EffectPreset, EmissionMode, EmissionRegion, EmitterSettings, MAX_PARTICLES_PER_BATCH};
 use super::volume::WeatherVolume;
-use crate::rng::SplitMix64;
+use crate::rng::{SplitMix64, draw_at, unit_f32};
 use crate::scene::frame::SimFrame;
 
 /// One batch of new particles (simulation units: the unit box, units per second).
@@ -44,6 +47,54 @@ impl EmissionBatch {
     /// True when empty.
     pub fn is_empty(&self) -> bool {
         self.positions.is_empty()
+    }
+}
+
+/// Generator draws per emitted particle (3 for the position, 3 for the velocity variation).
+pub const DRAWS_PER_PARTICLE: u64 = 6;
+
+/// Everything that fixes one batch's particles, without drawing them: particle `i` is
+/// drawn from the generator state `rng_state` with the draws `6i … 6i + 5`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BatchPlan {
+    /// Particles in the batch.
+    pub count: usize,
+    /// The generator's state before the batch.
+    pub rng_state: u64,
+    /// The emission region's corners (box units).
+    pub lo: Vec3,
+    /// See `lo`.
+    pub hi: Vec3,
+    /// The velocity variation: each axis uniform in `[−variation, variation)`.
+    pub variation: Vec3,
+    /// Initial velocity plus wind.
+    pub base_velocity: Vec3,
+}
+
+impl BatchPlan {
+    /// Uniform in `[lo, hi)` from draw `j`, as [`SplitMix64::range_f32`].
+    #[inline]
+    fn range(&self, j: u64, lo: f32, hi: f32) -> f32 {
+        lo + (hi - lo) * unit_f32(draw_at(self.rng_state, j))
+    }
+
+    /// Particle `i`'s position and velocity (the CPU twin of `shaders/emit.wgsl`).
+    pub fn particle(&self, i: usize) -> (Vec3, Vec3) {
+        let j = i as u64 * DRAWS_PER_PARTICLE;
+        let (lo, hi, var) = (self.lo, self.hi, self.variation);
+        let p = Vec3::new(self.range(j, lo.x, hi.x), self.range(j + 1, lo.y, hi.y), self.range(j + 2, lo.z, hi.z));
+        let u = Vec3::new(
+            self.range(j + 3, -var.x, var.x),
+            self.range(j + 4, -var.y, var.y),
+            self.range(j + 5, -var.z, var.z),
+        );
+        (p, self.base_velocity + u)
+    }
+
+    /// The whole batch.
+    pub fn draw(&self) -> EmissionBatch {
+        let (positions, velocities) = (0..self.count).map(|i| self.particle(i)).unzip();
+        EmissionBatch { positions, velocities }
     }
 }
 
@@ -130,31 +181,28 @@ impl Emitter {
 
     /// The batch released before stepping `frame` (empty on frames without emission).
     pub fn batch(&mut self, frame: u32) -> EmissionBatch {
+        self.plan_batch(frame).map(|plan| plan.draw()).unwrap_or_default()
+    }
+
+    /// The plan of the batch [`batch`](Self::batch) would release before `frame` (`None`
+    /// on frames without emission), advancing the emitter past it exactly as `batch` does:
+    /// whoever draws the plan's particles (the GPU) gets the same batch.
+    pub fn plan_batch(&mut self, frame: u32) -> Option<BatchPlan> {
         if !self.emits_at(frame) {
-            return EmissionBatch::default();
+            return None;
         }
         let (n, carry) = self.next();
         self.carry = carry;
-        let region = &self.region;
-        let (lo, hi) = (region.min, region.max);
-        let mut batch = EmissionBatch { positions: Vec::with_capacity(n), velocities: Vec::with_capacity(n) };
-        let var = self.settings.velocity_variation;
-        let base = self.settings.initial_velocity + self.wind;
-        for _ in 0..n {
-            let p = Vec3::new(
-                self.rng.range_f32(lo.x, hi.x),
-                self.rng.range_f32(lo.y, hi.y),
-                self.rng.range_f32(lo.z, hi.z),
-            );
-            let u = Vec3::new(
-                self.rng.range_f32(-var.x, var.x),
-                self.rng.range_f32(-var.y, var.y),
-                self.rng.range_f32(-var.z, var.z),
-            );
-            batch.positions.push(p);
-            batch.velocities.push(base + u);
-        }
-        batch
+        let plan = BatchPlan {
+            count: n,
+            rng_state: self.rng.state(),
+            lo: self.region.min,
+            hi: self.region.max,
+            variation: self.settings.velocity_variation,
+            base_velocity: self.settings.initial_velocity + self.wind,
+        };
+        self.rng.skip(n as u64 * DRAWS_PER_PARTICLE);
+        Some(plan)
     }
 
     /// A fresh uniformly random point of the emission region (to re-draw a spawn point that

@@ -21,7 +21,8 @@
 //!
 //! Files: [`preset`] (the data model and units), `validate` (range checks), [`format`](mod@format)
 //! (RON in and out), [`builtin`] (the embedded presets), [`summary`] (key values for the
-//! CLI), [`error`]. The run: [`emitter`], [`simulation`], [`collision`], [`volume`] (where
+//! CLI), [`error`]. The run: [`emitter`] (and `gpu_emit`, its batches drawn on the GPU, feature
+//! `gpu`), [`simulation`], [`collision`], [`volume`] (where
 //! weather lives and fades), [`surface`] (wetness and snow cover), [`look`] (how particles
 //! are drawn), [`compose`] (frames to Gaussians), [`trajectory`] (`.wtraj`).
 
@@ -31,6 +32,8 @@ pub mod compose;
 pub mod emitter;
 pub mod error;
 pub mod format;
+#[cfg(feature = "gpu")]
+pub mod gpu_emit;
 pub mod look;
 pub mod preset;
 pub mod simulation;

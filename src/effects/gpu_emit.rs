@@ -1,0 +1,257 @@
+//! Emission on the GPU: a [`BatchPlan`] drawn by `shaders/emit.wgsl`, one thread per
+//! particle, straight into particle buffers in the MPM kernels' layout. The CPU twin is
+//! [`BatchPlan::particle`]; both read the emitter's counter-based SplitMix64 stream, so they
+//! emit the same particles (to the rounding of `lo + (hi − lo) u`, which a GPU may fuse).
+//!
+//! The live GPU path does not call it yet: its frames still emit on the CPU and upload (issue
+//! 12); this is the kernel that step will use, tested against the CPU emitter.
+
+use std::sync::Arc;
+
+use bytemuck::{Pod, Zeroable};
+use glam::{Mat3, Vec3};
+use wgpu::util::DeviceExt;
+
+use super::emitter::{BatchPlan, DRAWS_PER_PARTICLE};
+use crate::sim::gpu::pipeline::{ComputeKernel, Slot};
+use crate::sim::gpu::{GpuContext, GpuError};
+
+const SHADER: &str = include_str!("../../shaders/emit.wgsl");
+/// Threads per workgroup of the `emit` kernel.
+const WORKGROUP: usize = 64;
+/// Bytes of one `mat3x3<f32>` in a storage buffer (three 16-byte columns).
+const MAT3_BYTES: u64 = 48;
+
+/// `Plan` of the WGSL.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct PlanUniform {
+    rng_state: [u32; 2],
+    count: u32,
+    offset: u32,
+    lo: [f32; 4],
+    hi: [f32; 4],
+    variation: [f32; 4],
+    base_velocity: [f32; 4],
+    initial_jp: f32,
+    flags: u32,
+    pad: [u32; 2],
+}
+
+/// The particle buffers an emission writes into (the MPM kernels' layout: `x` and `v` as
+/// `vec4<f32>`, `C`, `F`, `τ` as `mat3x3<f32>`, one flags word each).
+pub struct ParticleBuffers<'a> {
+    /// Positions, the initial `Jp` in `w`.
+    pub x: &'a wgpu::Buffer,
+    /// Velocities.
+    pub v: &'a wgpu::Buffer,
+    /// APIC affine velocities.
+    pub c: &'a wgpu::Buffer,
+    /// Deformation gradients.
+    pub f: &'a wgpu::Buffer,
+    /// Kirchhoff stresses.
+    pub tau: &'a wgpu::Buffer,
+    /// Material and state bits.
+    pub flags: &'a wgpu::Buffer,
+    /// Particles the buffers hold.
+    pub capacity: usize,
+}
+
+/// The compiled emission kernel.
+pub struct GpuEmitter {
+    ctx: Arc<GpuContext>,
+    kernel: ComputeKernel,
+}
+
+impl GpuEmitter {
+    /// Compiles the kernel on `ctx`'s device.
+    pub fn new(ctx: Arc<GpuContext>) -> Result<Self, GpuError> {
+        let slots = [Slot::Uniform, Slot::Write, Slot::Write, Slot::Write, Slot::Write, Slot::Write, Slot::Write];
+        let kernel = ComputeKernel::new(&ctx, "emit", SHADER, "emit", &slots)?;
+        Ok(Self { ctx, kernel })
+    }
+
+    /// Records the emission of `plan`'s particles into slots `offset …` of `buffers`, each
+    /// with `initial_jp` and the flags word `flags`.
+    pub fn record(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        plan: &BatchPlan,
+        buffers: &ParticleBuffers<'_>,
+        offset: usize,
+        initial_jp: f32,
+        flags: u32,
+    ) -> Result<(), GpuError> {
+        if plan.count == 0 {
+            return Ok(());
+        }
+        let fits = offset.checked_add(plan.count).is_some_and(|end| end <= buffers.capacity);
+        let draws_fit = (plan.count as u64).checked_mul(DRAWS_PER_PARTICLE).is_some_and(|d| d < u64::from(u32::MAX));
+        let groups = u32::try_from(plan.count.div_ceil(WORKGROUP)).ok().filter(|&g| g <= 65_535);
+        let (Some(groups), true, true) = (groups, fits, draws_fit) else {
+            return Err(GpuError::Step(format!(
+                "cannot emit {} particles at slot {offset} into buffers of {} (at most {} per dispatch)",
+                plan.count,
+                buffers.capacity,
+                65_535 * WORKGROUP
+            )));
+        };
+        let v4 = |v: Vec3, w: f32| v.extend(w).to_array();
+        let uniform = PlanUniform {
+            rng_state: [plan.rng_state as u32, (plan.rng_state >> 32) as u32],
+            count: plan.count as u32,
+            offset: offset as u32,
+            lo: v4(plan.lo, 0.0),
+            hi: v4(plan.hi, 0.0),
+            variation: v4(plan.variation, 0.0),
+            base_velocity: v4(plan.base_velocity, 0.0),
+            initial_jp,
+            flags,
+            pad: [0; 2],
+        };
+        let uniform = self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("emit plan"),
+            contents: bytemuck::bytes_of(&uniform),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let b = buffers;
+        let bind_group = self.kernel.bind(&self.ctx, &[&uniform, b.x, b.v, b.c, b.f, b.tau, b.flags]);
+        self.kernel.dispatch(encoder, &bind_group, groups);
+        Ok(())
+    }
+}
+
+/// New particles as the GPU wrote them (read back, for tests and tools).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EmittedParticles {
+    /// Positions.
+    pub x: Vec<Vec3>,
+    /// `Jp` from `x.w`.
+    pub jp: Vec<f32>,
+    /// Velocities.
+    pub v: Vec<Vec3>,
+    /// `C`, `F`, `τ`.
+    pub c: Vec<Mat3>,
+    /// See `c`.
+    pub f: Vec<Mat3>,
+    /// See `c`.
+    pub tau: Vec<Mat3>,
+    /// Flags words.
+    pub flags: Vec<u32>,
+}
+
+/// Emits `plan` into fresh buffers of `capacity` particles at `offset` and reads every slot
+/// back (the unwritten ones are zero).
+pub fn emit_and_read(
+    emitter: &GpuEmitter,
+    plan: &BatchPlan,
+    capacity: usize,
+    offset: usize,
+    initial_jp: f32,
+    flags: u32,
+) -> Result<EmittedParticles, GpuError> {
+    let ctx = &emitter.ctx;
+    let buffer = |label: &str, bytes: u64| {
+        ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: bytes.max(16),
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        })
+    };
+    let n = capacity as u64;
+    let (x, v) = (buffer("emit x", 16 * n), buffer("emit v", 16 * n));
+    let (c, f, tau) =
+        (buffer("emit c", MAT3_BYTES * n), buffer("emit f", MAT3_BYTES * n), buffer("emit tau", MAT3_BYTES * n));
+    let flag_words = buffer("emit flags", 4 * n);
+    let buffers = ParticleBuffers { x: &x, v: &v, c: &c, f: &f, tau: &tau, flags: &flag_words, capacity };
+    let mut encoder = ctx.device.create_command_encoder(&Default::default());
+    emitter.record(&mut encoder, plan, &buffers, offset, initial_jp, flags)?;
+    ctx.queue.submit([encoder.finish()]);
+    let x4: Vec<[f32; 4]> = ctx.read_buffer(&x, 16 * n)?;
+    let v4: Vec<[f32; 4]> = ctx.read_buffer(&v, 16 * n)?;
+    let mats = |buffer: &wgpu::Buffer| -> Result<Vec<Mat3>, GpuError> {
+        let raw: Vec<[f32; 12]> = ctx.read_buffer(buffer, MAT3_BYTES * n)?;
+        Ok(raw
+            .iter()
+            .map(|m| Mat3::from_cols_array(&[m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]]))
+            .collect())
+    };
+    Ok(EmittedParticles {
+        x: x4.iter().map(|a| Vec3::new(a[0], a[1], a[2])).collect(),
+        jp: x4.iter().map(|a| a[3]).collect(),
+        v: v4.iter().map(|a| Vec3::new(a[0], a[1], a[2])).collect(),
+        c: mats(&c)?,
+        f: mats(&f)?,
+        tau: mats(&tau)?,
+        flags: ctx.read_buffer(&flag_words, 4 * n)?,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::GOLDEN_GAMMA;
+    use crate::wgsl_consts::wgsl_constant;
+
+    fn plan(count: usize, rng_state: u64) -> BatchPlan {
+        BatchPlan {
+            count,
+            rng_state,
+            lo: Vec3::new(0.05, 0.8, 0.05),
+            hi: Vec3::new(0.95, 0.95, 0.95),
+            variation: Vec3::new(0.1, 0.02, 0.1),
+            base_velocity: Vec3::new(0.3, -0.5, 0.0),
+        }
+    }
+
+    /// The GPU emits what the CPU emitter emits: every particle's position and velocity within
+    /// one rounding of the region's extent (most bit-equal), the initial state exact, the
+    /// slots before `offset` and after the batch untouched. The states cover carries through
+    /// both 32-bit halves (a state just below 2⁶⁴ wraps).
+    #[test]
+    fn gpu_emission_equals_the_cpu_emitter() {
+        let Some(ctx) = crate::sim::gpu::tests::context() else { return };
+        let emitter = GpuEmitter::new(ctx).expect("kernel");
+        for (count, state) in [
+            (1, 0),
+            (1000, 0x0123_4567_89AB_CDEF),
+            (20_000, 0u64.wrapping_sub(5u64.wrapping_mul(GOLDEN_GAMMA))),
+            (777, 1 << 32),
+        ] {
+            let plan = plan(count, state);
+            let (offset, capacity) = (5, count + 9);
+            let got = emit_and_read(&emitter, &plan, capacity, offset, 1.0, 0x8000_0002).expect("emit");
+            let cpu = plan.draw();
+            let mut exact = 0;
+            for i in 0..count {
+                let k = offset + i;
+                let (gx, gv, cx, cv) = (got.x[k], got.v[k], cpu.positions[i], cpu.velocities[i]);
+                assert!((gx - cx).abs().max_element() <= 1.2e-7, "count {count}, particle {i}: x {gx} vs {cx}");
+                assert!((gv - cv).abs().max_element() <= 1.2e-7, "count {count}, particle {i}: v {gv} vs {cv}");
+                exact += usize::from(gx == cx && gv == cv);
+                assert_eq!((got.jp[k], got.flags[k]), (1.0, 0x8000_0002));
+                assert_eq!((got.c[k], got.f[k], got.tau[k]), (Mat3::ZERO, Mat3::IDENTITY, Mat3::ZERO));
+            }
+            assert!(exact * 2 >= count, "count {count}: only {exact} bit-equal");
+            for k in (0..offset).chain(offset + count..capacity) {
+                assert_eq!((got.x[k], got.flags[k], got.f[k]), (Vec3::ZERO, 0, Mat3::ZERO), "slot {k} was written");
+            }
+        }
+    }
+
+    #[test]
+    fn a_batch_that_does_not_fit_is_refused() {
+        let Some(ctx) = crate::sim::gpu::tests::context() else { return };
+        let emitter = GpuEmitter::new(ctx).expect("kernel");
+        let err = emit_and_read(&emitter, &plan(10, 0), 12, 5, 1.0, 0).expect_err("over capacity");
+        assert!(err.to_string().contains("cannot emit 10 particles at slot 5 into buffers of 12"), "{err}");
+    }
+
+    #[test]
+    fn the_shader_constants_are_the_rust_ones() {
+        let c = |name: &str| wgsl_constant(SHADER, name).map(|v| v[0] as u64);
+        assert_eq!((c("GAMMA_HI").unwrap() << 32) | c("GAMMA_LO").unwrap(), GOLDEN_GAMMA);
+        assert_eq!(c("DRAWS_PER_PARTICLE"), Some(DRAWS_PER_PARTICLE));
+    }
+}
