@@ -14,7 +14,7 @@ use wgpu::util::DeviceExt;
 
 use super::emitter::{BatchPlan, DRAWS_PER_PARTICLE};
 use crate::sim::gpu::pipeline::{ComputeKernel, Slot};
-use crate::sim::gpu::{GpuContext, GpuError};
+use crate::sim::gpu::{GpuContext, GpuError, mat_from_gpu};
 
 const SHADER: &str = include_str!("../../shaders/emit.wgsl");
 /// Threads per workgroup of the `emit` kernel.
@@ -172,10 +172,7 @@ pub fn emit_and_read(
     let v4: Vec<[f32; 4]> = ctx.read_buffer(&v, 16 * n)?;
     let mats = |buffer: &wgpu::Buffer| -> Result<Vec<Mat3>, GpuError> {
         let raw: Vec<[f32; 12]> = ctx.read_buffer(buffer, MAT3_BYTES * n)?;
-        Ok(raw
-            .iter()
-            .map(|m| Mat3::from_cols_array(&[m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]]))
-            .collect())
+        Ok(raw.iter().map(|m| mat_from_gpu(m)).collect())
     };
     Ok(EmittedParticles {
         x: x4.iter().map(|a| Vec3::new(a[0], a[1], a[2])).collect(),

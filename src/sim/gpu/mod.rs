@@ -48,6 +48,7 @@ mod solver;
 pub(crate) mod tests;
 
 pub use distance_grid::GpuDistanceGrid;
+pub(crate) use solver::mat_from_gpu;
 pub use solver::{GpuParticles, GpuSolver, P2gMethod};
 
 use super::MpmSolver;

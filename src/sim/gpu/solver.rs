@@ -23,7 +23,8 @@ pub(super) const FLAG_ACTIVE: u32 = 0x8000_0000;
 const FLAG_LEFT: u32 = 0x4000_0000;
 pub(super) const MATERIAL_MASK: u32 = 0xffff;
 
-fn mat_from_gpu(m: &[f32]) -> Mat3 {
+/// A `mat3x3<f32>` read from a storage buffer (three 16-byte columns) as a [`Mat3`].
+pub(crate) fn mat_from_gpu(m: &[f32]) -> Mat3 {
     Mat3::from_cols(Vec3::new(m[0], m[1], m[2]), Vec3::new(m[4], m[5], m[6]), Vec3::new(m[8], m[9], m[10]))
 }
 
