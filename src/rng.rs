@@ -15,11 +15,14 @@ pub struct SplitMix64 {
 /// The golden-ratio increment of SplitMix64 (2^64 / φ, odd).
 pub const GOLDEN_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
 
+/// The multipliers of SplitMix64's output mix (Stafford's "Mix13" variant, as published).
+pub const MIX_MULTIPLIERS: [u64; 2] = [0xBF58_476D_1CE4_E5B9, 0x94D0_49BB_1331_11EB];
+
 /// SplitMix64's output function (a 3-round mix of the state).
 #[inline]
 fn mix(mut z: u64) -> u64 {
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z = (z ^ (z >> 30)).wrapping_mul(MIX_MULTIPLIERS[0]);
+    z = (z ^ (z >> 27)).wrapping_mul(MIX_MULTIPLIERS[1]);
     z ^ (z >> 31)
 }
 

@@ -188,7 +188,7 @@ pub fn emit_and_read(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rng::GOLDEN_GAMMA;
+    use crate::rng::{GOLDEN_GAMMA, MIX_MULTIPLIERS};
     use crate::wgsl_consts::wgsl_constant;
 
     fn plan(count: usize, rng_state: u64) -> BatchPlan {
@@ -248,7 +248,9 @@ mod tests {
     #[test]
     fn the_shader_constants_are_the_rust_ones() {
         let c = |name: &str| wgsl_constant(SHADER, name).map(|v| v[0] as u64);
-        assert_eq!((c("GAMMA_HI").unwrap() << 32) | c("GAMMA_LO").unwrap(), GOLDEN_GAMMA);
+        let word = |name: &str| (c(&format!("{name}_HI")).unwrap() << 32) | c(&format!("{name}_LO")).unwrap();
+        assert_eq!(word("GAMMA"), GOLDEN_GAMMA);
+        assert_eq!([word("MIX1"), word("MIX2")], MIX_MULTIPLIERS);
         assert_eq!(c("DRAWS_PER_PARTICLE"), Some(DRAWS_PER_PARTICLE));
     }
 }
