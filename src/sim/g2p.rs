@@ -35,9 +35,10 @@ struct Context<'a> {
     materials: &'a [MaterialParams],
     bins: &'a BlockBins,
     static_mass: &'a StaticMass,
-    /// `Some(ground)` when dispersed flakes in open air skip the stress (see
-    /// [`super::solver::SolverConfig::dispersed`]); the ground plane, if any, inside.
-    dispersed: Option<Option<f32>>,
+    /// Whether flakes in open air skip the stress ([`super::solver::SolverConfig::dispersed`]).
+    dispersed: bool,
+    /// The ground plane's height, if any.
+    ground: Option<f32>,
     stress_scale: f32,
     p_vol: f32,
 }
@@ -55,7 +56,8 @@ impl MpmSolver {
             materials: &self.materials,
             bins: &self.bins,
             static_mass: &self.static_mass,
-            dispersed: self.config().dispersed.then_some(self.config().ground_height),
+            dispersed: self.config().dispersed,
+            ground: self.config().ground_height,
             stress_scale: self.stress_scale(dt),
             p_vol: dx * dx * dx,
         };
@@ -186,9 +188,7 @@ fn constitutive_group(cx: &Context<'_>, g: Group<'_>) {
     const L: usize = svd::LANES;
     let (n, dx, inv_dx) = (cx.n, cx.dx, cx.inv_dx);
     let airborne = |x: Vec3| {
-        cx.dispersed.is_some_and(|ground| {
-            ground.is_none_or(|h| x.y - h > CONTACT_CELLS * dx) && cx.static_mass.mass_near(x) == 0.0
-        })
+        cx.dispersed && cx.ground.is_none_or(|h| x.y - h > CONTACT_CELLS * dx) && cx.static_mass.mass_near(x) == 0.0
     };
     let mat = |k: usize| &cx.materials[g.material[k].index()];
     let mut fs = [Mat3::IDENTITY; L];
