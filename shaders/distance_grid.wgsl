@@ -1,71 +1,14 @@
-//! Sampling a collision mesh's signed-distance grid; the CPU twin is
-//! `mesh::distance_grid::DistanceGrid::sample` (same operations in the same order).
-//!
-//! φ(p) is the trilinear interpolation of the 8 grid nodes around p — along x on the cell's
-//! four x-edges, then y, then z, each `a + (b − a)·t` — and ∇φ(p) the trilinear patch's exact
-//! derivative divided by the spacing (Bridson, *Fluid Simulation for Computer Graphics*,
-//! §4.1). A point outside the grid gets φ = OUTSIDE and ∇φ = 0.
+//! The distance grid's sampling kernel (`sim::gpu::GpuDistanceGrid::sample`): φ and ∇φ at
+//! each point, written as (∇φ, φ); the sampling itself is `distance_sample.wgsl`.
 
-/// φ of a point outside the grid (f32::MAX; the Rust side maps it to `None`).
-const OUTSIDE: f32 = 3.40282347e38;
-
-struct GridInfo {
-    origin: vec3<f32>,
-    spacing: f32,
-    dims: vec3<u32>,
-    count: u32,
-}
-
-@group(0) @binding(0) var<uniform> grid: GridInfo;
-@group(0) @binding(1) var<storage, read> values: array<f32>;
+@group(0) @binding(0) var<uniform> dist_info: GridInfo;
+@group(0) @binding(1) var<storage, read> dist_values: array<f32>;
 @group(0) @binding(2) var<storage, read> points: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read_write> samples: array<vec4<f32>>;
 
-fn node(i: u32, j: u32, k: u32) -> f32 {
-    return values[(k * grid.dims.y + j) * grid.dims.x + i];
-}
-
-fn lerp(a: f32, b: f32, t: f32) -> f32 {
-    return a + (b - a) * t;
-}
-
-/// (∇φ, φ) at `p`.
-fn sample_distance(p: vec3<f32>) -> vec4<f32> {
-    let g = (p - grid.origin) / grid.spacing;
-    let last = vec3<f32>(grid.dims - vec3<u32>(1u));
-    // NaN fails both comparisons.
-    if !(all(g >= vec3<f32>(0.0)) && all(g <= last)) {
-        return vec4<f32>(0.0, 0.0, 0.0, OUTSIDE);
-    }
-    let c = max(min(floor(g), last - vec3<f32>(1.0)), vec3<f32>(0.0));
-    let i = u32(c.x);
-    let j = u32(c.y);
-    let k = u32(c.z);
-    let t = g - c;
-    let v000 = node(i, j, k);
-    let v100 = node(i + 1u, j, k);
-    let v010 = node(i, j + 1u, k);
-    let v110 = node(i + 1u, j + 1u, k);
-    let v001 = node(i, j, k + 1u);
-    let v101 = node(i + 1u, j, k + 1u);
-    let v011 = node(i, j + 1u, k + 1u);
-    let v111 = node(i + 1u, j + 1u, k + 1u);
-    let x00 = lerp(v000, v100, t.x);
-    let x10 = lerp(v010, v110, t.x);
-    let x01 = lerp(v001, v101, t.x);
-    let x11 = lerp(v011, v111, t.x);
-    let y0 = lerp(x00, x10, t.y);
-    let y1 = lerp(x01, x11, t.y);
-    let phi = lerp(y0, y1, t.z);
-    let dx = lerp(lerp(v100 - v000, v110 - v010, t.y), lerp(v101 - v001, v111 - v011, t.y), t.z);
-    let dy = lerp(x10 - x00, x11 - x01, t.z);
-    let dz = y1 - y0;
-    return vec4<f32>(vec3<f32>(dx, dy, dz) / grid.spacing, phi);
-}
-
 @compute @workgroup_size(64)
 fn sample(@builtin(global_invocation_id) id: vec3<u32>) {
-    if id.x >= grid.count {
+    if id.x >= dist_info.count {
         return;
     }
     samples[id.x] = sample_distance(points[id.x].xyz);

@@ -2,7 +2,7 @@
 //! and initial velocity from the emitter's SplitMix64 stream (Steele, Lea & Flood 2014) and
 //! writes a new particle into the MPM solver's buffers (the layout of `mpm_g2p.wgsl`) at
 //! `offset + i`: `x` with the initial `Jp` in `w`, `v`, `C = 0`, `F = I`, `τ = 0` and the
-//! plan's flags word (material and active bit).
+//! plan's flags word (material and active bit), and the particle's id `first_id + i`.
 //!
 //! SplitMix64 is counter-based: draw `j` of a generator in state `s` is
 //! `mix(s + (j + 1) γ)`, so particle `i` takes draws `6i … 6i + 5` (position x, y, z, then the
@@ -30,7 +30,8 @@ struct Plan {
     base_velocity: vec4<f32>,
     initial_jp: f32,
     flags: u32,
-    pad: vec2<u32>,
+    first_id: u32,
+    pad: u32,
 }
 
 @group(0) @binding(0) var<uniform> plan: Plan;
@@ -40,6 +41,7 @@ struct Plan {
 @group(0) @binding(4) var<storage, read_write> fs: array<mat3x3<f32>>;
 @group(0) @binding(5) var<storage, read_write> taus: array<mat3x3<f32>>;
 @group(0) @binding(6) var<storage, read_write> flags: array<u32>;
+@group(0) @binding(7) var<storage, read_write> ids: array<u32>;
 
 /// The full 64-bit product of two `u32`, as (low, high).
 fn mul_wide(a: u32, b: u32) -> vec2<u32> {
@@ -104,4 +106,5 @@ fn emit(@builtin(global_invocation_id) id: vec3<u32>) {
     fs[k] = mat3x3<f32>(vec3<f32>(1.0, 0.0, 0.0), vec3<f32>(0.0, 1.0, 0.0), vec3<f32>(0.0, 0.0, 1.0));
     taus[k] = zero;
     flags[k] = plan.flags;
+    ids[k] = plan.first_id + i;
 }

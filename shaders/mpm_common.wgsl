@@ -52,7 +52,8 @@ const KIND_SAND: u32 = 2u;
 const FLAG_ACTIVE: u32 = 0x80000000u;
 const FLAG_LEFT: u32 = 0x40000000u;
 const MATERIAL_MASK: u32 = 0xffffu;
-// status[0]: P2G fixed-point overflow; status[1]: the frame's largest signal speed (f32 bits).
+// status[0]: P2G or accumulation fixed-point overflow; status[1]: the frame's largest signal
+// speed (f32 bits); status[2]: the particles the last compaction kept (`mpm_compact.wgsl`).
 const STATUS_OVERFLOW: u32 = 0u;
 const STATUS_MAX_SPEED: u32 = 1u;
 const WORKGROUP: u32 = 64u;

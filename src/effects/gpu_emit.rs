@@ -3,8 +3,8 @@
 //! [`BatchPlan::particle`]; both read the emitter's counter-based SplitMix64 stream, so they
 //! emit the same particles (to the rounding of `lo + (hi − lo) u`, which a GPU may fuse).
 //!
-//! The live GPU path does not call it yet: its frames still emit on the CPU and upload (issue
-//! 12); this is the kernel that step will use, tested against the CPU emitter.
+//! The GPU weather frame (`effects::simulation::gpu`) emits with it, straight after the
+//! particles its buffers hold.
 
 use std::sync::Arc;
 
@@ -21,6 +21,9 @@ const SHADER: &str = include_str!("../../shaders/emit.wgsl");
 const WORKGROUP: usize = 64;
 /// Bytes of one `mat3x3<f32>` in a storage buffer (three 16-byte columns).
 const MAT3_BYTES: u64 = 48;
+/// The first id [`emit_and_read`] gives (a value with bits in both halves of the word, so a
+/// kernel that dropped or shifted it would show).
+pub const EMIT_AND_READ_FIRST_ID: u32 = 0x0001_0203;
 
 /// `Plan` of the WGSL.
 #[repr(C)]
@@ -35,7 +38,8 @@ struct PlanUniform {
     base_velocity: [f32; 4],
     initial_jp: f32,
     flags: u32,
-    pad: [u32; 2],
+    first_id: u32,
+    pad: u32,
 }
 
 /// The particle buffers an emission writes into (the MPM kernels' layout: `x` and `v` as
@@ -53,6 +57,10 @@ pub struct ParticleBuffers<'a> {
     pub tau: &'a wgpu::Buffer,
     /// Material and state bits.
     pub flags: &'a wgpu::Buffer,
+    /// Particle ids (`u32`): slot `offset + i` gets `first_id + i`.
+    pub ids: &'a wgpu::Buffer,
+    /// The id of the batch's first particle.
+    pub first_id: u32,
     /// Particles the buffers hold.
     pub capacity: usize,
 }
@@ -66,7 +74,8 @@ pub struct GpuEmitter {
 impl GpuEmitter {
     /// Compiles the kernel on `ctx`'s device.
     pub fn new(ctx: Arc<GpuContext>) -> Result<Self, GpuError> {
-        let slots = [Slot::Uniform, Slot::Write, Slot::Write, Slot::Write, Slot::Write, Slot::Write, Slot::Write];
+        let slots =
+            [Slot::Uniform, Slot::Write, Slot::Write, Slot::Write, Slot::Write, Slot::Write, Slot::Write, Slot::Write];
         let kernel = ComputeKernel::new(&ctx, "emit", SHADER, "emit", &slots)?;
         Ok(Self { ctx, kernel })
     }
@@ -107,7 +116,8 @@ impl GpuEmitter {
             base_velocity: v4(plan.base_velocity, 0.0),
             initial_jp,
             flags,
-            pad: [0; 2],
+            first_id: buffers.first_id,
+            pad: 0,
         };
         let uniform = self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("emit plan"),
@@ -115,7 +125,7 @@ impl GpuEmitter {
             usage: wgpu::BufferUsages::UNIFORM,
         });
         let b = buffers;
-        let bind_group = self.kernel.bind(&self.ctx, &[&uniform, b.x, b.v, b.c, b.f, b.tau, b.flags]);
+        let bind_group = self.kernel.bind(&self.ctx, &[&uniform, b.x, b.v, b.c, b.f, b.tau, b.flags, b.ids]);
         self.kernel.dispatch(encoder, &bind_group, groups);
         Ok(())
     }
@@ -138,6 +148,8 @@ pub struct EmittedParticles {
     pub tau: Vec<Mat3>,
     /// Flags words.
     pub flags: Vec<u32>,
+    /// Particle ids.
+    pub ids: Vec<u32>,
 }
 
 /// Emits `plan` into fresh buffers of `capacity` particles at `offset` and reads every slot
@@ -164,7 +176,18 @@ pub fn emit_and_read(
     let (c, f, tau) =
         (buffer("emit c", MAT3_BYTES * n), buffer("emit f", MAT3_BYTES * n), buffer("emit tau", MAT3_BYTES * n));
     let flag_words = buffer("emit flags", 4 * n);
-    let buffers = ParticleBuffers { x: &x, v: &v, c: &c, f: &f, tau: &tau, flags: &flag_words, capacity };
+    let id_words = buffer("emit ids", 4 * n);
+    let buffers = ParticleBuffers {
+        x: &x,
+        v: &v,
+        c: &c,
+        f: &f,
+        tau: &tau,
+        flags: &flag_words,
+        ids: &id_words,
+        first_id: EMIT_AND_READ_FIRST_ID,
+        capacity,
+    };
     let mut encoder = ctx.device.create_command_encoder(&Default::default());
     emitter.record(&mut encoder, plan, &buffers, offset, initial_jp, flags)?;
     ctx.queue.submit([encoder.finish()]);
@@ -182,6 +205,7 @@ pub fn emit_and_read(
         f: mats(&f)?,
         tau: mats(&tau)?,
         flags: ctx.read_buffer(&flag_words, 4 * n)?,
+        ids: ctx.read_buffer(&id_words, 4 * n)?,
     })
 }
 
@@ -228,11 +252,16 @@ mod tests {
                 assert!((gv - cv).abs().max_element() <= 1.2e-7, "count {count}, particle {i}: v {gv} vs {cv}");
                 exact += usize::from(gx == cx && gv == cv);
                 assert_eq!((got.jp[k], got.flags[k]), (1.0, 0x8000_0002));
+                assert_eq!(got.ids[k], EMIT_AND_READ_FIRST_ID + i as u32);
                 assert_eq!((got.c[k], got.f[k], got.tau[k]), (Mat3::ZERO, Mat3::IDENTITY, Mat3::ZERO));
             }
             assert!(exact * 2 >= count, "count {count}: only {exact} bit-equal");
             for k in (0..offset).chain(offset + count..capacity) {
-                assert_eq!((got.x[k], got.flags[k], got.f[k]), (Vec3::ZERO, 0, Mat3::ZERO), "slot {k} was written");
+                assert_eq!(
+                    (got.x[k], got.flags[k], got.f[k], got.ids[k]),
+                    (Vec3::ZERO, 0, Mat3::ZERO, 0),
+                    "slot {k} was written"
+                );
             }
         }
     }

@@ -31,6 +31,8 @@
 //! only an internal frame ([`SimFrame`]).
 
 mod budget;
+#[cfg(feature = "gpu")]
+mod gpu;
 mod snapshot;
 
 pub use budget::DRIVER_BYTES_PER_PARTICLE;
@@ -193,9 +195,9 @@ pub struct WeatherSimulation {
     max_particles: usize,
     /// The limit it was computed from.
     limit: crate::limits::MemoryLimit,
-    /// The GPU solver the frames run on, if any ([`WeatherSimulation::use_gpu`]).
+    /// The particles and kernels when the frames run on the GPU ([`WeatherSimulation::use_gpu`]).
     #[cfg(feature = "gpu")]
-    gpu: Option<crate::sim::gpu::GpuSolver>,
+    gpu: Option<gpu::ResidentGpu>,
 }
 
 impl WeatherSimulation {
@@ -253,21 +255,86 @@ impl WeatherSimulation {
         })
     }
 
-    /// Runs the MPM substeps of every following frame on the GPU of `context` (emission,
-    /// freezing and snapping stay on the CPU, which holds the particles between frames).
+    /// Runs every following frame on the GPU of `context`: the particles move into its
+    /// buffers and stay there; emission, the substeps, freezing, snapping, accumulation and
+    /// compaction run as kernels ([`gpu`]'s module notes). Call it after
+    /// [`restore`](Self::restore) when resuming. Reading the state ([`state`](Self::state))
+    /// reads it back.
     #[cfg(feature = "gpu")]
     pub fn use_gpu(&mut self, context: std::sync::Arc<crate::sim::gpu::GpuContext>) -> Result<(), SimulationError> {
-        self.gpu = Some(crate::sim::gpu::GpuSolver::from_cpu(context, &self.solver)?);
+        let capacity = 2 * (self.solver.len() + self.emitter.mean_batch().ceil() as usize);
+        let setup = gpu::ResidentSetup {
+            preset: &self.preset,
+            frame: &self.frame,
+            volume: &self.volume,
+            mesh: self.mesh.as_ref(),
+            material: self.material,
+            particle_mass: self.particle_mass,
+            accumulate: self.accumulates_mass(),
+        };
+        self.gpu = Some(gpu::ResidentGpu::new(context, &self.solver, &self.prev, &setup, capacity)?);
         Ok(())
     }
 
-    /// The frame's MPM substeps, on the GPU when [`use_gpu`](Self::use_gpu) was called.
-    fn step_solver(&mut self) -> Result<crate::sim::FrameReport, SimulationError> {
-        #[cfg(feature = "gpu")]
-        if let Some(gpu) = self.gpu.as_mut() {
-            return Ok(gpu.run_frame(&mut self.solver, self.preset.frame_dt)?);
+    /// The adapter the frames run on, when they run on the GPU.
+    #[cfg(feature = "gpu")]
+    pub fn gpu_adapter(&self) -> Option<&str> {
+        self.gpu.as_ref().map(|g| g.adapter())
+    }
+
+    /// One frame on the GPU: the CPU plans the batch and the substeps, the kernels do the rest.
+    #[cfg(feature = "gpu")]
+    fn step_on_gpu(&mut self, f: u32, mut gpu: gpu::ResidentGpu) -> Result<FrameOutcome, SimulationError> {
+        let plan = self.emitter.plan_batch(f).filter(|p| p.count > 0);
+        let emitted = plan.as_ref().map_or(0, |p| p.count);
+        if let Some(plan) = &plan {
+            let holding = gpu.len() + emitted;
+            if holding > self.max_particles {
+                Self::plan_particles(self.preset.grid_resolution, holding, self.limit)?;
+            }
+            if !gpu.has_room_for(emitted) {
+                let setup = gpu::ResidentSetup {
+                    preset: &self.preset,
+                    frame: &self.frame,
+                    volume: &self.volume,
+                    mesh: self.mesh.as_ref(),
+                    material: self.material,
+                    particle_mass: self.particle_mass,
+                    accumulate: self.accumulates_mass(),
+                };
+                gpu.grow(&mut self.solver, &setup, 2 * holding)?;
+            }
+            gpu.emit(plan)?;
         }
-        Ok(self.solver.step_frame(self.preset.frame_dt)?)
+        let frame = gpu.step(self.preset.frame_dt)?;
+        let mut freezes = Vec::with_capacity(frame.freezes.len());
+        for e in &frame.freezes {
+            if let Some(w) = &mut self.wetness {
+                w.deposit(e.surface, self.volume.side_fade(e.sim, self.preset.appearance.edge_fade));
+            }
+            freezes.push(FreezeEvent { id: e.id, position: e.position, normal: e.normal, frame: f });
+        }
+        let gpu::LiveParticles { x, v, ids } = gpu.live_particles()?;
+        self.gpu = Some(gpu);
+        let wetness = self.end_wetness_frame(f);
+        self.totals.emitted += emitted as u64;
+        self.totals.collided += freezes.len() as u64;
+        self.totals.removed += frame.removed as u64;
+        self.totals.substeps += u64::from(frame.substeps);
+        self.totals.particle_substeps += frame.entering as u64 * u64::from(frame.substeps);
+        self.frame_index += 1;
+        let time = f64::from(self.frame_index) * f64::from(self.preset.frame_dt);
+        let record = FrameRecord {
+            frame: f,
+            time,
+            ids,
+            positions: x.iter().map(|&p| self.frame.to_scene(p)).collect(),
+            velocities: v.iter().map(|&u| self.frame.vector_to_scene(u)).collect(),
+            rotations: vec![Quat::IDENTITY; x.len()],
+            freezes,
+            wetness,
+        };
+        Ok(FrameOutcome { record, substeps: frame.substeps, dt: frame.dt, emitted, removed: frame.removed })
     }
 
     /// The next frame's index.
@@ -287,6 +354,10 @@ impl WeatherSimulation {
 
     /// Particles currently moving.
     pub fn live(&self) -> usize {
+        #[cfg(feature = "gpu")]
+        if let Some(gpu) = &self.gpu {
+            return gpu.len();
+        }
         self.solver.active_count()
     }
 
@@ -318,16 +389,22 @@ impl WeatherSimulation {
     /// Returns the mass removed, kg. The f32 sums leave a residue of the order of one ulp of
     /// the node masses (a few 1e-7 of them); the grid update treats a node whose total mass is
     /// not positive as empty.
-    pub fn release_collided(&mut self, events: &[FreezeEvent]) -> f32 {
+    pub fn release_collided(&mut self, events: &[FreezeEvent]) -> Result<f32, SimulationError> {
         if !self.accumulates_mass() {
-            return 0.0;
+            return Ok(0.0);
         }
         let frame = self.frame;
+        #[cfg(feature = "gpu")]
+        if let Some(gpu) = &mut self.gpu {
+            let at: Vec<Vec3> = events.iter().map(|e| frame.to_sim(e.position)).collect();
+            return Ok(gpu.release(&at)?);
+        }
         let mass = self.particle_mass;
-        -events.iter().map(|e| self.solver.add_static_mass_at(frame.to_sim(e.position), -mass)).sum::<f32>()
+        Ok(-events.iter().map(|e| self.solver.add_static_mass_at(frame.to_sim(e.position), -mass)).sum::<f32>())
     }
 
-    /// The solver (read-only), e.g. for tests and diagnostics.
+    /// The CPU solver (read-only), e.g. for tests and diagnostics. When the frames run on the
+    /// GPU it holds the state of the last [`state`](Self::state) call (or of `use_gpu`).
     pub fn solver(&self) -> &MpmSolver {
         &self.solver
     }
@@ -335,22 +412,20 @@ impl WeatherSimulation {
     /// Simulates one frame.
     pub fn step(&mut self) -> Result<FrameOutcome, SimulationError> {
         let f = self.frame_index;
+        #[cfg(feature = "gpu")]
+        if let Some(gpu) = self.gpu.take() {
+            return self.step_on_gpu(f, gpu);
+        }
         let emitted = self.emit(f)?;
         let entering = self.solver.active_count() as u64;
-        let report = self.step_solver()?;
+        let report = self.solver.step_frame(self.preset.frame_dt)?;
         let (freezes, left_box) = self.freeze_and_snap(f)?;
         let removed = left_box + report.left.len();
         // Compact (drop collided and departed particles); `prev` becomes this frame's end.
         self.solver.remove_inactive();
         self.prev.clear();
         self.prev.extend_from_slice(self.solver.positions());
-
-        let wetness = self.wetness.as_mut().and_then(|w| {
-            w.end_frame(f);
-            let last = f + 1 == self.preset.frames;
-            (last || f.is_multiple_of(WETNESS_SNAPSHOT_INTERVAL))
-                .then(|| WetnessState::from_dense(w.resolution, &w.values))
-        });
+        let wetness = self.end_wetness_frame(f);
 
         self.totals.emitted += emitted as u64;
         self.totals.collided += freezes.len() as u64;
@@ -365,6 +440,17 @@ impl WeatherSimulation {
             dt: report.dt,
             emitted,
             removed,
+        })
+    }
+
+    /// The wetness grid's end of frame `f` (drying) and, every
+    /// [`WETNESS_SNAPSHOT_INTERVAL`] frames and on the last, its state for the trajectory.
+    fn end_wetness_frame(&mut self, f: u32) -> Option<WetnessState> {
+        let last = f + 1 == self.preset.frames;
+        self.wetness.as_mut().and_then(|w| {
+            w.end_frame(f);
+            (last || f.is_multiple_of(WETNESS_SNAPSHOT_INTERVAL))
+                .then(|| WetnessState::from_dense(w.resolution, &w.values))
         })
     }
 
@@ -576,13 +662,13 @@ mod tests {
             "static mass {added} vs {expected} for the collided flakes"
         );
         let (old, new) = events.split_at(events.len() / 2);
-        let removed = sim.release_collided(old);
+        let removed = sim.release_collided(old).expect("release");
         let want = old.len() as f32 * sim.particle_mass;
         assert!((removed - want).abs() < 1e-4 * want, "removed {removed}, want {want}");
         let left = sim.solver().static_mass().total();
         let want_left = new.len() as f64 * f64::from(sim.particle_mass);
         assert!((left - want_left).abs() < 1e-4 * expected, "left {left}, want {want_left}");
-        sim.release_collided(new);
+        sim.release_collided(new).expect("release");
         let residue = sim.solver().static_mass().mass().iter().fold(0f32, |m, &x| m.max(x.abs()));
         assert!(residue < 1e-5 * sim.particle_mass, "residue {residue} on a node after releasing every flake");
     }
@@ -592,7 +678,7 @@ mod tests {
         let (mut sim, events) = small_run("rainfall", 40);
         assert!(!events.is_empty() && !sim.accumulates_mass());
         assert_eq!(sim.solver().static_mass().total(), 0.0);
-        assert_eq!(sim.release_collided(&events), 0.0);
+        assert_eq!(sim.release_collided(&events).expect("release"), 0.0);
         assert_eq!(sim.solver().static_mass().total(), 0.0);
     }
 }

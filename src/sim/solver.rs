@@ -499,6 +499,10 @@ impl MpmSolver {
     pub fn active(&self) -> &[bool] {
         &self.particles.active
     }
+    /// The id the next added particle gets.
+    pub fn next_id(&self) -> u64 {
+        self.next_id
+    }
     /// Stable particle ids, in insertion order.
     pub fn ids(&self) -> &[u64] {
         &self.particles.id

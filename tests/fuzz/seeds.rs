@@ -166,6 +166,6 @@ pub fn checkpoint() -> Seeds {
     for _ in 0..4 {
         w.write_frame(&sim.step().expect("step").record).expect("frame");
     }
-    w.checkpoint(&sim).expect("checkpoint");
+    w.checkpoint(&mut sim).expect("checkpoint");
     Some(vec![std::fs::read(checkpoint_path(&out)).expect("read the checkpoint")])
 }

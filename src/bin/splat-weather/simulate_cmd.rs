@@ -210,7 +210,7 @@ fn simulate(scene: &LoadedScene, args: &SimulateArgs, gpu: bool) -> Result<()> {
         let outcome = step.map_err(|e| resumable(e, checkpointed))?;
         let done = sim.frame_index();
         if every > 0 && done % every == 0 && done < preset.frames {
-            writer.checkpoint(&sim).map_err(|e| resumable(e.into(), checkpointed))?;
+            writer.checkpoint(&mut sim).map_err(|e| resumable(e.into(), checkpointed))?;
             checkpointed = Some(done);
         }
         let totals = sim.totals();

@@ -58,10 +58,15 @@ fn setup(problem: String) -> SimulationError {
 }
 
 impl WeatherSimulation {
-    /// The state to checkpoint after a frame.
-    pub fn state(&self) -> SimulationState {
+    /// The state to checkpoint after a frame (read back first when the frames run on the GPU,
+    /// which keeps no SVD warm start: the state's is the identity there).
+    pub fn state(&mut self) -> Result<SimulationState, SimulationError> {
+        #[cfg(feature = "gpu")]
+        if let Some(gpu) = &self.gpu {
+            self.prev = gpu.read_into(&mut self.solver)?;
+        }
         let (carry, rng) = self.emitter.state();
-        SimulationState {
+        Ok(SimulationState {
             solver: self.solver.state(),
             emitter: EmitterState {
                 carry,
@@ -77,7 +82,7 @@ impl WeatherSimulation {
             prev: self.prev.clone(),
             frame_index: self.frame_index,
             totals: self.totals,
-        }
+        })
     }
 
     /// Continues from `state`, taken from a simulation built from the same inputs, before

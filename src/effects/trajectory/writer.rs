@@ -257,7 +257,7 @@ impl TrajectoryFileWriter {
     /// Makes the frames written so far durable and records `sim`'s state after them in
     /// `<path>.checkpoint` (atomically), so a killed run resumes here. Only for resumable
     /// writers.
-    pub fn checkpoint(&mut self, sim: &WeatherSimulation) -> Result<(), TrajectoryError> {
+    pub fn checkpoint(&mut self, sim: &mut WeatherSimulation) -> Result<(), TrajectoryError> {
         let Staging::Resumable { partial, key } = &self.staging else {
             let kind = Kind::InvalidValue("this writer is not resumable (create_resumable)".into());
             return Err(TrajectoryError::new(Location::Checkpoint, "writer", kind).with_path(Some(&self.path)));
@@ -273,7 +273,10 @@ impl TrajectoryFileWriter {
             trajectory_bytes,
             trajectory_version: self.inner.version(),
             coder: self.inner.compact.clone(),
-            state: sim.state(),
+            state: sim.state().map_err(|e| {
+                TrajectoryError::new(Location::Checkpoint, "state", Kind::InvalidValue(e.to_string()))
+                    .with_path(Some(&self.path))
+            })?,
         };
         checkpoint.write_atomically(&checkpoint_path(&self.path))
     }

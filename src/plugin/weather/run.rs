@@ -158,7 +158,7 @@ impl WeatherRun {
     /// Simulates one frame (endless mode: within the budget, see the module notes).
     pub fn step(&mut self) -> Result<FrameOutcome, SimulationError> {
         if let Some(budget) = self.budget {
-            self.make_room(budget);
+            self.make_room(budget)?;
         }
         let outcome = self.sim.step()?;
         if self.budget.is_some() && self.sim.accumulates_mass() {
@@ -174,7 +174,7 @@ impl WeatherRun {
     }
 
     /// Caps the coming batch and recycles collided particles so the frame stays in budget.
-    fn make_room(&mut self, budget: usize) {
+    fn make_room(&mut self, budget: usize) -> Result<(), SimulationError> {
         let f = self.sim.frame_index();
         let live = self.sim.live();
         let share = if self.sim.accumulates_mass() { MOVING_SHARE_WHEN_ACCUMULATING } else { 1.0 };
@@ -184,15 +184,16 @@ impl WeatherRun {
         let batch = if emitter.emits_at(f) { emitter.batch_size() } else { 0 };
         let room = budget.saturating_sub((live + batch) * self.per_active);
         if self.collided.len() <= room {
-            return;
+            return Ok(());
         }
         let keep = room.saturating_sub(budget / RECYCLE_SLACK_DIVISOR);
         let dropped: Vec<FreezeEvent> = self.collided.drain(..self.collided.len() - keep).collect();
-        self.sim.release_collided(&dropped);
+        self.sim.release_collided(&dropped)?;
         self.recycled += dropped.len() as u64;
         self.composer.drop_oldest_collided(dropped.len());
         if let Some(p) = self.playback.as_mut() {
             p.drop_oldest_collided(dropped.len());
         }
+        Ok(())
     }
 }

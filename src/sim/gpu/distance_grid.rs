@@ -12,7 +12,9 @@ use super::pipeline::{ComputeKernel, Slot};
 use super::{GpuContext, GpuError};
 use crate::mesh::DistanceGrid;
 
-const SHADER: &str = include_str!("../../../shaders/distance_grid.wgsl");
+/// The sampling function every kernel that reads the mesh shares.
+pub(crate) const SAMPLE_SHADER: &str = include_str!("../../../shaders/distance_sample.wgsl");
+const KERNEL_SHADER: &str = include_str!("../../../shaders/distance_grid.wgsl");
 /// The WGSL's φ outside the grid.
 const OUTSIDE: f32 = f32::MAX;
 /// Threads per workgroup of the `sample` kernel.
@@ -50,10 +52,25 @@ impl GpuDistanceGrid {
             usage: wgpu::BufferUsages::STORAGE,
         });
         let slots = [Slot::Uniform, Slot::Read, Slot::Read, Slot::Write];
-        let kernel = ComputeKernel::new(&ctx, "distance_grid", SHADER, "sample", &slots)?;
+        let kernel =
+            ComputeKernel::new(&ctx, "distance_grid", &format!("{SAMPLE_SHADER}\n{KERNEL_SHADER}"), "sample", &slots)?;
         let info =
             GridInfo { origin: grid.origin.to_array(), spacing: grid.spacing, dims: grid.dims.to_array(), count: 0 };
         Ok(Self { ctx, info, values, kernel })
+    }
+
+    /// The grid's values (bound by the kernels that read the mesh).
+    pub(crate) fn values(&self) -> &wgpu::Buffer {
+        &self.values
+    }
+
+    /// A uniform holding the grid's `GridInfo` (`distance_sample.wgsl`).
+    pub(crate) fn info_uniform(&self) -> wgpu::Buffer {
+        self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("distance grid info"),
+            contents: bytemuck::bytes_of(&self.info),
+            usage: wgpu::BufferUsages::UNIFORM,
+        })
     }
 
     /// `(φ, ∇φ)` at each point, `None` outside the grid: [`DistanceGrid::sample`] on the GPU.
@@ -139,6 +156,6 @@ mod tests {
 
     #[test]
     fn the_shader_marks_outside_as_the_rust_side_reads_it() {
-        assert_eq!(wgsl_constant(SHADER, "OUTSIDE").map(|v| v[0] as f32), Some(OUTSIDE));
+        assert_eq!(wgsl_constant(SAMPLE_SHADER, "OUTSIDE").map(|v| v[0] as f32), Some(OUTSIDE));
     }
 }

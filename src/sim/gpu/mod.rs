@@ -39,6 +39,7 @@
 //! reference count)`) with the largest signal speed reduced on the GPU (one 4-byte read per
 //! frame).
 
+pub mod compact;
 pub mod distance_grid;
 pub mod fixed;
 pub mod pipeline;
@@ -49,7 +50,7 @@ pub(crate) mod tests;
 
 pub use distance_grid::GpuDistanceGrid;
 pub(crate) use solver::mat_from_gpu;
-pub use solver::{GpuParticles, GpuSolver, P2gMethod};
+pub use solver::{FLAG_ACTIVE, FLAG_LEFT, GpuParticles, GpuSolver, MATERIAL_MASK, P2gMethod, SolverBuffers};
 
 use super::MpmSolver;
 
@@ -135,6 +136,16 @@ impl GpuContext {
 impl GpuContext {
     /// Copies the first `bytes` of `buffer` (which needs `COPY_SRC`) back to the host.
     pub fn read_buffer<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<T>, GpuError> {
+        self.read_buffer_range(buffer, 0, bytes)
+    }
+
+    /// Copies `bytes` of `buffer` from byte `offset` (multiples of 4) back to the host.
+    pub fn read_buffer_range<T: bytemuck::Pod>(
+        &self,
+        buffer: &wgpu::Buffer,
+        offset: u64,
+        bytes: u64,
+    ) -> Result<Vec<T>, GpuError> {
         let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("read-back"),
             size: bytes,
@@ -142,7 +153,7 @@ impl GpuContext {
             mapped_at_creation: false,
         });
         let mut encoder = self.device.create_command_encoder(&Default::default());
-        encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, bytes);
+        encoder.copy_buffer_to_buffer(buffer, offset, &staging, 0, bytes);
         self.queue.submit([encoder.finish()]);
         let (tx, rx) = std::sync::mpsc::channel();
         staging.map_async(wgpu::MapMode::Read, .., move |r| {
@@ -161,5 +172,14 @@ impl GpuSolver {
     /// settings) on `context`'s device.
     pub fn from_cpu(context: std::sync::Arc<GpuContext>, cpu: &MpmSolver) -> Result<Self, GpuError> {
         setup::upload(context, cpu, cpu.len())
+    }
+
+    /// A GPU solver holding a copy of `cpu`'s state with room for `capacity` particles.
+    pub fn with_capacity(
+        context: std::sync::Arc<GpuContext>,
+        cpu: &MpmSolver,
+        capacity: usize,
+    ) -> Result<Self, GpuError> {
+        setup::upload(context, cpu, capacity)
     }
 }

@@ -19,9 +19,12 @@ pub(super) const WORKGROUP: u32 = 64;
 const MAX_GROUPS: u32 = 65_535;
 /// `NO_GROUND` of the WGSL: the ground height when there is no plane.
 pub(super) const NO_GROUND: f32 = -1.0e30;
-pub(super) const FLAG_ACTIVE: u32 = 0x8000_0000;
-const FLAG_LEFT: u32 = 0x4000_0000;
-pub(super) const MATERIAL_MASK: u32 = 0xffff;
+/// Flags word: the particle is simulated (`FLAG_ACTIVE` in `mpm_common.wgsl`).
+pub const FLAG_ACTIVE: u32 = 0x8000_0000;
+/// Flags word: the particle left the grid (G2P deactivated it).
+pub const FLAG_LEFT: u32 = 0x4000_0000;
+/// Flags word: the material index bits.
+pub const MATERIAL_MASK: u32 = 0xffff;
 
 /// A `mat3x3<f32>` read from a storage buffer (three 16-byte columns) as a [`Mat3`].
 pub(crate) fn mat_from_gpu(m: &[f32]) -> Mat3 {
@@ -59,6 +62,31 @@ pub struct GpuParticles {
     pub active: Vec<bool>,
     /// Whether each particle left the grid.
     pub left: Vec<bool>,
+}
+
+/// A [`GpuSolver`]'s buffers ([`GpuSolver::buffers`]), in the kernels' layouts (module notes
+/// of [`super`]).
+pub struct SolverBuffers<'a> {
+    /// The kernels' `Params` uniform.
+    pub params: &'a wgpu::Buffer,
+    /// Positions (`vec4`, `w` = Jp).
+    pub x: &'a wgpu::Buffer,
+    /// Velocities (`vec4`).
+    pub v: &'a wgpu::Buffer,
+    /// APIC affine velocities (`mat3x3`).
+    pub c: &'a wgpu::Buffer,
+    /// Deformation gradients (`mat3x3`).
+    pub f: &'a wgpu::Buffer,
+    /// Kirchhoff stresses (`mat3x3`).
+    pub tau: &'a wgpu::Buffer,
+    /// Flags words (material, active, left).
+    pub flags: &'a wgpu::Buffer,
+    /// Static mass per node (`f32`).
+    pub static_mass: &'a wgpu::Buffer,
+    /// P2G sums (`4 × i32` per node; free between frames).
+    pub grid: &'a wgpu::Buffer,
+    /// Status words.
+    pub status: &'a wgpu::Buffer,
 }
 
 /// The MLS-MPM solver on the GPU (module notes of [`super`]).
@@ -157,8 +185,9 @@ impl GpuSolver {
     }
 
     /// One frame of `cpu` on the GPU: its state in, [`step_frame`](Self::step_frame), its
-    /// state back, and the frame's report as [`MpmSolver::step_frame`] gives it. (The weather
-    /// driver's emission, freezing and snapping stay on the CPU between frames for now.)
+    /// state back, and the frame's report as [`MpmSolver::step_frame`] gives it — a solver-level
+    /// round trip for tests and benchmarks (the weather driver keeps its particles on the GPU
+    /// instead: `effects::simulation::gpu`).
     pub fn run_frame(&mut self, cpu: &mut MpmSolver, frame_dt: f32) -> Result<crate::sim::FrameReport, GpuError> {
         self.sync_from(cpu)?;
         let substeps = self.step_frame(frame_dt)?;
@@ -175,6 +204,53 @@ impl GpuSolver {
             .poll(wgpu::PollType::wait_indefinitely())
             .map(|_| ())
             .map_err(|e| GpuError::ReadBack(e.to_string()))
+    }
+
+    /// The buffers the layers above bind to work on the particles in place.
+    pub fn buffers(&self) -> SolverBuffers<'_> {
+        SolverBuffers {
+            params: &self.params_buf,
+            x: &self.x,
+            v: &self.v,
+            c: &self.c,
+            f: &self.f,
+            tau: &self.tau,
+            flags: &self.flags,
+            static_mass: &self.static_mass,
+            grid: &self.grid,
+            status: &self.status,
+        }
+    }
+
+    /// Particles the buffers hold room for.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Sets how many particles the kernels run over (after kernels of the layers above added
+    /// or compacted particles in place).
+    pub fn set_len(&mut self, count: usize) -> Result<(), GpuError> {
+        if count > self.capacity {
+            return Err(GpuError::Step(format!("{count} particles in buffers of {}", self.capacity)));
+        }
+        self.params.count = count as u32;
+        self.ctx.queue.write_buffer(&self.params_buf, 0, bytemuck::bytes_of(&self.params));
+        Ok(())
+    }
+
+    /// The device context.
+    pub fn context(&self) -> &Arc<GpuContext> {
+        &self.ctx
+    }
+
+    /// The static mass field (`n³` nodes, kg), read back.
+    pub fn static_masses(&self) -> Result<Vec<f32>, GpuError> {
+        self.read(&self.static_mass, (self.nodes() * 4) as u64)
+    }
+
+    /// Records commands with `record` and submits them.
+    pub fn submit_commands(&self, record: impl FnOnce(&mut wgpu::CommandEncoder)) {
+        self.submit(record);
     }
 
     /// The adapter this solver runs on.
@@ -254,8 +330,13 @@ impl GpuSolver {
     /// Runs `k` substeps of `dt` seconds; fails on a P2G fixed-point overflow.
     pub fn substeps(&mut self, k: u32, dt: f32) -> Result<(), GpuError> {
         self.set_dt(dt);
-        self.submit(|e| (0..k).for_each(|_| self.encode_substep(e)));
+        self.submit(|e| self.record_substeps(e, k));
         self.check_overflow()
+    }
+
+    /// Records `k` substeps of the length the last [`plan_frame`](Self::plan_frame) chose.
+    pub fn record_substeps(&self, encoder: &mut wgpu::CommandEncoder, k: u32) {
+        (0..k).for_each(|_| self.encode_substep(encoder));
     }
 
     /// The largest signal speed max(c(h(Jp)), |v|) of the active particles, m/s.
@@ -266,9 +347,10 @@ impl GpuSolver {
         Ok(f32::from_bits(status[1]))
     }
 
-    /// Advances one frame in CFL-bounded substeps, by the CPU's rule
-    /// (`MpmSolver::step_frame`): `max(⌈frame_dt / dt_cfl⌉, ⌊frame_dt / (0.02 dx)⌋ + 1)`.
-    pub fn step_frame(&mut self, frame_dt: f32) -> Result<u32, GpuError> {
+    /// Chooses the frame's substeps by the CPU's rule (`MpmSolver::step_frame`):
+    /// `max(⌈frame_dt / dt_cfl⌉, ⌊frame_dt / (0.02 dx)⌋ + 1)`, with the largest signal speed
+    /// reduced on the GPU (a 16-byte read), and sets their length; returns their number.
+    pub fn plan_frame(&mut self, frame_dt: f32) -> Result<u32, GpuError> {
         if !(frame_dt.is_finite() && frame_dt > 0.0) {
             return Err(GpuError::Step(format!("frame length {frame_dt} s: must be finite and positive")));
         }
@@ -276,17 +358,31 @@ impl GpuSolver {
         let dt_cfl = cfl_dt_for(speed, self.params.dx);
         self.last_dt_cfl = dt_cfl;
         let k = substeps_for(frame_dt, dt_cfl, self.params.dx).map_err(|e| GpuError::Step(e.to_string()))?;
-        self.substeps(k, frame_dt / k as f32)?;
+        self.set_dt(frame_dt / k as f32);
         self.last_substeps = k;
         Ok(k)
     }
 
-    fn check_overflow(&self) -> Result<(), GpuError> {
+    /// Advances one frame in CFL-bounded substeps ([`plan_frame`](Self::plan_frame)).
+    pub fn step_frame(&mut self, frame_dt: f32) -> Result<u32, GpuError> {
+        let k = self.plan_frame(frame_dt)?;
+        self.submit(|e| self.record_substeps(e, k));
+        self.check_overflow()?;
+        Ok(k)
+    }
+
+    /// The status words (`[0]` fixed-point overflow, `[1]` the last signal speed's bits,
+    /// `[2]` the particles a compaction kept), read back; fails on an overflow.
+    pub fn read_status(&self) -> Result<[u32; 4], GpuError> {
         let status: Vec<u32> = self.read(&self.status, 16)?;
         if status[0] != 0 {
             return Err(GpuError::Overflow { capacity: fixed::mass_capacity() });
         }
-        Ok(())
+        Ok([status[0], status[1], status[2], status[3]])
+    }
+
+    fn check_overflow(&self) -> Result<(), GpuError> {
+        self.read_status().map(|_| ())
     }
 
     fn read<T: Pod>(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<T>, GpuError> {

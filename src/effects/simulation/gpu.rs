@@ -1,0 +1,550 @@
+//! The weather frame resident on the GPU (feature `gpu`): the particles stay in the solver's
+//! storage buffers from frame to frame, and every per-frame step of the CPU driver
+//! ([`super`]'s module notes) has its kernel, each tested against that CPU step:
+//!
+//! | step | kernel | CPU twin |
+//! |---|---|---|
+//! | emission (+ ids) | `shaders/emit.wgsl` | `Emitter::batch` (`BatchPlan::particle`) |
+//! | substeps | `shaders/mpm_*.wgsl` | `MpmSolver::step_frame` |
+//! | freeze rule, snapping, drops | `shaders/weather_freeze.wgsl` | `freeze_and_snap`, `snap` |
+//! | accumulation | `shaders/weather_deposit.wgsl` | `MpmSolver::add_static_mass_at` |
+//! | compaction | `shaders/mpm_compact*.wgsl` | `MpmSolver::remove_inactive` |
+//!
+//! What crosses the bus per frame: the batch plan (80 bytes), the largest signal speed and
+//! the status words (the CPU chooses the substeps, as the design asks; 16 bytes
+//! each), the freeze events (64 bytes per collided particle) and, when the caller wants a
+//! trajectory record, the live particles' positions, velocities and ids (36 bytes each).
+//! Nothing is uploaded per particle. The rain wetness grid is deposited on the CPU from the
+//! events (it is a small dense grid, written into the trajectory every few frames).
+//!
+//! Differences from the CPU run, all bounded in the tests (`tests/gpu_weather.rs`):
+//! - the collision mesh is its signed-distance grid ([`DISTANCE_CELLS_PER_CELL`] grid
+//!   cells per MPM cell), not the exact BVH: snaps are within one distance-grid cell of
+//!   the exact closest point;
+//! - spawn points inside the mesh are not re-drawn (the CPU re-draws them from the
+//!   emitter's stream, which is sequential); the solver pushes such a particle out or it
+//!   collides at once — presets emit above the scene, where this does not arise;
+//! - P2G and accumulation round each term to the fixed-point unit (`sim::gpu::fixed`).
+
+use std::sync::Arc;
+
+use bytemuck::{Pod, Zeroable};
+use glam::{Mat3, Vec3};
+use wgpu::util::DeviceExt;
+
+use super::{MAX_SNAP_DISTANCE_CELLS, RESTING_STATIC_MASS_FRACTION};
+use crate::effects::emitter::BatchPlan;
+use crate::effects::gpu_emit::{GpuEmitter, ParticleBuffers};
+use crate::effects::preset::{EffectPreset, FreezeRule};
+use crate::effects::volume::WeatherVolume;
+use crate::mesh::{CollisionMesh, DistanceGrid};
+use crate::scene::frame::SimFrame;
+use crate::sim::gpu::compact::{GpuCompaction, STATUS_LIVE};
+use crate::sim::gpu::pipeline::{ComputeKernel, Slot};
+use crate::sim::gpu::{FLAG_ACTIVE, GpuContext, GpuDistanceGrid, GpuError, GpuSolver, MATERIAL_MASK};
+use crate::sim::{MaterialId, MpmSolver, SolverState};
+
+const COMMON: &str = include_str!("../../../shaders/mpm_common.wgsl");
+const FREEZE: &str = include_str!("../../../shaders/weather_freeze.wgsl");
+const DEPOSIT: &str = include_str!("../../../shaders/weather_deposit.wgsl");
+/// Threads per workgroup of the freeze and deposit kernels (`WORKGROUP` of the WGSL).
+const WORKGROUP: usize = 64;
+/// Workgroups per dispatch at most (the kernels loop with a grid stride beyond).
+const MAX_GROUPS: usize = 65_535;
+/// Bytes of one freeze event (`Event` of the WGSL: position and id, box position and ground
+/// flag, normal, surface point; 16 bytes each).
+const EVENT_BYTES: u64 = 64;
+/// Bytes of the events' header (landed and removed counts, two pad words).
+const EVENTS_HEADER: u64 = 16;
+/// Distance-grid cells per MPM cell: twice the solver's resolution, so a snap lands within
+/// half an MPM cell of the exact closest point (the CPU's), below the 1-cell contact band.
+pub const DISTANCE_CELLS_PER_CELL: f32 = 2.0;
+/// Room for this many particles at least when the buffers are first made (they double
+/// when a batch does not fit).
+const MIN_CAPACITY: usize = 4096;
+
+/// `Freeze` of `weather_freeze.wgsl`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct FreezeUniform {
+    r: [[f32; 4]; 3],
+    t: [f32; 4],
+    o: [f32; 4],
+    up: [f32; 4],
+    count: u32,
+    rule: u32,
+    has_mesh: u32,
+    footprint_resolution: u32,
+    threshold: f32,
+    max_snap: f32,
+    offset: f32,
+    resting_mass: f32,
+}
+
+/// `Deposit` of `weather_deposit.wgsl`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct DepositUniform {
+    particle_mass: f32,
+    pad: [u32; 3],
+}
+
+/// `GridInfo` of `distance_sample.wgsl` for a run without a mesh (never read).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct NoGridInfo {
+    words: [u32; 8],
+}
+
+/// A particle that collided on the GPU this frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct GpuFreeze {
+    /// The particle's id.
+    pub id: u32,
+    /// Snapped position, scene space.
+    pub position: Vec3,
+    /// Unit surface normal, scene space.
+    pub normal: Vec3,
+    /// The surface point, scene space.
+    pub surface: Vec3,
+    /// The snapped position, simulation units.
+    pub sim: Vec3,
+}
+
+/// What one GPU frame did.
+pub(super) struct GpuFrame {
+    pub substeps: u32,
+    pub dt: f32,
+    /// Particles moving when the substeps began.
+    pub entering: usize,
+    /// Collided particles, by id.
+    pub freezes: Vec<GpuFreeze>,
+    /// Particles dropped (left the grid or the box, or fell past the scene).
+    pub removed: usize,
+}
+
+/// The moving particles, read back for a trajectory record (box units).
+#[derive(Debug, Default)]
+pub(super) struct LiveParticles {
+    pub x: Vec<Vec3>,
+    pub v: Vec<Vec3>,
+    pub ids: Vec<u32>,
+}
+
+/// What the resident state is built from.
+pub(super) struct ResidentSetup<'a> {
+    pub preset: &'a EffectPreset,
+    pub frame: &'a SimFrame,
+    pub volume: &'a WeatherVolume,
+    pub mesh: Option<&'a CollisionMesh>,
+    pub material: MaterialId,
+    pub particle_mass: f32,
+    pub accumulate: bool,
+}
+
+/// The particles and kernels of a weather run on the GPU (see the module notes).
+pub(super) struct ResidentGpu {
+    solver: GpuSolver,
+    emitter: GpuEmitter,
+    ids: wgpu::Buffer,
+    prev: wgpu::Buffer,
+    events: wgpu::Buffer,
+    freeze_uniform: FreezeUniform,
+    freeze_buffer: wgpu::Buffer,
+    freeze: ComputeKernel,
+    freeze_group: wgpu::BindGroup,
+    deposit_buffer: wgpu::Buffer,
+    deposit: ComputeKernel,
+    fold: ComputeKernel,
+    deposit_groups: [wgpu::BindGroup; 2],
+    compaction: GpuCompaction,
+    /// Kept for rebuilding at a larger capacity.
+    distance: Option<Arc<GpuDistanceGrid>>,
+    footprint: Arc<wgpu::Buffer>,
+    count: usize,
+    next_id: u64,
+    particle_mass: f32,
+    accumulate: bool,
+    flags_word: u32,
+    initial_jp: f32,
+}
+
+impl ResidentGpu {
+    /// Uploads `cpu`'s particles (with their previous positions `prev`) and builds the
+    /// kernels, with room for at least `capacity` particles.
+    pub fn new(
+        ctx: Arc<GpuContext>,
+        cpu: &MpmSolver,
+        prev: &[Vec3],
+        setup: &ResidentSetup<'_>,
+        capacity: usize,
+    ) -> Result<Self, GpuError> {
+        let distance = match setup.mesh {
+            Some(mesh) => {
+                let cells = distance_cells(mesh, setup.frame, setup.preset.grid_resolution);
+                let grid = DistanceGrid::build(mesh, cells).map_err(|e| GpuError::Step(e.to_string()))?;
+                Some(Arc::new(GpuDistanceGrid::new(ctx.clone(), &grid)?))
+            }
+            None => None,
+        };
+        let footprint = Arc::new(footprint_buffer(&ctx, setup.volume));
+        let freeze_uniform = freeze_uniform(setup, distance.is_some());
+        let params = cpu.materials().get(setup.material.index()).copied();
+        let initial_jp = params.map_or(1.0, |m| m.initial_jp());
+        let flags_word = (u32::from(setup.material.index() as u16) & MATERIAL_MASK) | FLAG_ACTIVE;
+        Self::build(ctx, cpu, prev, capacity, distance, footprint, freeze_uniform, setup, flags_word, initial_jp)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn build(
+        ctx: Arc<GpuContext>,
+        cpu: &MpmSolver,
+        prev: &[Vec3],
+        capacity: usize,
+        distance: Option<Arc<GpuDistanceGrid>>,
+        footprint: Arc<wgpu::Buffer>,
+        freeze_uniform: FreezeUniform,
+        setup: &ResidentSetup<'_>,
+        flags_word: u32,
+        initial_jp: f32,
+    ) -> Result<Self, GpuError> {
+        let count = cpu.len();
+        if prev.len() != count {
+            return Err(GpuError::Step(format!("{} previous positions for {count} particles", prev.len())));
+        }
+        let capacity = capacity.max(count).max(MIN_CAPACITY);
+        let solver = GpuSolver::with_capacity(ctx.clone(), cpu, capacity)?;
+        let device = &ctx.device;
+        let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST;
+        let sized = |label: &str, size: u64| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size,
+                usage: storage,
+                mapped_at_creation: false,
+            })
+        };
+        let ids = sized("weather ids", capacity as u64 * 4);
+        let prevs = sized("weather previous positions", capacity as u64 * 16);
+        let events = sized("weather freeze events", EVENTS_HEADER + capacity as u64 * EVENT_BYTES);
+        let q = &ctx.queue;
+        if count > 0 {
+            // Trajectory ids are u32 (`trajectory_id` saturates likewise).
+            let id_words: Vec<u32> = cpu.ids().iter().map(|&id| u32::try_from(id).unwrap_or(u32::MAX)).collect();
+            q.write_buffer(&ids, 0, bytemuck::cast_slice(&id_words));
+            let p4: Vec<[f32; 4]> = prev.iter().map(|p| p.extend(0.0).to_array()).collect();
+            q.write_buffer(&prevs, 0, bytemuck::cast_slice(&p4));
+        }
+        let uniform = |label: &str, bytes: &[u8]| {
+            device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: bytes,
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            })
+        };
+        let freeze_buffer = uniform("weather freeze", bytemuck::bytes_of(&freeze_uniform));
+        let deposit_buffer = uniform(
+            "weather deposit",
+            bytemuck::bytes_of(&DepositUniform { particle_mass: setup.particle_mass, pad: [0; 3] }),
+        );
+        let placeholder = sized("no distance grid", 16);
+        let no_info = uniform("no distance grid info", bytemuck::bytes_of(&NoGridInfo { words: [0; 8] }));
+        let (info, values) = match &distance {
+            Some(d) => (d.info_uniform(), d.values().clone()),
+            None => (no_info, placeholder),
+        };
+        let b = solver.buffers();
+        use Slot::{Read, Uniform, Write};
+        let freeze_source = format!("{COMMON}\n{}\n{FREEZE}", crate::sim::gpu::distance_grid::SAMPLE_SHADER);
+        let freeze_slots = [Uniform, Uniform, Uniform, Read, Read, Write, Read, Read, Read, Write, Read];
+        let freeze = ComputeKernel::new(&ctx, "weather_freeze", &freeze_source, "freeze", &freeze_slots)?;
+        let freeze_group = freeze.bind(
+            &ctx,
+            &[b.params, &freeze_buffer, &info, b.x, &prevs, b.flags, &values, &footprint, b.static_mass, &events, &ids],
+        );
+        let deposit_source = format!("{COMMON}\n{DEPOSIT}");
+        let deposit_slots = [Uniform, Uniform, Read, Write, Write, Write];
+        let deposit = ComputeKernel::new(&ctx, "weather_deposit", &deposit_source, "deposit", &deposit_slots)?;
+        let fold = ComputeKernel::new(&ctx, "weather_fold", &deposit_source, "fold", &deposit_slots)?;
+        let deposit_buffers = [b.params, &deposit_buffer, &events, b.grid, b.static_mass, b.status];
+        let deposit_groups = [deposit.bind(&ctx, &deposit_buffers), fold.bind(&ctx, &deposit_buffers)];
+        let arrays = [(b.x, 4), (b.v, 4), (b.c, 12), (b.f, 12), (b.tau, 12), (b.flags, 1), (&ids, 1)];
+        let compaction = GpuCompaction::new(ctx.clone(), b.flags, b.status, &arrays, capacity)?;
+        let emitter = GpuEmitter::new(ctx.clone())?;
+        Ok(Self {
+            solver,
+            emitter,
+            ids,
+            prev: prevs,
+            events,
+            freeze_uniform,
+            freeze_buffer,
+            freeze,
+            freeze_group,
+            deposit_buffer,
+            deposit,
+            fold,
+            deposit_groups,
+            compaction,
+            distance,
+            footprint,
+            count,
+            next_id: cpu.next_id(),
+            particle_mass: setup.particle_mass,
+            accumulate: setup.accumulate,
+            flags_word,
+            initial_jp,
+        })
+    }
+
+    /// Particles held (all moving: every frame ends with a compaction).
+    pub fn len(&self) -> usize {
+        self.count
+    }
+
+    /// Whether `more` particles fit the buffers.
+    pub fn has_room_for(&self, more: usize) -> bool {
+        self.count.checked_add(more).is_some_and(|n| n <= self.solver.capacity())
+    }
+
+    /// Rebuilds the buffers with room for `capacity` particles, keeping the state: read back
+    /// into `cpu` (which must be the solver this was built from), then uploaded again.
+    pub fn grow(&mut self, cpu: &mut MpmSolver, setup: &ResidentSetup<'_>, capacity: usize) -> Result<(), GpuError> {
+        let prev = self.read_into(cpu)?;
+        let ctx = self.solver.context().clone();
+        *self = Self::build(
+            ctx,
+            cpu,
+            &prev,
+            capacity,
+            self.distance.clone(),
+            self.footprint.clone(),
+            self.freeze_uniform,
+            setup,
+            self.flags_word,
+            self.initial_jp,
+        )?;
+        Ok(())
+    }
+
+    /// Emits `plan`'s particles after the held ones.
+    pub fn emit(&mut self, plan: &BatchPlan) -> Result<(), GpuError> {
+        if plan.count == 0 {
+            return Ok(());
+        }
+        let (offset, n) = (self.count, plan.count);
+        let b = self.solver.buffers();
+        let buffers = ParticleBuffers {
+            x: b.x,
+            v: b.v,
+            c: b.c,
+            f: b.f,
+            tau: b.tau,
+            flags: b.flags,
+            ids: &self.ids,
+            first_id: u32::try_from(self.next_id).unwrap_or(u32::MAX),
+            capacity: self.solver.capacity(),
+        };
+        let mut encoder = self.solver.context().device.create_command_encoder(&Default::default());
+        self.emitter.record(&mut encoder, plan, &buffers, offset, self.initial_jp, self.flags_word)?;
+        // A new particle's previous position is where it spawned.
+        encoder.copy_buffer_to_buffer(b.x, offset as u64 * 16, &self.prev, offset as u64 * 16, n as u64 * 16);
+        self.solver.context().queue.submit([encoder.finish()]);
+        self.count += n;
+        self.next_id += n as u64;
+        self.solver.set_len(self.count)
+    }
+
+    /// Simulates the frame's substeps, then freezes, snaps, accumulates and compacts.
+    pub fn step(&mut self, frame_dt: f32) -> Result<GpuFrame, GpuError> {
+        let entering = self.count;
+        let substeps = self.solver.plan_frame(frame_dt)?;
+        let ctx = self.solver.context().clone();
+        self.freeze_uniform.count = self.count as u32;
+        ctx.queue.write_buffer(&self.freeze_buffer, 0, bytemuck::bytes_of(&self.freeze_uniform));
+        ctx.queue.write_buffer(&self.events, 0, &[0u8; EVENTS_HEADER as usize]);
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        self.solver.record_substeps(&mut encoder, substeps);
+        let groups = groups(self.count);
+        self.freeze.dispatch(&mut encoder, &self.freeze_group, groups);
+        if self.accumulate {
+            self.record_deposit(&mut encoder, groups);
+        }
+        self.compaction.record(&mut encoder, self.count)?;
+        // The survivors' positions are the next frame's previous positions.
+        encoder.copy_buffer_to_buffer(self.solver.buffers().x, 0, &self.prev, 0, self.count as u64 * 16);
+        ctx.queue.submit([encoder.finish()]);
+        let status = self.solver.read_status()?;
+        let header: Vec<u32> = ctx.read_buffer(&self.events, EVENTS_HEADER)?;
+        let (landed, removed) = (header[0] as usize, header[1] as usize);
+        let freezes = self.read_events(landed)?;
+        self.count = status[STATUS_LIVE] as usize;
+        self.solver.set_len(self.count)?;
+        Ok(GpuFrame { substeps, dt: frame_dt / substeps as f32, entering, freezes, removed })
+    }
+
+    /// Takes the mass of earlier collided particles (box positions `at`) back out of the
+    /// static field: the deposit kernel run with the negative mass, so each node loses what
+    /// the same rounding added. Returns the mass removed, kg.
+    pub fn release(&mut self, at: &[Vec3]) -> Result<f32, GpuError> {
+        if at.is_empty() || !self.accumulate {
+            return Ok(0.0);
+        }
+        let ctx = self.solver.context().clone();
+        let capacity = self.solver.capacity();
+        let mut released = 0.0;
+        for chunk in at.chunks(capacity) {
+            let mut bytes = Vec::with_capacity(EVENTS_HEADER as usize + chunk.len() * EVENT_BYTES as usize);
+            bytes.extend_from_slice(bytemuck::cast_slice(&[chunk.len() as u32, 0, 0, 0]));
+            for p in chunk {
+                let zero = [0.0f32; 4];
+                let words: [[f32; 4]; 4] = [zero, p.extend(0.0).to_array(), zero, zero];
+                bytes.extend_from_slice(bytemuck::cast_slice(&words));
+            }
+            ctx.queue.write_buffer(&self.events, 0, &bytes);
+            let negative = DepositUniform { particle_mass: -self.particle_mass, pad: [0; 3] };
+            ctx.queue.write_buffer(&self.deposit_buffer, 0, bytemuck::bytes_of(&negative));
+            let mut encoder = ctx.device.create_command_encoder(&Default::default());
+            self.record_deposit(&mut encoder, groups(chunk.len()));
+            ctx.queue.submit([encoder.finish()]);
+            let restore = DepositUniform { particle_mass: self.particle_mass, pad: [0; 3] };
+            ctx.queue.write_buffer(&self.deposit_buffer, 0, bytemuck::bytes_of(&restore));
+            self.solver.read_status()?;
+            released += chunk.len() as f32 * self.particle_mass;
+        }
+        Ok(released)
+    }
+
+    fn record_deposit(&self, encoder: &mut wgpu::CommandEncoder, groups: u32) {
+        encoder.clear_buffer(self.solver.buffers().grid, 0, None);
+        let [deposit_group, fold_group] = &self.deposit_groups;
+        self.deposit.dispatch(encoder, deposit_group, groups);
+        self.fold.dispatch(encoder, fold_group, groups);
+    }
+
+    fn read_events(&self, landed: usize) -> Result<Vec<GpuFreeze>, GpuError> {
+        if landed == 0 {
+            return Ok(Vec::new());
+        }
+        let ctx = self.solver.context();
+        let raw: Vec<[u32; 16]> = ctx.read_buffer_range(&self.events, EVENTS_HEADER, landed as u64 * EVENT_BYTES)?;
+        let v3 = |w: &[u32]| Vec3::new(f32::from_bits(w[0]), f32::from_bits(w[1]), f32::from_bits(w[2]));
+        let mut freezes: Vec<GpuFreeze> = raw
+            .iter()
+            .map(|e| GpuFreeze {
+                id: e[3],
+                position: v3(&e[0..3]),
+                sim: v3(&e[4..7]),
+                normal: v3(&e[8..11]),
+                surface: v3(&e[12..15]),
+            })
+            .collect();
+        // Threads append in no fixed order; ids grow with the particle index (the CPU's order).
+        freezes.sort_unstable_by_key(|f| f.id);
+        Ok(freezes)
+    }
+
+    /// The live particles' positions, velocities (box units) and ids, read back.
+    pub fn live_particles(&self) -> Result<LiveParticles, GpuError> {
+        if self.count == 0 {
+            return Ok(LiveParticles::default());
+        }
+        let ctx = self.solver.context();
+        let b = self.solver.buffers();
+        let bytes = self.count as u64 * 16;
+        let x: Vec<[f32; 4]> = ctx.read_buffer(b.x, bytes)?;
+        let v: Vec<[f32; 4]> = ctx.read_buffer(b.v, bytes)?;
+        let ids: Vec<u32> = ctx.read_buffer(&self.ids, self.count as u64 * 4)?;
+        let v3 = |a: &[f32; 4]| Vec3::new(a[0], a[1], a[2]);
+        Ok(LiveParticles { x: x.iter().map(v3).collect(), v: v.iter().map(v3).collect(), ids })
+    }
+
+    /// Writes the whole GPU state into `cpu` (particles, ids, static mass) and returns the
+    /// particles' previous positions. The GPU keeps no SVD warm start, so `cpu`'s is reset
+    /// to the identity (a CPU solver continuing from it converges to the same SVD).
+    pub fn read_into(&self, cpu: &mut MpmSolver) -> Result<Vec<Vec3>, GpuError> {
+        let n = self.count;
+        let ctx = self.solver.context();
+        let p = self.solver.particles()?;
+        let ids: Vec<u32> = if n > 0 { ctx.read_buffer(&self.ids, n as u64 * 4)? } else { Vec::new() };
+        let prev: Vec<[f32; 4]> = if n > 0 { ctx.read_buffer(&self.prev, n as u64 * 16)? } else { Vec::new() };
+        let flags: Vec<u32> =
+            if n > 0 { ctx.read_buffer(self.solver.buffers().flags, n as u64 * 4)? } else { Vec::new() };
+        let static_mass = self.solver.static_masses()?;
+        let static_total = static_mass.iter().map(|&m| f64::from(m)).sum();
+        let state = SolverState {
+            x: p.x,
+            v: p.v,
+            c: p.c,
+            f: p.f,
+            jp: p.jp,
+            tau: p.tau,
+            svd_v: vec![Mat3::IDENTITY; n],
+            material: flags.iter().map(|&f| (f & MATERIAL_MASK) as u16).collect(),
+            active: p.active,
+            id: ids.iter().map(|&id| u64::from(id)).collect(),
+            next_id: self.next_id,
+            static_mass,
+            static_total,
+            last_dt: cpu.last_dt(),
+            last_substeps: self.solver.last_substeps(),
+        };
+        cpu.restore(state).map_err(|e| GpuError::ReadBack(e.to_string()))?;
+        Ok(prev.iter().map(|a| Vec3::new(a[0], a[1], a[2])).collect())
+    }
+
+    /// The adapter.
+    pub fn adapter(&self) -> &str {
+        self.solver.adapter()
+    }
+}
+
+/// Workgroups for `items` threads of the freeze and deposit kernels.
+fn groups(items: usize) -> u32 {
+    items.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32
+}
+
+/// The distance grid's cells along the mesh's longest axis for [`DISTANCE_CELLS_PER_CELL`].
+fn distance_cells(mesh: &CollisionMesh, frame: &SimFrame, resolution: u32) -> u32 {
+    let longest = frame.length_to_sim(mesh.bounds().size().max_element());
+    let cells = (longest * resolution as f32 * DISTANCE_CELLS_PER_CELL).ceil();
+    (cells as u32).clamp(8, crate::mesh::distance_grid::MAX_CELLS)
+}
+
+/// The footprint mask as one `u32` per cell (a one-word placeholder without a footprint).
+fn footprint_buffer(ctx: &GpuContext, volume: &WeatherVolume) -> wgpu::Buffer {
+    let words: Vec<u32> = match &volume.footprint {
+        Some(f) => f.mask().iter().map(|&c| u32::from(c)).collect(),
+        None => vec![0],
+    };
+    ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some("weather footprint"),
+        contents: bytemuck::cast_slice(&words),
+        usage: wgpu::BufferUsages::STORAGE,
+    })
+}
+
+fn freeze_uniform(setup: &ResidentSetup<'_>, has_mesh: bool) -> FreezeUniform {
+    let f = setup.frame;
+    let row = |axis: Vec3| f.direction_to_scene(axis).extend(0.0).to_array();
+    let s = f.length_to_sim(1.0);
+    let rule = match setup.preset.freeze.rule {
+        FreezeRule::VerticalDisplacement => 0,
+        FreezeRule::Displacement => 1,
+        FreezeRule::LeaveBoxOnly => 2,
+    };
+    FreezeUniform {
+        r: [row(Vec3::X), row(Vec3::Y), row(Vec3::Z)],
+        t: f.translation().extend(s).to_array(),
+        o: f.origin().extend(1.0 / s).to_array(),
+        up: f.up_in_scene().extend(f.ground_height()).to_array(),
+        count: 0,
+        rule,
+        has_mesh: u32::from(has_mesh),
+        footprint_resolution: setup.volume.footprint.as_ref().map_or(0, |fp| fp.resolution()),
+        threshold: setup.preset.freeze.threshold,
+        max_snap: MAX_SNAP_DISTANCE_CELLS / setup.preset.grid_resolution as f32,
+        offset: setup.preset.appearance.collided.surface_offset,
+        resting_mass: RESTING_STATIC_MASS_FRACTION * setup.particle_mass,
+    }
+}
