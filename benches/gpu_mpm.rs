@@ -4,6 +4,12 @@
 //! gather, and the time of each GPU kernel (P2G of both methods; the gather's includes its
 //! binning).
 //!
+//! Then the whole weather frame: the paper's snowfall over the demo scene on the CPU driver
+//! and on the GPU-resident one (`WeatherSimulation::use_gpu`: emission, substeps, freezing,
+//! snapping, accumulation and compaction as kernels, positions read back for the record),
+//! after `BSW_BENCH_WARM_FRAMES` (default 60) frames, timed over `BSW_BENCH_WEATHER_FRAMES`
+//! (20), with the GPU setup (distance grid, pipelines) timed apart.
+//!
 //! `cargo bench --bench gpu_mpm` (feature `gpu`, on by default). Env: `BSW_BENCH_PARTICLES`
 //! (comma-separated counts, default `20000,100000`), `BSW_BENCH_FRAMES` (3). On a machine
 //! without a GPU it runs on whatever adapter wgpu finds (lavapipe here): recorded, not judged.
@@ -12,8 +18,14 @@
 use std::sync::Arc;
 use std::time::Instant;
 
+use bevy_splat_weather::demo::{DemoSceneOptions, build_demo_scene};
+use bevy_splat_weather::effects::builtin_preset;
+use bevy_splat_weather::effects::preset::EmissionRate;
+use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation, prepare_scene};
 use bevy_splat_weather::glam::Vec3;
+use bevy_splat_weather::mesh::CollisionMesh;
 use bevy_splat_weather::rng::SplitMix64;
+use bevy_splat_weather::scene::ground::{GroundOptions, UpAxis};
 use bevy_splat_weather::sim::gpu::{GpuContext, GpuSolver, P2gMethod};
 use bevy_splat_weather::sim::{MaterialParams, MpmSolver, SolverConfig};
 
@@ -118,14 +130,14 @@ fn main() {
             gather_rate / 1e6,
             gpu_rate.max(gather_rate) / cpu_rate
         );
-        // The weather driver's path: the state goes up and comes back every frame.
+        // The solver-level round trip: the whole state goes up and comes back every frame.
         let mut host = snow_block(n);
         let t = Instant::now();
         for _ in 0..frames {
             gpu.run_frame(&mut host, 4e-3).expect("run_frame");
         }
         let round_trip = t.elapsed().as_secs_f64() * 1e3 / f64::from(frames as u32);
-        println!("{:>9} WeatherSimulation::use_gpu path (state up and back each frame): {round_trip:.1} ms/frame", "");
+        println!("{:>9} GpuSolver::run_frame (the whole state up and back each frame): {round_trip:.1} ms/frame", "");
         println!(
             "{:>9} sustained at 60 frames/s × 13 substeps: CPU {:.0} particles, GPU {:.0} particles",
             "",
@@ -133,4 +145,60 @@ fn main() {
             gpu_rate / 780.0
         );
     }
+    weather_frames(context);
+}
+
+/// The whole weather frame, CPU driver against the GPU-resident one (module notes).
+fn weather_frames(context: Arc<GpuContext>) {
+    let warm = env_list("BSW_BENCH_WARM_FRAMES", "60").first().copied().unwrap_or(60) as u32;
+    let timed = env_list("BSW_BENCH_WEATHER_FRAMES", "20").first().copied().unwrap_or(20).max(1) as u32;
+    let d = build_demo_scene(&DemoSceneOptions::default());
+    let mesh = CollisionMesh::new(d.mesh).expect("demo mesh");
+    let ground = GroundOptions { up: Some(UpAxis::PosY), ..Default::default() };
+    let prepared = prepare_scene(&d.cloud, Some(&mesh), &ground).expect("prepare");
+    // The paper's load: 1000 flakes per batch.
+    let mut preset = builtin_preset("snowfall").expect("preset");
+    preset.emitter.rate = EmissionRate::PerBatch(1000);
+    let make = || {
+        WeatherSimulation::new(SimulationSetup {
+            preset: &preset,
+            frame: prepared.frame,
+            stationary: &prepared.stationary,
+            mesh: Some(mesh.clone()),
+            footprint: prepared.footprint.clone(),
+            seed: 0,
+        })
+        .expect("simulation")
+    };
+    let mut cpu = make();
+    let mut gpu = make();
+    let t = Instant::now();
+    gpu.use_gpu(context).expect("gpu");
+    let setup_ms = t.elapsed().as_secs_f64() * 1e3;
+    for _ in 0..warm {
+        cpu.step().expect("cpu step");
+        gpu.step().expect("gpu step");
+    }
+    let run = |sim: &mut WeatherSimulation| {
+        let t = Instant::now();
+        let mut substeps = 0u64;
+        for _ in 0..timed {
+            substeps += u64::from(sim.step().expect("step").substeps);
+        }
+        (t.elapsed().as_secs_f64() * 1e3 / f64::from(timed), substeps)
+    };
+    let (live_cpu, live_gpu) = (cpu.live(), gpu.live());
+    let (cpu_ms, cpu_sub) = run(&mut cpu);
+    let (gpu_ms, gpu_sub) = run(&mut gpu);
+    println!();
+    println!(
+        "Weather frame, paper snowfall on the demo scene, frames {warm}..{}: GPU setup (distance grid, kernels) {setup_ms:.0} ms",
+        warm + timed
+    );
+    println!("{:>10} {:>8} {:>12} {:>10} {:>18}", "driver", "live", "substeps/f", "ms/frame", "M particle-subst/s");
+    for (name, live, ms, sub) in [("CPU", live_cpu, cpu_ms, cpu_sub), ("GPU", live_gpu, gpu_ms, gpu_sub)] {
+        let per_frame = sub as f64 / f64::from(timed);
+        println!("{name:>10} {live:>8} {per_frame:>12.1} {ms:>10.1} {:>18.2}", live as f64 * per_frame / ms / 1e3);
+    }
+    println!("{:>10} GPU / CPU time per frame: {:.2}", "", gpu_ms / cpu_ms);
 }

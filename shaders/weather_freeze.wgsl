@@ -8,10 +8,12 @@
 //! - outside the reference's box (x or z outside [0, 1], y < 0, or not finite): removed;
 //! - the effect's rule fires (|Δy| < threshold, ‖Δx‖ < threshold, or never): a landing
 //!   candidate, snapped to the nearer of
-//!   * the collision mesh: φ and ∇φ of its signed-distance grid at the scene point p, the
-//!     surface point `p − φ n` (n = ∇φ / |∇φ|, pointing out of a closed mesh, towards p for an
-//!     open one) and the snap `surface + offset · n` — where the CPU finds the exact closest
-//!     BVH point, this is within one grid cell of it (`mesh::distance_grid`);
+//!   * the collision mesh: φ and ∇φ of its signed-distance grid at the scene point p
+//!     (distance |φ|), then the closest-point iteration `q ← q − (φ(q) − offset) n(q)` from p
+//!     (n = ∇φ / |∇φ|, pointing out of a closed mesh, towards p for an open one; CPU twin
+//!     `DistanceGrid::snap`, aimed SNAP_CLEARANCE of a cell further out), the snap `q` and
+//!     the surface point `q − offset · n` — where the CPU finds the exact closest BVH point,
+//!     this is within one grid cell of it, and outside the mesh;
 //!   * the ground plane: the point below it, + offset along the scene's up;
 //!
 //!   the mesh winning when it is no farther than the ground and its snap stays above the
@@ -72,6 +74,10 @@ struct Events {
     items: array<Event>,
 }
 
+// `mesh::distance_grid::SNAP_ITERATIONS`, `SNAP_TOLERANCE` and `SNAP_CLEARANCE`.
+const SNAP_ITERATIONS: u32 = 4u;
+const SNAP_TOLERANCE: f32 = 0.05;
+const SNAP_CLEARANCE: f32 = 0.25;
 const RULE_VERTICAL: u32 = 0u;
 const RULE_DISPLACEMENT: u32 = 1u;
 
@@ -171,10 +177,22 @@ fn freeze(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
             let s = sample_distance(p);
             let g = length(s.xyz);
             if s.w != OUTSIDE && g > 0.0 {
-                let n = s.xyz / g;
                 let d = abs(s.w) * fz.t.w;
-                let foot = p - s.w * n;
-                let at = foot + fz.offset * n;
+                // The closest-point iteration of `DistanceGrid::snap`, aimed SNAP_CLEARANCE
+                // cells beyond the offset (the grid's surface is that close to the mesh's).
+                let aim = fz.offset + SNAP_CLEARANCE * dist_info.spacing;
+                var n = s.xyz / g;
+                var at = p - (s.w - aim) * n;
+                for (var it = 1u; it < SNAP_ITERATIONS; it++) {
+                    let r = sample_distance(at);
+                    let rg = length(r.xyz);
+                    if r.w == OUTSIDE || abs(r.w - aim) < SNAP_TOLERANCE * dist_info.spacing || rg == 0.0 {
+                        break;
+                    }
+                    n = r.xyz / rg;
+                    at = at - (r.w - aim) * n;
+                }
+                let foot = at - aim * n;
                 if d <= ground_distance && to_sim(at).y >= ground_h {
                     mesh_nearer = true;
                     if d <= fz.max_snap {

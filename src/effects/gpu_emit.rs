@@ -17,6 +17,8 @@ use crate::sim::gpu::pipeline::{ComputeKernel, Slot};
 use crate::sim::gpu::{GpuContext, GpuError, mat_from_gpu};
 
 const SHADER: &str = include_str!("../../shaders/emit.wgsl");
+/// SplitMix64 in WGSL, prefixed to the kernels that draw the CPU's streams.
+pub(crate) const SPLITMIX_SHADER: &str = include_str!("../../shaders/splitmix.wgsl");
 /// Threads per workgroup of the `emit` kernel.
 const WORKGROUP: usize = 64;
 /// Bytes of one `mat3x3<f32>` in a storage buffer (three 16-byte columns).
@@ -76,7 +78,7 @@ impl GpuEmitter {
     pub fn new(ctx: Arc<GpuContext>) -> Result<Self, GpuError> {
         let slots =
             [Slot::Uniform, Slot::Write, Slot::Write, Slot::Write, Slot::Write, Slot::Write, Slot::Write, Slot::Write];
-        let kernel = ComputeKernel::new(&ctx, "emit", SHADER, "emit", &slots)?;
+        let kernel = ComputeKernel::new(&ctx, "emit", &format!("{SPLITMIX_SHADER}\n{SHADER}"), "emit", &slots)?;
         Ok(Self { ctx, kernel })
     }
 
@@ -276,7 +278,8 @@ mod tests {
 
     #[test]
     fn the_shader_constants_are_the_rust_ones() {
-        let c = |name: &str| wgsl_constant(SHADER, name).map(|v| v[0] as u64);
+        let source = format!("{SPLITMIX_SHADER}\n{SHADER}");
+        let c = |name: &str| wgsl_constant(&source, name).map(|v| v[0] as u64);
         let word = |name: &str| (c(&format!("{name}_HI")).unwrap() << 32) | c(&format!("{name}_LO")).unwrap();
         assert_eq!(word("GAMMA"), GOLDEN_GAMMA);
         assert_eq!([word("MIX1"), word("MIX2")], MIX_MULTIPLIERS);

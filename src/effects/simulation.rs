@@ -33,9 +33,15 @@
 mod budget;
 #[cfg(feature = "gpu")]
 mod gpu;
+#[cfg(feature = "gpu")]
+mod gpu_look;
+#[cfg(all(test, feature = "gpu"))]
+mod gpu_tests;
 mod snapshot;
 
 pub use budget::DRIVER_BYTES_PER_PARTICLE;
+#[cfg(feature = "gpu")]
+pub use gpu_look::GpuWeatherSplats;
 pub use snapshot::{EmitterState, SimulationState, SurfaceState};
 
 use glam::{Quat, Vec3};
@@ -43,6 +49,8 @@ use rayon::prelude::*;
 
 use super::collision::{FreezeReason, freeze_test};
 use super::emitter::Emitter;
+#[cfg(feature = "gpu")]
+use super::look::Look;
 use super::preset::EffectPreset;
 use super::surface::{GridParams, SurfaceGrid};
 use super::trajectory::{FrameRecord, FreezeEvent, WetnessState};
@@ -198,6 +206,9 @@ pub struct WeatherSimulation {
     /// The particles and kernels when the frames run on the GPU ([`WeatherSimulation::use_gpu`]).
     #[cfg(feature = "gpu")]
     gpu: Option<gpu::ResidentGpu>,
+    /// The look kernel's buffers, made at the first [`draw_on_gpu`](Self::draw_on_gpu).
+    #[cfg(feature = "gpu")]
+    gpu_look: Option<gpu_look::GpuLook>,
 }
 
 impl WeatherSimulation {
@@ -252,6 +263,8 @@ impl WeatherSimulation {
             limit,
             #[cfg(feature = "gpu")]
             gpu: None,
+            #[cfg(feature = "gpu")]
+            gpu_look: None,
         })
     }
 
@@ -273,7 +286,22 @@ impl WeatherSimulation {
             accumulate: self.accumulates_mass(),
         };
         self.gpu = Some(gpu::ResidentGpu::new(context, &self.solver, &self.prev, &setup, capacity)?);
+        self.gpu_look = None;
         Ok(())
+    }
+
+    /// Writes the moving weather's Gaussians of frame `t` (the frame just stepped) into GPU
+    /// buffers in the splat projection's layout, by `look`, without reading anything back
+    /// (`gpu_look`'s module notes); `None` when the frames do not run on the GPU.
+    #[cfg(feature = "gpu")]
+    pub fn draw_on_gpu(&mut self, look: &Look, t: u32) -> Result<Option<GpuWeatherSplats<'_>>, SimulationError> {
+        let Some(gpu) = &self.gpu else { return Ok(None) };
+        if !self.gpu_look.as_ref().is_some_and(|l| l.fits(gpu, look)) {
+            self.gpu_look = Some(gpu_look::GpuLook::new(gpu, look)?);
+        }
+        let Some(drawer) = self.gpu_look.as_mut() else { return Ok(None) };
+        drawer.draw(gpu, look, t);
+        Ok(Some(drawer.splats()))
     }
 
     /// The adapter the frames run on, when they run on the GPU.
@@ -303,6 +331,7 @@ impl WeatherSimulation {
                     accumulate: self.accumulates_mass(),
                 };
                 gpu.grow(&mut self.solver, &setup, 2 * holding)?;
+                self.gpu_look = None;
             }
             gpu.emit(plan)?;
         }

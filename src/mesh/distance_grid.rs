@@ -25,6 +25,17 @@ use super::CollisionMesh;
 /// snapping range of the weather, `MAX_SNAP_DISTANCE_CELLS` of the simulation at 64³) still
 /// samples inside the grid.
 pub const PADDING_CELLS: u32 = 4;
+/// Steps of the closest-point iteration of [`DistanceGrid::snap`] at most.
+pub const SNAP_ITERATIONS: u32 = 4;
+/// [`DistanceGrid::snap`] stops when the point is this many cells from `offset` outside.
+pub const SNAP_TOLERANCE: f32 = 0.05;
+
+/// Cells of clearance a snapping kernel adds to its offset: the grid's zero level set can lie
+/// up to ~0.1 cell off the exact surface near edges (where trilinear interpolation of the
+/// distance blends two faces; measured on a box, `effects::simulation::gpu_tests`), so a
+/// snap aimed a quarter cell further out lands outside the exact mesh.
+pub const SNAP_CLEARANCE: f32 = 0.25;
+
 /// The finest grid accepted along the longest axis: 512 cells (a cube's 520³ nodes with the
 /// padding are 562 MB of f32; the memory limit is checked too).
 pub const MAX_CELLS: u32 = 512;
@@ -57,9 +68,16 @@ pub struct DistanceGrid {
 }
 
 impl DistanceGrid {
-    /// Samples `mesh` with `cells` cells along its longest axis (plus the padding).
+    /// Samples `mesh` with `cells` cells along its longest axis (plus [`PADDING_CELLS`]).
     pub fn build(mesh: &CollisionMesh, cells: u32) -> Result<Self, DistanceGridError> {
-        if cells == 0 || cells > MAX_CELLS {
+        Self::build_padded(mesh, cells, PADDING_CELLS)
+    }
+
+    /// [`build`](Self::build) with `padding` cells on every side instead (a caller that
+    /// samples points up to some distance from the surface pads by at least that distance;
+    /// at most [`MAX_CELLS`]).
+    pub fn build_padded(mesh: &CollisionMesh, cells: u32, padding: u32) -> Result<Self, DistanceGridError> {
+        if cells == 0 || cells > MAX_CELLS || padding > MAX_CELLS {
             return Err(DistanceGridError::Resolution(cells));
         }
         let b = mesh.bounds();
@@ -68,7 +86,7 @@ impl DistanceGrid {
             return Err(DistanceGridError::Degenerate(format!("{b:?}")));
         }
         let spacing = longest / cells as f32;
-        let pad = PADDING_CELLS as f32 * spacing;
+        let pad = padding as f32 * spacing;
         let origin = b.min - Vec3::splat(pad);
         let dims = ((b.size() + Vec3::splat(2.0 * pad)) / spacing).ceil().as_uvec3() + UVec3::ONE;
         let nodes = u64::from(dims.x) * u64::from(dims.y) * u64::from(dims.z);
@@ -118,12 +136,27 @@ impl DistanceGrid {
         Some((phi, Vec3::new(dx, dy, dz) / self.spacing))
     }
 
-    /// The point `offset` outside the surface nearest `p`: `p − (φ − offset) n`, `n` the unit
-    /// gradient; `None` outside the grid or where the gradient vanishes.
-    pub fn snap(&self, p: Vec3, offset: f32) -> Option<Vec3> {
+    /// The point `offset` outside the surface nearest `p`, by the closest-point iteration
+    /// `q ← q − (φ(q) − offset) n(q)` (`n` the unit gradient) from `q = p`, at most
+    /// [`SNAP_ITERATIONS`] times, stopping once `|φ(q) − offset|` is below
+    /// [`SNAP_TOLERANCE`] cells; returns `(q, n)` of the last step. One step is exact for a
+    /// plane; more settle points near edges and inside corners, where the trilinear gradient
+    /// blends two faces' normals. `None` outside the grid or where the gradient vanishes at
+    /// `p`. Its twin is the GPU's snapping (`shaders/weather_freeze.wgsl`).
+    pub fn snap(&self, p: Vec3, offset: f32) -> Option<(Vec3, Vec3)> {
         let (phi, grad) = self.sample(p)?;
-        let n = grad.try_normalize()?;
-        Some(p - (phi - offset) * n)
+        let mut n = grad.try_normalize()?;
+        let mut q = p - (phi - offset) * n;
+        for _ in 1..SNAP_ITERATIONS {
+            let Some((phi, grad)) = self.sample(q) else { break };
+            if (phi - offset).abs() < SNAP_TOLERANCE * self.spacing {
+                break;
+            }
+            let Some(m) = grad.try_normalize() else { break };
+            n = m;
+            q -= (phi - offset) * n;
+        }
+        Some((q, n))
     }
 
     /// Heap bytes of the values.
@@ -182,7 +215,7 @@ mod tests {
         let mesh = CollisionMesh::new(ellipsoid(Vec3::ZERO, Vec3::splat(1.0), 48, 64)).expect("sphere");
         let grid = DistanceGrid::build(&mesh, 64).expect("grid");
         for p in [Vec3::new(1.05, 0.0, 0.0), Vec3::new(0.0, 0.9, 0.1), Vec3::new(-0.6, -0.6, 0.62)] {
-            let snapped = grid.snap(p, 0.01).expect("near the sphere");
+            let (snapped, _) = grid.snap(p, 0.01).expect("near the sphere");
             let r = snapped.length();
             assert!((r - 1.01).abs() < 0.02, "{p} snapped to radius {r}");
             assert!(snapped.normalize().dot(p.normalize()) > 0.999, "along the normal");

@@ -45,8 +45,9 @@ pub struct SimulateArgs {
     /// Output trajectory.
     #[arg(long, default_value = "out/simulation.wtraj")]
     pub out: PathBuf,
-    /// Where the MPM substeps run: `cpu`, or `gpu` (a headless wgpu device; emission,
-    /// freezing and snapping stay on the CPU). Both write the same kind of .wtraj.
+    /// Where the frames run: `cpu`, or `gpu` (a headless wgpu device: the particles stay on it
+    /// and emission, the substeps, freezing, snapping, accumulation and compaction run as
+    /// kernels). Both write the same kind of .wtraj.
     #[arg(long, default_value = "cpu")]
     pub backend: String,
     /// Write a checkpoint every N frames, so a killed run continues with `--resume`; 0: no

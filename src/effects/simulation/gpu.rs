@@ -45,7 +45,7 @@ use crate::sim::gpu::{FLAG_ACTIVE, GpuContext, GpuDistanceGrid, GpuError, GpuSol
 use crate::sim::{MaterialId, MpmSolver, SolverState};
 
 const COMMON: &str = include_str!("../../../shaders/mpm_common.wgsl");
-const FREEZE: &str = include_str!("../../../shaders/weather_freeze.wgsl");
+pub(super) const FREEZE: &str = include_str!("../../../shaders/weather_freeze.wgsl");
 const DEPOSIT: &str = include_str!("../../../shaders/weather_deposit.wgsl");
 /// Threads per workgroup of the freeze and deposit kernels (`WORKGROUP` of the WGSL).
 const WORKGROUP: usize = 64;
@@ -58,7 +58,7 @@ const EVENT_BYTES: u64 = 64;
 const EVENTS_HEADER: u64 = 16;
 /// Distance-grid cells per MPM cell: twice the solver's resolution, so a snap lands within
 /// half an MPM cell of the exact closest point (the CPU's), below the 1-cell contact band.
-pub const DISTANCE_CELLS_PER_CELL: f32 = 2.0;
+pub const DISTANCE_CELLS_PER_CELL: f32 = 4.0;
 /// Room for this many particles at least when the buffers are first made (they double
 /// when a batch does not fit).
 const MIN_CAPACITY: usize = 4096;
@@ -131,6 +131,14 @@ pub(super) struct LiveParticles {
     pub ids: Vec<u32>,
 }
 
+/// The resident buffers the look kernel (`super::gpu_look`) reads.
+pub(super) struct LookInputs<'a> {
+    pub x: &'a wgpu::Buffer,
+    pub v: &'a wgpu::Buffer,
+    pub ids: &'a wgpu::Buffer,
+    pub footprint: &'a wgpu::Buffer,
+}
+
 /// What the resident state is built from.
 pub(super) struct ResidentSetup<'a> {
     pub preset: &'a EffectPreset,
@@ -182,7 +190,8 @@ impl ResidentGpu {
         let distance = match setup.mesh {
             Some(mesh) => {
                 let cells = distance_cells(mesh, setup.frame, setup.preset.grid_resolution);
-                let grid = DistanceGrid::build(mesh, cells).map_err(|e| GpuError::Step(e.to_string()))?;
+                let grid = DistanceGrid::build_padded(mesh, cells, distance_padding())
+                    .map_err(|e| GpuError::Step(e.to_string()))?;
                 Some(Arc::new(GpuDistanceGrid::new(ctx.clone(), &grid)?))
             }
             None => None,
@@ -357,8 +366,16 @@ impl ResidentGpu {
 
     /// Simulates the frame's substeps, then freezes, snaps, accumulates and compacts.
     pub fn step(&mut self, frame_dt: f32) -> Result<GpuFrame, GpuError> {
-        let entering = self.count;
         let substeps = self.solver.plan_frame(frame_dt)?;
+        let mut frame = self.end_frame(substeps)?;
+        frame.dt = frame_dt / substeps as f32;
+        Ok(frame)
+    }
+
+    /// Runs `substeps` substeps of the length set last, then the freeze rule, snapping,
+    /// accumulation and compaction (0 substeps: the end of a frame alone, for the tests).
+    pub fn end_frame(&mut self, substeps: u32) -> Result<GpuFrame, GpuError> {
+        let entering = self.count;
         let ctx = self.solver.context().clone();
         self.freeze_uniform.count = self.count as u32;
         ctx.queue.write_buffer(&self.freeze_buffer, 0, bytemuck::bytes_of(&self.freeze_uniform));
@@ -380,19 +397,28 @@ impl ResidentGpu {
         let freezes = self.read_events(landed)?;
         self.count = status[STATUS_LIVE] as usize;
         self.solver.set_len(self.count)?;
-        Ok(GpuFrame { substeps, dt: frame_dt / substeps as f32, entering, freezes, removed })
+        Ok(GpuFrame { substeps, dt: 0.0, entering, freezes, removed })
     }
 
     /// Takes the mass of earlier collided particles (box positions `at`) back out of the
     /// static field: the deposit kernel run with the negative mass, so each node loses what
     /// the same rounding added. Returns the mass removed, kg.
     pub fn release(&mut self, at: &[Vec3]) -> Result<f32, GpuError> {
-        if at.is_empty() || !self.accumulate {
+        if !self.accumulate {
+            return Ok(0.0);
+        }
+        Ok(-self.deposit_at(at, -self.particle_mass)?)
+    }
+
+    /// Adds `mass` (kg, negative to take it away) at each of the box positions `at` into the
+    /// static field, by the deposit kernel; returns the total asked for.
+    pub fn deposit_at(&mut self, at: &[Vec3], mass: f32) -> Result<f32, GpuError> {
+        if at.is_empty() {
             return Ok(0.0);
         }
         let ctx = self.solver.context().clone();
         let capacity = self.solver.capacity();
-        let mut released = 0.0;
+        let mut total = 0.0;
         for chunk in at.chunks(capacity) {
             let mut bytes = Vec::with_capacity(EVENTS_HEADER as usize + chunk.len() * EVENT_BYTES as usize);
             bytes.extend_from_slice(bytemuck::cast_slice(&[chunk.len() as u32, 0, 0, 0]));
@@ -402,17 +428,17 @@ impl ResidentGpu {
                 bytes.extend_from_slice(bytemuck::cast_slice(&words));
             }
             ctx.queue.write_buffer(&self.events, 0, &bytes);
-            let negative = DepositUniform { particle_mass: -self.particle_mass, pad: [0; 3] };
-            ctx.queue.write_buffer(&self.deposit_buffer, 0, bytemuck::bytes_of(&negative));
+            let asked = DepositUniform { particle_mass: mass, pad: [0; 3] };
+            ctx.queue.write_buffer(&self.deposit_buffer, 0, bytemuck::bytes_of(&asked));
             let mut encoder = ctx.device.create_command_encoder(&Default::default());
             self.record_deposit(&mut encoder, groups(chunk.len()));
             ctx.queue.submit([encoder.finish()]);
             let restore = DepositUniform { particle_mass: self.particle_mass, pad: [0; 3] };
             ctx.queue.write_buffer(&self.deposit_buffer, 0, bytemuck::bytes_of(&restore));
             self.solver.read_status()?;
-            released += chunk.len() as f32 * self.particle_mass;
+            total += chunk.len() as f32 * mass;
         }
-        Ok(released)
+        Ok(total)
     }
 
     fn record_deposit(&self, encoder: &mut wgpu::CommandEncoder, groups: u32) {
@@ -493,6 +519,28 @@ impl ResidentGpu {
         Ok(prev.iter().map(|a| Vec3::new(a[0], a[1], a[2])).collect())
     }
 
+    /// The device context.
+    pub fn context(&self) -> &Arc<GpuContext> {
+        self.solver.context()
+    }
+
+    /// Particles the buffers hold room for.
+    pub fn capacity(&self) -> usize {
+        self.solver.capacity()
+    }
+
+    /// The buffers the look kernel reads.
+    pub fn look_inputs(&self) -> LookInputs<'_> {
+        let b = self.solver.buffers();
+        LookInputs { x: b.x, v: b.v, ids: &self.ids, footprint: &self.footprint }
+    }
+
+    /// The static mass field, read back.
+    #[cfg(test)]
+    pub fn static_masses(&self) -> Result<Vec<f32>, GpuError> {
+        self.solver.static_masses()
+    }
+
     /// The adapter.
     pub fn adapter(&self) -> &str {
         self.solver.adapter()
@@ -509,6 +557,13 @@ fn distance_cells(mesh: &CollisionMesh, frame: &SimFrame, resolution: u32) -> u3
     let longest = frame.length_to_sim(mesh.bounds().size().max_element());
     let cells = (longest * resolution as f32 * DISTANCE_CELLS_PER_CELL).ceil();
     (cells as u32).clamp(8, crate::mesh::distance_grid::MAX_CELLS)
+}
+
+/// Distance-grid cells of padding around the mesh: a particle within
+/// [`MAX_SNAP_DISTANCE_CELLS`] MPM cells of the mesh must sample inside the grid (outside it,
+/// the mesh counts as out of reach), plus two cells for the trilinear stencil.
+fn distance_padding() -> u32 {
+    (MAX_SNAP_DISTANCE_CELLS * DISTANCE_CELLS_PER_CELL).ceil() as u32 + 2
 }
 
 /// The footprint mask as one `u32` per cell (a one-word placeholder without a footprint).

@@ -24,23 +24,10 @@ use bevy::render::renderer::{RenderDevice, RenderQueue};
 use bytemuck::{Pod, Zeroable};
 
 use crate::plugin::SplatCloud;
-use crate::render::project::{ALPHA_THRESHOLD, MIN_QUAT_NORM2};
 use crate::splat::sh::sh_coeffs;
 use crate::splat::{GaussianCloud, sigmoid};
 
-/// One Gaussian as the projection kernel reads it (WGSL `Gaussian` in `splat_project.wgsl`).
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
-pub struct GpuGaussian {
-    /// Centre in the cloud's local space.
-    pub position: [f32; 3],
-    /// sigmoid(opacity logit).
-    pub opacity: f32,
-    /// Σ_xx, Σ_xy, Σ_xz, Σ_yy of the local-space covariance.
-    pub cov_a: [f32; 4],
-    /// Σ_yz, Σ_zz, drawable (1 or 0), unused.
-    pub cov_b: [f32; 4],
-}
+pub use crate::render::packed::{GpuGaussian, is_drawable};
 
 /// A cloud converted to the GPU layout, still on the CPU.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -53,21 +40,6 @@ pub struct PackedCloud {
     pub sh_degree: u8,
     /// Local-space centres, kept for the CPU depth sort.
     pub positions: Arc<[Vec3]>,
-}
-
-/// True when Gaussian `i` survives the view-independent culls of
-/// [`crate::render::project_gaussian`] (step 1 without the depth test).
-pub fn is_drawable(cloud: &GaussianCloud, i: usize) -> bool {
-    let q = cloud.rotations[i];
-    let o = cloud.opacity_logits[i];
-    cloud.positions[i].is_finite()
-        && cloud.log_scales[i].is_finite()
-        && q.is_finite()
-        && !o.is_nan()
-        && cloud.sh_dc[i].is_finite()
-        && cloud.rest(i).iter().all(|k| k.is_finite())
-        && q.length_squared() >= MIN_QUAT_NORM2
-        && sigmoid(o) >= ALPHA_THRESHOLD
 }
 
 /// The highest SH degree ≤ `degree` whose coefficients for `n` Gaussians fit one storage

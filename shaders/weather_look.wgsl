@@ -1,0 +1,239 @@
+//! The moving weather's Gaussians written on the GPU, in the layout the splat projection reads
+//! (`render::packed::GpuGaussian`, SH degree 0), straight from the resident particles
+//! (prefixed with `splitmix.wgsl`). CPU twin: `effects::look::FrameParticles::splat` for
+//! `WeatherSource::Active` and `WeatherSource::Clone`, then the packing of
+//! `plugin::render::gpu_cloud` (covariance Σ = (R S)(R S)ᵀ, sigmoid of the opacity logit, the
+//! drawable flag of the view-independent culls).
+//!
+//! Per particle (id, box position x, velocity v), at frame t of `frame_dt` seconds:
+//! - traits from its stream `key ^ (id << 32 | 0xFFFFFFFF)`, draws 0–6 (`particle_traits`):
+//!   size `exp(σ z)` with z Box–Muller of draws 0, 1; opacity `1 − v·u₂`; a tumbling axis
+//!   (cos θ = U(−1, 1) from draw 3, azimuth U(0, 2π) from 4), speed `spin · (0.5 + u₅)`, phase
+//!   U(0, 2π) from 6; rotation `R(axis, (phase + speed · t · frame_dt) mod 2π)`;
+//! - streaks: local y along v, `σ_y² + L²/12`, L = streak · frame_dt · |v| (scene units);
+//! - opacity × warm-up ramp × the weather volume's edge fade `f(x)` (`WeatherVolume::fade`);
+//! - clone k of the particle (sand): at `p + U(offset_min, offset_max)³` from the stream
+//!   `key ^ (id << 32 | k)`, the clone scale and opacity, the particle's physical rotation.
+//!
+//! Slot i holds particle i's Gaussian, slots `count + i·clones + k` its clones.
+
+const TAU: f32 = 6.28318530718;
+const TRAITS_STREAM: u32 = 0xFFFFFFFFu;
+// `render::project::ALPHA_THRESHOLD`, `MIN_QUAT_NORM2` and `splat::logit`'s clamp.
+const ALPHA_THRESHOLD: f32 = 0.003921569;
+const MIN_QUAT_NORM2: f32 = 1e-12;
+const OPACITY_CLAMP: f32 = 1e-6;
+const SH_C0: f32 = 0.28209479177387814;
+
+struct LookParams {
+    // Scene ↔ box as in `weather_freeze.wgsl`: rows of R, (t, s), (o, 1/s).
+    r0: vec4<f32>,
+    r1: vec4<f32>,
+    r2: vec4<f32>,
+    t: vec4<f32>,
+    o: vec4<f32>,
+    // The volume's region (xyz) and, in w, the fade width / the ground height.
+    region_min: vec4<f32>,
+    region_max: vec4<f32>,
+    // The active colour (linear RGB) and, in w, the active opacity.
+    color: vec4<f32>,
+    // The active scale and, in w, size_variation.
+    scale: vec4<f32>,
+    // The clones' scale and, in w, their opacity.
+    clone_scale: vec4<f32>,
+    key: vec2<u32>,
+    count: u32,
+    clones: u32,
+    // t · frame_dt, frame_dt, the warm-up ramp, spin.
+    time: f32,
+    frame_dt: f32,
+    ramp: f32,
+    spin: f32,
+    opacity_variation: f32,
+    streak: f32,
+    offset_min: f32,
+    offset_max: f32,
+    footprint_resolution: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
+}
+
+struct Gaussian {
+    position_opacity: vec4<f32>,
+    cov_a: vec4<f32>,
+    cov_b: vec4<f32>,
+}
+
+@group(0) @binding(0) var<uniform> lp: LookParams;
+@group(0) @binding(1) var<storage, read> xs: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> vs: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> ids: array<u32>;
+@group(0) @binding(4) var<storage, read> footprint: array<u32>;
+@group(0) @binding(5) var<storage, read_write> gaussians: array<Gaussian>;
+@group(0) @binding(6) var<storage, read_write> sh: array<f32>;
+
+fn to_scene(p: vec3<f32>) -> vec3<f32> {
+    let q = (p - lp.t.xyz) * lp.o.w;
+    return lp.r0.xyz * q.x + lp.r1.xyz * q.y + lp.r2.xyz * q.z + lp.o.xyz;
+}
+
+fn vector_to_scene(v: vec3<f32>) -> vec3<f32> {
+    return (lp.r0.xyz * v.x + lp.r1.xyz * v.y + lp.r2.xyz * v.z) * lp.o.w;
+}
+
+/// CPU twin: `effects::volume::smoothstep` (NaN: 0).
+fn smoothstep01(u: f32) -> f32 {
+    if u != u {
+        return 0.0;
+    }
+    let t = clamp(u, 0.0, 1.0);
+    return t * t * (3.0 - 2.0 * t);
+}
+
+fn covered(cx: f32, cz: f32) -> f32 {
+    let r = f32(lp.footprint_resolution);
+    if cx >= 0.0 && cz >= 0.0 && cx < r && cz < r && footprint[u32(cx) + lp.footprint_resolution * u32(cz)] != 0u {
+        return 1.0;
+    }
+    return 0.0;
+}
+
+/// CPU twin: `Footprint::coverage` (bilinear between cell centres; 0 outside the box).
+fn coverage(x: f32, z: f32) -> f32 {
+    let r = f32(lp.footprint_resolution);
+    let g = vec2<f32>(x, z) * r - vec2<f32>(0.5);
+    if !(g.x >= -1.0 && g.y >= -1.0 && g.x <= r && g.y <= r) {
+        return 0.0;
+    }
+    let b = floor(g);
+    let t = g - b;
+    let lo = covered(b.x, b.y) * (1.0 - t.x) + covered(b.x + 1.0, b.y) * t.x;
+    let hi = covered(b.x, b.y + 1.0) * (1.0 - t.x) + covered(b.x + 1.0, b.y + 1.0) * t.x;
+    return lo * (1.0 - t.y) + hi * t.y;
+}
+
+/// CPU twin: `WeatherVolume::fade` at box point p.
+fn fade(p: vec3<f32>) -> f32 {
+    let width = lp.region_min.w;
+    if width <= 0.0 {
+        return 1.0;
+    }
+    let lo = lp.region_min.xyz;
+    let hi = lp.region_max.xyz;
+    let top = smoothstep01((hi.y - p.y) / width);
+    var bare = 0.0;
+    if lp.footprint_resolution > 0u {
+        bare = 1.0 - coverage(p.x, p.z);
+    }
+    let ground = 1.0 - bare * (1.0 - smoothstep01((p.y - lp.region_max.w) / width));
+    let side = smoothstep01(min(min(p.x - lo.x, hi.x - p.x), min(p.z - lo.z, hi.z - p.z)) / width);
+    return side * top * ground;
+}
+
+fn quat_axis_angle(axis: vec3<f32>, angle: f32) -> vec4<f32> {
+    return vec4<f32>(axis * sin(0.5 * angle), cos(0.5 * angle));
+}
+
+/// CPU twin: glam's `Quat::from_rotation_arc(Vec3::Y, to)` for a unit `to`.
+fn arc_from_y(to: vec3<f32>) -> vec4<f32> {
+    let d = to.y;
+    if d > 1.0 - 2.0 * 1.1920929e-7 {
+        return vec4<f32>(0.0, 0.0, 0.0, 1.0);
+    }
+    if d < -1.0 + 2.0 * 1.1920929e-7 {
+        // π about Y's `any_orthonormal_vector`, −z.
+        return vec4<f32>(0.0, 0.0, -1.0, 0.0);
+    }
+    let c = cross(vec3<f32>(0.0, 1.0, 0.0), to);
+    return normalize(vec4<f32>(c, 1.0 + d));
+}
+
+fn rotation_matrix(q: vec4<f32>) -> mat3x3<f32> {
+    let x = q.x;
+    let y = q.y;
+    let z = q.z;
+    let w = q.w;
+    return mat3x3<f32>(
+        vec3<f32>(1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)),
+        vec3<f32>(2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)),
+        vec3<f32>(2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)),
+    );
+}
+
+fn finite(x: f32) -> bool {
+    return x == x && abs(x) <= 3.4028235e38;
+}
+
+/// Writes slot `k`: the packed Gaussian at `p` with rotation `q`, scale `s` and opacity `a`.
+fn write(k: u32, p: vec3<f32>, q_in: vec4<f32>, s: vec3<f32>, a: f32) {
+    let n2 = dot(q_in, q_in);
+    let q = q_in / sqrt(max(n2, 1e-30));
+    let l = rotation_matrix(q) * mat3x3<f32>(vec3<f32>(s.x, 0.0, 0.0), vec3<f32>(0.0, s.y, 0.0), vec3<f32>(0.0, 0.0, s.z));
+    let c = l * transpose(l);
+    let opacity = clamp(a, OPACITY_CLAMP, 1.0 - OPACITY_CLAMP);
+    let ok = finite(p.x) && finite(p.y) && finite(p.z) && finite(s.x) && finite(s.y) && finite(s.z)
+        && s.x > 0.0 && s.y > 0.0 && s.z > 0.0 && finite(n2) && n2 >= MIN_QUAT_NORM2 && opacity >= ALPHA_THRESHOLD;
+    var g: Gaussian;
+    if ok {
+        g.position_opacity = vec4<f32>(p, opacity);
+        g.cov_a = vec4<f32>(c[0].x, c[1].x, c[2].x, c[1].y);
+        g.cov_b = vec4<f32>(c[2].y, c[2].z, 1.0, 0.0);
+    } else {
+        g.position_opacity = vec4<f32>(p, 0.0);
+        g.cov_a = vec4<f32>(0.0);
+        g.cov_b = vec4<f32>(0.0);
+    }
+    gaussians[k] = g;
+    let dc = (lp.color.xyz - vec3<f32>(0.5)) / SH_C0;
+    sh[3u * k] = dc.x;
+    sh[3u * k + 1u] = dc.y;
+    sh[3u * k + 2u] = dc.z;
+}
+
+@compute @workgroup_size(64)
+fn look(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
+    let stride = groups.x * 64u;
+    for (var i = gid.x; i < lp.count; i += stride) {
+        let id = ids[i];
+        let x = xs[i].xyz;
+        let p = to_scene(x);
+        let v = vector_to_scene(vs[i].xyz);
+        let f = fade(x);
+        let stream = vec2<u32>(lp.key.x ^ TRAITS_STREAM, lp.key.y ^ id);
+        let z = sqrt(-2.0 * log(1.0 - unit_at(stream, 0u))) * cos(TAU * unit_at(stream, 1u));
+        let size = exp(lp.scale.w * z);
+        let opacity = 1.0 - lp.opacity_variation * unit_at(stream, 2u);
+        // The physical rotation: the simulation's (identity) turned by the tumbling.
+        var q = vec4<f32>(0.0, 0.0, 0.0, 1.0);
+        if lp.spin > 0.0 {
+            let cos_t = -1.0 + 2.0 * unit_at(stream, 3u);
+            let azimuth = TAU * unit_at(stream, 4u);
+            let speed = lp.spin * (0.5 + unit_at(stream, 5u));
+            let phase = TAU * unit_at(stream, 6u);
+            let sin_t = sqrt(max(1.0 - cos_t * cos_t, 0.0));
+            let axis = vec3<f32>(sin_t * cos(azimuth), cos_t, sin_t * sin(azimuth));
+            let angle = phase + speed * lp.time;
+            q = normalize(quat_axis_angle(axis, angle - TAU * floor(angle / TAU)));
+        }
+        var s = lp.scale.xyz * size;
+        var qa = q;
+        let speed = length(v);
+        if lp.streak > 0.0 && finite(speed) && speed > 0.0 {
+            let travel = lp.streak * lp.frame_dt * speed;
+            s.y = sqrt(s.y * s.y + travel * travel / 12.0);
+            qa = arc_from_y(v / speed);
+        }
+        write(i, p, qa, s, lp.color.w * opacity * lp.ramp * f);
+        for (var k = 0u; k < lp.clones; k++) {
+            let cs = vec2<u32>(lp.key.x ^ k, lp.key.y ^ id);
+            let span = lp.offset_max - lp.offset_min;
+            let offset = vec3<f32>(
+                lp.offset_min + span * unit_at(cs, 0u),
+                lp.offset_min + span * unit_at(cs, 1u),
+                lp.offset_min + span * unit_at(cs, 2u),
+            );
+            write(lp.count + i * lp.clones + k, p + offset, q, lp.clone_scale.xyz, lp.clone_scale.w * lp.ramp * f);
+        }
+    }
+}

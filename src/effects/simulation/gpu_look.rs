@@ -1,0 +1,167 @@
+//! The moving weather drawn on the GPU (`shaders/weather_look.wgsl`): each resident
+//! particle's Gaussian (and its clones) written by a kernel into storage buffers in the
+//! projection kernel's layout ([`GpuGaussian`] and SH degree 0), with the per-particle size,
+//! opacity and spin variation, streaks, warm-up and edge fade of [`Look`]. The CPU twin is
+//! [`FrameParticles::splat`](crate::effects::look::FrameParticles::splat) for the active and
+//! clone sources, then the plugin's packing; a particle the CPU would not draw (zero fade or
+//! opacity) gets the `drawable` flag 0 in its slot, which the projection skips.
+
+use std::sync::Arc;
+
+use bytemuck::{Pod, Zeroable};
+use glam::Vec3;
+use wgpu::util::DeviceExt;
+
+use super::gpu::ResidentGpu;
+use crate::effects::gpu_emit::SPLITMIX_SHADER;
+use crate::effects::look::{Look, warmup_ramp};
+use crate::render::packed::GpuGaussian;
+use crate::sim::gpu::pipeline::{ComputeKernel, Slot};
+use crate::sim::gpu::{GpuContext, GpuError};
+
+pub(super) const LOOK: &str = include_str!("../../../shaders/weather_look.wgsl");
+const WORKGROUP: usize = 64;
+const MAX_GROUPS: usize = 65_535;
+
+/// `LookParams` of the WGSL.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct LookUniform {
+    r: [[f32; 4]; 3],
+    t: [f32; 4],
+    o: [f32; 4],
+    region_min: [f32; 4],
+    region_max: [f32; 4],
+    color: [f32; 4],
+    scale: [f32; 4],
+    clone_scale: [f32; 4],
+    key: [u32; 2],
+    count: u32,
+    clones: u32,
+    time: f32,
+    frame_dt: f32,
+    ramp: f32,
+    spin: f32,
+    opacity_variation: f32,
+    streak: f32,
+    offset_min: f32,
+    offset_max: f32,
+    footprint_resolution: u32,
+    pad: [u32; 3],
+}
+
+/// The weather's Gaussians on the GPU: `len` slots of the two buffers (particles first, then
+/// their clones), in the layout the splat projection binds.
+pub struct GpuWeatherSplats<'a> {
+    /// One [`GpuGaussian`] per slot.
+    pub gaussians: &'a wgpu::Buffer,
+    /// Three SH-DC floats per slot.
+    pub sh: &'a wgpu::Buffer,
+    /// Slots written.
+    pub len: usize,
+}
+
+/// The look kernel and the buffers it writes.
+pub(super) struct GpuLook {
+    ctx: Arc<GpuContext>,
+    kernel: ComputeKernel,
+    uniform: wgpu::Buffer,
+    gaussians: wgpu::Buffer,
+    sh: wgpu::Buffer,
+    bind_group: wgpu::BindGroup,
+    /// Slots the buffers hold.
+    slots: usize,
+    clones: u32,
+    len: usize,
+}
+
+impl GpuLook {
+    /// Buffers for the particles `resident` can hold, with `look`'s clones each.
+    pub fn new(resident: &ResidentGpu, look: &Look) -> Result<Self, GpuError> {
+        let ctx = resident.context().clone();
+        let clones = look.preset.appearance.clones.as_ref().map_or(0, |c| c.count_per_particle);
+        let slots = resident.capacity().saturating_mul(1 + clones as usize).max(1);
+        let bytes = slots as u64 * std::mem::size_of::<GpuGaussian>() as u64;
+        let limit = ctx.device.limits().max_storage_buffer_binding_size;
+        if bytes > limit {
+            return Err(GpuError::TooLarge { what: "weather Gaussians", bytes, limit });
+        }
+        let usage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC;
+        let buffer = |label: &str, size: u64| {
+            ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size,
+                usage,
+                mapped_at_creation: false,
+            })
+        };
+        let gaussians = buffer("weather gaussians", bytes);
+        let sh = buffer("weather sh", slots as u64 * 12);
+        let uniform = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("weather look"),
+            contents: bytemuck::bytes_of(&LookUniform::zeroed()),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        });
+        let source = format!("{SPLITMIX_SHADER}\n{LOOK}");
+        use Slot::{Read, Uniform, Write};
+        let slots_kinds = [Uniform, Read, Read, Read, Read, Write, Write];
+        let kernel = ComputeKernel::new(&ctx, "weather_look", &source, "look", &slots_kinds)?;
+        let b = resident.look_inputs();
+        let bind_group = kernel.bind(&ctx, &[&uniform, b.x, b.v, b.ids, b.footprint, &gaussians, &sh]);
+        Ok(Self { ctx, kernel, uniform, gaussians, sh, bind_group, slots, clones, len: 0 })
+    }
+
+    /// Whether these buffers were made for `resident`'s current buffers and `look`.
+    pub fn fits(&self, resident: &ResidentGpu, look: &Look) -> bool {
+        let clones = look.preset.appearance.clones.as_ref().map_or(0, |c| c.count_per_particle);
+        clones == self.clones && resident.capacity() * (1 + clones as usize) <= self.slots
+    }
+
+    /// Writes frame `t`'s Gaussians of `resident`'s `count` particles.
+    pub fn draw(&mut self, resident: &ResidentGpu, look: &Look, t: u32) {
+        let count = resident.len();
+        let a = &look.preset.appearance;
+        let f = &look.frame;
+        let row = |axis: Vec3| f.direction_to_scene(axis).extend(0.0).to_array();
+        let s = f.length_to_sim(1.0);
+        let region = look.volume.region;
+        let (clone_scale, clone_opacity, offset_min, offset_max) = match &a.clones {
+            Some(c) => (c.scale, c.opacity, c.offset_min, c.offset_max),
+            None => (Vec3::ZERO, 0.0, 0.0, 0.0),
+        };
+        let uniform = LookUniform {
+            r: [row(Vec3::X), row(Vec3::Y), row(Vec3::Z)],
+            t: f.translation().extend(s).to_array(),
+            o: f.origin().extend(1.0 / s).to_array(),
+            region_min: region.min.extend(a.edge_fade).to_array(),
+            region_max: region.max.extend(f.ground_height()).to_array(),
+            color: a.active.color.extend(a.active.opacity).to_array(),
+            scale: a.active.scale.extend(a.active.size_variation).to_array(),
+            clone_scale: clone_scale.extend(clone_opacity).to_array(),
+            key: [look.key as u32, (look.key >> 32) as u32],
+            count: count as u32,
+            clones: self.clones,
+            time: t as f32 * look.preset.frame_dt,
+            frame_dt: look.preset.frame_dt,
+            ramp: warmup_ramp(a.active.warmup_frames, t),
+            spin: a.active.spin,
+            opacity_variation: a.active.opacity_variation,
+            streak: a.active.streak,
+            offset_min,
+            offset_max,
+            footprint_resolution: look.volume.footprint.as_ref().map_or(0, |fp| fp.resolution()),
+            pad: [0; 3],
+        };
+        self.ctx.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&uniform));
+        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+        let groups = count.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32;
+        self.kernel.dispatch(&mut encoder, &self.bind_group, groups);
+        self.ctx.queue.submit([encoder.finish()]);
+        self.len = count * (1 + self.clones as usize);
+    }
+
+    /// The buffers and how many slots the last [`draw`](Self::draw) wrote.
+    pub fn splats(&self) -> GpuWeatherSplats<'_> {
+        GpuWeatherSplats { gaussians: &self.gaussians, sh: &self.sh, len: self.len }
+    }
+}

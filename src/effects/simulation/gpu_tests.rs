@@ -1,0 +1,301 @@
+//! The GPU weather frame's kernels against their CPU twins, on one hand-made state: the
+//! freeze rule, snapping and drops (`weather_freeze.wgsl` vs `freeze_and_snap`) and the
+//! accumulation (`weather_deposit.wgsl` vs `MpmSolver::add_static_mass_at`). Whole runs are
+//! compared in `tests/gpu_weather.rs`.
+
+use glam::{Quat, Vec3};
+
+use super::*;
+use crate::effects::builtin_preset;
+use crate::mesh::box_mesh;
+use crate::rng::SplitMix64;
+
+/// A snowfall at 32³ in a rotated, scaled scene frame, with a box on the ground as the
+/// collision mesh, a patch of stationary Gaussians hanging in the air (static mass with no
+/// surface under it) and a footprint covering 60 % of the box; `n` particles placed at random,
+/// each with a previous position that either settled (|Δy| below the threshold) or fell.
+fn state(n: usize) -> WeatherSimulation {
+    let mut preset = builtin_preset("snowfall").expect("preset");
+    preset.grid_resolution = 32;
+    let rotation = Quat::from_rotation_y(0.5);
+    let frame =
+        SimFrame::from_parts(rotation, Vec3::new(0.3, -0.2, 0.1), 0.8, Vec3::new(0.0, 0.1, 0.0)).expect("frame");
+    let scene = |p: Vec3| frame.to_scene(p);
+    // Standing on the ground (its bottom 0.016 below it).
+    let mesh = box_mesh(scene(Vec3::new(0.5, 0.18, 0.5)), Vec3::new(0.15, 0.12, 0.1), rotation.inverse());
+    let mesh = CollisionMesh::new(mesh).expect("mesh");
+    let hanging: Vec<Vec3> = (0..400)
+        .map(|i| scene(Vec3::new(0.15 + 0.005 * (i % 20) as f32, 0.7, 0.15 + 0.005 * (i / 20) as f32)))
+        .collect();
+    let covered = (0..4096).map(|i| Vec3::new((i % 64) as f32 / 64.0 * 0.6, 0.1, (i / 64) as f32 / 64.0));
+    let footprint = Footprint::from_points(covered, FOOTPRINT_RESOLUTION);
+    let mut sim = WeatherSimulation::new(SimulationSetup {
+        preset: &preset,
+        frame,
+        stationary: &hanging,
+        mesh: Some(mesh),
+        footprint,
+        seed: 1,
+    })
+    .expect("setup");
+    let mut rng = SplitMix64::new(77);
+    let threshold = preset.freeze.threshold;
+    let mut now = Vec::with_capacity(n);
+    let mut prev = Vec::with_capacity(n);
+    for i in 0..n {
+        // Mostly near the surfaces (ground, box, hanging patch), some anywhere, a few out.
+        let p = match i % 4 {
+            0 => Vec3::new(rng.range_f32(0.0, 1.0), rng.range_f32(0.09, 0.3), rng.range_f32(0.0, 1.0)),
+            1 => Vec3::new(rng.range_f32(0.3, 0.7), rng.range_f32(0.3, 0.45), rng.range_f32(0.35, 0.65)),
+            2 => Vec3::new(rng.range_f32(0.1, 0.3), rng.range_f32(0.6, 0.8), rng.range_f32(0.1, 0.3)),
+            _ => Vec3::new(rng.range_f32(-0.05, 1.05), rng.range_f32(-0.02, 1.0), rng.range_f32(-0.05, 1.05)),
+        };
+        let dy = if rng.next_f32() < 0.7 { rng.range_f32(-0.9, 0.9) * threshold } else { -0.01 };
+        now.push(p);
+        prev.push(p - Vec3::new(0.0, dy, 0.0));
+    }
+    let zero = vec![Vec3::ZERO; n];
+    sim.solver.add_particles(&now, &zero, sim.material).expect("particles");
+    sim.prev = prev;
+    sim
+}
+
+/// The freeze kernel collides the particles the CPU collides (all but those whose snap
+/// distance is within a distance-grid cell of the 4-cell limit, or of a mesh–ground tie),
+/// puts them within a distance-grid cell of the CPU's exact snap — and the offset off the
+/// exact surface — and drops the same ones.
+#[test]
+fn the_freeze_kernel_collides_and_drops_what_the_cpu_does() {
+    let Some(ctx) = crate::sim::gpu::tests::context() else { return };
+    let n = 20_000;
+    let mut cpu = state(n);
+    let (cpu_events, cpu_dropped) = cpu.freeze_and_snap(0).expect("cpu");
+    let mut sim = state(n);
+    sim.use_gpu(ctx).expect("gpu");
+    let mut gpu = sim.gpu.take().expect("resident");
+    let frame = gpu.end_frame(0).expect("gpu frame");
+    assert!(cpu_events.len() > 2000 && cpu_dropped > 500, "{} collided, {cpu_dropped} dropped", cpu_events.len());
+    // A distance-grid cell in scene units (DISTANCE_CELLS_PER_CELL per MPM cell).
+    let cell = cpu.frame.length_to_scene(1.0 / (32.0 * gpu::DISTANCE_CELLS_PER_CELL));
+    let by_id: std::collections::HashMap<u32, &FreezeEvent> = cpu_events.iter().map(|e| (e.id, e)).collect();
+    let (mut common, mut far) = (0, 0);
+    for e in &frame.freezes {
+        if let Some(c) = by_id.get(&e.id) {
+            common += 1;
+            far += usize::from(e.position.distance(c.position) > cell);
+        }
+    }
+    let differ = cpu_events.len() + frame.freezes.len() - 2 * common;
+    eprintln!(
+        "collided: CPU {}, GPU {}, {differ} differ, {far} snapped over a cell apart; dropped: CPU {cpu_dropped}, GPU {}",
+        cpu_events.len(),
+        frame.freezes.len(),
+        frame.removed
+    );
+    assert!(differ * 200 <= cpu_events.len(), "{differ} of {} collided differently", cpu_events.len());
+    // Over a cell apart: points near the box's medial axis, equally near two faces.
+    assert!(far * 200 <= common, "{far} of {common} snaps over a grid cell {cell} from the CPU's");
+    assert!(cpu_dropped.abs_diff(frame.removed) * 200 <= cpu_dropped, "dropped {cpu_dropped} vs {}", frame.removed);
+    assert_eq!(gpu.len(), n - frame.freezes.len() - frame.removed, "the compaction keeps the rest");
+    assert_eq!(frame.freezes.windows(2).filter(|w| w[0].id >= w[1].id).count(), 0, "events sorted by id");
+    let mesh = cpu.mesh.as_ref().expect("mesh");
+    // Particles placed inside the box's buried bottom snap to the ground plane inside it on
+    // both (the ground is nearer): no other GPU snap is inside.
+    let cpu_inside: std::collections::HashSet<u32> =
+        cpu_events.iter().filter(|e| mesh.contains(e.position)).map(|e| e.id).collect();
+    let inside: Vec<u32> = frame
+        .freezes
+        .iter()
+        .filter(|e| mesh.contains(e.position) && !cpu_inside.contains(&e.id))
+        .map(|e| e.id)
+        .collect();
+    assert!(inside.is_empty(), "GPU snaps inside the closed box where the CPU's are not: {inside:?}");
+    // Every mesh snap sits the offset off the exact surface, to within a grid cell.
+    let offset = cpu.preset.appearance.collided.surface_offset;
+    let up = cpu.frame.up_in_scene();
+    let ground = cpu.frame.to_scene(Vec3::new(0.0, cpu.frame.ground_height(), 0.0));
+    for e in frame.freezes.iter().filter(|e| (e.position - ground).dot(up) > offset + 1e-4) {
+        let gap = mesh.closest_point(e.position).distance;
+        let on_static = e.normal == up && gap > 4.0 * cell;
+        assert!(on_static || (gap - offset).abs() <= cell, "particle {} sits {gap} off the box", e.id);
+    }
+}
+
+/// The deposit kernel adds what `add_static_mass_at` adds, to the rounding of its terms
+/// (½ P2G mass unit each), and taking the same particles back out leaves the field as it was
+/// to within that rounding.
+#[test]
+fn the_deposit_kernel_adds_the_cpu_static_mass() {
+    let Some(ctx) = crate::sim::gpu::tests::context() else { return };
+    let mut cpu = state(10);
+    let mut sim = state(10);
+    sim.use_gpu(ctx).expect("gpu");
+    let mut gpu = sim.gpu.take().expect("resident");
+    let before = cpu.solver.static_mass().mass().to_vec();
+    let mut rng = SplitMix64::new(3);
+    // Clustered, so nodes sum many terms; some partly off the grid.
+    let at: Vec<Vec3> = (0..5000)
+        .map(|i| {
+            let c = if i % 2 == 0 { Vec3::new(0.5, 0.35, 0.5) } else { Vec3::new(0.01, 0.2, 0.99) };
+            c + Vec3::new(rng.range_f32(-0.03, 0.03), rng.range_f32(-0.03, 0.03), rng.range_f32(-0.03, 0.03))
+        })
+        .collect();
+    let m = cpu.particle_mass;
+    for &p in &at {
+        cpu.solver.add_static_mass_at(p, m);
+    }
+    gpu.deposit_at(&at, m).expect("deposit");
+    let got = gpu.static_masses().expect("read");
+    let want = cpu.solver.static_mass().mass();
+    let unit = crate::sim::gpu::fixed::units(m).0;
+    let mut worst = 0.0f32;
+    let mut touched = 0;
+    for ((&g, &w), &b) in got.iter().zip(want).zip(&before) {
+        touched += usize::from(w != b);
+        // The GPU: ≤ ½ unit per term of the ≤ 2500 terms a node gets (one cluster), then one
+        // f32 conversion; the CPU's sequential f32 sum of K terms: ≤ K·ε/2·|sum| (Higham 2002,
+        // §4.2), which at K = 2500 is the larger part.
+        let terms = 2500.0;
+        let bound = 0.5 * unit * terms + 0.5 * terms * f32::EPSILON * w.abs() + f32::EPSILON * w.abs();
+        worst = worst.max((g - w).abs() / bound);
+    }
+    eprintln!("deposit: {touched} nodes, worst error {worst:.3} of the bound");
+    assert!(touched > 100 && worst <= 1.0, "{touched} nodes, worst {worst} of the bound");
+    let total: f64 = got.iter().zip(&before).map(|(&g, &b)| f64::from(g - b)).sum();
+    let landed: f64 = want.iter().zip(&before).map(|(&w, &b)| f64::from(w - b)).sum();
+    assert!((total - landed).abs() <= 1e-5 * landed, "GPU added {total} kg, CPU {landed} kg");
+    gpu.deposit_at(&at, -m).expect("release");
+    let back = gpu.static_masses().expect("read");
+    let residue = back.iter().zip(&before).fold(0.0f32, |r, (&g, &b)| r.max((g - b).abs()));
+    assert!(residue <= 1e-6 * m + 4.0 * f32::EPSILON * 400.0 * m, "residue {residue} after taking it all back");
+}
+
+#[test]
+fn the_freeze_shader_uses_the_rust_constants() {
+    use crate::mesh::distance_grid::{SNAP_CLEARANCE, SNAP_ITERATIONS, SNAP_TOLERANCE};
+    use crate::wgsl_consts::wgsl_constant;
+    let c = |name: &str| wgsl_constant(gpu::FREEZE, name).map(|v| v[0]);
+    assert_eq!(c("SNAP_ITERATIONS"), Some(f64::from(SNAP_ITERATIONS)));
+    assert_eq!(c("SNAP_TOLERANCE").map(|v| v as f32), Some(SNAP_TOLERANCE));
+    assert_eq!(c("SNAP_CLEARANCE").map(|v| v as f32), Some(SNAP_CLEARANCE));
+}
+
+/// The look kernel writes, slot for slot, the Gaussians the CPU's `Look` gives the same
+/// particles (read back from the GPU run), packed as the plugin packs them: positions to 1e-6
+/// of the scene, opacity to 1e-5, covariance to 1e-4 of its scale, the same drawable flags —
+/// for a snowfall with size, opacity and spin variation and streaks, and a sandstorm's clones.
+#[test]
+fn the_look_kernel_writes_the_cpu_look() {
+    use crate::effects::look::{ActiveParticle, FrameParticles, Look, WeatherSource};
+    use crate::render::packed::GpuGaussian;
+    let Some(ctx) = crate::sim::gpu::tests::context() else { return };
+    for (name, frames) in [("snowfall", 60), ("sandstorm", 40)] {
+        let mut preset = builtin_preset(name).expect("preset");
+        preset.grid_resolution = 32;
+        preset.appearance.active.streak = 0.6;
+        preset.appearance.active.spin = 3.0;
+        preset.appearance.active.size_variation = 0.3;
+        preset.appearance.active.opacity_variation = 0.4;
+        preset.appearance.active.warmup_frames = 100;
+        preset.appearance.edge_fade = 0.05;
+        preset.emitter.rate = crate::effects::preset::EmissionRate::PerBatch(400);
+        let frame =
+            SimFrame::from_parts(Quat::from_rotation_y(0.5), Vec3::new(0.3, -0.2, 0.1), 0.8, Vec3::new(0.0, 0.1, 0.0))
+                .expect("frame");
+        let covered = (0..4096).map(|i| Vec3::new((i % 64) as f32 / 64.0 * 0.6, 0.1, (i / 64) as f32 / 64.0));
+        let setup = SimulationSetup {
+            preset: &preset,
+            frame,
+            stationary: &[],
+            mesh: None,
+            footprint: Footprint::from_points(covered, FOOTPRINT_RESOLUTION),
+            seed: 5,
+        };
+        let mut sim = WeatherSimulation::new(setup).expect("setup");
+        sim.use_gpu(ctx.clone()).expect("gpu");
+        let look = Look::new(&preset, frame, sim.volume().clone(), 5);
+        let mut record = None;
+        for _ in 0..frames {
+            record = Some(sim.step().expect("step").record);
+        }
+        let r = record.expect("frames");
+        let t = r.frame;
+        let slots = sim.draw_on_gpu(&look, t).expect("draw").expect("on the GPU");
+        let (g_buf, sh_buf, len) = (slots.gaussians.clone(), slots.sh.clone(), slots.len);
+        let got: Vec<GpuGaussian> = ctx.read_buffer(&g_buf, (len * 48) as u64).expect("read");
+        let sh: Vec<[f32; 3]> = ctx.read_buffer(&sh_buf, (len * 12) as u64).expect("read");
+        let active: Vec<ActiveParticle> = (0..r.ids.len())
+            .map(|k| ActiveParticle {
+                id: r.ids[k],
+                position: r.positions[k],
+                rotation: look.physical_rotation(r.ids[k], t, Quat::IDENTITY),
+                velocity: r.velocities[k],
+            })
+            .collect();
+        let frame_particles = FrameParticles { look: &look, t, active: &active, collided: &[] };
+        let clones = preset.appearance.clones.as_ref().map_or(0, |c| c.count_per_particle);
+        assert_eq!(len, active.len() * (1 + clones as usize), "{name}: slots");
+        assert!(active.len() > 200, "{name}: {} particles", active.len());
+        let scale = frame.length_to_scene(1.0);
+        let mut drawn = 0;
+        for (slot, g) in got.iter().enumerate() {
+            let source = if slot < active.len() {
+                WeatherSource::Active(slot)
+            } else {
+                let k = slot - active.len();
+                WeatherSource::Clone(k / clones as usize, (k % clones as usize) as u32)
+            };
+            let want = frame_particles.splat(source);
+            let cloud = crate::effects::look::encode_splats([want], 1);
+            let drawable = crate::render::packed::is_drawable(&cloud, 0);
+            assert_eq!(g.cov_b[2] == 1.0, drawable, "{name} slot {slot}: drawable");
+            if !drawable {
+                continue;
+            }
+            drawn += 1;
+            let p = Vec3::from_array(g.position);
+            assert!(
+                (p - want.position).length() <= 1e-6 * scale.max(1.0),
+                "{name} slot {slot}: {p} vs {}",
+                want.position
+            );
+            let o = crate::splat::sigmoid(cloud.opacity_logits[0]);
+            assert!((g.opacity - o).abs() <= 1e-5, "{name} slot {slot}: opacity {} vs {o}", g.opacity);
+            let c = cloud.covariance(0);
+            let cw = [c.x_axis.x, c.y_axis.x, c.z_axis.x, c.y_axis.y, c.z_axis.y, c.z_axis.z];
+            let cg = [g.cov_a[0], g.cov_a[1], g.cov_a[2], g.cov_a[3], g.cov_b[0], g.cov_b[1]];
+            let size = cw[0].max(cw[3]).max(cw[5]);
+            // A flake falling nearly straight down (1 + v̂·y below 64 ε) is where glam's
+            // `from_rotation_arc` is ill-conditioned: its w = 1 + v̂·y cancels (a tilt error of
+            // ~2ε/θ rad at a tilt θ), and within 2ε it takes the antiparallel branch, dropping
+            // the tilt. The last bits of f32 vs f64 velocities move it, so there only the
+            // variance along v and the trace, which both keep, are compared.
+            let v = match source {
+                WeatherSource::Active(i) => active[i].velocity,
+                WeatherSource::Clone(..) | WeatherSource::Collided(_) => Vec3::ZERO,
+            };
+            let at_branch = v.length() > 0.0 && v.normalize().y < -1.0 + 64.0 * f32::EPSILON;
+            if at_branch {
+                let sym =
+                    |c: &[f32; 6]| glam::Mat3::from_cols_array(&[c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5]]);
+                let (mg, mw) = (sym(&cg), sym(&cw));
+                let d = v.normalize();
+                let (along_g, along_w) = (d.dot(mg * d), d.dot(mw * d));
+                assert!((along_g - along_w).abs() <= 1e-4 * size, "{name} slot {slot}: variance along v");
+                assert!((cg[0] + cg[3] + cg[5] - size_trace(&cw)).abs() <= 1e-4 * size, "{name} slot {slot}: trace");
+            } else {
+                for (a, b) in cg.iter().zip(cw) {
+                    assert!((a - b).abs() <= 1e-4 * size, "{name} slot {slot}: covariance {cg:?} vs {cw:?}");
+                }
+            }
+            let dc = cloud.sh_dc[0];
+            assert!((Vec3::from_array(sh[slot]) - dc).abs().max_element() <= 1e-6, "{name} slot {slot}: colour");
+        }
+        eprintln!("{name}: {len} slots, {drawn} drawn");
+        assert!(drawn > 100, "{name}: only {drawn} drawable");
+    }
+}
+
+fn size_trace(c: &[f32; 6]) -> f32 {
+    c[0] + c[3] + c[5]
+}
