@@ -431,34 +431,59 @@ fn radix_sort_matches_a_cpu_sort_of_random_keys() {
 }
 
 /// The live weather's GPU backend in an app that renders runs the MPM on Bevy's own render
-/// device (one device for the solver and the splats), not on a second headless one.
+/// device (one device for the solver and the splats), not on a second headless one, and draws
+/// the moving particles in place: the particles child holds `GpuResidentSplats` (one slot
+/// per moving flake, written by the look kernel, nothing read back), and those are what the
+/// renderer shows — the falling snow disappears from the image when they are taken away.
 #[test]
-fn the_gpu_weather_backend_runs_on_bevys_render_device() {
+fn the_gpu_weather_backend_runs_on_bevys_render_device_and_draws_in_place() {
+    use bevy_splat_weather::plugin::{DynamicSplats, GpuResidentSplats};
     let Some(mut gpu) = gpu(false) else { return };
-    let app = &mut gpu.app;
-    app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(4)));
+    let step = |app: &mut App, ms: u64| {
+        app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(ms)));
+    };
+    step(&mut gpu.app, 4);
     let mut preset = bevy_splat_weather::effects::builtin_preset("snowfall").expect("snowfall");
     preset.grid_resolution = 32;
-    preset.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(40);
-    let handle = app.world_mut().resource_mut::<Assets<WeatherPreset>>().add(WeatherPreset(preset));
-    let effect = app
+    preset.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(400);
+    preset.appearance.active.warmup_frames = 0;
+    let handle = gpu.app.world_mut().resource_mut::<Assets<WeatherPreset>>().add(WeatherPreset(preset));
+    let effect = gpu
+        .app
         .world_mut()
         .spawn(WeatherEffect { seed: 3, backend: WeatherBackend::Gpu, ..WeatherEffect::new(handle) })
         .id();
     let stats = |app: &App| app.world().get::<WeatherStats>(effect).expect("stats").clone();
     for _ in 0..2_000 {
-        app.update();
-        if stats(app).frame >= 6 {
+        gpu.app.update();
+        if stats(&gpu.app).frame >= 6 {
             break;
         }
     }
-    let s = stats(app);
+    let s = stats(&gpu.app);
     if !s.backend.starts_with("GPU") {
         assert!(!common::in_ci(), "CI=true but the GPU backend fell back: {}", s.backend);
         eprintln!("skipping: {}", s.backend);
         return;
     }
     eprintln!("backend: {}", s.backend);
-    assert!(s.backend.ends_with("Bevy's render device"), "{}", s.backend);
+    assert!(s.backend.ends_with("Bevy's render device, drawn in place"), "{}", s.backend);
     assert!(s.frame >= 6 && s.emitted > 0 && s.live > 0 && s.last_error.is_none(), "{s:?}");
+    // Stop the clock so the image settles, then look at the box from the front.
+    step(&mut gpu.app, 0);
+    gpu.app.update();
+    let world = gpu.app.world_mut();
+    let mut residents = world.query::<(Entity, &GpuResidentSplats, &DynamicSplats)>();
+    let (child, count, collided) =
+        residents.iter(world).map(|(e, r, d)| (e, r.count, d.cloud.len())).next().expect("a resident child");
+    let s = stats(&gpu.app);
+    assert_eq!(count as usize, s.live, "one slot per moving flake (snow has no clones)");
+    assert_eq!(s.particles_drawn, collided + s.live, "{s:?}");
+    let camera = Transform::from_xyz(0.5, 0.45, 2.2).looking_at(Vec3::new(0.5, 0.45, 0.5), Vec3::Y);
+    gpu.app.world_mut().entity_mut(gpu.camera).insert(camera);
+    let with = coverage(&gpu.frame());
+    gpu.app.world_mut().entity_mut(child).remove::<GpuResidentSplats>();
+    let without = coverage(&gpu.frame());
+    eprintln!("coverage with the resident splats {with:.4}, without {without:.4} ({count} slots, {collided} collided)");
+    assert!(with > 0.002 && with > 2.0 * without + 1e-4, "the falling snow comes from the resident buffers");
 }

@@ -209,6 +209,9 @@ pub struct WeatherSimulation {
     /// The look kernel's buffers, made at the first [`draw_on_gpu`](Self::draw_on_gpu).
     #[cfg(feature = "gpu")]
     gpu_look: Option<gpu_look::GpuLook>,
+    /// Whether a GPU frame reads the moving particles back into its record.
+    #[cfg(feature = "gpu")]
+    reads_moving: bool,
 }
 
 impl WeatherSimulation {
@@ -265,6 +268,8 @@ impl WeatherSimulation {
             gpu: None,
             #[cfg(feature = "gpu")]
             gpu_look: None,
+            #[cfg(feature = "gpu")]
+            reads_moving: true,
         })
     }
 
@@ -302,6 +307,15 @@ impl WeatherSimulation {
         let Some(drawer) = self.gpu_look.as_mut() else { return Ok(None) };
         drawer.draw(gpu, look, t);
         Ok(Some(drawer.splats()))
+    }
+
+    /// Whether the frames on the GPU read the moving particles back into their records (the
+    /// default). An app that draws them with [`draw_on_gpu`](Self::draw_on_gpu) turns it
+    /// off: its records then hold only the freeze events (and wetness), and nothing per
+    /// moving particle crosses the bus.
+    #[cfg(feature = "gpu")]
+    pub fn set_reads_moving(&mut self, reads: bool) {
+        self.reads_moving = reads;
     }
 
     /// The adapter the frames run on, when they run on the GPU.
@@ -343,7 +357,8 @@ impl WeatherSimulation {
             }
             freezes.push(FreezeEvent { id: e.id, position: e.position, normal: e.normal, frame: f });
         }
-        let gpu::LiveParticles { x, v, ids } = gpu.live_particles()?;
+        let gpu::LiveParticles { x, v, ids } =
+            if self.reads_moving { gpu.live_particles()? } else { gpu::LiveParticles::default() };
         self.gpu = Some(gpu);
         let wetness = self.end_wetness_frame(f);
         self.totals.emitted += emitted as u64;

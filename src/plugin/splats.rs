@@ -22,3 +22,22 @@ pub struct DynamicSplats {
     /// The Gaussians of the current frame.
     pub cloud: GaussianCloud,
 }
+
+/// Gaussians that already live in GPU buffers on Bevy's render device, in the projection
+/// kernel's layout ([`crate::render::packed::GpuGaussian`] and `3·(sh_degree + 1)²` SH floats
+/// each) — written there by a kernel (the GPU weather's look, `effects::simulation`), so
+/// nothing is uploaded or read back. Drawn with the GPU sort only (the CPU sort needs the
+/// centres on the CPU; with [`crate::plugin::SortMode::Cpu`] these are skipped, with a warning).
+/// Coordinates are the entity's local space.
+#[derive(Component, Debug, Clone)]
+#[require(Transform, Visibility)]
+pub struct GpuResidentSplats {
+    /// One `GpuGaussian` per slot.
+    pub gaussians: bevy::render::render_resource::Buffer,
+    /// The SH coefficients.
+    pub sh: bevy::render::render_resource::Buffer,
+    /// Slots to draw.
+    pub count: u32,
+    /// SH degree of `sh`.
+    pub sh_degree: u32,
+}

@@ -5,6 +5,7 @@
 //! ([`super::gpu_cloud::GpuSplatCloud`]: uploaded once per asset, again whenever the asset
 //! changes, shared by every instance). Dynamic clouds are packed here when their component
 //! changed (`Ref::is_changed`, which includes being added) and uploaded in `Render`.
+//! [`GpuResidentSplats`] are already on the GPU: their buffer handles are passed on as they are.
 
 use bevy::camera::Projection;
 use bevy::math::Affine3A;
@@ -15,8 +16,8 @@ use bevy::render::renderer::RenderDevice;
 use bevy::render::sync_world::RenderEntity;
 
 use super::SplatRenderSettings;
-use super::gpu_cloud::{PackedCloud, pack_for_device};
-use crate::plugin::{DynamicSplats, SplatCloud, SplatCloudInstance};
+use super::gpu_cloud::{GpuCloud, PackedCloud, pack_for_device};
+use crate::plugin::{DynamicSplats, GpuResidentSplats, SplatCloud, SplatCloudInstance};
 
 /// Where an instance's Gaussians live on the GPU.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -25,6 +26,8 @@ pub enum CloudSource {
     Asset(AssetId<SplatCloud>),
     /// The [`DynamicSplats`] of this main-world entity.
     Dynamic(Entity),
+    /// The [`GpuResidentSplats`] of this main-world entity.
+    Resident(Entity),
 }
 
 /// One visible cloud this frame.
@@ -46,6 +49,8 @@ pub struct ExtractedSplats {
     pub dynamic_uploads: Vec<(Entity, PackedCloud)>,
     /// Every entity that has [`DynamicSplats`] (visible or not); GPU copies of others are freed.
     pub dynamic_live: HashSet<Entity>,
+    /// The GPU-resident clouds of this frame, by main-world entity.
+    pub resident: HashMap<Entity, GpuCloud>,
     /// The renderer settings.
     pub settings: SplatRenderSettings,
     /// Far plane of each perspective camera, by render-world entity.
@@ -60,6 +65,7 @@ pub fn extract_splats(
     settings: Extract<Option<Res<SplatRenderSettings>>>,
     instances: Extract<Query<(Entity, &SplatCloudInstance, &GlobalTransform, &InheritedVisibility)>>,
     dynamics: Extract<Query<(Entity, Ref<DynamicSplats>, &GlobalTransform, &InheritedVisibility)>>,
+    residents: Extract<Query<(Entity, &GpuResidentSplats, &GlobalTransform, &InheritedVisibility)>>,
     cameras: Extract<Query<(RenderEntity, &Projection)>>,
 ) {
     let out = &mut *out;
@@ -67,6 +73,7 @@ pub fn extract_splats(
     out.instances.clear();
     out.dynamic_uploads.clear();
     out.dynamic_live.clear();
+    out.resident.clear();
     out.camera_far.clear();
 
     let mut visible: Vec<(Entity, ExtractedInstance)> = Vec::new();
@@ -83,6 +90,20 @@ pub fn extract_splats(
         }
         if visibility.get() {
             let source = CloudSource::Dynamic(entity);
+            visible.push((entity, ExtractedInstance { source, world_from_local: transform.affine() }));
+        }
+    }
+    for (entity, splats, transform, visibility) in &residents {
+        if visibility.get() && splats.count > 0 {
+            let gpu = GpuCloud {
+                gaussians: splats.gaussians.clone(),
+                sh: splats.sh.clone(),
+                count: splats.count,
+                sh_degree: splats.sh_degree,
+                positions: std::sync::Arc::from(Vec::new()),
+            };
+            out.resident.insert(entity, gpu);
+            let source = CloudSource::Resident(entity);
             visible.push((entity, ExtractedInstance { source, world_from_local: transform.affine() }));
         }
     }

@@ -164,6 +164,14 @@ pub fn prepare_splat_frame(
         let gpu = match instance.source {
             CloudSource::Asset(id) => assets.get(id).map(|a| &a.0),
             CloudSource::Dynamic(entity) => dynamic.0.get(&entity),
+            // The CPU sort needs every centre on the CPU, which resident clouds do not keep.
+            CloudSource::Resident(_) if extracted.settings.sort == SortMode::Cpu => {
+                warn_once!(
+                    "GPU-resident splats (the GPU weather) are drawn with the GPU sort only; SortMode::Cpu skips them"
+                );
+                None
+            }
+            CloudSource::Resident(entity) => extracted.resident.get(&entity),
         };
         let Some(gpu) = gpu.filter(|g| g.count > 0) else { continue };
         let Some(next) = total.checked_add(gpu.count) else {

@@ -58,6 +58,9 @@ pub(super) struct WeatherRun {
     recycled: u64,
     /// The baked networks' inference, after every step (baked effects only).
     playback: Option<BakedPlayback>,
+    /// Whether the moving weather is drawn by the GPU look kernel ([`Self::draw_moving_on_gpu`]).
+    #[cfg(feature = "gpu")]
+    gpu_draw: bool,
 }
 
 impl WeatherRun {
@@ -85,6 +88,8 @@ impl WeatherRun {
             collided: VecDeque::new(),
             recycled: 0,
             playback,
+            #[cfg(feature = "gpu")]
+            gpu_draw: false,
         })
     }
 
@@ -96,6 +101,32 @@ impl WeatherRun {
             p.use_gpu(context.clone())?;
         }
         self.sim.use_gpu(context)
+    }
+
+    /// From the next frame on, the moving weather is drawn by the GPU look kernel
+    /// ([`WeatherSimulation::draw_on_gpu`]) and no longer read back: [`Self::weather_gaussians`]
+    /// then holds the collided Gaussians only, and [`Self::gpu_splats`] the moving ones. Only
+    /// for a run on the GPU without baked networks (whose recurrence runs on the CPU and needs
+    /// the positions); returns whether it took effect.
+    #[cfg(feature = "gpu")]
+    pub fn draw_moving_on_gpu(&mut self) -> bool {
+        if self.playback.is_some() || self.sim.gpu_adapter().is_none() {
+            return false;
+        }
+        self.sim.set_reads_moving(false);
+        self.gpu_draw = true;
+        true
+    }
+
+    /// The moving weather's Gaussians of the last frame, written on the GPU (after
+    /// [`Self::draw_moving_on_gpu`]); `None` otherwise.
+    #[cfg(feature = "gpu")]
+    pub fn gpu_splats(&mut self) -> Result<Option<crate::effects::simulation::GpuWeatherSplats<'_>>, SimulationError> {
+        if !self.gpu_draw {
+            return Ok(None);
+        }
+        let t = self.sim.frame_index().saturating_sub(1);
+        self.sim.draw_on_gpu(self.composer.look(), t)
     }
 
     /// Sets the emission intensity (factor on particles per batch) and the wind, scene units

@@ -16,8 +16,8 @@ use crate::effects::simulation::{SimulationSetup, WETNESS_SNAPSHOT_INTERVAL, pre
 use crate::effects::volume::Footprint;
 use crate::mesh::CollisionMesh;
 use crate::plugin::{
-    BakedLoaderError, BakedWeather, DynamicSplats, PresetLoaderError, SplatCloud, SplatCloudInstance, SplatLoaderError,
-    WeatherPreset,
+    BakedLoaderError, BakedWeather, DynamicSplats, GpuResidentSplats, PresetLoaderError, SplatCloud,
+    SplatCloudInstance, SplatLoaderError, WeatherPreset,
 };
 use crate::scene::frame::SimFrame;
 use crate::scene::ground::{GroundOptions, SceneError, UpAxis};
@@ -388,6 +388,9 @@ pub(super) struct BevyDevice<'w> {
     queue: Option<Res<'w, bevy::render::renderer::RenderQueue>>,
     #[cfg(feature = "gpu")]
     info: Option<Res<'w, bevy::render::renderer::RenderAdapterInfo>>,
+    /// The renderer's settings: the GPU weather is drawn in place with the GPU sort only.
+    #[cfg(feature = "gpu")]
+    settings: Option<Res<'w, crate::plugin::render::SplatRenderSettings>>,
     #[cfg(not(feature = "gpu"))]
     _none: std::marker::PhantomData<&'w ()>,
 }
@@ -433,9 +436,15 @@ fn choose_backend(
             Ok((ctx, _)) if wanted == WeatherBackend::Auto && ctx.software => {
                 Err(format!("{} is a software adapter, slower than the CPU solver", ctx.adapter))
             }
-            Ok((ctx, on)) => {
-                run.use_gpu(ctx.clone()).map(|()| format!("{}, {on}", ctx.adapter)).map_err(|e| e.to_string())
-            }
+            Ok((ctx, on)) => run.use_gpu(ctx.clone()).map_err(|e| e.to_string()).map(|()| {
+                // On Bevy's device the look kernel's buffers are the renderer's to bind.
+                let gpu_sort = bevy.settings.as_ref().is_none_or(|s| s.sort == crate::plugin::render::SortMode::Gpu);
+                if *on == ON_BEVY_DEVICE && gpu_sort && run.draw_moving_on_gpu() {
+                    format!("{}, {on}, drawn in place", ctx.adapter)
+                } else {
+                    format!("{}, {on}", ctx.adapter)
+                }
+            }),
         };
         match chosen {
             Ok(adapter) => {
@@ -545,6 +554,44 @@ pub(super) fn step_effects(
     }
 }
 
+/// The moving weather the GPU drew in place (a run that draws on the GPU), for the
+/// particles child.
+#[cfg(feature = "gpu")]
+fn resident_splats(run: &mut WeatherRun) -> Result<Option<GpuResidentSplats>, String> {
+    let splats = run.gpu_splats().map_err(|e| e.to_string())?;
+    Ok(splats.map(|s| GpuResidentSplats {
+        gaussians: s.gaussians.clone().into(),
+        sh: s.sh.clone().into(),
+        count: u32::try_from(s.len).unwrap_or(u32::MAX),
+        sh_degree: 0,
+    }))
+}
+
+/// Without the GPU solver nothing is drawn in place.
+#[cfg(not(feature = "gpu"))]
+fn resident_splats(_: &mut WeatherRun) -> Result<Option<GpuResidentSplats>, String> {
+    Ok(None)
+}
+
+/// Puts [`resident_splats`] on the particles child, or takes them off.
+fn publish_resident(commands: &mut Commands, child: Entity, run: &mut WeatherRun, stats: &mut WeatherStats) {
+    let resident = resident_splats(run).unwrap_or_else(|e| {
+        warn!("weather particles not drawn on the GPU: {e}");
+        stats.last_error = Some(format!("GPU drawing: {e}"));
+        None
+    });
+    let Ok(mut c) = commands.get_entity(child) else { return };
+    match resident {
+        Some(r) => {
+            stats.particles_drawn += r.count as usize;
+            c.insert(r);
+        }
+        None => {
+            c.remove::<GpuResidentSplats>();
+        }
+    }
+}
+
 /// Writes the newest Gaussians into the effect's children (and keeps the scene child in
 /// step with `draw_scene` and the effect's wetness).
 pub(super) fn publish(
@@ -557,15 +604,17 @@ pub(super) fn publish(
         let state = &mut state.0;
         // Without a run (assets still loading, or a preset or mesh that failed, reported in
         // `WeatherStats::last_error`) the scene is still drawn, as it is.
-        let run = state.run.as_ref();
-        if let Some(run) = run
+        if let Some(run) = state.run.as_mut()
             && state.fresh
         {
             state.fresh = false;
             let cloud = run.weather_gaussians();
             stats.particles_drawn = cloud.len();
-            match state.particles.map(|c| splats.get_mut(c)) {
-                Some(Ok(mut s)) => s.cloud = cloud,
+            let child = match state.particles.map(|c| splats.get_mut(c).map(|s| (c, s))) {
+                Some(Ok((c, mut s))) => {
+                    s.cloud = cloud;
+                    c
+                }
                 // The child was despawned (or lost its splats): a new one.
                 _ => {
                     if let Some(old) = state.particles
@@ -573,10 +622,14 @@ pub(super) fn publish(
                     {
                         c.try_despawn();
                     }
-                    state.particles = Some(commands.spawn(particles_child(entity, cloud)).id());
+                    let c = commands.spawn(particles_child(entity, cloud)).id();
+                    state.particles = Some(c);
+                    c
                 }
-            }
+            };
+            publish_resident(&mut commands, child, run, &mut stats);
         }
+        let run = state.run.as_ref();
         let handle = effect.scene.as_ref().filter(|_| effect.draw_scene);
         let weathered = run.is_some_and(|r| r.changes_scene());
         let wanted = handle.map(|_| if weathered { SceneDraw::Weathered } else { SceneDraw::Instance });
