@@ -56,6 +56,7 @@ const MATERIAL_MASK: u32 = 0xffffu;
 // speed (f32 bits); status[2]: the particles the last compaction kept (`mpm_compact.wgsl`).
 const STATUS_OVERFLOW: u32 = 0u;
 const STATUS_MAX_SPEED: u32 = 1u;
+const STATUS_LIVE: u32 = 2u;
 const WORKGROUP: u32 = 64u;
 // Largest |value / unit| a P2G term may have to become an i32 (below 2³¹ with margin for f32
 // rounding); shared by the scatter and the gather.
@@ -127,3 +128,15 @@ fn block_of(x: vec3<f32>, inv_dx: f32, n: u32) -> u32 {
     let nb = blocks_per_axis(n);
     return (b.x * nb + b.y) * nb + b.z;
 }
+
+// The stream compaction's parameters (`mpm_compact.wgsl`, `mpm_compact_move.wgsl`): the
+// particles, and the u32 words per element of the array a move pass carries; a particle with
+// no destination is dropped.
+struct CompactParams {
+    count: u32,
+    words: u32,
+    pad0: u32,
+    pad1: u32,
+}
+
+const NO_DEST: u32 = 0xffffffffu;

@@ -4,7 +4,7 @@
 //! GPU Gems 3 ch. 39), then one move per particle array.
 //!
 //! With `a_i = 1` for an active particle (FLAG_ACTIVE in its flags word), 0 otherwise:
-//! 1. `compact_count`: block b of BLOCK particles writes `s_b = Σ_{i ∈ b} a_i`;
+//! 1. `compact_count`: block b of SCAN_BLOCK particles writes `s_b = Σ_{i ∈ b} a_i`;
 //! 2. `compact_scan`: one workgroup turns `s` into exclusive prefixes `S_b = Σ_{c < b} s_c` and
 //!    writes the total (the new particle count) to `status[STATUS_LIVE]`;
 //! 3. `compact_place`: particle i of block b gets `dest_i = S_b + Σ_{j ∈ b, j < i} a_j`, the
@@ -14,17 +14,7 @@
 //! `dest` is increasing over the active particles, so their order is kept: the same order as
 //! the CPU's `retain`, which is what lets a GPU run be compared particle by particle.
 
-const BLOCK: u32 = 256u;
-const NO_DEST: u32 = 0xffffffffu;
-const FLAG_ACTIVE: u32 = 0x80000000u;
-const STATUS_LIVE: u32 = 2u;
-
-struct CompactParams {
-    count: u32,
-    words: u32,
-    pad0: u32,
-    pad1: u32,
-}
+const SCAN_BLOCK: u32 = 256u;
 
 @group(0) @binding(0) var<uniform> cp: CompactParams;
 @group(0) @binding(1) var<storage, read> flags: array<u32>;
@@ -32,7 +22,7 @@ struct CompactParams {
 @group(0) @binding(3) var<storage, read_write> dest: array<u32>;
 @group(0) @binding(4) var<storage, read_write> status: array<u32>;
 
-var<workgroup> scratch: array<u32, BLOCK>;
+var<workgroup> scratch: array<u32, SCAN_BLOCK>;
 
 fn alive(i: u32) -> u32 {
     if i < cp.count && (flags[i] & FLAG_ACTIVE) != 0u {
@@ -43,7 +33,7 @@ fn alive(i: u32) -> u32 {
 
 /// Inclusive Hillis–Steele scan of `scratch` (every thread of the workgroup calls it).
 fn scan_scratch(t: u32) {
-    for (var offset = 1u; offset < BLOCK; offset <<= 1u) {
+    for (var offset = 1u; offset < SCAN_BLOCK; offset <<= 1u) {
         workgroupBarrier();
         var add = 0u;
         if t >= offset {
@@ -58,9 +48,9 @@ fn scan_scratch(t: u32) {
 @compute @workgroup_size(256)
 fn compact_count(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let t = lid.x;
-    scratch[t] = alive(wg.x * BLOCK + t);
+    scratch[t] = alive(wg.x * SCAN_BLOCK + t);
     scan_scratch(t);
-    if t == BLOCK - 1u {
+    if t == SCAN_BLOCK - 1u {
         block_sums[wg.x] = scratch[t];
     }
 }
@@ -68,9 +58,9 @@ fn compact_count(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation
 @compute @workgroup_size(256)
 fn compact_scan(@builtin(local_invocation_id) lid: vec3<u32>) {
     let t = lid.x;
-    let blocks = (cp.count + BLOCK - 1u) / BLOCK;
+    let blocks = (cp.count + SCAN_BLOCK - 1u) / SCAN_BLOCK;
     // Each thread owns a contiguous run of `per` block sums.
-    let per = (blocks + BLOCK - 1u) / BLOCK;
+    let per = (blocks + SCAN_BLOCK - 1u) / SCAN_BLOCK;
     let first = min(t * per, blocks);
     let last = min(first + per, blocks);
     var own = 0u;
@@ -85,7 +75,7 @@ fn compact_scan(@builtin(local_invocation_id) lid: vec3<u32>) {
         block_sums[b] = running;
         running += s;
     }
-    if t == BLOCK - 1u {
+    if t == SCAN_BLOCK - 1u {
         status[STATUS_LIVE] = scratch[t];
     }
 }
@@ -93,7 +83,7 @@ fn compact_scan(@builtin(local_invocation_id) lid: vec3<u32>) {
 @compute @workgroup_size(256)
 fn compact_place(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let t = lid.x;
-    let i = wg.x * BLOCK + t;
+    let i = wg.x * SCAN_BLOCK + t;
     let a = alive(i);
     scratch[t] = a;
     scan_scratch(t);

@@ -1,16 +1,7 @@
 //! The move pass of the stream compaction (`mpm_compact.wgsl`, whose notes give the method):
 //! element i of an array of `words` u32 each goes to slot `dest_i`, or nowhere when
-//! `dest_i = NO_DEST`. CPU twin: `sim::particles::Particles::retain`.
-
-const NO_DEST: u32 = 0xffffffffu;
-const WORKGROUP: u32 = 64u;
-
-struct CompactParams {
-    count: u32,
-    words: u32,
-    pad0: u32,
-    pad1: u32,
-}
+//! `dest_i = NO_DEST` (prefixed with `mpm_common.wgsl`). CPU twin:
+//! `sim::particles::Particles::retain`.
 
 @group(0) @binding(0) var<uniform> cp: CompactParams;
 @group(0) @binding(1) var<storage, read> dest: array<u32>;

@@ -23,15 +23,6 @@ struct Deposit {
     pad2: u32,
 }
 
-struct Event {
-    scene: vec3<f32>,
-    id: u32,
-    sim: vec3<f32>,
-    on_ground: u32,
-    normal: vec4<f32>,
-    surface: vec4<f32>,
-}
-
 struct Events {
     landed: u32,
     removed: u32,

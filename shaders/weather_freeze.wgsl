@@ -25,7 +25,7 @@
 //! A collided or removed particle loses its active bit (the compaction then drops it); a
 //! collided one appends an event with its id (the slot by `atomicAdd`, so the events come in
 //! the order threads arrive: the host sorts them by id, which grows with the particle index,
-//! the CPU's order).
+//! the CPU's order; `Event` is in `weather_event.wgsl`, prefixed).
 
 struct Freeze {
     // Rows of R (scene → box rotation): box = s R (p − o) + t, scene = Rᵀ (p − t) / s + o.
@@ -51,19 +51,6 @@ struct Freeze {
     offset: f32,
     // RESTING_STATIC_MASS_FRACTION · particle mass, kg.
     resting_mass: f32,
-}
-
-struct Event {
-    // The snapped position (scene) and the particle's id.
-    scene: vec3<f32>,
-    id: u32,
-    // The snapped position (box) and 1 on the ground plane, else 0.
-    sim: vec3<f32>,
-    on_ground: u32,
-    // xyz: the unit surface normal (scene).
-    normal: vec4<f32>,
-    // xyz: the surface point (scene).
-    surface: vec4<f32>,
 }
 
 struct Events {

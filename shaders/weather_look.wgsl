@@ -1,5 +1,5 @@
 //! The moving weather's Gaussians written on the GPU, in the layout the splat projection reads
-//! (`render::packed::GpuGaussian`, SH degree 0), straight from the resident particles
+//! (`splat::packed::GpuGaussian`, SH degree 0), straight from the resident particles
 //! (prefixed with `splitmix.wgsl`). CPU twin: `effects::look::FrameParticles::splat` for
 //! `WeatherSource::Active` and `WeatherSource::Clone`, then the packing of
 //! `plugin::render::gpu_cloud` (covariance Σ = (R S)(R S)ᵀ, sigmoid of the opacity logit, the
@@ -19,7 +19,7 @@
 
 const TAU: f32 = 6.28318530718;
 const TRAITS_STREAM: u32 = 0xFFFFFFFFu;
-// `render::project::ALPHA_THRESHOLD`, `MIN_QUAT_NORM2` and `splat::logit`'s clamp.
+// `splat::packed::ALPHA_THRESHOLD`, `splat::cloud::ZERO_QUAT_NORM2`, `LOGIT_CLAMP`, `SH_C0`.
 const ALPHA_THRESHOLD: f32 = 0.003921569;
 const MIN_QUAT_NORM2: f32 = 1e-12;
 const OPACITY_CLAMP: f32 = 1e-6;

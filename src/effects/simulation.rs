@@ -335,16 +335,7 @@ impl WeatherSimulation {
                 Self::plan_particles(self.preset.grid_resolution, holding, self.limit)?;
             }
             if !gpu.has_room_for(emitted) {
-                let setup = gpu::ResidentSetup {
-                    preset: &self.preset,
-                    frame: &self.frame,
-                    volume: &self.volume,
-                    mesh: self.mesh.as_ref(),
-                    material: self.material,
-                    particle_mass: self.particle_mass,
-                    accumulate: self.accumulates_mass(),
-                };
-                gpu.grow(&mut self.solver, &setup, 2 * holding)?;
+                gpu.grow(&mut self.solver, 2 * holding)?;
                 self.gpu_look = None;
             }
             gpu.emit(plan)?;

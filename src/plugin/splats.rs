@@ -24,7 +24,7 @@ pub struct DynamicSplats {
 }
 
 /// Gaussians that already live in GPU buffers on Bevy's render device, in the projection
-/// kernel's layout ([`crate::render::packed::GpuGaussian`] and `3·(sh_degree + 1)²` SH floats
+/// kernel's layout ([`crate::splat::packed::GpuGaussian`] and `3·(sh_degree + 1)²` SH floats
 /// each) — written there by a kernel (the GPU weather's look, `effects::simulation`), so
 /// nothing is uploaded or read back. Drawn with the GPU sort only (the CPU sort needs the
 /// centres on the CPU; with [`crate::plugin::SortMode::Cpu`] these are skipped, with a warning).

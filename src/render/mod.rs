@@ -31,7 +31,6 @@
 
 pub mod diff;
 pub mod image;
-pub mod packed;
 pub mod project;
 pub mod raster;
 pub mod size;

@@ -49,9 +49,7 @@ pub const RADIUS_SIGMAS: f32 = 3.0;
 /// Floor on the discriminant `mid² − det` in INRIA's eigenvalue computation
 /// (`sqrt(max(0.1f, mid * mid - det))`): keeps a near-isotropic splat's radius well defined.
 pub const EIGEN_DISCRIMINANT_FLOOR: f32 = 0.1;
-/// Per-pixel alphas below this are skipped (gsplat `ALPHA_THRESHOLD = 1/255`: invisible in
-/// an 8-bit image). A Gaussian whose opacity is below it can never contribute, so it is culled.
-pub const ALPHA_THRESHOLD: f32 = 1.0 / 255.0;
+pub use crate::splat::packed::ALPHA_THRESHOLD;
 /// A stored quaternion with |q|² below this has no rotation; such a Gaussian is culled.
 pub const MIN_QUAT_NORM2: f32 = crate::splat::cloud::ZERO_QUAT_NORM2;
 

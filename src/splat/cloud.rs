@@ -43,9 +43,13 @@ pub fn sigmoid(x: f32) -> f32 {
     }
 }
 
+/// [`logit`] clamps probabilities into `(LOGIT_CLAMP, 1 − LOGIT_CLAMP)`, so 0 and 1 stay finite
+/// (±13.8).
+pub const LOGIT_CLAMP: f32 = 1e-6;
+
 /// Inverse of [`sigmoid`]; `p` is clamped to [1e-6, 1 − 1e-6] so the result is finite.
 pub fn logit(p: f32) -> f32 {
-    let p = p.clamp(1e-6, 1.0 - 1e-6);
+    let p = p.clamp(LOGIT_CLAMP, 1.0 - LOGIT_CLAMP);
     (p / (1.0 - p)).ln()
 }
 

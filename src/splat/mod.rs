@@ -17,6 +17,7 @@ pub mod cloud;
 pub mod compressed_ply;
 pub mod dot_splat;
 pub mod error;
+pub mod packed;
 pub mod ply;
 pub mod sh;
 pub mod spz;

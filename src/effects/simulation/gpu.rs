@@ -40,12 +40,13 @@ use crate::effects::volume::WeatherVolume;
 use crate::mesh::{CollisionMesh, DistanceGrid};
 use crate::scene::frame::SimFrame;
 use crate::sim::gpu::compact::{GpuCompaction, STATUS_LIVE};
-use crate::sim::gpu::pipeline::{ComputeKernel, Slot};
+use crate::sim::gpu::pipeline::{ComputeKernel, Slot, storage_buffer};
 use crate::sim::gpu::{FLAG_ACTIVE, GpuContext, GpuDistanceGrid, GpuError, GpuSolver, MATERIAL_MASK};
 use crate::sim::{MaterialId, MpmSolver, SolverState};
 
 const COMMON: &str = include_str!("../../../shaders/mpm_common.wgsl");
 pub(super) const FREEZE: &str = include_str!("../../../shaders/weather_freeze.wgsl");
+const EVENT: &str = include_str!("../../../shaders/weather_event.wgsl");
 const DEPOSIT: &str = include_str!("../../../shaders/weather_deposit.wgsl");
 /// Threads per workgroup of the freeze and deposit kernels (`WORKGROUP` of the WGSL).
 const WORKGROUP: usize = 64;
@@ -150,6 +151,18 @@ pub(super) struct ResidentSetup<'a> {
     pub accumulate: bool,
 }
 
+/// What a rebuild at a larger capacity keeps: the run's fixed inputs, made once.
+#[derive(Clone)]
+struct Kept {
+    distance: Option<Arc<GpuDistanceGrid>>,
+    footprint: Arc<wgpu::Buffer>,
+    freeze_uniform: FreezeUniform,
+    flags_word: u32,
+    initial_jp: f32,
+    particle_mass: f32,
+    accumulate: bool,
+}
+
 /// The particles and kernels of a weather run on the GPU (see the module notes).
 pub(super) struct ResidentGpu {
     solver: GpuSolver,
@@ -157,7 +170,6 @@ pub(super) struct ResidentGpu {
     ids: wgpu::Buffer,
     prev: wgpu::Buffer,
     events: wgpu::Buffer,
-    freeze_uniform: FreezeUniform,
     freeze_buffer: wgpu::Buffer,
     freeze: ComputeKernel,
     freeze_group: wgpu::BindGroup,
@@ -166,15 +178,10 @@ pub(super) struct ResidentGpu {
     fold: ComputeKernel,
     deposit_groups: [wgpu::BindGroup; 2],
     compaction: GpuCompaction,
-    /// Kept for rebuilding at a larger capacity.
-    distance: Option<Arc<GpuDistanceGrid>>,
-    footprint: Arc<wgpu::Buffer>,
+    /// The run's fixed inputs (kept for rebuilding at a larger capacity).
+    kept: Kept,
     count: usize,
     next_id: u64,
-    particle_mass: f32,
-    accumulate: bool,
-    flags_word: u32,
-    initial_jp: f32,
 }
 
 impl ResidentGpu {
@@ -196,26 +203,25 @@ impl ResidentGpu {
             }
             None => None,
         };
-        let footprint = Arc::new(footprint_buffer(&ctx, setup.volume));
-        let freeze_uniform = freeze_uniform(setup, distance.is_some());
         let params = cpu.materials().get(setup.material.index()).copied();
-        let initial_jp = params.map_or(1.0, |m| m.initial_jp());
-        let flags_word = (u32::from(setup.material.index() as u16) & MATERIAL_MASK) | FLAG_ACTIVE;
-        Self::build(ctx, cpu, prev, capacity, distance, footprint, freeze_uniform, setup, flags_word, initial_jp)
+        let kept = Kept {
+            footprint: Arc::new(footprint_buffer(&ctx, setup.volume)),
+            freeze_uniform: freeze_uniform(setup, distance.is_some()),
+            distance,
+            flags_word: (u32::from(setup.material.index() as u16) & MATERIAL_MASK) | FLAG_ACTIVE,
+            initial_jp: params.map_or(1.0, |m| m.initial_jp()),
+            particle_mass: setup.particle_mass,
+            accumulate: setup.accumulate,
+        };
+        Self::build(ctx, cpu, prev, capacity, kept)
     }
 
-    #[allow(clippy::too_many_arguments)]
     fn build(
         ctx: Arc<GpuContext>,
         cpu: &MpmSolver,
         prev: &[Vec3],
         capacity: usize,
-        distance: Option<Arc<GpuDistanceGrid>>,
-        footprint: Arc<wgpu::Buffer>,
-        freeze_uniform: FreezeUniform,
-        setup: &ResidentSetup<'_>,
-        flags_word: u32,
-        initial_jp: f32,
+        kept: Kept,
     ) -> Result<Self, GpuError> {
         let count = cpu.len();
         if prev.len() != count {
@@ -224,15 +230,7 @@ impl ResidentGpu {
         let capacity = capacity.max(count).max(MIN_CAPACITY);
         let solver = GpuSolver::with_capacity(ctx.clone(), cpu, capacity)?;
         let device = &ctx.device;
-        let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST;
-        let sized = |label: &str, size: u64| {
-            device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(label),
-                size,
-                usage: storage,
-                mapped_at_creation: false,
-            })
-        };
+        let sized = |label: &str, size: u64| storage_buffer(device, label, size);
         let ids = sized("weather ids", capacity as u64 * 4);
         let prevs = sized("weather previous positions", capacity as u64 * 16);
         let events = sized("weather freeze events", EVENTS_HEADER + capacity as u64 * EVENT_BYTES);
@@ -251,27 +249,39 @@ impl ResidentGpu {
                 usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             })
         };
-        let freeze_buffer = uniform("weather freeze", bytemuck::bytes_of(&freeze_uniform));
+        let freeze_buffer = uniform("weather freeze", bytemuck::bytes_of(&kept.freeze_uniform));
         let deposit_buffer = uniform(
             "weather deposit",
-            bytemuck::bytes_of(&DepositUniform { particle_mass: setup.particle_mass, pad: [0; 3] }),
+            bytemuck::bytes_of(&DepositUniform { particle_mass: kept.particle_mass, pad: [0; 3] }),
         );
         let placeholder = sized("no distance grid", 16);
         let no_info = uniform("no distance grid info", bytemuck::bytes_of(&NoGridInfo { words: [0; 8] }));
-        let (info, values) = match &distance {
+        let (info, values) = match &kept.distance {
             Some(d) => (d.info_uniform(), d.values().clone()),
             None => (no_info, placeholder),
         };
         let b = solver.buffers();
         use Slot::{Read, Uniform, Write};
-        let freeze_source = format!("{COMMON}\n{}\n{FREEZE}", crate::sim::gpu::distance_grid::SAMPLE_SHADER);
+        let freeze_source = format!("{COMMON}\n{}\n{EVENT}\n{FREEZE}", crate::sim::gpu::distance_grid::SAMPLE_SHADER);
         let freeze_slots = [Uniform, Uniform, Uniform, Read, Read, Write, Read, Read, Read, Write, Read];
         let freeze = ComputeKernel::new(&ctx, "weather_freeze", &freeze_source, "freeze", &freeze_slots)?;
         let freeze_group = freeze.bind(
             &ctx,
-            &[b.params, &freeze_buffer, &info, b.x, &prevs, b.flags, &values, &footprint, b.static_mass, &events, &ids],
+            &[
+                b.params,
+                &freeze_buffer,
+                &info,
+                b.x,
+                &prevs,
+                b.flags,
+                &values,
+                &kept.footprint,
+                b.static_mass,
+                &events,
+                &ids,
+            ],
         );
-        let deposit_source = format!("{COMMON}\n{DEPOSIT}");
+        let deposit_source = format!("{COMMON}\n{EVENT}\n{DEPOSIT}");
         let deposit_slots = [Uniform, Uniform, Read, Write, Write, Write];
         let deposit = ComputeKernel::new(&ctx, "weather_deposit", &deposit_source, "deposit", &deposit_slots)?;
         let fold = ComputeKernel::new(&ctx, "weather_fold", &deposit_source, "fold", &deposit_slots)?;
@@ -286,7 +296,6 @@ impl ResidentGpu {
             ids,
             prev: prevs,
             events,
-            freeze_uniform,
             freeze_buffer,
             freeze,
             freeze_group,
@@ -295,14 +304,9 @@ impl ResidentGpu {
             fold,
             deposit_groups,
             compaction,
-            distance,
-            footprint,
+            kept,
             count,
             next_id: cpu.next_id(),
-            particle_mass: setup.particle_mass,
-            accumulate: setup.accumulate,
-            flags_word,
-            initial_jp,
         })
     }
 
@@ -318,21 +322,10 @@ impl ResidentGpu {
 
     /// Rebuilds the buffers with room for `capacity` particles, keeping the state: read back
     /// into `cpu` (which must be the solver this was built from), then uploaded again.
-    pub fn grow(&mut self, cpu: &mut MpmSolver, setup: &ResidentSetup<'_>, capacity: usize) -> Result<(), GpuError> {
+    pub fn grow(&mut self, cpu: &mut MpmSolver, capacity: usize) -> Result<(), GpuError> {
         let prev = self.read_into(cpu)?;
         let ctx = self.solver.context().clone();
-        *self = Self::build(
-            ctx,
-            cpu,
-            &prev,
-            capacity,
-            self.distance.clone(),
-            self.footprint.clone(),
-            self.freeze_uniform,
-            setup,
-            self.flags_word,
-            self.initial_jp,
-        )?;
+        *self = Self::build(ctx, cpu, &prev, capacity, self.kept.clone())?;
         Ok(())
     }
 
@@ -355,7 +348,7 @@ impl ResidentGpu {
             capacity: self.solver.capacity(),
         };
         let mut encoder = self.solver.context().device.create_command_encoder(&Default::default());
-        self.emitter.record(&mut encoder, plan, &buffers, offset, self.initial_jp, self.flags_word)?;
+        self.emitter.record(&mut encoder, plan, &buffers, offset, self.kept.initial_jp, self.kept.flags_word)?;
         // A new particle's previous position is where it spawned.
         encoder.copy_buffer_to_buffer(b.x, offset as u64 * 16, &self.prev, offset as u64 * 16, n as u64 * 16);
         self.solver.context().queue.submit([encoder.finish()]);
@@ -377,14 +370,14 @@ impl ResidentGpu {
     pub fn end_frame(&mut self, substeps: u32) -> Result<GpuFrame, GpuError> {
         let entering = self.count;
         let ctx = self.solver.context().clone();
-        self.freeze_uniform.count = self.count as u32;
-        ctx.queue.write_buffer(&self.freeze_buffer, 0, bytemuck::bytes_of(&self.freeze_uniform));
+        self.kept.freeze_uniform.count = self.count as u32;
+        ctx.queue.write_buffer(&self.freeze_buffer, 0, bytemuck::bytes_of(&self.kept.freeze_uniform));
         ctx.queue.write_buffer(&self.events, 0, &[0u8; EVENTS_HEADER as usize]);
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         self.solver.record_substeps(&mut encoder, substeps);
         let groups = groups(self.count);
         self.freeze.dispatch(&mut encoder, &self.freeze_group, groups);
-        if self.accumulate {
+        if self.kept.accumulate {
             self.record_deposit(&mut encoder, groups);
         }
         self.compaction.record(&mut encoder, self.count)?;
@@ -404,10 +397,10 @@ impl ResidentGpu {
     /// static field: the deposit kernel run with the negative mass, so each node loses what
     /// the same rounding added. Returns the mass removed, kg.
     pub fn release(&mut self, at: &[Vec3]) -> Result<f32, GpuError> {
-        if !self.accumulate {
+        if !self.kept.accumulate {
             return Ok(0.0);
         }
-        Ok(-self.deposit_at(at, -self.particle_mass)?)
+        Ok(-self.deposit_at(at, -self.kept.particle_mass)?)
     }
 
     /// Adds `mass` (kg, negative to take it away) at each of the box positions `at` into the
@@ -433,7 +426,7 @@ impl ResidentGpu {
             let mut encoder = ctx.device.create_command_encoder(&Default::default());
             self.record_deposit(&mut encoder, groups(chunk.len()));
             ctx.queue.submit([encoder.finish()]);
-            let restore = DepositUniform { particle_mass: self.particle_mass, pad: [0; 3] };
+            let restore = DepositUniform { particle_mass: self.kept.particle_mass, pad: [0; 3] };
             ctx.queue.write_buffer(&self.deposit_buffer, 0, bytemuck::bytes_of(&restore));
             self.solver.read_status()?;
             total += chunk.len() as f32 * mass;
@@ -532,7 +525,7 @@ impl ResidentGpu {
     /// The buffers the look kernel reads.
     pub fn look_inputs(&self) -> LookInputs<'_> {
         let b = self.solver.buffers();
-        LookInputs { x: b.x, v: b.v, ids: &self.ids, footprint: &self.footprint }
+        LookInputs { x: b.x, v: b.v, ids: &self.ids, footprint: &self.kept.footprint }
     }
 
     /// The static mass field, read back.

@@ -15,9 +15,9 @@ use wgpu::util::DeviceExt;
 use super::gpu::ResidentGpu;
 use crate::effects::gpu_emit::SPLITMIX_SHADER;
 use crate::effects::look::{Look, warmup_ramp};
-use crate::render::packed::GpuGaussian;
-use crate::sim::gpu::pipeline::{ComputeKernel, Slot};
+use crate::sim::gpu::pipeline::{ComputeKernel, Slot, storage_buffer};
 use crate::sim::gpu::{GpuContext, GpuError};
+use crate::splat::packed::GpuGaussian;
 
 pub(super) const LOOK: &str = include_str!("../../../shaders/weather_look.wgsl");
 const WORKGROUP: usize = 64;
@@ -86,17 +86,8 @@ impl GpuLook {
         if bytes > limit {
             return Err(GpuError::TooLarge { what: "weather Gaussians", bytes, limit });
         }
-        let usage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC;
-        let buffer = |label: &str, size: u64| {
-            ctx.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(label),
-                size,
-                usage,
-                mapped_at_creation: false,
-            })
-        };
-        let gaussians = buffer("weather gaussians", bytes);
-        let sh = buffer("weather sh", slots as u64 * 12);
+        let gaussians = storage_buffer(&ctx.device, "weather gaussians", bytes);
+        let sh = storage_buffer(&ctx.device, "weather sh", slots as u64 * 12);
         let uniform = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("weather look"),
             contents: bytemuck::bytes_of(&LookUniform::zeroed()),

@@ -180,6 +180,18 @@ fn the_freeze_shader_uses_the_rust_constants() {
     assert_eq!(c("SNAP_CLEARANCE").map(|v| v as f32), Some(SNAP_CLEARANCE));
 }
 
+#[test]
+fn the_look_shader_uses_the_rust_constants() {
+    use crate::splat::cloud::{LOGIT_CLAMP, ZERO_QUAT_NORM2};
+    use crate::wgsl_consts::wgsl_constant;
+    let c = |name: &str| wgsl_constant(gpu_look::LOOK, name).map(|v| v[0] as f32);
+    assert_eq!(c("ALPHA_THRESHOLD"), Some(crate::splat::packed::ALPHA_THRESHOLD));
+    assert_eq!(c("MIN_QUAT_NORM2"), Some(ZERO_QUAT_NORM2));
+    assert_eq!(c("OPACITY_CLAMP"), Some(LOGIT_CLAMP));
+    assert_eq!(c("SH_C0"), Some(crate::splat::SH_C0));
+    assert_eq!(c("TAU"), Some(std::f32::consts::TAU));
+}
+
 /// The look kernel writes, slot for slot, the Gaussians the CPU's `Look` gives the same
 /// particles (read back from the GPU run), packed as the plugin packs them: positions to 1e-6
 /// of the scene, opacity to 1e-5, covariance to 1e-4 of its scale, the same drawable flags —
@@ -187,7 +199,7 @@ fn the_freeze_shader_uses_the_rust_constants() {
 #[test]
 fn the_look_kernel_writes_the_cpu_look() {
     use crate::effects::look::{ActiveParticle, FrameParticles, Look, WeatherSource};
-    use crate::render::packed::GpuGaussian;
+    use crate::splat::packed::GpuGaussian;
     let Some(ctx) = crate::sim::gpu::tests::context() else { return };
     for (name, frames) in [("snowfall", 60), ("sandstorm", 40)] {
         let mut preset = builtin_preset(name).expect("preset");
@@ -247,7 +259,7 @@ fn the_look_kernel_writes_the_cpu_look() {
             };
             let want = frame_particles.splat(source);
             let cloud = crate::effects::look::encode_splats([want], 1);
-            let drawable = crate::render::packed::is_drawable(&cloud, 0);
+            let drawable = crate::splat::packed::is_drawable(&cloud, 0);
             assert_eq!(g.cov_b[2] == 1.0, drawable, "{name} slot {slot}: drawable");
             if !drawable {
                 continue;

@@ -27,7 +27,7 @@ use crate::plugin::SplatCloud;
 use crate::splat::sh::sh_coeffs;
 use crate::splat::{GaussianCloud, sigmoid};
 
-pub use crate::render::packed::{GpuGaussian, is_drawable};
+pub use crate::splat::packed::{GpuGaussian, is_drawable};
 
 /// A cloud converted to the GPU layout, still on the CPU.
 #[derive(Debug, Clone, Default, PartialEq)]

@@ -12,12 +12,13 @@ use std::sync::Arc;
 use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
 
-use super::pipeline::{ComputeKernel, Slot};
+use super::pipeline::{ComputeKernel, Slot, storage_buffer};
 use super::{GpuContext, GpuError};
 
+const COMMON: &str = include_str!("../../../shaders/mpm_common.wgsl");
 const SCAN_SHADER: &str = include_str!("../../../shaders/mpm_compact.wgsl");
 const MOVE_SHADER: &str = include_str!("../../../shaders/mpm_compact_move.wgsl");
-/// Particles per block of the scan (`BLOCK` in the WGSL).
+/// Particles per block of the scan (`SCAN_BLOCK` in the WGSL).
 const BLOCK: usize = 256;
 /// Threads per workgroup of the move (`WORKGROUP` in the WGSL).
 const MOVE_WORKGROUP: usize = 64;
@@ -80,15 +81,7 @@ impl GpuCompaction {
         }
         let device = &ctx.device;
         let capacity = capacity.max(1);
-        let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST;
-        let buffer = |label: &str, size: u64| {
-            device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(label),
-                size,
-                usage: storage,
-                mapped_at_creation: false,
-            })
-        };
+        let buffer = |label: &str, size: u64| storage_buffer(device, label, size);
         let uniform = |label: &str, words: u32| {
             device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some(label),
@@ -102,13 +95,15 @@ impl GpuCompaction {
         let scratch = buffer("compact scratch", capacity as u64 * u64::from(widest) * 4);
         let params = uniform("compact params", 0);
         let scan_slots = [Slot::Uniform, Slot::Read, Slot::Write, Slot::Write, Slot::Write];
-        let count = ComputeKernel::new(&ctx, "compact_count", SCAN_SHADER, "compact_count", &scan_slots)?;
-        let scan = ComputeKernel::new(&ctx, "compact_scan", SCAN_SHADER, "compact_scan", &scan_slots)?;
-        let place = ComputeKernel::new(&ctx, "compact_place", SCAN_SHADER, "compact_place", &scan_slots)?;
+        let scan_source = format!("{COMMON}\n{SCAN_SHADER}");
+        let count = ComputeKernel::new(&ctx, "compact_count", &scan_source, "compact_count", &scan_slots)?;
+        let scan = ComputeKernel::new(&ctx, "compact_scan", &scan_source, "compact_scan", &scan_slots)?;
+        let place = ComputeKernel::new(&ctx, "compact_place", &scan_source, "compact_place", &scan_slots)?;
         let scan_buffers = [&params, flags, &block_sums, &dest, status];
         let scan_groups = [&count, &scan, &place].map(|k| k.bind(&ctx, &scan_buffers));
         let move_slots = [Slot::Uniform, Slot::Read, Slot::Read, Slot::Write];
-        let mover = ComputeKernel::new(&ctx, "compact_move", MOVE_SHADER, "compact_move", &move_slots)?;
+        let move_source = format!("{COMMON}\n{MOVE_SHADER}");
+        let mover = ComputeKernel::new(&ctx, "compact_move", &move_source, "compact_move", &move_slots)?;
         let moves = arrays
             .iter()
             .map(|&(array, words)| {
@@ -231,8 +226,8 @@ mod tests {
     #[test]
     fn the_shader_constants_are_the_rust_ones() {
         use crate::wgsl_consts::wgsl_constant;
-        assert_eq!(wgsl_constant(SCAN_SHADER, "BLOCK").map(|v| v[0] as usize), Some(BLOCK));
-        assert_eq!(wgsl_constant(SCAN_SHADER, "STATUS_LIVE").map(|v| v[0] as usize), Some(STATUS_LIVE));
-        assert_eq!(wgsl_constant(MOVE_SHADER, "WORKGROUP").map(|v| v[0] as usize), Some(MOVE_WORKGROUP));
+        assert_eq!(wgsl_constant(SCAN_SHADER, "SCAN_BLOCK").map(|v| v[0] as usize), Some(BLOCK));
+        assert_eq!(wgsl_constant(COMMON, "STATUS_LIVE").map(|v| v[0] as usize), Some(STATUS_LIVE));
+        assert_eq!(wgsl_constant(COMMON, "WORKGROUP").map(|v| v[0] as usize), Some(MOVE_WORKGROUP));
     }
 }

@@ -16,6 +16,21 @@ pub enum Slot {
     Write,
 }
 
+/// Usage of every storage buffer the kernels share: bound as storage, copied from (read-backs,
+/// compaction) and to (uploads, clears).
+pub const STORAGE_USAGE: wgpu::BufferUsages =
+    wgpu::BufferUsages::STORAGE.union(wgpu::BufferUsages::COPY_SRC).union(wgpu::BufferUsages::COPY_DST);
+
+/// An uninitialised storage buffer of `bytes` with [`STORAGE_USAGE`].
+pub fn storage_buffer(device: &wgpu::Device, label: &str, bytes: u64) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: bytes,
+        usage: STORAGE_USAGE,
+        mapped_at_creation: false,
+    })
+}
+
 /// The bind-group layout of `slots` (bindings 0, 1, … for compute).
 pub fn bind_group_layout(device: &wgpu::Device, label: &str, slots: &[Slot]) -> wgpu::BindGroupLayout {
     let entries: Vec<wgpu::BindGroupLayoutEntry> = slots

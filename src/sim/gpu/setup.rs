@@ -7,7 +7,7 @@ use bytemuck::{Pod, Zeroable};
 use glam::{Mat3, Vec3};
 use wgpu::util::DeviceExt;
 
-use super::pipeline::{Slot, bind_group_layout};
+use super::pipeline::{STORAGE_USAGE, Slot, bind_group_layout, storage_buffer};
 use super::solver::{FLAG_ACTIVE, GpuSolver, Kernel, MATERIAL_MASK, MAX_MATERIALS, NO_GROUND, P2gMethod};
 use super::{GpuContext, GpuError, fixed};
 use crate::sim::MpmSolver;
@@ -210,7 +210,7 @@ pub(super) fn upload(ctx: Arc<GpuContext>, cpu: &MpmSolver, capacity: usize) -> 
     for (slot, m) in table.iter_mut().zip(&materials) {
         *slot = m.into();
     }
-    let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST;
+    let storage = STORAGE_USAGE;
     // Every buffer has at least one element (capacity ≥ 1), as wgpu requires of a binding.
     let init = |label: &str, contents: &[u8], usage: wgpu::BufferUsages| {
         device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage })
@@ -225,30 +225,12 @@ pub(super) fn upload(ctx: Arc<GpuContext>, cpu: &MpmSolver, capacity: usize) -> 
     let f = init("mpm F", bytemuck::cast_slice(&state.f), storage);
     let tau = init("mpm tau", bytemuck::cast_slice(&state.tau), storage);
     let flags_buf = init("mpm flags", bytemuck::cast_slice(&state.flags), storage);
-    let grid = device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("mpm grid sums"),
-        size: grid_bytes,
-        usage: storage,
-        mapped_at_creation: false,
-    });
-    let grid_v = device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("mpm grid velocities"),
-        size: grid_bytes,
-        usage: storage,
-        mapped_at_creation: false,
-    });
+    let grid = storage_buffer(device, "mpm grid sums", grid_bytes);
+    let grid_v = storage_buffer(device, "mpm grid velocities", grid_bytes);
     let static_mass = init("mpm static mass", bytemuck::cast_slice(cpu.static_mass().mass()), storage);
     let status = init("mpm status", bytemuck::cast_slice(&[0u32; 4]), storage);
-    let buffer = |label: &str, size: u64| {
-        device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some(label),
-            size,
-            usage: storage,
-            mapped_at_creation: false,
-        })
-    };
-    let counts = buffer("mpm block counts", (blocks * 4) as u64);
-    let bins = buffer("mpm particle bins", bins_bytes);
+    let counts = storage_buffer(device, "mpm block counts", (blocks * 4) as u64);
+    let bins = storage_buffer(device, "mpm particle bins", bins_bytes);
 
     use Slot::{Read, Uniform, Write};
     // Shader or pipeline errors come back as a `GpuError`, not as wgpu's panicking handler.

@@ -1,12 +1,18 @@
 //! The layout in which a Gaussian reaches the GPU projection kernel
 //! (`shaders/splat_project.wgsl`), shared by the plugin's uploads
 //! (`plugin::render::gpu_cloud`) and the kernels that write weather Gaussians in place
-//! (`shaders/weather_look.wgsl`), so both fill the same buffer.
+//! (`shaders/weather_look.wgsl`), so both fill the same buffer; here, at the bottom of the
+//! pipeline, so every layer can name it.
 
 use bytemuck::{Pod, Zeroable};
 
-use super::project::{ALPHA_THRESHOLD, MIN_QUAT_NORM2};
-use crate::splat::{GaussianCloud, sigmoid};
+use super::GaussianCloud;
+use super::cloud::{ZERO_QUAT_NORM2, sigmoid};
+
+/// Per-pixel alphas below this are skipped (gsplat `ALPHA_THRESHOLD = 1/255`: invisible in
+/// an 8-bit image). A Gaussian whose opacity is below it can never contribute, so it is culled
+/// — here, where the GPU layout marks it, and in `render::project`.
+pub const ALPHA_THRESHOLD: f32 = 1.0 / 255.0;
 
 /// One Gaussian as the projection kernel reads it (WGSL `Gaussian` in `splat_project.wgsl`).
 #[repr(C)]
@@ -33,6 +39,6 @@ pub fn is_drawable(cloud: &GaussianCloud, i: usize) -> bool {
         && !o.is_nan()
         && cloud.sh_dc[i].is_finite()
         && cloud.rest(i).iter().all(|k| k.is_finite())
-        && q.length_squared() >= MIN_QUAT_NORM2
+        && q.length_squared() >= ZERO_QUAT_NORM2
         && sigmoid(o) >= ALPHA_THRESHOLD
 }
