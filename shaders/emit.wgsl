@@ -9,9 +9,16 @@
 //! velocity variation's x, y, z) with no sequential state (`splitmix.wgsl`, prefixed), each
 //! `lo + (hi − lo) u`.
 //!
-//! CPU twin: `effects::emitter::BatchPlan::particle` (on `rng::draw_at`).
+//! With a collision mesh, a spawn point inside it (φ < 0 on the mesh's distance grid) is
+//! re-drawn from the batch's re-draw stream, up to MAX_SPAWN_REDRAWS times (prefixed with
+//! `distance_sample.wgsl` and `scene_frame.wgsl`).
+//!
+//! CPU twin: `effects::emitter::BatchPlan::particle` (on `rng::draw_at`) and
+//! `BatchPlan::draw_outside`.
 
 const DRAWS_PER_PARTICLE: u32 = 6u;
+// `effects::emitter::MAX_SPAWN_REDRAWS`.
+const MAX_SPAWN_REDRAWS: u32 = 8u;
 
 struct Plan {
     rng_state: vec2<u32>,
@@ -25,6 +32,11 @@ struct Plan {
     flags: u32,
     first_id: u32,
     pad: u32,
+    // The re-draws' stream (`rng_state ^ REDRAW_STREAM`) and whether there is a mesh.
+    redraw_state: vec2<u32>,
+    has_mesh: u32,
+    pad2: u32,
+    frame: SceneFrame,
 }
 
 @group(0) @binding(0) var<uniform> plan: Plan;
@@ -35,6 +47,15 @@ struct Plan {
 @group(0) @binding(5) var<storage, read_write> taus: array<mat3x3<f32>>;
 @group(0) @binding(6) var<storage, read_write> flags: array<u32>;
 @group(0) @binding(7) var<storage, read_write> ids: array<u32>;
+@group(0) @binding(8) var<uniform> dist_info: GridInfo;
+@group(0) @binding(9) var<storage, read> dist_values: array<f32>;
+
+/// Whether a box point lies inside the collision mesh (φ < 0 on its distance grid; the CPU
+/// tests the exact mesh, so points within a grid cell of the surface may differ).
+fn inside_mesh(p: vec3<f32>) -> bool {
+    let s = sample_distance(frame_to_scene(plan.frame, p));
+    return s.w != OUTSIDE && s.w < 0.0;
+}
 
 /// Uniform in `[lo, hi)` from draw `j` of the plan's stream.
 fn range(j: u32, lo: f32, hi: f32) -> f32 {
@@ -51,7 +72,22 @@ fn emit(@builtin(global_invocation_id) id: vec3<u32>) {
     let lo = plan.lo;
     let hi = plan.hi;
     let var_ = plan.variation;
-    let p = vec3<f32>(range(j, lo.x, hi.x), range(j + 1u, lo.y, hi.y), range(j + 2u, lo.z, hi.z));
+    var p = vec3<f32>(range(j, lo.x, hi.x), range(j + 1u, lo.y, hi.y), range(j + 2u, lo.z, hi.z));
+    if plan.has_mesh != 0u {
+        // CPU twin: `BatchPlan::draw_outside` with `BatchPlan::redraw`.
+        for (var r = 0u; r < MAX_SPAWN_REDRAWS; r++) {
+            if !inside_mesh(p) {
+                break;
+            }
+            let jr = (i * MAX_SPAWN_REDRAWS + r) * 3u;
+            let s = plan.redraw_state;
+            p = vec3<f32>(
+                lo.x + (hi.x - lo.x) * unit_at(s, jr),
+                lo.y + (hi.y - lo.y) * unit_at(s, jr + 1u),
+                lo.z + (hi.z - lo.z) * unit_at(s, jr + 2u),
+            );
+        }
+    }
     let u = vec3<f32>(range(j + 3u, -var_.x, var_.x), range(j + 4u, -var_.y, var_.y), range(j + 5u, -var_.z, var_.z));
     let k = plan.offset + i;
     xs[k] = vec4<f32>(p, plan.initial_jp);

@@ -1,6 +1,6 @@
 //! The end of a weather frame on the GPU: each active particle's freeze rule, its snap onto
-//! the nearest surface, and the particles to drop (prefixed with `mpm_common.wgsl` and
-//! `distance_sample.wgsl`). CPU twin: `WeatherSimulation::freeze_and_snap` and `snap`
+//! the nearest surface, and the particles to drop (prefixed with `mpm_common.wgsl`,
+//! `distance_sample.wgsl`, `scene_frame.wgsl` and `weather_event.wgsl`). CPU twin: `WeatherSimulation::freeze_and_snap` and `snap`
 //! (`effects/simulation.rs`), with `effects::collision::freeze_test`.
 //!
 //! Per particle, against its position one frame earlier (simulation units):
@@ -28,14 +28,8 @@
 //! the CPU's order; `Event` is in `weather_event.wgsl`, prefixed).
 
 struct Freeze {
-    // Rows of R (scene → box rotation): box = s R (p − o) + t, scene = Rᵀ (p − t) / s + o.
-    r0: vec4<f32>,
-    r1: vec4<f32>,
-    r2: vec4<f32>,
-    // xyz: t; w: s.
-    t: vec4<f32>,
-    // xyz: o; w: 1 / s.
-    o: vec4<f32>,
+    // Scene ↔ box (`scene_frame.wgsl`, prefixed).
+    frame: SceneFrame,
     // xyz: the scene's up; w: the ground height in the box.
     up: vec4<f32>,
     count: u32,
@@ -81,13 +75,11 @@ const RULE_DISPLACEMENT: u32 = 1u;
 @group(0) @binding(10) var<storage, read> ids: array<u32>;
 
 fn to_sim(p: vec3<f32>) -> vec3<f32> {
-    let d = p - fz.o.xyz;
-    return fz.t.w * vec3<f32>(dot(fz.r0.xyz, d), dot(fz.r1.xyz, d), dot(fz.r2.xyz, d)) + fz.t.xyz;
+    return frame_to_sim(fz.frame, p);
 }
 
 fn to_scene(p: vec3<f32>) -> vec3<f32> {
-    let q = (p - fz.t.xyz) * fz.o.w;
-    return fz.r0.xyz * q.x + fz.r1.xyz * q.y + fz.r2.xyz * q.z + fz.o.xyz;
+    return frame_to_scene(fz.frame, p);
 }
 
 /// CPU twin: `effects::collision::left_box` (NaN fails every comparison, so it is outside).
@@ -164,7 +156,7 @@ fn freeze(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
             let s = sample_distance(p);
             let g = length(s.xyz);
             if s.w != OUTSIDE && g > 0.0 {
-                let d = abs(s.w) * fz.t.w;
+                let d = abs(s.w) * fz.frame.t.w;
                 // The closest-point iteration of `DistanceGrid::snap`, aimed SNAP_CLEARANCE
                 // cells beyond the offset (the grid's surface is that close to the mesh's).
                 let aim = fz.offset + SNAP_CLEARANCE * dist_info.spacing;

@@ -1,6 +1,6 @@
 //! The moving weather's Gaussians written on the GPU, in the layout the splat projection reads
 //! (`splat::packed::GpuGaussian`, SH degree 0), straight from the resident particles
-//! (prefixed with `splitmix.wgsl`). CPU twin: `effects::look::FrameParticles::splat` for
+//! (prefixed with `splitmix.wgsl` and `scene_frame.wgsl`). CPU twin: `effects::look::FrameParticles::splat` for
 //! `WeatherSource::Active` and `WeatherSource::Clone`, then the packing of
 //! `plugin::render::gpu_cloud` (covariance Σ = (R S)(R S)ᵀ, sigmoid of the opacity logit, the
 //! drawable flag of the view-independent culls).
@@ -26,12 +26,8 @@ const OPACITY_CLAMP: f32 = 1e-6;
 const SH_C0: f32 = 0.28209479177387814;
 
 struct LookParams {
-    // Scene ↔ box as in `weather_freeze.wgsl`: rows of R, (t, s), (o, 1/s).
-    r0: vec4<f32>,
-    r1: vec4<f32>,
-    r2: vec4<f32>,
-    t: vec4<f32>,
-    o: vec4<f32>,
+    // Scene ↔ box (`scene_frame.wgsl`, prefixed).
+    frame: SceneFrame,
     // The volume's region (xyz) and, in w, the fade width / the ground height.
     region_min: vec4<f32>,
     region_max: vec4<f32>,
@@ -73,14 +69,6 @@ struct Gaussian {
 @group(0) @binding(5) var<storage, read_write> gaussians: array<Gaussian>;
 @group(0) @binding(6) var<storage, read_write> sh: array<f32>;
 
-fn to_scene(p: vec3<f32>) -> vec3<f32> {
-    let q = (p - lp.t.xyz) * lp.o.w;
-    return lp.r0.xyz * q.x + lp.r1.xyz * q.y + lp.r2.xyz * q.z + lp.o.xyz;
-}
-
-fn vector_to_scene(v: vec3<f32>) -> vec3<f32> {
-    return (lp.r0.xyz * v.x + lp.r1.xyz * v.y + lp.r2.xyz * v.z) * lp.o.w;
-}
 
 /// CPU twin: `effects::volume::smoothstep` (NaN: 0).
 fn smoothstep01(u: f32) -> f32 {
@@ -197,8 +185,8 @@ fn look(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     for (var i = gid.x; i < lp.count; i += stride) {
         let id = ids[i];
         let x = xs[i].xyz;
-        let p = to_scene(x);
-        let v = vector_to_scene(vs[i].xyz);
+        let p = frame_to_scene(lp.frame, x);
+        let v = frame_vector_to_scene(lp.frame, vs[i].xyz);
         let f = fade(x);
         let stream = vec2<u32>(lp.key.x ^ TRAITS_STREAM, lp.key.y ^ id);
         let z = sqrt(-2.0 * log(1.0 - unit_at(stream, 0u))) * cos(TAU * unit_at(stream, 1u));

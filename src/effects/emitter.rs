@@ -53,6 +53,16 @@ impl EmissionBatch {
 /// Generator draws per emitted particle (3 for the position, 3 for the velocity variation).
 pub const DRAWS_PER_PARTICLE: u64 = 6;
 
+/// A spawn point inside the collision mesh is re-drawn at most this many times (a point still
+/// inside after that is kept; the solver then pushes it out or it collides at once).
+pub const MAX_SPAWN_REDRAWS: u32 = 8;
+
+/// The re-draws of a batch come from the generator state `rng_state ^ REDRAW_STREAM`, a stream
+/// of their own ("REDRAW!!" in ASCII): re-drawing does not move the emitter's own stream, and
+/// re-draw `k` of particle `i` is its draws `3(8i + k) … 3(8i + k) + 2`, counter-based like
+/// the batch, so the GPU re-draws the same points.
+pub const REDRAW_STREAM: u64 = 0x5245_4452_4157_2121;
+
 /// Everything that fixes one batch's particles, without drawing them: particle `i` is
 /// drawn from the generator state `rng_state` with the draws `6i … 6i + 5`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -89,6 +99,30 @@ impl BatchPlan {
             self.range(j + 5, -var.z, var.z),
         );
         (p, self.base_velocity + u)
+    }
+
+    /// Re-draw `k` (< [`MAX_SPAWN_REDRAWS`]) of particle `i`'s spawn point, uniform in the
+    /// region (the CPU twin of the re-draws in `shaders/emit.wgsl`).
+    pub fn redraw(&self, i: usize, k: u32) -> Vec3 {
+        let state = self.rng_state ^ REDRAW_STREAM;
+        let j = (i as u64 * u64::from(MAX_SPAWN_REDRAWS) + u64::from(k)) * 3;
+        let axis = |a: u64, lo: f32, hi: f32| lo + (hi - lo) * unit_f32(draw_at(state, j + a));
+        Vec3::new(axis(0, self.lo.x, self.hi.x), axis(1, self.lo.y, self.hi.y), axis(2, self.lo.z, self.hi.z))
+    }
+
+    /// The batch with every spawn point for which `inside` holds re-drawn (up to
+    /// [`MAX_SPAWN_REDRAWS`] times, [`redraw`](Self::redraw)).
+    pub fn draw_outside(&self, inside: impl Fn(Vec3) -> bool) -> EmissionBatch {
+        let mut batch = self.draw();
+        for (i, p) in batch.positions.iter_mut().enumerate() {
+            for k in 0..MAX_SPAWN_REDRAWS {
+                if !inside(*p) {
+                    break;
+                }
+                *p = self.redraw(i, k);
+            }
+        }
+        batch
     }
 
     /// The whole batch.
@@ -203,13 +237,6 @@ impl Emitter {
         };
         self.rng.skip(n as u64 * DRAWS_PER_PARTICLE);
         Some(plan)
-    }
-
-    /// A fresh uniformly random point of the emission region (to re-draw a spawn point that
-    /// fell inside scene geometry).
-    pub fn redraw_position(&mut self) -> Vec3 {
-        let (lo, hi) = (self.region.min, self.region.max);
-        Vec3::new(self.rng.range_f32(lo.x, hi.x), self.rng.range_f32(lo.y, hi.y), self.rng.range_f32(lo.z, hi.z))
     }
 
     /// The emission mode (for summaries).

@@ -12,7 +12,11 @@ use bytemuck::{Pod, Zeroable};
 use glam::{Mat3, Vec3};
 use wgpu::util::DeviceExt;
 
-use super::emitter::{BatchPlan, DRAWS_PER_PARTICLE};
+use super::emitter::{BatchPlan, DRAWS_PER_PARTICLE, REDRAW_STREAM};
+use super::gpu_frame::{SCENE_FRAME_SHADER, SceneFrameUniform};
+use crate::scene::frame::SimFrame;
+use crate::sim::gpu::GpuDistanceGrid;
+use crate::sim::gpu::distance_grid::SAMPLE_SHADER;
 use crate::sim::gpu::pipeline::{ComputeKernel, Slot};
 use crate::sim::gpu::{GpuContext, GpuError, mat_from_gpu};
 
@@ -42,6 +46,19 @@ struct PlanUniform {
     flags: u32,
     first_id: u32,
     pad: u32,
+    redraw_state: [u32; 2],
+    has_mesh: u32,
+    pad2: u32,
+    frame: SceneFrameUniform,
+}
+
+/// A collision mesh the emission re-draws spawn points out of: its distance grid, and the
+/// scene ↔ box transform (the grid is in scene space).
+pub struct EmitMesh<'a> {
+    /// The mesh's distance grid.
+    pub grid: &'a GpuDistanceGrid,
+    /// Scene ↔ box.
+    pub frame: &'a SimFrame,
 }
 
 /// The particle buffers an emission writes into (the MPM kernels' layout: `x` and `v` as
@@ -63,6 +80,8 @@ pub struct ParticleBuffers<'a> {
     pub ids: &'a wgpu::Buffer,
     /// The id of the batch's first particle.
     pub first_id: u32,
+    /// The collision mesh spawn points are re-drawn out of, if any.
+    pub mesh: Option<EmitMesh<'a>>,
     /// Particles the buffers hold.
     pub capacity: usize,
 }
@@ -71,15 +90,25 @@ pub struct ParticleBuffers<'a> {
 pub struct GpuEmitter {
     ctx: Arc<GpuContext>,
     kernel: ComputeKernel,
+    no_grid_info: wgpu::Buffer,
+    no_grid_values: wgpu::Buffer,
 }
 
 impl GpuEmitter {
     /// Compiles the kernel on `ctx`'s device.
     pub fn new(ctx: Arc<GpuContext>) -> Result<Self, GpuError> {
-        let slots =
-            [Slot::Uniform, Slot::Write, Slot::Write, Slot::Write, Slot::Write, Slot::Write, Slot::Write, Slot::Write];
-        let kernel = ComputeKernel::new(&ctx, "emit", &format!("{SPLITMIX_SHADER}\n{SHADER}"), "emit", &slots)?;
-        Ok(Self { ctx, kernel })
+        use Slot::{Read, Uniform, Write};
+        let slots = [Uniform, Write, Write, Write, Write, Write, Write, Write, Uniform, Read];
+        let source = format!("{SPLITMIX_SHADER}\n{SAMPLE_SHADER}\n{SCENE_FRAME_SHADER}\n{SHADER}");
+        let kernel = ComputeKernel::new(&ctx, "emit", &source, "emit", &slots)?;
+        // Bound when there is no mesh (never read: `has_mesh` is 0).
+        let no_grid_info = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("emit: no distance grid"),
+            contents: &[0u8; 32],
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let no_grid_values = crate::sim::gpu::pipeline::storage_buffer(&ctx.device, "emit: no distance grid", 16);
+        Ok(Self { ctx, kernel, no_grid_info, no_grid_values })
     }
 
     /// Records the emission of `plan`'s particles into slots `offset …` of `buffers`, each
@@ -108,6 +137,7 @@ impl GpuEmitter {
             )));
         };
         let v4 = |v: Vec3, w: f32| v.extend(w).to_array();
+        let redraw_state = plan.rng_state ^ REDRAW_STREAM;
         let uniform = PlanUniform {
             rng_state: [plan.rng_state as u32, (plan.rng_state >> 32) as u32],
             count: plan.count as u32,
@@ -120,6 +150,10 @@ impl GpuEmitter {
             flags,
             first_id: buffers.first_id,
             pad: 0,
+            redraw_state: [redraw_state as u32, (redraw_state >> 32) as u32],
+            has_mesh: u32::from(buffers.mesh.is_some()),
+            pad2: 0,
+            frame: buffers.mesh.as_ref().map_or(SceneFrameUniform::zeroed(), |m| SceneFrameUniform::of(m.frame)),
         };
         let uniform = self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("emit plan"),
@@ -127,7 +161,13 @@ impl GpuEmitter {
             usage: wgpu::BufferUsages::UNIFORM,
         });
         let b = buffers;
-        let bind_group = self.kernel.bind(&self.ctx, &[&uniform, b.x, b.v, b.c, b.f, b.tau, b.flags, b.ids]);
+        let grid_info = b.mesh.as_ref().map(|m| m.grid.info_uniform());
+        let (info, values) = match (&b.mesh, &grid_info) {
+            (Some(m), Some(info)) => (info, m.grid.values()),
+            _ => (&self.no_grid_info, &self.no_grid_values),
+        };
+        let bind_group =
+            self.kernel.bind(&self.ctx, &[&uniform, b.x, b.v, b.c, b.f, b.tau, b.flags, b.ids, info, values]);
         self.kernel.dispatch(encoder, &bind_group, groups);
         Ok(())
     }
@@ -154,8 +194,8 @@ pub struct EmittedParticles {
     pub ids: Vec<u32>,
 }
 
-/// Emits `plan` into fresh buffers of `capacity` particles at `offset` and reads every slot
-/// back (the unwritten ones are zero).
+/// Emits `plan` into fresh buffers of `capacity` particles at `offset` (re-drawing spawn
+/// points out of `mesh`, if given) and reads every slot back (the unwritten ones are zero).
 pub fn emit_and_read(
     emitter: &GpuEmitter,
     plan: &BatchPlan,
@@ -163,6 +203,7 @@ pub fn emit_and_read(
     offset: usize,
     initial_jp: f32,
     flags: u32,
+    mesh: Option<EmitMesh<'_>>,
 ) -> Result<EmittedParticles, GpuError> {
     let ctx = &emitter.ctx;
     let buffer = |label: &str, bytes: u64| {
@@ -188,6 +229,7 @@ pub fn emit_and_read(
         flags: &flag_words,
         ids: &id_words,
         first_id: EMIT_AND_READ_FIRST_ID,
+        mesh,
         capacity,
     };
     let mut encoder = ctx.device.create_command_encoder(&Default::default());
@@ -244,7 +286,7 @@ mod tests {
         ] {
             let plan = plan(count, state);
             let (offset, capacity) = (5, count + 9);
-            let got = emit_and_read(&emitter, &plan, capacity, offset, 1.0, 0x8000_0002).expect("emit");
+            let got = emit_and_read(&emitter, &plan, capacity, offset, 1.0, 0x8000_0002, None).expect("emit");
             let cpu = plan.draw();
             let mut exact = 0;
             for i in 0..count {
@@ -268,11 +310,45 @@ mod tests {
         }
     }
 
+    /// With a mesh, the spawn points inside it are re-drawn from the batch's re-draw stream
+    /// as `BatchPlan::draw_outside` does (here with the same inside test, φ < 0 on the grid):
+    /// equal to 1.2e-7 but where f32 against f64 puts a point on the other side of φ = 0.
+    #[test]
+    fn spawn_points_inside_the_mesh_are_re_drawn_as_on_the_cpu() {
+        use glam::Quat;
+
+        use crate::mesh::{CollisionMesh, DistanceGrid, box_mesh};
+        let Some(ctx) = crate::sim::gpu::tests::context() else { return };
+        let emitter = GpuEmitter::new(ctx.clone()).expect("kernel");
+        let frame = SimFrame::from_parts(Quat::from_rotation_y(0.4), Vec3::new(0.2, -0.1, 0.3), 0.9, Vec3::ZERO)
+            .expect("frame");
+        // A box filling a third of the emission band.
+        let mesh = box_mesh(frame.to_scene(Vec3::new(0.5, 0.85, 0.5)), Vec3::new(0.25, 0.1, 0.2), Quat::IDENTITY);
+        let mesh = CollisionMesh::new(mesh).expect("mesh");
+        let grid = DistanceGrid::build(&mesh, 48).expect("grid");
+        let gpu_grid = GpuDistanceGrid::new(ctx, &grid).expect("upload");
+        let plan = plan(5000, 0x5eed_0000_0000_0001);
+        let inside = |p: Vec3| grid.sample(frame.to_scene(p)).is_some_and(|(phi, _)| phi < 0.0);
+        let cpu = plan.draw_outside(inside);
+        let mesh_arg = Some(EmitMesh { grid: &gpu_grid, frame: &frame });
+        let got = emit_and_read(&emitter, &plan, plan.count, 0, 1.0, 0x8000_0002, mesh_arg).expect("emit");
+        let redrawn = (0..plan.count).filter(|&i| cpu.positions[i] != plan.particle(i).0).count();
+        let differ = (0..plan.count).filter(|&i| (got.x[i] - cpu.positions[i]).abs().max_element() > 1.2e-7).count();
+        let still_inside = (0..plan.count).filter(|&i| inside(got.x[i])).count();
+        eprintln!("{redrawn} re-drawn, {differ} differ, {still_inside} still inside");
+        assert!(redrawn > 500, "only {redrawn} spawn points were inside the box");
+        assert!(differ * 200 <= plan.count, "{differ} of {} differ from the CPU's", plan.count);
+        assert!(still_inside * 100 <= redrawn, "{still_inside} still inside after the re-draws");
+        for i in 0..plan.count {
+            assert_eq!(got.v[i], cpu.velocities[i], "particle {i}: re-drawing keeps the velocity");
+        }
+    }
+
     #[test]
     fn a_batch_that_does_not_fit_is_refused() {
         let Some(ctx) = crate::sim::gpu::tests::context() else { return };
         let emitter = GpuEmitter::new(ctx).expect("kernel");
-        let err = emit_and_read(&emitter, &plan(10, 0), 12, 5, 1.0, 0).expect_err("over capacity");
+        let err = emit_and_read(&emitter, &plan(10, 0), 12, 5, 1.0, 0, None).expect_err("over capacity");
         assert!(err.to_string().contains("cannot emit 10 particles at slot 5 into buffers of 12"), "{err}");
     }
 
@@ -284,5 +360,6 @@ mod tests {
         assert_eq!(word("GAMMA"), GOLDEN_GAMMA);
         assert_eq!([word("MIX1"), word("MIX2")], MIX_MULTIPLIERS);
         assert_eq!(c("DRAWS_PER_PARTICLE"), Some(DRAWS_PER_PARTICLE));
+        assert_eq!(c("MAX_SPAWN_REDRAWS"), Some(u64::from(crate::effects::emitter::MAX_SPAWN_REDRAWS)));
     }
 }

@@ -34,6 +34,8 @@ pub mod error;
 pub mod format;
 #[cfg(feature = "gpu")]
 pub mod gpu_emit;
+#[cfg(feature = "gpu")]
+pub(crate) mod gpu_frame;
 pub mod look;
 pub mod preset;
 pub mod simulation;

@@ -5,8 +5,8 @@
 //! Per frame (`preset.frame_dt` of simulated time):
 //! 1. the emitter releases its batch (every `interval_frames` frames) into the run's
 //!    [`WeatherVolume`] — the preset's region clipped to the scene's footprint; with a
-//!    collision mesh, spawn points inside the mesh are re-drawn (the reference spawns inside
-//!    tall geometry);
+//!    collision mesh, spawn points inside the mesh are re-drawn from the batch's own re-draw
+//!    stream (`BatchPlan::draw_outside`; the reference spawns inside tall geometry);
 //! 2. the MLS-MPM solver steps the frame (CFL substeps; the scene is static grid mass);
 //! 3. every active particle is tested against its position one frame earlier by the
 //!    effect's freeze rule ([`super::collision::freeze_test`]);
@@ -73,10 +73,6 @@ pub const MAX_SNAP_DISTANCE_CELLS: f32 = 4.0;
 /// (one stationary Gaussian puts 0.125–0.42 of its mass on its nearest node, so this needs a
 /// few scene Gaussians around the particle: a surface, not a lone floater).
 pub const RESTING_STATIC_MASS_FRACTION: f32 = 0.5;
-
-/// Spawn points inside the collision mesh are re-drawn at most this many times (a point
-/// still inside after that is kept; the solver then pushes it out or it freezes at once).
-const MAX_SPAWN_REDRAWS: usize = 8;
 
 /// The wetness state is written into the trajectory every this many frames (and on the
 /// last frame); in between a reader replays the rain freeze events, which are deterministic.
@@ -490,25 +486,16 @@ impl WeatherSimulation {
     }
 
     fn emit(&mut self, f: u32) -> Result<usize, SimulationError> {
-        let mut batch = self.emitter.batch(f);
-        if batch.is_empty() {
-            return Ok(0);
-        }
-        let holding = self.solver.len() + batch.len();
+        let Some(plan) = self.emitter.plan_batch(f).filter(|p| p.count > 0) else { return Ok(0) };
+        let holding = self.solver.len() + plan.count;
         if holding > self.max_particles {
             Self::plan_particles(self.preset.grid_resolution, holding, self.limit)?;
         }
-        if let Some(mesh) = &self.mesh {
-            let frame = self.frame;
-            for p in batch.positions.iter_mut() {
-                for _ in 0..MAX_SPAWN_REDRAWS {
-                    if !mesh.contains(frame.to_scene(*p)) {
-                        break;
-                    }
-                    *p = self.emitter.redraw_position();
-                }
-            }
-        }
+        let frame = self.frame;
+        let batch = match &self.mesh {
+            Some(mesh) => plan.draw_outside(|p| mesh.contains(frame.to_scene(p))),
+            None => plan.draw(),
+        };
         self.solver.add_particles(&batch.positions, &batch.velocities, self.material)?;
         self.prev.extend_from_slice(&batch.positions);
         Ok(batch.len())

@@ -4,7 +4,7 @@
 //!
 //! | step | kernel | CPU twin |
 //! |---|---|---|
-//! | emission (+ ids) | `shaders/emit.wgsl` | `Emitter::batch` (`BatchPlan::particle`) |
+//! | emission (+ ids, re-draws out of the mesh) | `shaders/emit.wgsl` | `BatchPlan::draw_outside` |
 //! | substeps | `shaders/mpm_*.wgsl` | `MpmSolver::step_frame` |
 //! | freeze rule, snapping, drops | `shaders/weather_freeze.wgsl` | `freeze_and_snap`, `snap` |
 //! | accumulation | `shaders/weather_deposit.wgsl` | `MpmSolver::add_static_mass_at` |
@@ -21,9 +21,9 @@
 //! - the collision mesh is its signed-distance grid ([`DISTANCE_CELLS_PER_CELL`] grid
 //!   cells per MPM cell), not the exact BVH: snaps are within one distance-grid cell of
 //!   the exact closest point;
-//! - spawn points inside the mesh are not re-drawn (the CPU re-draws them from the
-//!   emitter's stream, which is sequential); the solver pushes such a particle out or it
-//!   collides at once — presets emit above the scene, where this does not arise;
+//! - spawn points inside the mesh are re-drawn where φ < 0 on the grid, not by the exact
+//!   inside test: the same re-draws (`BatchPlan::redraw`), except for points within a grid
+//!   cell of the surface;
 //! - P2G and accumulation round each term to the fixed-point unit (`sim::gpu::fixed`).
 
 use std::sync::Arc;
@@ -34,12 +34,14 @@ use wgpu::util::DeviceExt;
 
 use super::{MAX_SNAP_DISTANCE_CELLS, RESTING_STATIC_MASS_FRACTION};
 use crate::effects::emitter::BatchPlan;
-use crate::effects::gpu_emit::{GpuEmitter, ParticleBuffers};
+use crate::effects::gpu_emit::{EmitMesh, GpuEmitter, ParticleBuffers};
+use crate::effects::gpu_frame::{SCENE_FRAME_SHADER, SceneFrameUniform};
 use crate::effects::preset::{EffectPreset, FreezeRule};
 use crate::effects::volume::WeatherVolume;
 use crate::mesh::{CollisionMesh, DistanceGrid};
 use crate::scene::frame::SimFrame;
 use crate::sim::gpu::compact::{GpuCompaction, STATUS_LIVE};
+use crate::sim::gpu::distance_grid::SAMPLE_SHADER;
 use crate::sim::gpu::pipeline::{ComputeKernel, Slot, storage_buffer};
 use crate::sim::gpu::{FLAG_ACTIVE, GpuContext, GpuDistanceGrid, GpuError, GpuSolver, MATERIAL_MASK};
 use crate::sim::{MaterialId, MpmSolver, SolverState};
@@ -68,9 +70,7 @@ const MIN_CAPACITY: usize = 4096;
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable)]
 struct FreezeUniform {
-    r: [[f32; 4]; 3],
-    t: [f32; 4],
-    o: [f32; 4],
+    frame: SceneFrameUniform,
     up: [f32; 4],
     count: u32,
     rule: u32,
@@ -154,6 +154,8 @@ pub(super) struct ResidentSetup<'a> {
 /// What a rebuild at a larger capacity keeps: the run's fixed inputs, made once.
 #[derive(Clone)]
 struct Kept {
+    /// Scene ↔ box (the emission's mesh test).
+    frame: SimFrame,
     distance: Option<Arc<GpuDistanceGrid>>,
     footprint: Arc<wgpu::Buffer>,
     freeze_uniform: FreezeUniform,
@@ -205,6 +207,7 @@ impl ResidentGpu {
         };
         let params = cpu.materials().get(setup.material.index()).copied();
         let kept = Kept {
+            frame: *setup.frame,
             footprint: Arc::new(footprint_buffer(&ctx, setup.volume)),
             freeze_uniform: freeze_uniform(setup, distance.is_some()),
             distance,
@@ -262,7 +265,7 @@ impl ResidentGpu {
         };
         let b = solver.buffers();
         use Slot::{Read, Uniform, Write};
-        let freeze_source = format!("{COMMON}\n{}\n{EVENT}\n{FREEZE}", crate::sim::gpu::distance_grid::SAMPLE_SHADER);
+        let freeze_source = format!("{COMMON}\n{SAMPLE_SHADER}\n{SCENE_FRAME_SHADER}\n{EVENT}\n{FREEZE}");
         let freeze_slots = [Uniform, Uniform, Uniform, Read, Read, Write, Read, Read, Read, Write, Read];
         let freeze = ComputeKernel::new(&ctx, "weather_freeze", &freeze_source, "freeze", &freeze_slots)?;
         let freeze_group = freeze.bind(
@@ -345,6 +348,7 @@ impl ResidentGpu {
             flags: b.flags,
             ids: &self.ids,
             first_id: u32::try_from(self.next_id).unwrap_or(u32::MAX),
+            mesh: self.kept.distance.as_deref().map(|grid| EmitMesh { grid, frame: &self.kept.frame }),
             capacity: self.solver.capacity(),
         };
         let mut encoder = self.solver.context().device.create_command_encoder(&Default::default());
@@ -574,17 +578,13 @@ fn footprint_buffer(ctx: &GpuContext, volume: &WeatherVolume) -> wgpu::Buffer {
 
 fn freeze_uniform(setup: &ResidentSetup<'_>, has_mesh: bool) -> FreezeUniform {
     let f = setup.frame;
-    let row = |axis: Vec3| f.direction_to_scene(axis).extend(0.0).to_array();
-    let s = f.length_to_sim(1.0);
     let rule = match setup.preset.freeze.rule {
         FreezeRule::VerticalDisplacement => 0,
         FreezeRule::Displacement => 1,
         FreezeRule::LeaveBoxOnly => 2,
     };
     FreezeUniform {
-        r: [row(Vec3::X), row(Vec3::Y), row(Vec3::Z)],
-        t: f.translation().extend(s).to_array(),
-        o: f.origin().extend(1.0 / s).to_array(),
+        frame: SceneFrameUniform::of(f),
         up: f.up_in_scene().extend(f.ground_height()).to_array(),
         count: 0,
         rule,

@@ -14,6 +14,7 @@ use wgpu::util::DeviceExt;
 
 use super::gpu::ResidentGpu;
 use crate::effects::gpu_emit::SPLITMIX_SHADER;
+use crate::effects::gpu_frame::{SCENE_FRAME_SHADER, SceneFrameUniform};
 use crate::effects::look::{Look, warmup_ramp};
 use crate::sim::gpu::pipeline::{ComputeKernel, Slot, storage_buffer};
 use crate::sim::gpu::{GpuContext, GpuError};
@@ -27,9 +28,7 @@ const MAX_GROUPS: usize = 65_535;
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable)]
 struct LookUniform {
-    r: [[f32; 4]; 3],
-    t: [f32; 4],
-    o: [f32; 4],
+    frame: SceneFrameUniform,
     region_min: [f32; 4],
     region_max: [f32; 4],
     color: [f32; 4],
@@ -93,7 +92,7 @@ impl GpuLook {
             contents: bytemuck::bytes_of(&LookUniform::zeroed()),
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         });
-        let source = format!("{SPLITMIX_SHADER}\n{LOOK}");
+        let source = format!("{SPLITMIX_SHADER}\n{SCENE_FRAME_SHADER}\n{LOOK}");
         use Slot::{Read, Uniform, Write};
         let slots_kinds = [Uniform, Read, Read, Read, Read, Write, Write];
         let kernel = ComputeKernel::new(&ctx, "weather_look", &source, "look", &slots_kinds)?;
@@ -113,17 +112,13 @@ impl GpuLook {
         let count = resident.len();
         let a = &look.preset.appearance;
         let f = &look.frame;
-        let row = |axis: Vec3| f.direction_to_scene(axis).extend(0.0).to_array();
-        let s = f.length_to_sim(1.0);
         let region = look.volume.region;
         let (clone_scale, clone_opacity, offset_min, offset_max) = match &a.clones {
             Some(c) => (c.scale, c.opacity, c.offset_min, c.offset_max),
             None => (Vec3::ZERO, 0.0, 0.0, 0.0),
         };
         let uniform = LookUniform {
-            r: [row(Vec3::X), row(Vec3::Y), row(Vec3::Z)],
-            t: f.translation().extend(s).to_array(),
-            o: f.origin().extend(1.0 / s).to_array(),
+            frame: SceneFrameUniform::of(f),
             region_min: region.min.extend(a.edge_fade).to_array(),
             region_max: region.max.extend(f.ground_height()).to_array(),
             color: a.active.color.extend(a.active.opacity).to_array(),
