@@ -15,10 +15,10 @@ use wgpu::util::DeviceExt;
 use super::emitter::{BatchPlan, DRAWS_PER_PARTICLE, REDRAW_STREAM};
 use super::gpu_frame::{SCENE_FRAME_SHADER, SceneFrameUniform};
 use crate::scene::frame::SimFrame;
-use crate::sim::gpu::GpuDistanceGrid;
 use crate::sim::gpu::distance_grid::SAMPLE_SHADER;
 use crate::sim::gpu::pipeline::{ComputeKernel, Slot};
 use crate::sim::gpu::{GpuContext, GpuError, mat_from_gpu};
+use crate::sim::gpu::{GpuDistanceGrid, StateBuffers};
 
 const SHADER: &str = include_str!("../../shaders/emit.wgsl");
 /// SplitMix64 in WGSL, prefixed to the kernels that draw the CPU's streams.
@@ -64,18 +64,8 @@ pub struct EmitMesh<'a> {
 /// The particle buffers an emission writes into (the MPM kernels' layout: `x` and `v` as
 /// `vec4<f32>`, `C`, `F`, `τ` as `mat3x3<f32>`, one flags word each).
 pub struct ParticleBuffers<'a> {
-    /// Positions, the initial `Jp` in `w`.
-    pub x: &'a wgpu::Buffer,
-    /// Velocities.
-    pub v: &'a wgpu::Buffer,
-    /// APIC affine velocities.
-    pub c: &'a wgpu::Buffer,
-    /// Deformation gradients.
-    pub f: &'a wgpu::Buffer,
-    /// Kirchhoff stresses.
-    pub tau: &'a wgpu::Buffer,
-    /// Material and state bits.
-    pub flags: &'a wgpu::Buffer,
+    /// The particle state (the initial `Jp` goes into `x.w`).
+    pub state: StateBuffers<'a>,
     /// Particle ids (`u32`): slot `offset + i` gets `first_id + i`.
     pub ids: &'a wgpu::Buffer,
     /// The id of the batch's first particle.
@@ -160,14 +150,14 @@ impl GpuEmitter {
             contents: bytemuck::bytes_of(&uniform),
             usage: wgpu::BufferUsages::UNIFORM,
         });
-        let b = buffers;
+        let (b, st) = (buffers, &buffers.state);
         let grid_info = b.mesh.as_ref().map(|m| m.grid.info_uniform());
         let (info, values) = match (&b.mesh, &grid_info) {
             (Some(m), Some(info)) => (info, m.grid.values()),
             _ => (&self.no_grid_info, &self.no_grid_values),
         };
         let bind_group =
-            self.kernel.bind(&self.ctx, &[&uniform, b.x, b.v, b.c, b.f, b.tau, b.flags, b.ids, info, values]);
+            self.kernel.bind(&self.ctx, &[&uniform, st.x, st.v, st.c, st.f, st.tau, st.flags, b.ids, info, values]);
         self.kernel.dispatch(encoder, &bind_group, groups);
         Ok(())
     }
@@ -221,12 +211,7 @@ pub fn emit_and_read(
     let flag_words = buffer("emit flags", 4 * n);
     let id_words = buffer("emit ids", 4 * n);
     let buffers = ParticleBuffers {
-        x: &x,
-        v: &v,
-        c: &c,
-        f: &f,
-        tau: &tau,
-        flags: &flag_words,
+        state: StateBuffers { x: &x, v: &v, c: &c, f: &f, tau: &tau, flags: &flag_words },
         ids: &id_words,
         first_id: EMIT_AND_READ_FIRST_ID,
         mesh,

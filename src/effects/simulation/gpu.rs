@@ -274,9 +274,9 @@ impl ResidentGpu {
                 b.params,
                 &freeze_buffer,
                 &info,
-                b.x,
+                b.state.x,
                 &prevs,
-                b.flags,
+                b.state.flags,
                 &values,
                 &kept.footprint,
                 b.static_mass,
@@ -290,8 +290,9 @@ impl ResidentGpu {
         let fold = ComputeKernel::new(&ctx, "weather_fold", &deposit_source, "fold", &deposit_slots)?;
         let deposit_buffers = [b.params, &deposit_buffer, &events, b.grid, b.static_mass, b.status];
         let deposit_groups = [deposit.bind(&ctx, &deposit_buffers), fold.bind(&ctx, &deposit_buffers)];
-        let arrays = [(b.x, 4), (b.v, 4), (b.c, 12), (b.f, 12), (b.tau, 12), (b.flags, 1), (&ids, 1)];
-        let compaction = GpuCompaction::new(ctx.clone(), b.flags, b.status, &arrays, capacity)?;
+        let st = b.state;
+        let arrays = [(st.x, 4), (st.v, 4), (st.c, 12), (st.f, 12), (st.tau, 12), (st.flags, 1), (&ids, 1)];
+        let compaction = GpuCompaction::new(ctx.clone(), st.flags, b.status, &arrays, capacity)?;
         let emitter = GpuEmitter::new(ctx.clone())?;
         Ok(Self {
             solver,
@@ -340,12 +341,7 @@ impl ResidentGpu {
         let (offset, n) = (self.count, plan.count);
         let b = self.solver.buffers();
         let buffers = ParticleBuffers {
-            x: b.x,
-            v: b.v,
-            c: b.c,
-            f: b.f,
-            tau: b.tau,
-            flags: b.flags,
+            state: b.state,
             ids: &self.ids,
             first_id: u32::try_from(self.next_id).unwrap_or(u32::MAX),
             mesh: self.kept.distance.as_deref().map(|grid| EmitMesh { grid, frame: &self.kept.frame }),
@@ -354,7 +350,7 @@ impl ResidentGpu {
         let mut encoder = self.solver.context().device.create_command_encoder(&Default::default());
         self.emitter.record(&mut encoder, plan, &buffers, offset, self.kept.initial_jp, self.kept.flags_word)?;
         // A new particle's previous position is where it spawned.
-        encoder.copy_buffer_to_buffer(b.x, offset as u64 * 16, &self.prev, offset as u64 * 16, n as u64 * 16);
+        encoder.copy_buffer_to_buffer(b.state.x, offset as u64 * 16, &self.prev, offset as u64 * 16, n as u64 * 16);
         self.solver.context().queue.submit([encoder.finish()]);
         self.count += n;
         self.next_id += n as u64;
@@ -386,7 +382,7 @@ impl ResidentGpu {
         }
         self.compaction.record(&mut encoder, self.count)?;
         // The survivors' positions are the next frame's previous positions.
-        encoder.copy_buffer_to_buffer(self.solver.buffers().x, 0, &self.prev, 0, self.count as u64 * 16);
+        encoder.copy_buffer_to_buffer(self.solver.buffers().state.x, 0, &self.prev, 0, self.count as u64 * 16);
         ctx.queue.submit([encoder.finish()]);
         let status = self.solver.read_status()?;
         let header: Vec<u32> = ctx.read_buffer(&self.events, EVENTS_HEADER)?;
@@ -475,8 +471,8 @@ impl ResidentGpu {
         let ctx = self.solver.context();
         let b = self.solver.buffers();
         let bytes = self.count as u64 * 16;
-        let x: Vec<[f32; 4]> = ctx.read_buffer(b.x, bytes)?;
-        let v: Vec<[f32; 4]> = ctx.read_buffer(b.v, bytes)?;
+        let x: Vec<[f32; 4]> = ctx.read_buffer(b.state.x, bytes)?;
+        let v: Vec<[f32; 4]> = ctx.read_buffer(b.state.v, bytes)?;
         let ids: Vec<u32> = ctx.read_buffer(&self.ids, self.count as u64 * 4)?;
         let v3 = |a: &[f32; 4]| Vec3::new(a[0], a[1], a[2]);
         Ok(LiveParticles { x: x.iter().map(v3).collect(), v: v.iter().map(v3).collect(), ids })
@@ -492,7 +488,7 @@ impl ResidentGpu {
         let ids: Vec<u32> = if n > 0 { ctx.read_buffer(&self.ids, n as u64 * 4)? } else { Vec::new() };
         let prev: Vec<[f32; 4]> = if n > 0 { ctx.read_buffer(&self.prev, n as u64 * 16)? } else { Vec::new() };
         let flags: Vec<u32> =
-            if n > 0 { ctx.read_buffer(self.solver.buffers().flags, n as u64 * 4)? } else { Vec::new() };
+            if n > 0 { ctx.read_buffer(self.solver.buffers().state.flags, n as u64 * 4)? } else { Vec::new() };
         let static_mass = self.solver.static_masses()?;
         let static_total = static_mass.iter().map(|&m| f64::from(m)).sum();
         let state = SolverState {
@@ -529,7 +525,7 @@ impl ResidentGpu {
     /// The buffers the look kernel reads.
     pub fn look_inputs(&self) -> LookInputs<'_> {
         let b = self.solver.buffers();
-        LookInputs { x: b.x, v: b.v, ids: &self.ids, footprint: &self.kept.footprint }
+        LookInputs { x: b.state.x, v: b.state.v, ids: &self.ids, footprint: &self.kept.footprint }
     }
 
     /// The static mass field, read back.

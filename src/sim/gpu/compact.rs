@@ -199,9 +199,10 @@ mod tests {
             let mut cpu = solver(n, dead);
             let gpu = GpuSolver::from_cpu(ctx.clone(), &cpu).expect("upload");
             let b = gpu.buffers();
-            let arrays = [(b.x, 4), (b.v, 4), (b.c, 12), (b.f, 12), (b.tau, 12), (b.flags, 1)];
+            let st = b.state;
+            let arrays = [(st.x, 4), (st.v, 4), (st.c, 12), (st.f, 12), (st.tau, 12), (st.flags, 1)];
             let compaction =
-                GpuCompaction::new(ctx.clone(), b.flags, b.status, &arrays, gpu.capacity()).expect("build");
+                GpuCompaction::new(ctx.clone(), st.flags, b.status, &arrays, gpu.capacity()).expect("build");
             let mut encoder = ctx.device.create_command_encoder(&Default::default());
             compaction.record(&mut encoder, n).expect("record");
             ctx.queue.submit([encoder.finish()]);

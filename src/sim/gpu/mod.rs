@@ -50,7 +50,9 @@ pub(crate) mod tests;
 
 pub use distance_grid::GpuDistanceGrid;
 pub(crate) use solver::mat_from_gpu;
-pub use solver::{FLAG_ACTIVE, FLAG_LEFT, GpuParticles, GpuSolver, MATERIAL_MASK, P2gMethod, SolverBuffers};
+pub use solver::{
+    FLAG_ACTIVE, FLAG_LEFT, GpuParticles, GpuSolver, MATERIAL_MASK, P2gMethod, SolverBuffers, StateBuffers,
+};
 
 use super::MpmSolver;
 

@@ -64,11 +64,9 @@ pub struct GpuParticles {
     pub left: Vec<bool>,
 }
 
-/// A [`GpuSolver`]'s buffers ([`GpuSolver::buffers`]), in the kernels' layouts (module notes
-/// of [`super`]).
-pub struct SolverBuffers<'a> {
-    /// The kernels' `Params` uniform.
-    pub params: &'a wgpu::Buffer,
+/// The particle state's buffers in the kernels' layout (module notes of [`super`]).
+#[derive(Clone, Copy)]
+pub struct StateBuffers<'a> {
     /// Positions (`vec4`, `w` = Jp).
     pub x: &'a wgpu::Buffer,
     /// Velocities (`vec4`).
@@ -81,6 +79,14 @@ pub struct SolverBuffers<'a> {
     pub tau: &'a wgpu::Buffer,
     /// Flags words (material, active, left).
     pub flags: &'a wgpu::Buffer,
+}
+
+/// A [`GpuSolver`]'s buffers ([`GpuSolver::buffers`]).
+pub struct SolverBuffers<'a> {
+    /// The particles.
+    pub state: StateBuffers<'a>,
+    /// The kernels' `Params` uniform.
+    pub params: &'a wgpu::Buffer,
     /// Static mass per node (`f32`).
     pub static_mass: &'a wgpu::Buffer,
     /// P2G sums (`4 × i32` per node; free between frames).
@@ -209,13 +215,8 @@ impl GpuSolver {
     /// The buffers the layers above bind to work on the particles in place.
     pub fn buffers(&self) -> SolverBuffers<'_> {
         SolverBuffers {
+            state: StateBuffers { x: &self.x, v: &self.v, c: &self.c, f: &self.f, tau: &self.tau, flags: &self.flags },
             params: &self.params_buf,
-            x: &self.x,
-            v: &self.v,
-            c: &self.c,
-            f: &self.f,
-            tau: &self.tau,
-            flags: &self.flags,
             static_mass: &self.static_mass,
             grid: &self.grid,
             status: &self.status,
