@@ -48,53 +48,51 @@ fn stencil_node(s: Stencil, o: vec3<u32>) -> i32 {
     return i32(node_index(ijk, params.n));
 }
 
-@compute @workgroup_size(64)
-fn deposit(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
-    let stride = groups.x * WORKGROUP;
-    for (var k = gid.x; k < events.landed; k += stride) {
-        let x = events.items[k].sim.xyz;
-        if !all(abs(x) < vec3<f32>(3.0e38)) {
+/// Adds event `k`'s term to each of its stencil nodes' sums (`folding` false), or moves each
+/// node's sum into the field (`folding` true).
+fn visit_event(k: u32, folding: bool) {
+    let x = events.items[k].sim.xyz;
+    if !all(abs(x) < vec3<f32>(3.0e38)) {
+        return;
+    }
+    let s = stencil(x, params.inv_dx);
+    for (var o = 0u; o < 27u; o++) {
+        let off = vec3<u32>(o / 9u, (o / 3u) % 3u, o % 3u);
+        let node = stencil_node(s, off);
+        if node < 0 {
             continue;
         }
-        let s = stencil(x, params.inv_dx);
-        for (var o = 0u; o < 27u; o++) {
-            let off = vec3<u32>(o / 9u, (o / 3u) % 3u, o % 3u);
-            let node = stencil_node(s, off);
-            if node < 0 {
-                continue;
+        let word = 4u * u32(node) + 3u;
+        if folding {
+            let q = atomicExchange(&sums[word], 0);
+            if q != 0 {
+                static_mass[u32(node)] += f32(q) * params.mass_unit;
             }
-            let units = weight(s, off) * dep.particle_mass / params.mass_unit;
-            if !(abs(units) < FIXED_LIMIT) {
-                atomicOr(&status[STATUS_OVERFLOW], 1u);
-                continue;
-            }
-            let q = i32(round(units));
-            let old = atomicAdd(&sums[4u * u32(node) + 3u], q);
-            if (q > 0 && old > 2147483647 - q) || (q < 0 && old < -2147483647 - q) {
-                atomicOr(&status[STATUS_OVERFLOW], 1u);
-            }
+            continue;
+        }
+        let units = weight(s, off) * dep.particle_mass / params.mass_unit;
+        if !(abs(units) < FIXED_LIMIT) {
+            atomicOr(&status[STATUS_OVERFLOW], 1u);
+            continue;
+        }
+        let q = i32(round(units));
+        let old = atomicAdd(&sums[word], q);
+        if (q > 0 && old > 2147483647 - q) || (q < 0 && old < -2147483647 - q) {
+            atomicOr(&status[STATUS_OVERFLOW], 1u);
         }
     }
 }
 
 @compute @workgroup_size(64)
+fn deposit(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
+    for (var k = gid.x; k < events.landed; k += groups.x * WORKGROUP) {
+        visit_event(k, false);
+    }
+}
+
+@compute @workgroup_size(64)
 fn fold(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
-    let stride = groups.x * WORKGROUP;
-    for (var k = gid.x; k < events.landed; k += stride) {
-        let x = events.items[k].sim.xyz;
-        if !all(abs(x) < vec3<f32>(3.0e38)) {
-            continue;
-        }
-        let s = stencil(x, params.inv_dx);
-        for (var o = 0u; o < 27u; o++) {
-            let node = stencil_node(s, vec3<u32>(o / 9u, (o / 3u) % 3u, o % 3u));
-            if node < 0 {
-                continue;
-            }
-            let q = atomicExchange(&sums[4u * u32(node) + 3u], 0);
-            if q != 0 {
-                static_mass[u32(node)] += f32(q) * params.mass_unit;
-            }
-        }
+    for (var k = gid.x; k < events.landed; k += groups.x * WORKGROUP) {
+        visit_event(k, true);
     }
 }

@@ -311,3 +311,18 @@ fn the_look_kernel_writes_the_cpu_look() {
 fn size_trace(c: &[f32; 6]) -> f32 {
     c[0] + c[3] + c[5]
 }
+
+/// A deposit that leaves the fixed-point range is reported as an overflow, not wrapped: a
+/// term too large for an `i32`, and sums that wrap past 2³¹.
+#[test]
+fn an_accumulation_overflow_is_reported_not_wrapped() {
+    let Some(ctx) = crate::sim::gpu::tests::context() else { return };
+    for (count, mass_factor) in [(1, 1e4f32), (3000, 400.0)] {
+        let mut sim = state(10);
+        sim.use_gpu(ctx.clone()).expect("gpu");
+        let mut gpu = sim.gpu.take().expect("resident");
+        let at = vec![Vec3::new(0.5, 0.5, 0.5); count];
+        let err = gpu.deposit_at(&at, mass_factor * sim.particle_mass).expect_err("an overflow");
+        assert!(matches!(err, crate::sim::gpu::GpuError::Overflow { .. }), "{count} × {mass_factor}: {err}");
+    }
+}
