@@ -10,10 +10,12 @@
 //! | accumulation | `shaders/weather_deposit.wgsl` | `MpmSolver::add_static_mass_at` |
 //! | compaction | `shaders/mpm_compact*.wgsl` | `MpmSolver::remove_inactive` |
 //!
-//! What crosses the bus per frame: the batch plan (80 bytes), the largest signal speed and
-//! the status words (the CPU chooses the substeps, as the design asks; 16 bytes
-//! each), the freeze events (64 bytes per collided particle) and, when the caller wants a
-//! trajectory record, the live particles' positions, velocities and ids (36 bytes each).
+//! What crosses the bus per frame: the batch plan (a 192-byte uniform) and three 16-byte
+//! reads — the largest signal speed (the CPU chooses the substeps, as the design
+//! asks), the status words, the events' counts — then the freeze events (64 bytes per
+//! collided particle) and, when the caller wants a trajectory record, the live particles'
+//! positions, velocities and ids (36 bytes each;
+//! [`super::WeatherSimulation::set_reads_moving`] turns that off).
 //! Nothing is uploaded per particle. The rain wetness grid is deposited on the CPU from the
 //! events (it is a small dense grid, written into the trajectory every few frames).
 //!
