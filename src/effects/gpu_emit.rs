@@ -151,10 +151,9 @@ impl GpuEmitter {
             usage: wgpu::BufferUsages::UNIFORM,
         });
         let (b, st) = (buffers, &buffers.state);
-        let grid_info = b.mesh.as_ref().map(|m| m.grid.info_uniform());
-        let (info, values) = match (&b.mesh, &grid_info) {
-            (Some(m), Some(info)) => (info, m.grid.values()),
-            _ => (&self.no_grid_info, &self.no_grid_values),
+        let (info, values) = match &b.mesh {
+            Some(m) => (m.grid.info_uniform(), m.grid.values()),
+            None => (&self.no_grid_info, &self.no_grid_values),
         };
         let bind_group =
             self.kernel.bind(&self.ctx, &[&uniform, st.x, st.v, st.c, st.f, st.tau, st.flags, b.ids, info, values]);

@@ -262,7 +262,7 @@ impl ResidentGpu {
         let placeholder = sized("no distance grid", 16);
         let no_info = uniform("no distance grid info", bytemuck::bytes_of(&NoGridInfo { words: [0; 8] }));
         let (info, values) = match &kept.distance {
-            Some(d) => (d.info_uniform(), d.values().clone()),
+            Some(d) => (d.info_uniform().clone(), d.values().clone()),
             None => (no_info, placeholder),
         };
         let b = solver.buffers();

@@ -34,6 +34,8 @@ struct GridInfo {
 pub struct GpuDistanceGrid {
     ctx: Arc<GpuContext>,
     info: GridInfo,
+    /// `info` as a uniform, for the kernels that bind the grid.
+    info_buffer: wgpu::Buffer,
     values: wgpu::Buffer,
     kernel: ComputeKernel,
 }
@@ -56,7 +58,12 @@ impl GpuDistanceGrid {
             ComputeKernel::new(&ctx, "distance_grid", &format!("{SAMPLE_SHADER}\n{KERNEL_SHADER}"), "sample", &slots)?;
         let info =
             GridInfo { origin: grid.origin.to_array(), spacing: grid.spacing, dims: grid.dims.to_array(), count: 0 };
-        Ok(Self { ctx, info, values, kernel })
+        let info_buffer = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("distance grid info"),
+            contents: bytemuck::bytes_of(&info),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        Ok(Self { ctx, info, info_buffer, values, kernel })
     }
 
     /// The grid's values (bound by the kernels that read the mesh).
@@ -65,12 +72,8 @@ impl GpuDistanceGrid {
     }
 
     /// A uniform holding the grid's `GridInfo` (`distance_sample.wgsl`).
-    pub(crate) fn info_uniform(&self) -> wgpu::Buffer {
-        self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("distance grid info"),
-            contents: bytemuck::bytes_of(&self.info),
-            usage: wgpu::BufferUsages::UNIFORM,
-        })
+    pub(crate) fn info_uniform(&self) -> &wgpu::Buffer {
+        &self.info_buffer
     }
 
     /// `(φ, ∇φ)` at each point, `None` outside the grid: [`DistanceGrid::sample`] on the GPU.
