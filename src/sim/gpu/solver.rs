@@ -249,11 +249,6 @@ impl GpuSolver {
         self.read(&self.static_mass, (self.nodes() * 4) as u64)
     }
 
-    /// Records commands with `record` and submits them.
-    pub fn submit_commands(&self, record: impl FnOnce(&mut wgpu::CommandEncoder)) {
-        self.submit(record);
-    }
-
     /// The adapter this solver runs on.
     pub fn adapter(&self) -> &str {
         &self.ctx.adapter
