@@ -1,9 +1,9 @@
 //! The moving weather's Gaussians written on the GPU, in the layout the splat projection reads
 //! (`splat::packed::GpuGaussian`, SH degree 0), straight from the resident particles
-//! (prefixed with `splitmix.wgsl` and `scene_frame.wgsl`). CPU twin: `effects::look::FrameParticles::splat` for
-//! `WeatherSource::Active` and `WeatherSource::Clone`, then the packing of
-//! `plugin::render::gpu_cloud` (covariance Σ = (R S)(R S)ᵀ, sigmoid of the opacity logit, the
-//! drawable flag of the view-independent culls).
+//! (prefixed with `splitmix.wgsl`, `scene_frame.wgsl` and `splat_pack.wgsl`, whose packing
+//! it shares with `weather_collided.wgsl`). CPU twin: `effects::look::FrameParticles::splat`
+//! for `WeatherSource::Active` and `WeatherSource::Clone`, then the packing of
+//! `plugin::render::gpu_cloud`.
 //!
 //! Per particle (id, box position x, velocity v), at frame t of `frame_dt` seconds:
 //! - traits from its stream `key ^ (id << 32 | 0xFFFFFFFF)`, draws 0–6 (`particle_traits`):
@@ -19,11 +19,6 @@
 
 const TAU: f32 = 6.28318530718;
 const TRAITS_STREAM: u32 = 0xFFFFFFFFu;
-// `splat::packed::ALPHA_THRESHOLD`, `splat::cloud::ZERO_QUAT_NORM2`, `LOGIT_CLAMP`, `SH_C0`.
-const ALPHA_THRESHOLD: f32 = 0.003921569;
-const MIN_QUAT_NORM2: f32 = 1e-12;
-const OPACITY_CLAMP: f32 = 1e-6;
-const SH_C0: f32 = 0.28209479177387814;
 
 struct LookParams {
     // Scene ↔ box (`scene_frame.wgsl`, prefixed).
@@ -55,12 +50,6 @@ struct LookParams {
     pad2: u32,
 }
 
-struct Gaussian {
-    position_opacity: vec4<f32>,
-    cov_a: vec4<f32>,
-    cov_b: vec4<f32>,
-}
-
 @group(0) @binding(0) var<uniform> lp: LookParams;
 @group(0) @binding(1) var<storage, read> xs: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> vs: array<vec4<f32>>;
@@ -69,15 +58,6 @@ struct Gaussian {
 @group(0) @binding(5) var<storage, read_write> gaussians: array<Gaussian>;
 @group(0) @binding(6) var<storage, read_write> sh: array<f32>;
 
-
-/// CPU twin: `effects::volume::smoothstep` (NaN: 0).
-fn smoothstep01(u: f32) -> f32 {
-    if u != u {
-        return 0.0;
-    }
-    let t = clamp(u, 0.0, 1.0);
-    return t * t * (3.0 - 2.0 * t);
-}
 
 fn covered(cx: f32, cz: f32) -> f32 {
     let r = f32(lp.footprint_resolution);
@@ -115,65 +95,18 @@ fn fade(p: vec3<f32>) -> f32 {
         bare = 1.0 - coverage(p.x, p.z);
     }
     let ground = 1.0 - bare * (1.0 - smoothstep01((p.y - lp.region_max.w) / width));
-    let side = smoothstep01(min(min(p.x - lo.x, hi.x - p.x), min(p.z - lo.z, hi.z - p.z)) / width);
-    return side * top * ground;
+    return side_fade(p, lo, hi, width) * top * ground;
 }
 
 fn quat_axis_angle(axis: vec3<f32>, angle: f32) -> vec4<f32> {
     return vec4<f32>(axis * sin(0.5 * angle), cos(0.5 * angle));
 }
 
-/// CPU twin: glam's `Quat::from_rotation_arc(Vec3::Y, to)` for a unit `to`.
-fn arc_from_y(to: vec3<f32>) -> vec4<f32> {
-    let d = to.y;
-    if d > 1.0 - 2.0 * 1.1920929e-7 {
-        return vec4<f32>(0.0, 0.0, 0.0, 1.0);
-    }
-    if d < -1.0 + 2.0 * 1.1920929e-7 {
-        // π about Y's `any_orthonormal_vector`, −z.
-        return vec4<f32>(0.0, 0.0, -1.0, 0.0);
-    }
-    let c = cross(vec3<f32>(0.0, 1.0, 0.0), to);
-    return normalize(vec4<f32>(c, 1.0 + d));
-}
-
-fn rotation_matrix(q: vec4<f32>) -> mat3x3<f32> {
-    let x = q.x;
-    let y = q.y;
-    let z = q.z;
-    let w = q.w;
-    return mat3x3<f32>(
-        vec3<f32>(1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)),
-        vec3<f32>(2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)),
-        vec3<f32>(2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)),
-    );
-}
-
-fn finite(x: f32) -> bool {
-    return x == x && abs(x) <= 3.4028235e38;
-}
-
-/// Writes slot `k`: the packed Gaussian at `p` with rotation `q`, scale `s` and opacity `a`.
-fn write(k: u32, p: vec3<f32>, q_in: vec4<f32>, s: vec3<f32>, a: f32) {
-    let n2 = dot(q_in, q_in);
-    let q = q_in / sqrt(max(n2, 1e-30));
-    let l = rotation_matrix(q) * mat3x3<f32>(vec3<f32>(s.x, 0.0, 0.0), vec3<f32>(0.0, s.y, 0.0), vec3<f32>(0.0, 0.0, s.z));
-    let c = l * transpose(l);
-    let opacity = clamp(a, OPACITY_CLAMP, 1.0 - OPACITY_CLAMP);
-    let ok = finite(p.x) && finite(p.y) && finite(p.z) && finite(s.x) && finite(s.y) && finite(s.z)
-        && s.x > 0.0 && s.y > 0.0 && s.z > 0.0 && finite(n2) && n2 >= MIN_QUAT_NORM2 && opacity >= ALPHA_THRESHOLD;
-    var g: Gaussian;
-    if ok {
-        g.position_opacity = vec4<f32>(p, opacity);
-        g.cov_a = vec4<f32>(c[0].x, c[1].x, c[2].x, c[1].y);
-        g.cov_b = vec4<f32>(c[2].y, c[2].z, 1.0, 0.0);
-    } else {
-        g.position_opacity = vec4<f32>(p, 0.0);
-        g.cov_a = vec4<f32>(0.0);
-        g.cov_b = vec4<f32>(0.0);
-    }
-    gaussians[k] = g;
-    let dc = (lp.color.xyz - vec3<f32>(0.5)) / SH_C0;
+/// Writes slot `k`: the packed Gaussian at `p` with rotation `q`, scale `s` and opacity `a`,
+/// in the active colour.
+fn write(k: u32, p: vec3<f32>, q: vec4<f32>, s: vec3<f32>, a: f32) {
+    gaussians[k] = pack_gaussian(p, q, s, a);
+    let dc = sh_dc_of(lp.color.xyz);
     sh[3u * k] = dc.x;
     sh[3u * k + 1u] = dc.y;
     sh[3u * k + 2u] = dc.z;
@@ -210,7 +143,8 @@ fn look(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         if lp.streak > 0.0 && finite(speed) && speed > 0.0 {
             let travel = lp.streak * lp.frame_dt * speed;
             s.y = sqrt(s.y * s.y + travel * travel / 12.0);
-            qa = arc_from_y(v / speed);
+            // π about Y's `any_orthonormal_vector`, −z, when falling straight down.
+            qa = rotation_arc(vec3<f32>(0.0, 1.0, 0.0), vec3<f32>(0.0, 0.0, -1.0), v / speed);
         }
         write(i, p, qa, s, lp.color.w * opacity * lp.ramp * f);
         for (var k = 0u; k < lp.clones; k++) {

@@ -100,6 +100,8 @@ pub struct FrameComposer {
     active: Vec<ActiveParticle>,
     /// Collided Gaussians so far (visible ones), in the order their freezes arrived.
     collided: Vec<WeatherSplat>,
+    /// Whether pushes add collided Gaussians ([`Self::set_keeps_collided`]).
+    keeps_collided: bool,
     surfaces: Surfaces,
 }
 
@@ -113,7 +115,7 @@ impl FrameComposer {
     pub fn new(look: Look, surface_bounds: Option<Aabb>) -> Self {
         let bounds = surface_bounds.unwrap_or_else(|| scene_box(&look.frame));
         let surfaces = Surfaces::new(&look, bounds);
-        Self { look, frame: 0, active: Vec::new(), collided: Vec::new(), surfaces }
+        Self { look, frame: 0, active: Vec::new(), collided: Vec::new(), keeps_collided: true, surfaces }
     }
 
     /// A composer for a trajectory file: its preset, frame, volume and seed. `mesh_bounds` are
@@ -148,7 +150,7 @@ impl FrameComposer {
         let preset = &self.look.preset;
         let collided = &preset.appearance.collided;
         let offset = collided.surface_offset;
-        let visible = preset.collision.accumulate && collided.opacity > 0.0;
+        let visible = self.keeps_collided && preset.collision.accumulate && collided.opacity > 0.0;
         for e in record.freezes.iter().filter(|e| e.position.is_finite() && e.normal.is_finite()) {
             if visible {
                 let g = collided_gaussian(preset, e.position, e.normal);
@@ -180,6 +182,13 @@ impl FrameComposer {
                 }
             }
         }
+    }
+
+    /// Whether pushed freezes add collided Gaussians (the default). An app that draws them
+    /// elsewhere — the GPU weather writes them on the GPU — turns it off; the surface grids
+    /// still follow every landing.
+    pub fn set_keeps_collided(&mut self, keeps: bool) {
+        self.keeps_collided = keeps;
     }
 
     /// Frame of the last pushed record (0 before the first).

@@ -34,6 +34,8 @@ mod budget;
 #[cfg(feature = "gpu")]
 mod gpu;
 #[cfg(feature = "gpu")]
+mod gpu_collided;
+#[cfg(feature = "gpu")]
 mod gpu_look;
 #[cfg(all(test, feature = "gpu"))]
 mod gpu_tests;
@@ -208,6 +210,13 @@ pub struct WeatherSimulation {
     /// Whether a GPU frame reads the moving particles back into its record.
     #[cfg(feature = "gpu")]
     reads_moving: bool,
+    /// The collided Gaussians written on the GPU, from the frame after
+    /// [`draw_collided_on_gpu`](Self::draw_collided_on_gpu).
+    #[cfg(feature = "gpu")]
+    gpu_collided: Option<gpu_collided::GpuCollided>,
+    /// Whether GPU frames write their collided Gaussians ([`Self::draw_collided_on_gpu`]).
+    #[cfg(feature = "gpu")]
+    draws_collided: bool,
 }
 
 impl WeatherSimulation {
@@ -266,6 +275,10 @@ impl WeatherSimulation {
             gpu_look: None,
             #[cfg(feature = "gpu")]
             reads_moving: true,
+            #[cfg(feature = "gpu")]
+            gpu_collided: None,
+            #[cfg(feature = "gpu")]
+            draws_collided: false,
         })
     }
 
@@ -288,6 +301,7 @@ impl WeatherSimulation {
         };
         self.gpu = Some(gpu::ResidentGpu::new(context, &self.solver, &self.prev, &setup, capacity)?);
         self.gpu_look = None;
+        self.gpu_collided = None;
         Ok(())
     }
 
@@ -337,6 +351,7 @@ impl WeatherSimulation {
             gpu.emit(plan)?;
         }
         let frame = gpu.step(self.preset.frame_dt)?;
+        self.append_collided_on_gpu(&gpu, &frame.freezes)?;
         let mut freezes = Vec::with_capacity(frame.freezes.len());
         for e in &frame.freezes {
             if let Some(w) = &mut self.wetness {

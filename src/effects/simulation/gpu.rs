@@ -9,6 +9,8 @@
 //! | freeze rule, snapping, drops | `shaders/weather_freeze.wgsl` | `freeze_and_snap`, `snap` |
 //! | accumulation | `shaders/weather_deposit.wgsl` | `MpmSolver::add_static_mass_at` |
 //! | compaction | `shaders/mpm_compact*.wgsl` | `MpmSolver::remove_inactive` |
+//! | the moving weather's Gaussians | `shaders/weather_look.wgsl` (`super::gpu_look`) | `FrameParticles::splat` |
+//! | the collided weather's Gaussians | `shaders/weather_collided.wgsl` (`super::gpu_collided`) | `FrameComposer::push` |
 //!
 //! What crosses the bus per frame: the batch plan (a 192-byte uniform) and three 16-byte
 //! reads — the largest signal speed (the CPU chooses the substeps, as the design
@@ -104,6 +106,8 @@ struct NoGridInfo {
 pub(super) struct GpuFreeze {
     /// The particle's id.
     pub id: u32,
+    /// The event's index in the events buffer (this frame's order of appending).
+    pub slot: u32,
     /// Snapped position, scene space.
     pub position: Vec3,
     /// Unit surface normal, scene space.
@@ -452,8 +456,10 @@ impl ResidentGpu {
         let v3 = |w: &[u32]| Vec3::new(f32::from_bits(w[0]), f32::from_bits(w[1]), f32::from_bits(w[2]));
         let mut freezes: Vec<GpuFreeze> = raw
             .iter()
-            .map(|e| GpuFreeze {
+            .enumerate()
+            .map(|(slot, e)| GpuFreeze {
                 id: e[3],
+                slot: slot as u32,
                 position: v3(&e[0..3]),
                 sim: v3(&e[4..7]),
                 normal: v3(&e[8..11]),
@@ -522,6 +528,12 @@ impl ResidentGpu {
     /// Particles the buffers hold room for.
     pub fn capacity(&self) -> usize {
         self.solver.capacity()
+    }
+
+    /// The freeze events of the last frame (`weather_event.wgsl`'s layout after a 16-byte
+    /// header), which the collided look kernel (`super::gpu_collided`) reads.
+    pub fn events(&self) -> &wgpu::Buffer {
+        &self.events
     }
 
     /// The buffers the look kernel reads.

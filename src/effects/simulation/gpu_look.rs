@@ -21,6 +21,8 @@ use crate::sim::gpu::{GpuContext, GpuError};
 use crate::splat::packed::GpuGaussian;
 
 pub(super) const LOOK: &str = include_str!("../../../shaders/weather_look.wgsl");
+/// The packing of one Gaussian, shared with the collided look (`shaders/splat_pack.wgsl`).
+pub(super) const PACK: &str = include_str!("../../../shaders/splat_pack.wgsl");
 const WORKGROUP: usize = 64;
 const MAX_GROUPS: usize = 65_535;
 
@@ -92,7 +94,7 @@ impl GpuLook {
             contents: bytemuck::bytes_of(&LookUniform::zeroed()),
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         });
-        let source = format!("{SPLITMIX_SHADER}\n{SCENE_FRAME_SHADER}\n{LOOK}");
+        let source = format!("{SPLITMIX_SHADER}\n{SCENE_FRAME_SHADER}\n{PACK}\n{LOOK}");
         use Slot::{Read, Uniform, Write};
         let slots_kinds = [Uniform, Read, Read, Read, Read, Write, Write];
         let kernel = ComputeKernel::new(&ctx, "weather_look", &source, "look", &slots_kinds)?;

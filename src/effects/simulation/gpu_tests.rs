@@ -15,7 +15,12 @@ use crate::rng::SplitMix64;
 /// surface under it) and a footprint covering 60 % of the box; `n` particles placed at random,
 /// each with a previous position that either settled (|Δy| below the threshold) or fell.
 fn state(n: usize) -> WeatherSimulation {
-    let mut preset = builtin_preset("snowfall").expect("preset");
+    state_of("snowfall", n)
+}
+
+/// [`state`] for the built-in preset `name`.
+fn state_of(name: &str, n: usize) -> WeatherSimulation {
+    let mut preset = builtin_preset(name).expect("preset");
     preset.grid_resolution = 32;
     let rotation = Quat::from_rotation_y(0.5);
     let frame =
@@ -184,12 +189,14 @@ fn the_freeze_shader_uses_the_rust_constants() {
 fn the_look_shader_uses_the_rust_constants() {
     use crate::splat::cloud::{LOGIT_CLAMP, ZERO_QUAT_NORM2};
     use crate::wgsl_consts::wgsl_constant;
-    let c = |name: &str| wgsl_constant(gpu_look::LOOK, name).map(|v| v[0] as f32);
+    let c = |name: &str| wgsl_constant(gpu_look::PACK, name).map(|v| v[0] as f32);
+    assert_eq!(c("F32_EPSILON"), Some(f32::EPSILON));
     assert_eq!(c("ALPHA_THRESHOLD"), Some(crate::splat::packed::ALPHA_THRESHOLD));
     assert_eq!(c("MIN_QUAT_NORM2"), Some(ZERO_QUAT_NORM2));
     assert_eq!(c("OPACITY_CLAMP"), Some(LOGIT_CLAMP));
     assert_eq!(c("SH_C0"), Some(crate::splat::SH_C0));
-    assert_eq!(c("TAU"), Some(std::f32::consts::TAU));
+    let tau = wgsl_constant(gpu_look::LOOK, "TAU").map(|v| v[0] as f32);
+    assert_eq!(tau, Some(std::f32::consts::TAU));
 }
 
 /// The look kernel writes, slot for slot, the Gaussians the CPU's `Look` gives the same
@@ -305,6 +312,113 @@ fn the_look_kernel_writes_the_cpu_look() {
         }
         eprintln!("{name}: {len} slots, {drawn} drawn");
         assert!(drawn > 100, "{name}: only {drawn} drawable");
+    }
+}
+
+/// The collided look kernel writes, slot for slot, the collided Gaussians the CPU composer
+/// makes of the same freeze events (slot `base + j` for event j of the events buffer), packed
+/// as the plugin packs them — snow as it lands, sand flattened along the surface normal, both
+/// faded at the side walls; the buffers keep their slots when they grow, and dropping the
+/// oldest `k` leaves the rest in order at the front and returns the dropped particles' box
+/// positions.
+#[test]
+fn the_collided_kernel_writes_the_cpu_collided_look() {
+    use crate::effects::compose::FrameComposer;
+    use crate::effects::look::Look;
+    use crate::effects::trajectory::FrameRecord;
+    use crate::splat::packed::GpuGaussian;
+    let Some(ctx) = crate::sim::gpu::tests::context() else { return };
+    for name in ["snowfall", "sandstorm"] {
+        let mut sim = state_of(name, 7_000);
+        sim.preset.appearance.edge_fade = 0.05;
+        sim.use_gpu(ctx.clone()).expect("gpu");
+        let mut gpu = sim.gpu.take().expect("resident");
+        let frame = gpu.end_frame(0).expect("gpu frame");
+        let n = frame.freezes.len();
+        // At least two appends fit the first 4,096 slots, the last grows them.
+        assert!((300..2048).contains(&n), "{name}: {n} collided");
+        let copies = 4096 / n + 1;
+        let mut collided = gpu_collided::GpuCollided::new(ctx.clone(), &sim.preset, &sim.volume).expect("kernel");
+        for _ in 0..copies {
+            collided.append(&gpu, &frame.freezes).expect("append");
+        }
+        assert_eq!(collided.len(), copies * n);
+        let read = |c: &gpu_collided::GpuCollided| {
+            let s = c.splats();
+            let g: Vec<GpuGaussian> = ctx.read_buffer(s.gaussians, (s.len * 48) as u64).expect("read");
+            let sh: Vec<[f32; 3]> = ctx.read_buffer(s.sh, (s.len * 12) as u64).expect("read");
+            (g, sh)
+        };
+        let (got, sh) = read(&collided);
+
+        let look = Look::new(&sim.preset, sim.frame, sim.volume.clone(), 1);
+        let mut composer = FrameComposer::new(look, sim.mesh.as_ref().map(CollisionMesh::bounds));
+        let freezes: Vec<FreezeEvent> = frame
+            .freezes
+            .iter()
+            .map(|e| FreezeEvent { id: e.id, position: e.position, normal: e.normal, frame: 0 })
+            .collect();
+        composer.push(&FrameRecord { freezes, ..FrameRecord::default() });
+        assert_eq!(composer.collided_count(), n, "{name}: the CPU draws every event");
+        let (mut faded, mut tilted) = (0, 0);
+        for (i, e) in frame.freezes.iter().enumerate() {
+            let want = composer.collided()[i];
+            let cloud = crate::effects::look::encode_splats([want], 1);
+            let o = crate::splat::sigmoid(cloud.opacity_logits[0]);
+            let c = cloud.covariance(0);
+            let cw = [c.x_axis.x, c.y_axis.x, c.z_axis.x, c.y_axis.y, c.z_axis.y, c.z_axis.z];
+            let size = cw[0].max(cw[3]).max(cw[5]);
+            faded += usize::from(want.opacity < 0.999 * sim.preset.appearance.collided.opacity);
+            tilted += usize::from(want.rotation.angle_between(Quat::IDENTITY) > 0.1);
+            for copy in 0..copies {
+                let slot = copy * n + e.slot as usize;
+                let g = &got[slot];
+                let drawable = crate::splat::packed::is_drawable(&cloud, 0);
+                assert_eq!(g.cov_b[2] == 1.0, drawable, "{name} slot {slot}: drawable");
+                assert_eq!(Vec3::from_array(g.position), want.position, "{name} slot {slot}: position");
+                if !drawable {
+                    continue;
+                }
+                assert!((g.opacity - o).abs() <= 1e-5, "{name} slot {slot}: opacity {} vs {o}", g.opacity);
+                let cg = [g.cov_a[0], g.cov_a[1], g.cov_a[2], g.cov_a[3], g.cov_b[0], g.cov_b[1]];
+                for (a, b) in cg.iter().zip(cw) {
+                    assert!((a - b).abs() <= 1e-4 * size, "{name} slot {slot}: covariance {cg:?} vs {cw:?}");
+                }
+                assert!((Vec3::from_array(sh[slot]) - cloud.sh_dc[0]).abs().max_element() <= 1e-6, "{name}: colour");
+            }
+        }
+        eprintln!("{name}: {n} events, {faded} faded at the walls, {tilted} turned off the identity");
+        assert!(faded > 0, "{name}: some events lie in the side fade");
+        if sim.preset.collision.flatten {
+            assert!(tilted * 4 > n, "{name}: turned onto the normals ({tilted} of {n})");
+        } else {
+            assert_eq!(tilted, 0, "{name}: not flattened");
+        }
+
+        let k = n + n / 2;
+        let before: Vec<[f32; 4]> =
+            got.iter().map(|g| [g.position[0], g.position[1], g.position[2], g.opacity]).collect();
+        let dropped = collided.drop_oldest(k).expect("drop");
+        assert_eq!(dropped.len(), k);
+        let mut at = vec![Vec3::ZERO; n];
+        frame.freezes.iter().for_each(|e| at[e.slot as usize] = e.sim);
+        assert!(dropped.iter().enumerate().all(|(i, &p)| p == at[i % n]), "{name}: the oldest slots' positions");
+        let (rest, rest_sh) = read(&collided);
+        assert_eq!(rest.len(), copies * n - k);
+        for (j, g) in rest.iter().enumerate() {
+            assert_eq!(
+                [g.position[0], g.position[1], g.position[2], g.opacity],
+                before[k + j],
+                "{name}: slot {j} kept"
+            );
+            assert_eq!(rest_sh[j], sh[k + j]);
+        }
+        // A second drop copies back into the first pair.
+        collided.drop_oldest(n / 2).expect("drop");
+        let (rest2, _) = read(&collided);
+        assert_eq!(rest2.len(), copies * n - k - n / 2);
+        assert_eq!(rest2.first().map(|g| g.position), rest.get(n / 2).map(|g| g.position));
+        sim.gpu = Some(gpu);
     }
 }
 

@@ -1,0 +1,240 @@
+//! The collided weather drawn on the GPU (`shaders/weather_collided.wgsl`): every frame's
+//! freeze events become Gaussians appended to buffers that hold all the run's collided
+//! Gaussians, in the projection kernel's layout ([`GpuGaussian`] and SH degree 0), so a
+//! settled snow cover of a million flakes is neither uploaded nor read back per frame. The
+//! CPU twin is the collided Gaussian of [`FrameComposer::push`](crate::effects::compose::FrameComposer::push),
+//! then the plugin's packing.
+//!
+//! Slots follow the events buffer's order (threads append events in no fixed order); the
+//! host keeps each slot's box position, in the same order, so endless mode's recycling
+//! ([`GpuCollided::drop_oldest`]) knows where the dropped particles' static mass lies. A drop
+//! copies the surviving slots to the front of a second pair of buffers and swaps the pairs
+//! (a buffer cannot be copied onto itself where the ranges overlap); recycling drops an
+//! eighth of the budget at once (`RECYCLE_SLACK_DIVISOR`), so this copy is rare. The buffers
+//! double when a frame's events do not fit, keeping their slots (a GPU-side copy).
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use bytemuck::{Pod, Zeroable};
+use glam::Vec3;
+use wgpu::util::DeviceExt;
+
+use super::gpu::{GpuFreeze, ResidentGpu};
+use super::gpu_look::{GpuWeatherSplats, PACK};
+use crate::effects::preset::EffectPreset;
+use crate::effects::volume::WeatherVolume;
+use crate::sim::gpu::pipeline::{ComputeKernel, Slot, storage_buffer};
+use crate::sim::gpu::{GpuContext, GpuError};
+use crate::splat::packed::GpuGaussian;
+
+pub(super) const COLLIDED: &str = include_str!("../../../shaders/weather_collided.wgsl");
+const EVENT: &str = include_str!("../../../shaders/weather_event.wgsl");
+const WORKGROUP: usize = 64;
+const MAX_GROUPS: usize = 65_535;
+/// Slots of the first buffers (they double from here).
+const MIN_SLOTS: usize = 4096;
+/// Bytes of one slot's SH (three DC floats).
+const SH_BYTES: u64 = 12;
+const GAUSSIAN_BYTES: u64 = std::mem::size_of::<GpuGaussian>() as u64;
+
+/// `CollidedParams` of the WGSL.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct CollidedUniform {
+    region_min: [f32; 4],
+    region_max: [f32; 4],
+    scale: [f32; 4],
+    color: [f32; 4],
+    base: u32,
+    count: u32,
+    flatten: u32,
+    pad: u32,
+}
+
+/// One pair of slot buffers.
+struct Slots {
+    gaussians: wgpu::Buffer,
+    sh: wgpu::Buffer,
+}
+
+impl Slots {
+    fn new(ctx: &GpuContext, slots: usize) -> Result<Self, GpuError> {
+        let bytes = slots as u64 * GAUSSIAN_BYTES;
+        let limit = ctx.device.limits().max_storage_buffer_binding_size;
+        if bytes > limit {
+            return Err(GpuError::TooLarge { what: "collided weather Gaussians", bytes, limit });
+        }
+        Ok(Self {
+            gaussians: storage_buffer(&ctx.device, "collided weather gaussians", bytes),
+            sh: storage_buffer(&ctx.device, "collided weather sh", slots as u64 * SH_BYTES),
+        })
+    }
+
+    /// Records a copy of slots `from..from + n` of `self` to slots `0..n` of `to`.
+    fn copy_to(&self, encoder: &mut wgpu::CommandEncoder, to: &Slots, from: usize, n: usize) {
+        if n == 0 {
+            return;
+        }
+        let (from, n) = (from as u64, n as u64);
+        encoder.copy_buffer_to_buffer(&self.gaussians, from * GAUSSIAN_BYTES, &to.gaussians, 0, n * GAUSSIAN_BYTES);
+        encoder.copy_buffer_to_buffer(&self.sh, from * SH_BYTES, &to.sh, 0, n * SH_BYTES);
+    }
+}
+
+/// The collided Gaussians of a run on the GPU (see the module notes).
+pub(super) struct GpuCollided {
+    ctx: Arc<GpuContext>,
+    kernel: ComputeKernel,
+    uniform: wgpu::Buffer,
+    /// Every collided Gaussian so far, oldest first.
+    front: Slots,
+    /// The other pair (made on the first drop), as large as `front`.
+    back: Option<Slots>,
+    slots: usize,
+    /// Box position of each slot's particle, slot order.
+    at: VecDeque<Vec3>,
+    params: CollidedUniform,
+}
+
+impl GpuCollided {
+    /// The kernel and empty buffers for `preset`'s collided look in `volume`.
+    pub fn new(ctx: Arc<GpuContext>, preset: &EffectPreset, volume: &WeatherVolume) -> Result<Self, GpuError> {
+        let c = &preset.appearance.collided;
+        let anisotropy = if preset.collision.flatten { c.anisotropy } else { 1.0 };
+        let params = CollidedUniform {
+            region_min: volume.region.min.extend(preset.appearance.edge_fade).to_array(),
+            region_max: volume.region.max.extend(0.0).to_array(),
+            scale: c.scale.extend(anisotropy).to_array(),
+            color: c.color.extend(c.opacity).to_array(),
+            base: 0,
+            count: 0,
+            flatten: u32::from(preset.collision.flatten),
+            pad: 0,
+        };
+        let uniform = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("collided weather"),
+            contents: bytemuck::bytes_of(&params),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        });
+        let source = format!("{EVENT}\n{PACK}\n{COLLIDED}");
+        use Slot::{Read, Uniform, Write};
+        let kernel = ComputeKernel::new(&ctx, "weather_collided", &source, "collided", &[Uniform, Read, Write, Write])?;
+        let front = Slots::new(&ctx, MIN_SLOTS)?;
+        Ok(Self { ctx, kernel, uniform, front, back: None, slots: MIN_SLOTS, at: VecDeque::new(), params })
+    }
+
+    /// Collided Gaussians held.
+    pub fn len(&self) -> usize {
+        self.at.len()
+    }
+
+    /// Appends the Gaussians of the frame's freeze events, still in `resident`'s events
+    /// buffer (`freezes` are those events as read back, which give each slot's box position).
+    pub fn append(&mut self, resident: &ResidentGpu, freezes: &[GpuFreeze]) -> Result<(), GpuError> {
+        let n = freezes.len();
+        if n == 0 {
+            return Ok(());
+        }
+        let base = self.len();
+        let needed = base.checked_add(n).ok_or(GpuError::Step("collided slots overflow".into()))?;
+        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+        if needed > self.slots {
+            let slots = needed.next_power_of_two();
+            let grown = Slots::new(&self.ctx, slots)?;
+            self.front.copy_to(&mut encoder, &grown, 0, base);
+            self.front = grown;
+            self.back = None;
+            self.slots = slots;
+        }
+        self.params.base = u32::try_from(base).map_err(|_| GpuError::Step("collided slots overflow".into()))?;
+        self.params.count = n as u32;
+        self.ctx.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&self.params));
+        let bind =
+            self.kernel.bind(&self.ctx, &[&self.uniform, resident.events(), &self.front.gaussians, &self.front.sh]);
+        self.kernel.dispatch(&mut encoder, &bind, n.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32);
+        self.ctx.queue.submit([encoder.finish()]);
+        let mut at = vec![Vec3::NAN; n];
+        for f in freezes {
+            if let Some(slot) = at.get_mut(f.slot as usize) {
+                *slot = f.sim;
+            }
+        }
+        if at.iter().any(|p| p.x.is_nan()) {
+            return Err(GpuError::ReadBack(format!("the {n} freeze events do not name every slot once")));
+        }
+        self.at.extend(at);
+        Ok(())
+    }
+
+    /// Drops the `n` oldest collided Gaussians and returns their particles' box positions.
+    pub fn drop_oldest(&mut self, n: usize) -> Result<Vec<Vec3>, GpuError> {
+        let n = n.min(self.len());
+        if n == 0 {
+            return Ok(Vec::new());
+        }
+        let dropped: Vec<Vec3> = self.at.drain(..n).collect();
+        let back = match self.back.take() {
+            Some(b) => b,
+            None => Slots::new(&self.ctx, self.slots)?,
+        };
+        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+        self.front.copy_to(&mut encoder, &back, n, self.len());
+        self.ctx.queue.submit([encoder.finish()]);
+        self.back = Some(std::mem::replace(&mut self.front, back));
+        Ok(dropped)
+    }
+
+    /// The buffers and the slots they hold.
+    pub fn splats(&self) -> GpuWeatherSplats<'_> {
+        GpuWeatherSplats { gaussians: &self.front.gaussians, sh: &self.front.sh, len: self.len() }
+    }
+}
+
+impl super::WeatherSimulation {
+    /// From the next frame on, each GPU frame also writes its collided Gaussians into buffers
+    /// on the GPU that keep every collided Gaussian of the run ([`Self::collided_on_gpu`];
+    /// the module notes): an app that draws them from there needs no CPU copy of the settled
+    /// weather. Only for effects that draw their collided particles
+    /// ([`Self::accumulates_mass`]); returns whether it took effect.
+    pub fn draw_collided_on_gpu(&mut self) -> bool {
+        self.draws_collided = self.gpu.is_some() && self.accumulates_mass();
+        self.draws_collided
+    }
+
+    /// The collided Gaussians on the GPU (after [`Self::draw_collided_on_gpu`]), oldest
+    /// first; `None` before the first frame that wrote them.
+    pub fn collided_on_gpu(&self) -> Option<GpuWeatherSplats<'_>> {
+        self.gpu_collided.as_ref().map(GpuCollided::splats)
+    }
+
+    /// Collided Gaussians held on the GPU.
+    pub fn collided_on_gpu_len(&self) -> usize {
+        self.gpu_collided.as_ref().map_or(0, GpuCollided::len)
+    }
+
+    /// Drops the `n` oldest collided Gaussians on the GPU and takes their particles' static
+    /// mass back out of the grid, at the box positions where the deposit kernel added it
+    /// (the GPU twin of [`Self::release_collided`]). Returns the mass removed, kg.
+    pub fn recycle_collided_on_gpu(&mut self, n: usize) -> Result<f32, super::SimulationError> {
+        let (Some(collided), Some(gpu)) = (self.gpu_collided.as_mut(), self.gpu.as_mut()) else { return Ok(0.0) };
+        let at = collided.drop_oldest(n)?;
+        Ok(gpu.release(&at)?)
+    }
+
+    /// The collided look of a GPU frame's `freezes` (when on), still in `gpu`'s events buffer.
+    pub(super) fn append_collided_on_gpu(
+        &mut self,
+        gpu: &ResidentGpu,
+        freezes: &[GpuFreeze],
+    ) -> Result<(), super::SimulationError> {
+        if !self.draws_collided {
+            return Ok(());
+        }
+        let collided = match &mut self.gpu_collided {
+            Some(c) => c,
+            None => self.gpu_collided.insert(GpuCollided::new(gpu.context().clone(), &self.preset, &self.volume)?),
+        };
+        Ok(collided.append(gpu, freezes)?)
+    }
+}
