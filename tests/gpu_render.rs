@@ -474,11 +474,13 @@ fn the_gpu_weather_backend_runs_on_bevys_render_device_and_draws_in_place() {
     gpu.app.update();
     let world = gpu.app.world_mut();
     let mut residents = world.query::<(Entity, &GpuResidentSplats, &DynamicSplats)>();
-    let (child, count, collided) =
+    let (child, count, cpu_cloud) =
         residents.iter(world).map(|(e, r, d)| (e, r.count, d.cloud.len())).next().expect("a resident child");
     let s = stats(&gpu.app);
     assert_eq!(count as usize, s.live, "one slot per moving flake (snow has no clones)");
-    assert_eq!(s.particles_drawn, collided + s.live, "{s:?}");
+    assert_eq!(cpu_cloud, 0, "nothing drawn from the CPU");
+    assert_eq!(s.particles_drawn, s.collided + s.live, "{s:?}");
+    let collided = s.collided;
     let camera = Transform::from_xyz(0.5, 0.45, 2.2).looking_at(Vec3::new(0.5, 0.45, 0.5), Vec3::Y);
     gpu.app.world_mut().entity_mut(gpu.camera).insert(camera);
     let with = coverage(&gpu.frame());
@@ -486,4 +488,97 @@ fn the_gpu_weather_backend_runs_on_bevys_render_device_and_draws_in_place() {
     let without = coverage(&gpu.frame());
     eprintln!("coverage with the resident splats {with:.4}, without {without:.4} ({count} slots, {collided} collided)");
     assert!(with > 0.002 && with > 2.0 * without + 1e-4, "the falling snow comes from the resident buffers");
+}
+
+/// On Bevy's render device the collided snow is drawn in place too: each frame's collided
+/// Gaussians are appended on the GPU to the resident splats of the `WeatherCollided` child
+/// (one slot per collided flake drawn), the particles child's `DynamicSplats` stay empty and
+/// untouched (no Gaussian is uploaded per frame), and endless mode recycles the oldest
+/// collided snow on the GPU so the drawn count keeps within the budget every frame; the
+/// settled snow shows in the image.
+#[test]
+fn the_gpu_weather_draws_the_collided_snow_in_place_within_the_endless_budget() {
+    use bevy_splat_weather::plugin::{EndlessSettings, GpuResidentSplats, WeatherCollided, WeatherParticles};
+    let Some(mut gpu) = gpu(false) else { return };
+    gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(4)));
+    let mut preset = bevy_splat_weather::effects::builtin_preset("snowfall").expect("snowfall");
+    preset.grid_resolution = 32;
+    preset.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(150);
+    // A band just above the ground, so the snow lands within a few dozen frames.
+    preset.emitter.region.min = Vec3::new(0.25, 0.12, 0.25);
+    preset.emitter.region.max = Vec3::new(0.75, 0.16, 0.75);
+    preset.appearance.active.warmup_frames = 0;
+    preset.appearance.edge_fade = 0.0;
+    let budget = 1_200;
+    let handle = gpu.app.world_mut().resource_mut::<Assets<WeatherPreset>>().add(WeatherPreset(preset));
+    let effect = gpu
+        .app
+        .world_mut()
+        .spawn(WeatherEffect {
+            seed: 4,
+            backend: WeatherBackend::Gpu,
+            endless: Some(EndlessSettings { particle_budget: budget }),
+            ..WeatherEffect::new(handle)
+        })
+        .id();
+    let stats = |app: &App| app.world().get::<WeatherStats>(effect).expect("stats").clone();
+    let resident = |app: &mut App, collided: bool| -> Option<u32> {
+        let world = app.world_mut();
+        let mut q = world.query::<(&GpuResidentSplats, Has<WeatherCollided>, Has<WeatherParticles>)>();
+        q.iter(world).find(|(_, c, p)| *c == collided && *p != collided).map(|(r, ..)| r.count)
+    };
+    let (mut last, mut max_drawn, mut ticks) = (0, 0, None);
+    for _ in 0..4_000 {
+        gpu.app.update();
+        let s = stats(&gpu.app);
+        if !s.backend.starts_with("GPU") && s.running {
+            assert!(!common::in_ci(), "CI=true but the GPU backend fell back: {}", s.backend);
+            eprintln!("skipping: {}", s.backend);
+            return;
+        }
+        if s.frame == last {
+            continue;
+        }
+        last = s.frame;
+        assert!(s.last_error.is_none(), "{s:?}");
+        assert!(s.particles_drawn <= budget, "frame {}: {} drawn, budget {budget}", s.frame, s.particles_drawn);
+        max_drawn = max_drawn.max(s.particles_drawn);
+        assert_eq!(resident(&mut gpu.app, false).unwrap_or(0) as usize, s.live, "frame {}: moving slots", s.frame);
+        assert_eq!(resident(&mut gpu.app, true).unwrap_or(0) as usize, s.collided, "frame {}: collided slots", s.frame);
+        assert_eq!(s.particles_drawn, s.live + s.collided, "frame {}", s.frame);
+        let world = gpu.app.world_mut();
+        let mut q = world.query_filtered::<Ref<DynamicSplats>, With<WeatherParticles>>();
+        let splats = q.single(world).expect("one particles child");
+        assert!(splats.cloud.is_empty(), "drawn in place: no CPU cloud");
+        let changed = splats.last_changed();
+        match ticks {
+            None if s.frame > 2 => ticks = Some(changed),
+            Some(t) => assert_eq!(changed, t, "frame {}: the CPU cloud was written again", s.frame),
+            None => {}
+        }
+        if s.recycled > 0 && s.frame >= 150 {
+            break;
+        }
+    }
+    let s = stats(&gpu.app);
+    eprintln!(
+        "{}: {} frames, {} emitted, {} collided, {} recycled, at most {max_drawn} drawn",
+        s.backend, s.frame, s.emitted, s.collided_total, s.recycled
+    );
+    assert!(s.backend.ends_with("drawn in place"), "{}", s.backend);
+    assert!(s.recycled > 0 && s.collided > 0, "the oldest collided snow was recycled, the rest stays: {s:?}");
+    assert!(max_drawn > budget * 3 / 4, "the budget is used: at most {max_drawn}");
+    assert_eq!(s.collided_total, s.recycled + s.collided as u64, "drawn = collided − recycled (none left the box)");
+    // Stop the clock, look down at the ground, and take the collided snow away.
+    gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::ZERO));
+    let camera = Transform::from_xyz(0.5, 0.9, 1.1).looking_at(Vec3::new(0.5, 0.0, 0.5), Vec3::Y);
+    gpu.app.world_mut().entity_mut(gpu.camera).insert(camera);
+    let with = coverage(&gpu.frame());
+    let world = gpu.app.world_mut();
+    let mut q = world.query_filtered::<Entity, With<WeatherCollided>>();
+    let child = q.single(world).expect("one collided child");
+    world.entity_mut(child).insert(Visibility::Hidden);
+    let without = coverage(&gpu.frame());
+    eprintln!("coverage with the collided child {with:.4}, without {without:.4}");
+    assert!(with > without + 0.01, "the settled snow comes from the collided child's resident buffers");
 }

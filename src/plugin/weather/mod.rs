@@ -20,6 +20,15 @@
 //!    entity reports live and collided particles, drawn Gaussians and the simulation's
 //!    milliseconds per step.
 //!
+//! **On the GPU** ([`WeatherBackend`], feature `gpu`): the particles live in the GPU solver's
+//! buffers from frame to frame. On Bevy's render device with the GPU sort, a run without
+//! baked networks is also *drawn in place*: look kernels write the moving weather into the
+//! [`crate::plugin::GpuResidentSplats`] of the [`WeatherParticles`] child every frame, and
+//! append each frame's collided Gaussians to those of a [`WeatherCollided`] child, which keep
+//! the whole settled cover; the children's `DynamicSplats` stay empty, so no Gaussian is
+//! uploaded or read back per frame (the stats end in "drawn in place"). Endless mode then
+//! recycles the oldest collided Gaussians on the GPU, with their static mass.
+//!
 //! **Coordinates**: the scene's Gaussians, the mesh and the weather are in the effect
 //! entity's local space (the scene's own coordinates); children inherit its `Transform`.
 //! Without a scene, the weather falls in a unit box centred on the entity's origin with the
@@ -187,7 +196,8 @@ pub struct WeatherStats {
     pub collided: usize,
     /// Collided particles recycled by endless mode since the last build.
     pub recycled: u64,
-    /// Weather Gaussians in the [`WeatherParticles`] child now.
+    /// Weather Gaussians drawn now: those of the [`WeatherParticles`] child (and of the
+    /// [`WeatherCollided`] child when the weather is drawn on the GPU).
     pub particles_drawn: usize,
     /// Solver substeps of the last frame.
     pub substeps: u32,
@@ -209,6 +219,12 @@ pub const SIM_MS_SMOOTHING: f32 = 0.1;
 /// Marks the child entity whose [`DynamicSplats`] hold an effect's weather Gaussians.
 #[derive(Component, Debug, Clone, Copy, Default)]
 pub struct WeatherParticles;
+
+/// Marks the child entity whose [`crate::plugin::GpuResidentSplats`] draw an effect's collided
+/// weather when it runs and draws on the GPU (the settled snow and sand, written there by a
+/// kernel; [`WeatherParticles`] then holds the moving weather's resident splats).
+#[derive(Component, Debug, Clone, Copy, Default)]
+pub struct WeatherCollided;
 
 /// Marks the child entity that draws an effect's scene (with [`WeatherEffect::draw_scene`]).
 #[derive(Component, Debug, Clone, Copy, Default)]

@@ -58,8 +58,7 @@ pub(super) struct WeatherRun {
     recycled: u64,
     /// The baked networks' inference, after every step (baked effects only).
     playback: Option<BakedPlayback>,
-    /// Whether the moving weather is drawn by the GPU look kernel ([`Self::draw_moving_on_gpu`]).
-    #[cfg(feature = "gpu")]
+    /// Whether the weather is drawn by the GPU look kernels (`draw_on_gpu`, feature `gpu`).
     gpu_draw: bool,
 }
 
@@ -88,7 +87,6 @@ impl WeatherRun {
             collided: VecDeque::new(),
             recycled: 0,
             playback,
-            #[cfg(feature = "gpu")]
             gpu_draw: false,
         })
     }
@@ -103,23 +101,32 @@ impl WeatherRun {
         self.sim.use_gpu(context)
     }
 
-    /// From the next frame on, the moving weather is drawn by the GPU look kernel
-    /// ([`WeatherSimulation::draw_on_gpu`]) and no longer read back: [`Self::weather_gaussians`]
-    /// then holds the collided Gaussians only, and [`Self::gpu_splats`] the moving ones. Only
-    /// for a run on the GPU without baked networks (whose recurrence runs on the CPU and needs
-    /// the positions); returns whether it took effect.
+    /// From the next frame on, the weather is drawn by the GPU look kernels and no longer read
+    /// back: the moving particles by [`WeatherSimulation::draw_on_gpu`] ([`Self::gpu_splats`]),
+    /// the collided ones by [`WeatherSimulation::draw_collided_on_gpu`]
+    /// ([`Self::gpu_collided_splats`]); [`Self::weather_gaussians`] is then empty. Only for a
+    /// run on the GPU without baked networks (whose recurrence runs on the CPU and needs the
+    /// positions); returns whether it took effect.
     #[cfg(feature = "gpu")]
-    pub fn draw_moving_on_gpu(&mut self) -> bool {
+    pub fn draw_on_gpu(&mut self) -> bool {
         if self.playback.is_some() || self.sim.gpu_adapter().is_none() {
             return false;
         }
         self.sim.set_reads_moving(false);
+        if self.sim.draw_collided_on_gpu() {
+            self.composer.set_keeps_collided(false);
+        }
         self.gpu_draw = true;
         true
     }
 
+    /// Whether the weather is drawn on the GPU (`draw_on_gpu`, feature `gpu`).
+    pub fn draws_on_gpu(&self) -> bool {
+        self.gpu_draw
+    }
+
     /// The moving weather's Gaussians of the last frame, written on the GPU (after
-    /// [`Self::draw_moving_on_gpu`]); `None` otherwise.
+    /// [`Self::draw_on_gpu`]); `None` otherwise.
     #[cfg(feature = "gpu")]
     pub fn gpu_splats(&mut self) -> Result<Option<crate::effects::simulation::GpuWeatherSplats<'_>>, SimulationError> {
         if !self.gpu_draw {
@@ -127,6 +134,21 @@ impl WeatherRun {
         }
         let t = self.sim.frame_index().saturating_sub(1);
         self.sim.draw_on_gpu(self.composer.look(), t)
+    }
+
+    /// Every collided Gaussian drawn now, on the GPU (after [`Self::draw_on_gpu`], for effects
+    /// that draw their collided particles); `None` otherwise.
+    #[cfg(feature = "gpu")]
+    pub fn gpu_collided_splats(&self) -> Option<crate::effects::simulation::GpuWeatherSplats<'_>> {
+        if !self.gpu_draw {
+            return None;
+        }
+        self.sim.collided_on_gpu()
+    }
+
+    /// Whether the collided Gaussians live on the GPU (not in the composer).
+    fn collided_on_gpu(&self) -> bool {
+        self.gpu_draw && self.sim.accumulates_mass()
     }
 
     /// Sets the emission intensity (factor on particles per batch) and the wind, scene units
@@ -160,6 +182,10 @@ impl WeatherRun {
 
     /// Collided Gaussians drawn now.
     pub fn collided_drawn(&self) -> usize {
+        #[cfg(feature = "gpu")]
+        if self.collided_on_gpu() {
+            return self.sim.collided_on_gpu_len();
+        }
         self.composer.collided_count()
     }
 
@@ -192,7 +218,7 @@ impl WeatherRun {
             self.make_room(budget)?;
         }
         let outcome = self.sim.step()?;
-        if self.budget.is_some() && self.sim.accumulates_mass() {
+        if self.budget.is_some() && self.sim.accumulates_mass() && !self.collided_on_gpu() {
             // The composer draws exactly the finite events of an accumulating, visible effect.
             let drawn = outcome.record.freezes.iter().filter(|e| e.position.is_finite() && e.normal.is_finite());
             self.collided.extend(drawn);
@@ -214,10 +240,17 @@ impl WeatherRun {
         emitter.max_batch = Some(max_live.saturating_sub(live));
         let batch = if emitter.emits_at(f) { emitter.batch_size() } else { 0 };
         let room = budget.saturating_sub((live + batch) * self.per_active);
-        if self.collided.len() <= room {
+        let collided = self.collided_drawn();
+        if collided <= room {
             return Ok(());
         }
         let keep = room.saturating_sub(budget / RECYCLE_SLACK_DIVISOR);
+        #[cfg(feature = "gpu")]
+        if self.collided_on_gpu() {
+            self.sim.recycle_collided_on_gpu(collided - keep)?;
+            self.recycled += (collided - keep) as u64;
+            return Ok(());
+        }
         let dropped: Vec<FreezeEvent> = self.collided.drain(..self.collided.len() - keep).collect();
         self.sim.release_collided(&dropped)?;
         self.recycled += dropped.len() as u64;

@@ -9,8 +9,8 @@ use bevy::prelude::*;
 
 use super::run::WeatherRun;
 use super::{
-    CollisionMeshAsset, CollisionMeshLoaderError, DEFAULT_BOX_FRAME, SIM_MS_SMOOTHING, WeatherBackend, WeatherEffect,
-    WeatherEffectState, WeatherParticles, WeatherScene, WeatherSettings, WeatherStats,
+    CollisionMeshAsset, CollisionMeshLoaderError, DEFAULT_BOX_FRAME, SIM_MS_SMOOTHING, WeatherBackend, WeatherCollided,
+    WeatherEffect, WeatherEffectState, WeatherParticles, WeatherScene, WeatherSettings, WeatherStats,
 };
 use crate::effects::simulation::{SimulationSetup, WETNESS_SNAPSHOT_INTERVAL, prepare_scene};
 use crate::effects::volume::Footprint;
@@ -98,6 +98,8 @@ pub(super) struct EffectState {
     /// The scene or mesh asset changed: prepare and build again.
     reprepare: bool,
     particles: Option<Entity>,
+    /// The child that draws the collided weather from the GPU (a run drawn on the GPU).
+    collided_child: Option<Entity>,
     scene_child: Option<(Entity, SceneDraw)>,
     /// Stepped (or built) since the last publish.
     fresh: bool,
@@ -197,7 +199,8 @@ pub(super) fn track_changes(
     }
     for entity in removed.read() {
         let Ok(state) = orphans.get(entity) else { continue };
-        let children = state.0.particles.into_iter().chain(state.0.scene_child.map(|(e, _)| e));
+        let s = &state.0;
+        let children = s.particles.into_iter().chain(s.collided_child).chain(s.scene_child.map(|(e, _)| e));
         for child in children {
             if let Ok(mut c) = commands.get_entity(child) {
                 c.try_despawn();
@@ -439,7 +442,7 @@ fn choose_backend(
             Ok((ctx, on)) => run.use_gpu(ctx.clone()).map_err(|e| e.to_string()).map(|()| {
                 // On Bevy's device the look kernel's buffers are the renderer's to bind.
                 let gpu_sort = bevy.settings.as_ref().is_none_or(|s| s.sort == crate::plugin::render::SortMode::Gpu);
-                if *on == ON_BEVY_DEVICE && gpu_sort && run.draw_moving_on_gpu() {
+                if *on == ON_BEVY_DEVICE && gpu_sort && run.draw_on_gpu() {
                     format!("{}, {on}, drawn in place", ctx.adapter)
                 } else {
                     format!("{}, {on}", ctx.adapter)
@@ -554,11 +557,22 @@ pub(super) fn step_effects(
     }
 }
 
-/// The moving weather the GPU drew in place (a run that draws on the GPU), for the
-/// particles child.
+/// Which of a GPU-drawn run's resident clouds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Resident {
+    /// The moving weather, written each frame.
+    Moving,
+    /// Every collided Gaussian so far.
+    Collided,
+}
+
+/// A resident cloud of a run that draws on the GPU, for a child; `None` when it has none.
 #[cfg(feature = "gpu")]
-fn resident_splats(run: &mut WeatherRun) -> Result<Option<GpuResidentSplats>, String> {
-    let splats = run.gpu_splats().map_err(|e| e.to_string())?;
+fn resident_splats(run: &mut WeatherRun, which: Resident) -> Result<Option<GpuResidentSplats>, String> {
+    let splats = match which {
+        Resident::Moving => run.gpu_splats().map_err(|e| e.to_string())?,
+        Resident::Collided => run.gpu_collided_splats(),
+    };
     Ok(splats.map(|s| GpuResidentSplats {
         gaussians: s.gaussians.clone().into(),
         sh: s.sh.clone().into(),
@@ -569,13 +583,19 @@ fn resident_splats(run: &mut WeatherRun) -> Result<Option<GpuResidentSplats>, St
 
 /// Without the GPU solver nothing is drawn in place.
 #[cfg(not(feature = "gpu"))]
-fn resident_splats(_: &mut WeatherRun) -> Result<Option<GpuResidentSplats>, String> {
+fn resident_splats(_: &mut WeatherRun, _: Resident) -> Result<Option<GpuResidentSplats>, String> {
     Ok(None)
 }
 
-/// Puts [`resident_splats`] on the particles child, or takes them off.
-fn publish_resident(commands: &mut Commands, child: Entity, run: &mut WeatherRun, stats: &mut WeatherStats) {
-    let resident = resident_splats(run).unwrap_or_else(|e| {
+/// Puts a [`resident_splats`] cloud on `child`, or takes it off.
+fn publish_resident(
+    commands: &mut Commands,
+    child: Entity,
+    run: &mut WeatherRun,
+    which: Resident,
+    stats: &mut WeatherStats,
+) {
+    let resident = resident_splats(run, which).unwrap_or_else(|e| {
         warn!("weather particles not drawn on the GPU: {e}");
         stats.last_error = Some(format!("GPU drawing: {e}"));
         None
@@ -590,6 +610,27 @@ fn publish_resident(commands: &mut Commands, child: Entity, run: &mut WeatherRun
             c.remove::<GpuResidentSplats>();
         }
     }
+}
+
+/// The collided child of a run drawn on the GPU: spawned when missing, despawned when the
+/// run no longer draws there.
+fn collided_child(commands: &mut Commands, parent: Entity, slot: &mut Option<Entity>, wanted: bool) -> Option<Entity> {
+    if !wanted {
+        if let Some(old) = slot.take()
+            && let Ok(mut c) = commands.get_entity(old)
+        {
+            c.try_despawn();
+        }
+        return None;
+    }
+    if let Some(c) = *slot
+        && commands.get_entity(c).is_ok()
+    {
+        return Some(c);
+    }
+    let c = commands.spawn((Name::new("weather collided"), WeatherCollided, ChildOf(parent))).id();
+    *slot = Some(c);
+    Some(c)
 }
 
 /// Writes the newest Gaussians into the effect's children (and keeps the scene child in
@@ -608,11 +649,15 @@ pub(super) fn publish(
             && state.fresh
         {
             state.fresh = false;
-            let cloud = run.weather_gaussians();
+            let on_gpu = run.draws_on_gpu();
+            // Drawn on the GPU, the children's CPU clouds stay empty (set once, not per frame).
+            let cloud = if on_gpu { GaussianCloud::default() } else { run.weather_gaussians() };
             stats.particles_drawn = cloud.len();
             let child = match state.particles.map(|c| splats.get_mut(c).map(|s| (c, s))) {
                 Some(Ok((c, mut s))) => {
-                    s.cloud = cloud;
+                    if !(on_gpu && s.cloud.is_empty()) {
+                        s.cloud = cloud;
+                    }
                     c
                 }
                 // The child was despawned (or lost its splats): a new one.
@@ -627,7 +672,12 @@ pub(super) fn publish(
                     c
                 }
             };
-            publish_resident(&mut commands, child, run, &mut stats);
+            publish_resident(&mut commands, child, run, Resident::Moving, &mut stats);
+            if let Some(c) =
+                collided_child(&mut commands, entity, &mut state.collided_child, on_gpu && run.collided_drawn() > 0)
+            {
+                publish_resident(&mut commands, c, run, Resident::Collided, &mut stats);
+            }
         }
         let run = state.run.as_ref();
         let handle = effect.scene.as_ref().filter(|_| effect.draw_scene);
