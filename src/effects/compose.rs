@@ -36,15 +36,16 @@
 //! documents and as the simulation applies `surface_offset` to scene-space points.
 
 use glam::{Quat, Vec3};
-use rayon::prelude::*;
 
 use super::collision::collided_gaussian;
 use super::look::{ActiveParticle, FrameParticles, Look, WeatherSplat};
 use super::preset::EffectPreset;
+use super::shading::{SurfaceShading, facing};
 use super::simulation::scene_box;
 use super::surface::{GridParams, SurfaceGrid};
 use super::trajectory::{FrameRecord, TrajectoryHeader};
-use crate::splat::{Aabb, GaussianCloud, SH_C0};
+use crate::splat::packed::shortest_axis;
+use crate::splat::{Aabb, GaussianCloud};
 
 /// Errors of [`FrameComposer::from_header`].
 #[derive(Debug, thiserror::Error)]
@@ -261,6 +262,12 @@ impl FrameComposer {
         self.particles().gaussians()
     }
 
+    /// The grids and constants through which the weather so far changes the scene's colours,
+    /// for a renderer that applies them as it draws (the GPU projection).
+    pub fn shading(&self) -> SurfaceShading {
+        SurfaceShading::of(&self.surfaces, &self.look)
+    }
+
     /// The scene as the weather has changed it so far ([`weather_scene`]; a copy when it has
     /// not).
     pub fn weathered_scene(&self, scene: &GaussianCloud) -> GaussianCloud {
@@ -285,57 +292,11 @@ impl FrameComposer {
 /// scales `log_scale`: `facing(n)` of its shortest axis (see the module notes).
 pub fn cover_facing(look: &Look, rotation: Quat, log_scale: Vec3) -> f32 {
     let Some(c) = look.preset.collision.cover.as_ref() else { return 0.0 };
-    if !(rotation.is_finite() && log_scale.is_finite()) || rotation.length_squared() == 0.0 {
-        return 0.0;
-    }
-    let axis = match (log_scale.x <= log_scale.y, log_scale.x <= log_scale.z, log_scale.y <= log_scale.z) {
-        (true, true, _) => Vec3::X,
-        (false, _, true) => Vec3::Y,
-        _ => Vec3::Z,
-    };
-    let n = rotation.normalize() * axis;
-    ((n.dot(look.frame.up_in_scene()).abs() - c.facing) / (1.0 - c.facing)).clamp(0.0, 1.0)
+    shortest_axis(rotation, log_scale).map_or(0.0, |n| facing(n, look.frame.up_in_scene(), c.facing))
 }
 
 /// `scene` as the weather of `surfaces` has changed it (see the module notes): darkened where
 /// wet, whitened where snow covers upward-facing surfaces. A copy when every grid is empty.
 pub fn weather_scene(scene: &GaussianCloud, surfaces: &Surfaces, look: &Look) -> GaussianCloud {
-    let mut out = scene.clone();
-    if surfaces.is_clear() {
-        return out;
-    }
-    let preset = &look.preset;
-    let darkening = preset.collision.wetness.as_ref().map_or(0.0, |w| w.darkening);
-    let cover = preset.collision.cover.as_ref().map(|c| (c.strength, c.color));
-    // Per Gaussian (f, k): the colour becomes (1 − k)·f·c + k·s.
-    let factors: Vec<(f32, f32)> = (0..scene.len())
-        .into_par_iter()
-        .map(|i| {
-            let p = scene.positions[i];
-            let f = surfaces.wetness.as_ref().map_or(1.0, |g| 1.0 - darkening * g.value_at(p));
-            let k = match (&surfaces.cover, cover) {
-                (Some(g), Some((strength, _))) => {
-                    let v = g.value_at(p);
-                    if v > 0.0 {
-                        strength * v * cover_facing(look, scene.rotations[i], scene.log_scales[i])
-                    } else {
-                        0.0
-                    }
-                }
-                _ => 0.0,
-            };
-            (f, k)
-        })
-        .collect();
-    let snow = cover.map_or(Vec3::ZERO, |c| c.1);
-    let rest = scene.rest_coeffs();
-    let half = Vec3::splat(0.5);
-    for (i, &(f, k)) in factors.iter().enumerate().filter(|(_, fk)| **fk != (1.0, 0.0)) {
-        let keep = (1.0 - k) * f;
-        out.sh_dc[i] = (keep * (half + SH_C0 * scene.sh_dc[i]) + k * snow - half) / SH_C0;
-        if let Some(coeffs) = out.sh_rest.get_mut(i * rest..(i + 1) * rest) {
-            coeffs.iter_mut().for_each(|c| *c *= keep);
-        }
-    }
-    out
+    SurfaceShading::of(surfaces, look).apply(scene)
 }

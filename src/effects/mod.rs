@@ -23,8 +23,9 @@
 //! (RON in and out), [`builtin`] (the embedded presets), [`summary`] (key values for the
 //! CLI), [`error`]. The run: [`emitter`] (and `gpu_emit`, its batches drawn on the GPU, feature
 //! `gpu`), [`simulation`], [`collision`], [`volume`] (where
-//! weather lives and fades), [`surface`] (wetness and snow cover), [`look`] (how particles
-//! are drawn), [`compose`] (frames to Gaussians), [`trajectory`] (`.wtraj`).
+//! weather lives and fades), [`surface`] (wetness and snow cover), [`shading`] (how they
+//! change the scene's colours), [`look`] (how particles are drawn), [`compose`] (frames to
+//! Gaussians), [`trajectory`] (`.wtraj`).
 
 pub mod builtin;
 pub mod collision;
@@ -38,6 +39,7 @@ pub mod gpu_emit;
 pub(crate) mod gpu_frame;
 pub mod look;
 pub mod preset;
+pub mod shading;
 pub mod simulation;
 pub mod summary;
 pub mod surface;
