@@ -12,7 +12,10 @@
 //! 5. conic = Σ2D⁻¹ (cull det ≤ 0);
 //! 6. radius = ⌈3·√λ_max⌉ with INRIA's discriminant floor 0.1; cull if the square misses the image;
 //! 7. colour = SH (degree ≤ min(cloud, view)) at the direction from the camera, in the cloud's
-//!    local frame, + 0.5, clamped at 0.
+//!    local frame, + 0.5; for a cloud with surface shading (a weathered scene) it becomes
+//!    `(1 − k)·f·c + k·s` (CPU twin `effects::shading::SurfaceShading::factors`: wet darkening
+//!    f from the wetness grid, snow cover k from the cover grid and the Gaussian's shortest
+//!    axis, decoded from `cov_b.w`, `splat::packed::decode_axis`); then clamped at 0.
 //!
 //! The quad drawn is at most the 3σ square, smaller for faint splats (see the `extent` comment):
 //! it covers every pixel whose alpha can pass the 1/255 test, so the image is the same.
@@ -32,13 +35,29 @@ struct Cloud {
     count: u32,
     sh_degree: u32,
     _pad: u32,
+    // Surface shading (`plugin::render::view::ShadingParams`): each grid's box minimum and
+    // cell size (xyz; scene = cloud-local space) and, in w, the darkening / the cover
+    // strength / the facing threshold.
+    wet_min: vec4<f32>,
+    wet_cell: vec4<f32>,
+    cover_min: vec4<f32>,
+    cover_cell: vec4<f32>,
+    // The snow colour (xyz) and the up direction (xyz, unit).
+    cover_color: vec4<f32>,
+    up: vec4<f32>,
+    // The wetness grid's resolution (0: none), the cover grid's (0: none), the cover values'
+    // offset in `surfaces`.
+    wet_res: u32,
+    cover_res: u32,
+    cover_offset: u32,
+    _pad2: u32,
 }
 
 struct Gaussian {
     position_opacity: vec4<f32>,
     // xx, xy, xz, yy
     cov_a: vec4<f32>,
-    // yz, zz, drawable, -
+    // yz, zz, drawable, the shortest axis (`encode_axis`)
     cov_b: vec4<f32>,
 }
 
@@ -51,6 +70,9 @@ struct Gaussian {
 @group(1) @binding(0) var<uniform> cloud: Cloud;
 @group(1) @binding(1) var<storage, read> gaussians: array<Gaussian>;
 @group(1) @binding(2) var<storage, read> sh: array<f32>;
+// The wetness grid's values, then the cover grid's (x fastest; one placeholder word when the
+// cloud has no shading).
+@group(1) @binding(3) var<storage, read> surfaces: array<f32>;
 
 const LOW_PASS_VARIANCE: f32 = 0.3;
 const RADIUS_SIGMAS: f32 = 3.0;
@@ -58,6 +80,8 @@ const EIGEN_DISCRIMINANT_FLOOR: f32 = 0.1;
 const CULLED_KEY: u32 = 0xffffffffu;
 const WORKGROUP: u32 = 256u;
 const F32_MAX: f32 = 3.40282347e38;
+// `splat::packed::AXIS_LEVELS`.
+const AXIS_LEVELS: u32 = 4095u;
 
 const SH_C0: f32 = 0.2820948;
 const SH_C1: f32 = 0.48860252;
@@ -73,7 +97,7 @@ fn sh_coeff(first: u32, k: u32) -> vec3<f32> {
     return vec3<f32>(sh[o], sh[o + 1u], sh[o + 2u]);
 }
 
-// `crate::splat::evaluate_sh`: 0.5 + Σ c_k Y_k(d), clamped at 0; d need not be unit length.
+// `crate::splat::evaluate_sh` before its clamp: 0.5 + Σ c_k Y_k(d); d need not be unit length.
 fn evaluate_sh(degree: u32, first: u32, dir_in: vec3<f32>) -> vec3<f32> {
     let len = length(dir_in);
     var d = vec3<f32>(0.0);
@@ -106,7 +130,62 @@ fn evaluate_sh(degree: u32, first: u32, dir_in: vec3<f32>) -> vec3<f32> {
                 + SH_C3[6] * x * (xx - 3.0 * yy) * sh_coeff(first, 15u);
         }
     }
-    return max(c + vec3<f32>(0.5), vec3<f32>(0.0));
+    return c + vec3<f32>(0.5);
+}
+
+// CPU twin: `splat::packed::decode_axis` (octahedral, `AXIS_LEVELS` per coordinate).
+fn decode_axis(code: f32) -> vec3<f32> {
+    let c = u32(code);
+    let top = f32(AXIS_LEVELS - 1u);
+    let e = vec2<f32>(f32(c / AXIS_LEVELS), f32(c % AXIS_LEVELS)) / top * 2.0 - vec2<f32>(1.0);
+    var n = vec3<f32>(e.x, e.y, 1.0 - abs(e.x) - abs(e.y));
+    let t = max(-n.z, 0.0);
+    n.x += select(t, -t, n.x >= 0.0);
+    n.y += select(t, -t, n.y >= 0.0);
+    return normalize(n);
+}
+
+// CPU twin: `effects::surface::SurfaceGrid::value_at` — trilinear between nodes at
+// lo + i·cell, clamped to [0, 1], 0 outside the box; the values from `offset` in `surfaces`.
+fn grid_value(res: u32, offset: u32, lo: vec3<f32>, cell: vec3<f32>, p: vec3<f32>) -> f32 {
+    let g = (p - lo) / cell;
+    let last = f32(res - 1u);
+    if !(is_finite(g.x) && is_finite(g.y) && is_finite(g.z)) || min(g.x, min(g.y, g.z)) < 0.0
+        || max(g.x, max(g.y, g.z)) > last {
+        return 0.0;
+    }
+    let base = max(min(floor(g), vec3<f32>(last - 1.0)), vec3<f32>(0.0));
+    let t = g - base;
+    let b = vec3<u32>(base);
+    var w = 0.0;
+    for (var corner = 0u; corner < 8u; corner++) {
+        let o = vec3<u32>(corner & 1u, (corner >> 1u) & 1u, (corner >> 2u) & 1u);
+        let f = select(vec3<f32>(1.0) - t, t, o == vec3<u32>(1u));
+        let n = b + o;
+        w += f.x * f.y * f.z * surfaces[offset + n.x + res * (n.y + res * n.z)];
+    }
+    return clamp(w, 0.0, 1.0);
+}
+
+// The colour `c` of Gaussian `g` under the cloud's surface shading: `(1 − k)·f·c + k·s`
+// (CPU twin `SurfaceShading::factors`).
+fn shade(c: vec3<f32>, g: Gaussian) -> vec3<f32> {
+    let p = g.position_opacity.xyz;
+    var f = 1.0;
+    if cloud.wet_res > 1u {
+        f = 1.0 - cloud.wet_min.w * grid_value(cloud.wet_res, 0u, cloud.wet_min.xyz, cloud.wet_cell.xyz, p);
+    }
+    var k = 0.0;
+    if cloud.cover_res > 1u {
+        let v = grid_value(cloud.cover_res, cloud.cover_offset, cloud.cover_min.xyz, cloud.cover_cell.xyz, p);
+        if v > 0.0 {
+            let n = decode_axis(g.cov_b.w);
+            let threshold = cloud.cover_cell.w;
+            let facing = clamp((abs(dot(n, cloud.up.xyz)) - threshold) / (1.0 - threshold), 0.0, 1.0);
+            k = cloud.cover_min.w * v * facing;
+        }
+    }
+    return (1.0 - k) * f * c + k * cloud.cover_color.xyz;
 }
 
 @compute @workgroup_size(256)
@@ -187,7 +266,11 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     let dir_world = world - view.camera_center.xyz;
     let l = cloud.local_from_world;
     let dir = mat3x3<f32>(l[0].xyz, l[1].xyz, l[2].xyz) * dir_world;
-    let color = evaluate_sh(degree, i * 3u * per, dir);
+    var color = evaluate_sh(degree, i * 3u * per, dir);
+    if cloud.wet_res > 1u || cloud.cover_res > 1u {
+        color = shade(color, g);
+    }
+    color = max(color, vec3<f32>(0.0));
 
     // Quad half-size: beyond Mahalanobis distance √(2 ln(o / ALPHA_THRESHOLD)) every pixel has
     // α = o·e^power < ALPHA_THRESHOLD and is discarded, and that ellipse fits in the square of

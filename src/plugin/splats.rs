@@ -41,3 +41,12 @@ pub struct GpuResidentSplats {
     /// SH degree of `sh`.
     pub sh_degree: u32,
 }
+
+/// Surface shading of this entity's cloud (its [`SplatCloudInstance`] or [`DynamicSplats`]):
+/// the landed weather's wetness and snow cover, applied by the splat projection to each
+/// Gaussian's colour as it draws ([`crate::effects::shading::SurfaceShading`]), so a
+/// weathered scene is drawn from its asset as loaded. Replace the value to update the grids
+/// (they are uploaded on change; they are small next to the scene). Coordinates are the
+/// entity's local space.
+#[derive(Component, Debug, Clone)]
+pub struct SplatShading(pub crate::effects::shading::SurfaceShading);

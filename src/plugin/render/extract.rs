@@ -6,6 +6,7 @@
 //! changes, shared by every instance). Dynamic clouds are packed here when their component
 //! changed (`Ref::is_changed`, which includes being added) and uploaded in `Render`.
 //! [`GpuResidentSplats`] are already on the GPU: their buffer handles are passed on as they are.
+//! Changed [`SplatShading`] grids are packed here too (`super::shading`).
 
 use bevy::camera::Projection;
 use bevy::math::Affine3A;
@@ -17,7 +18,8 @@ use bevy::render::sync_world::RenderEntity;
 
 use super::SplatRenderSettings;
 use super::gpu_cloud::{GpuCloud, PackedCloud, pack_for_device};
-use crate::plugin::{DynamicSplats, GpuResidentSplats, SplatCloud, SplatCloudInstance};
+use super::shading::{PackedShading, pack_component};
+use crate::plugin::{DynamicSplats, GpuResidentSplats, SplatCloud, SplatCloudInstance, SplatShading};
 
 /// Where an instance's Gaussians live on the GPU.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -37,6 +39,8 @@ pub struct ExtractedInstance {
     pub source: CloudSource,
     /// The entity's `GlobalTransform`: cloud-local → world.
     pub world_from_local: Affine3A,
+    /// The main-world entity whose [`SplatShading`] shades it, if any.
+    pub shading: Option<Entity>,
 }
 
 /// Everything the render world needs from the main world this frame.
@@ -49,6 +53,10 @@ pub struct ExtractedSplats {
     pub dynamic_uploads: Vec<(Entity, PackedCloud)>,
     /// Every entity that has [`DynamicSplats`] (visible or not); GPU copies of others are freed.
     pub dynamic_live: HashSet<Entity>,
+    /// Surface shadings whose component changed, packed for upload.
+    pub shading_uploads: Vec<(Entity, PackedShading)>,
+    /// Every entity that has [`SplatShading`]; GPU copies of others are freed.
+    pub shading_live: HashSet<Entity>,
     /// The GPU-resident clouds of this frame, by main-world entity.
     pub resident: HashMap<Entity, GpuCloud>,
     /// The renderer settings.
@@ -58,13 +66,14 @@ pub struct ExtractedSplats {
 }
 
 /// Copies this frame's splat state into the render world.
-#[expect(clippy::type_complexity, reason = "a Bevy system's queries")]
+#[expect(clippy::type_complexity, clippy::too_many_arguments, reason = "a Bevy system's queries")]
 pub fn extract_splats(
     mut out: ResMut<ExtractedSplats>,
     device: Res<RenderDevice>,
     settings: Extract<Option<Res<SplatRenderSettings>>>,
     instances: Extract<Query<(Entity, &SplatCloudInstance, &GlobalTransform, &InheritedVisibility)>>,
     dynamics: Extract<Query<(Entity, Ref<DynamicSplats>, &GlobalTransform, &InheritedVisibility)>>,
+    shadings: Extract<Query<(Entity, Ref<SplatShading>)>>,
     residents: Extract<Query<(Entity, &GpuResidentSplats, &GlobalTransform, &InheritedVisibility)>>,
     cameras: Extract<Query<(RenderEntity, &Projection)>>,
 ) {
@@ -75,12 +84,24 @@ pub fn extract_splats(
     out.dynamic_live.clear();
     out.resident.clear();
     out.camera_far.clear();
+    out.shading_uploads.clear();
+    out.shading_live.clear();
+    for (entity, shading) in &shadings {
+        if shading.is_changed()
+            && let Some(packed) = pack_component(entity, &shading)
+        {
+            out.shading_uploads.push((entity, packed));
+        }
+        out.shading_live.insert(entity);
+    }
+    let shaded = |e: Entity| out.shading_live.contains(&e).then_some(e);
 
     let mut visible: Vec<(Entity, ExtractedInstance)> = Vec::new();
     for (entity, instance, transform, visibility) in &instances {
         if visibility.get() {
             let source = CloudSource::Asset(instance.0.id());
-            visible.push((entity, ExtractedInstance { source, world_from_local: transform.affine() }));
+            let shading = shaded(entity);
+            visible.push((entity, ExtractedInstance { source, world_from_local: transform.affine(), shading }));
         }
     }
     for (entity, splats, transform, visibility) in &dynamics {
@@ -90,7 +111,8 @@ pub fn extract_splats(
         }
         if visibility.get() {
             let source = CloudSource::Dynamic(entity);
-            visible.push((entity, ExtractedInstance { source, world_from_local: transform.affine() }));
+            let shading = shaded(entity);
+            visible.push((entity, ExtractedInstance { source, world_from_local: transform.affine(), shading }));
         }
     }
     for (entity, splats, transform, visibility) in &residents {
@@ -104,7 +126,8 @@ pub fn extract_splats(
             };
             out.resident.insert(entity, gpu);
             let source = CloudSource::Resident(entity);
-            visible.push((entity, ExtractedInstance { source, world_from_local: transform.affine() }));
+            let shading = shaded(entity);
+            visible.push((entity, ExtractedInstance { source, world_from_local: transform.affine(), shading }));
         }
     }
     visible.sort_by_key(|(entity, _)| *entity);

@@ -6,7 +6,9 @@
 //! opacity sigmoid(logit), and the local-space covariance Σ = R S Sᵀ Rᵀ (R = rotation of q/|q|,
 //! S = diag(exp s)) as its six distinct entries. The view-independent culls of
 //! [`crate::render::project_gaussian`] step 1 (non-finite parameters, zero quaternion, opacity
-//! below 1/255) are decided here, once, and stored as a `drawable` flag. SH coefficients go to a
+//! below 1/255) are decided here, once, and stored as a `drawable` flag; the shortest axis
+//! (what surface shading's snow cover reads as the normal) goes in the last word, as
+//! [`crate::splat::packed::encode_axis`] writes it. SH coefficients go to a
 //! second buffer, `3·(deg + 1)²` floats per Gaussian (DC first, then the rest in basis order,
 //! each as r, g, b).
 //!
@@ -28,6 +30,7 @@ use crate::splat::sh::sh_coeffs;
 use crate::splat::{GaussianCloud, sigmoid};
 
 pub use crate::splat::packed::{GpuGaussian, is_drawable};
+use crate::splat::packed::{encode_axis, shortest_axis};
 
 /// A cloud converted to the GPU layout, still on the CPU.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -63,7 +66,8 @@ pub fn pack_cloud(cloud: &GaussianCloud, max_sh_degree: u8) -> PackedCloud {
             g.position = cloud.positions[i].to_array();
             g.opacity = sigmoid(cloud.opacity_logits[i]);
             g.cov_a = [c.x_axis.x, c.y_axis.x, c.z_axis.x, c.y_axis.y];
-            g.cov_b = [c.z_axis.y, c.z_axis.z, 1.0, 0.0];
+            let axis = shortest_axis(cloud.rotations[i], cloud.log_scales[i]).unwrap_or(Vec3::Z);
+            g.cov_b = [c.z_axis.y, c.z_axis.z, 1.0, encode_axis(axis)];
         }
         gaussians.push(g);
         sh.extend_from_slice(&cloud.sh_dc[i].to_array());

@@ -8,6 +8,7 @@
 //! |---|---|---|
 //! | extract | `extract` | visible clouds + transforms; changed `DynamicSplats` packed for upload |
 //! | upload | `gpu_cloud` | centre, activated opacity, local covariance Σ = R S Sᵀ Rᵀ, SH ≤ degree 3 |
+//! | upload | `shading` | changed [`SplatShading`](crate::plugin::SplatShading) grids (wetness, snow cover) |
 //! | prepare | `view` | clouds laid end to end; our pinhole camera from Bevy's view ([`camera_from_view_matrices`]) |
 //! | project | `shaders/splat_project.wgsl` | EWA projection, the twin of [`crate::render::project_gaussian`] |
 //! | sort | `radix`, `shaders/splat_radix_sort.wgsl` | (depth key, index) radix sort, or rayon on the CPU ([`SortMode`]) |
@@ -45,6 +46,7 @@ mod gpu_cloud;
 mod pass;
 mod pipelines;
 mod radix;
+mod shading;
 mod view;
 
 use bevy::core_pipeline::core_3d::main_transparent_pass_3d;
@@ -105,13 +107,20 @@ impl Plugin for SplatRenderPlugin {
         render_app
             .init_resource::<extract::ExtractedSplats>()
             .init_resource::<view::DynamicSplatBuffers>()
+            .init_resource::<shading::ShadingBuffers>()
             .init_resource::<view::SplatFrame>()
             .init_resource::<view::SplatViews>()
             .init_gpu_resource::<pipelines::SplatPipelines>()
+            .init_gpu_resource::<shading::NoShading>()
             .add_systems(ExtractSchedule, extract::extract_splats)
             .add_systems(
                 Render,
-                (view::upload_dynamic_splats, view::prepare_splat_frame, view::prepare_splat_views)
+                (
+                    view::upload_dynamic_splats,
+                    shading::upload_shading,
+                    view::prepare_splat_frame,
+                    view::prepare_splat_views,
+                )
                     .chain()
                     .in_set(RenderSystems::PrepareResources),
             )
@@ -135,6 +144,7 @@ mod tests {
         };
         assert_eq!(one(PROJECT, "CULLED_KEY"), f64::from(CULLED_KEY));
         assert_eq!(one(PROJECT, "WORKGROUP"), f64::from(PROJECT_WORKGROUP));
+        assert_eq!(one(PROJECT, "AXIS_LEVELS"), f64::from(crate::splat::packed::AXIS_LEVELS));
         assert_eq!(one(sort, "BLOCK"), f64::from(RADIX_BLOCK));
         assert_eq!(one(sort, "DIGITS"), f64::from(1u32 << RADIX_BITS_PER_PASS));
         assert_eq!(one(sort, "DIGIT_MASK"), f64::from((1u32 << RADIX_BITS_PER_PASS) - 1));

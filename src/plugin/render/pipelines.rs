@@ -37,7 +37,7 @@ const DRAW_SHADER: &str =
 pub struct SplatPipelines {
     /// Projection group 0: view uniform, splats, sort keys, sort values.
     pub project_view_layout: BindGroupLayout,
-    /// Projection group 1: cloud uniform, Gaussians, SH.
+    /// Projection group 1: cloud uniform, Gaussians, SH, surface-shading grids.
     pub project_cloud_layout: BindGroupLayout,
     /// The projection kernel.
     pub project: ComputePipeline,
@@ -81,6 +81,7 @@ impl SplatPipelines {
                 ShaderStages::COMPUTE,
                 (
                     uniform_buffer_sized(false, uniform::<CloudParams>()),
+                    storage_buffer_read_only_sized(false, None),
                     storage_buffer_read_only_sized(false, None),
                     storage_buffer_read_only_sized(false, None),
                 ),

@@ -26,6 +26,7 @@ use super::extract::{CloudSource, ExtractedSplats};
 use super::gpu_cloud::{GpuCloud, GpuSplatCloud};
 use super::pipelines::SplatPipelines;
 use super::radix::{RadixSortBuffers, UNIFORM_STRIDE};
+use super::shading::{NoShading, ShadingBuffers, ShadingParams};
 use super::{SortMode, SplatRenderSettings};
 use crate::render::ProjectionView;
 use crate::scene::camera::DEFAULT_FAR;
@@ -60,6 +61,7 @@ pub struct CloudParams {
     count: u32,
     sh_degree: u32,
     _pad: u32,
+    shading: ShadingParams,
 }
 
 /// One cloud of this frame's concatenation.
@@ -71,6 +73,8 @@ pub struct FrameCloud {
     pub base: u32,
     /// Cloud-local → world.
     pub world_from_local: Affine3A,
+    /// Its surface shading's grids and uniform block, if it has one.
+    pub shading: Option<(Buffer, ShadingParams)>,
 }
 
 /// GPU copies of the dynamic clouds, by main-world entity.
@@ -146,10 +150,13 @@ pub fn upload_dynamic_splats(
 }
 
 /// Lays the visible clouds end to end and writes their uniform blocks.
+#[expect(clippy::too_many_arguments, reason = "a Bevy system's resources")]
 pub fn prepare_splat_frame(
     extracted: Res<ExtractedSplats>,
     assets: Res<RenderAssets<GpuSplatCloud>>,
     dynamic: Res<DynamicSplatBuffers>,
+    shadings: Res<ShadingBuffers>,
+    no_shading: Option<Res<NoShading>>,
     pipelines: Option<Res<SplatPipelines>>,
     mut frame: ResMut<SplatFrame>,
     device: Res<RenderDevice>,
@@ -158,7 +165,7 @@ pub fn prepare_splat_frame(
     frame.clouds.clear();
     frame.cloud_bind_groups.clear();
     frame.total = 0;
-    let Some(pipelines) = pipelines else { return };
+    let (Some(pipelines), Some(no_shading)) = (pipelines, no_shading) else { return };
     let mut total = 0u32;
     for instance in &extracted.instances {
         let gpu = match instance.source {
@@ -178,7 +185,9 @@ pub fn prepare_splat_frame(
             warn_once!("more than 2³² visible Gaussians: the rest are not drawn");
             break;
         };
-        frame.clouds.push(FrameCloud { gpu: gpu.clone(), base: total, world_from_local: instance.world_from_local });
+        let shading = instance.shading.and_then(|e| shadings.0.get(&e)).cloned();
+        let world_from_local = instance.world_from_local;
+        frame.clouds.push(FrameCloud { gpu: gpu.clone(), base: total, world_from_local, shading });
         total = next;
     }
     frame.total = total;
@@ -206,6 +215,7 @@ pub fn prepare_splat_frame(
             count: cloud.gpu.count,
             sh_degree: cloud.gpu.sh_degree,
             _pad: 0,
+            shading: cloud.shading.as_ref().map(|(_, p)| *p).unwrap_or_default(),
         };
         let at = k * UNIFORM_STRIDE as usize;
         bytes[at..at + size_of::<CloudParams>()].copy_from_slice(bytemuck::bytes_of(&params));
@@ -229,6 +239,7 @@ pub fn prepare_splat_frame(
                     binding,
                     cloud.gpu.gaussians.as_entire_binding(),
                     cloud.gpu.sh.as_entire_binding(),
+                    cloud.shading.as_ref().map_or(&no_shading.0, |(b, _)| b).as_entire_binding(),
                 )),
             )
         })
@@ -416,9 +427,10 @@ mod tests {
 
     #[test]
     fn view_params_match_the_shader_layout() {
-        // WGSL: mat4 (64) + 7 × vec4 (112) + 4 × u32 (16); the cloud block: 2 × mat4 + 4 × u32.
+        // WGSL: mat4 (64) + 7 × vec4 (112) + 4 × u32 (16); the cloud block: 2 × mat4 + 4 × u32,
+        // then the shading block.
         assert_eq!(size_of::<ViewParams>(), 192);
-        assert_eq!(size_of::<CloudParams>(), 144);
+        assert_eq!(size_of::<CloudParams>(), 144 + size_of::<ShadingParams>());
         assert!(size_of::<CloudParams>() as u64 <= UNIFORM_STRIDE);
     }
 

@@ -1,0 +1,140 @@
+//! Surface shading on the GPU: a cloud entity with [`SplatShading`] (the weathered scene of a
+//! wetting or snowing effect) has its wetness and cover grids uploaded when the component
+//! changes, and the projection kernel darkens and whitens each Gaussian's colour as it
+//! evaluates it (`shaders/splat_project.wgsl`, step 7; CPU twin
+//! [`crate::effects::shading::SurfaceShading`]). Neither the scene's Gaussians nor a copy of
+//! them is re-packed: a grid of `r³` floats (r = the preset's grid resolution) replaces an
+//! upload of the whole capture.
+
+use bevy::platform::collections::HashMap;
+use bevy::prelude::*;
+use bevy::render::render_resource::{Buffer, BufferDescriptor, BufferUsages};
+use bevy::render::renderer::{RenderDevice, RenderQueue};
+use bytemuck::{Pod, Zeroable};
+
+use super::extract::ExtractedSplats;
+use crate::effects::shading::SurfaceShading;
+use crate::effects::surface::SurfaceGrid;
+use crate::plugin::SplatShading;
+
+/// The shading part of the projection's `Cloud` uniform (`wet_min` … `_pad2` in the WGSL);
+/// all zero for a cloud without shading.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable)]
+pub struct ShadingParams {
+    wet_min: [f32; 4],
+    wet_cell: [f32; 4],
+    cover_min: [f32; 4],
+    cover_cell: [f32; 4],
+    cover_color: [f32; 4],
+    up: [f32; 4],
+    wet_res: u32,
+    cover_res: u32,
+    cover_offset: u32,
+    _pad: u32,
+}
+
+/// A [`SplatShading`] converted for the GPU, still on the CPU.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PackedShading {
+    /// The uniform's shading block.
+    pub params: ShadingParams,
+    /// The wetness grid's values, then the cover grid's.
+    pub values: Vec<f32>,
+}
+
+/// Packs `shading`; an error names what does not fit (more than 2³² values).
+pub fn pack_shading(shading: &SurfaceShading) -> Result<PackedShading, String> {
+    let mut values = Vec::new();
+    let mut grid = |g: &Option<SurfaceGrid>| -> Result<([f32; 3], [f32; 3], u32, u32), String> {
+        let Some(g) = g else { return Ok(([0.0; 3], [0.0; 3], 0, 0)) };
+        let n = (g.resolution as usize).checked_pow(3).filter(|&n| n == g.values.len());
+        let Some(n) = n else {
+            return Err(format!("a {}³ surface grid with {} values", g.resolution, g.values.len()));
+        };
+        let offset = u32::try_from(values.len()).map_err(|_| "surface grids over 2³² values".to_owned())?;
+        values.reserve(n);
+        values.extend_from_slice(&g.values);
+        Ok((g.bounds.min.to_array(), g.cell_size().to_array(), g.resolution, offset))
+    };
+    let (wet_min, wet_cell, wet_res, _) = grid(&shading.wetness)?;
+    let (cover_min, cover_cell, cover_res, cover_offset) = grid(&shading.cover)?;
+    let with = |v: [f32; 3], w: f32| [v[0], v[1], v[2], w];
+    let params = ShadingParams {
+        wet_min: with(wet_min, shading.darkening),
+        wet_cell: with(wet_cell, 0.0),
+        cover_min: with(cover_min, shading.cover_strength),
+        cover_cell: with(cover_cell, shading.cover_facing),
+        cover_color: shading.cover_color.extend(0.0).to_array(),
+        up: shading.up.extend(0.0).to_array(),
+        wet_res,
+        cover_res,
+        cover_offset,
+        _pad: 0,
+    };
+    if values.is_empty() {
+        values.push(0.0);
+    }
+    Ok(PackedShading { params, values })
+}
+
+/// The GPU copies of the shaded clouds' grids, by main-world entity.
+#[derive(Resource, Default)]
+pub struct ShadingBuffers(pub HashMap<Entity, (Buffer, ShadingParams)>);
+
+/// A one-word buffer bound where a cloud has no shading (the binding may not be empty).
+#[derive(Resource)]
+pub struct NoShading(pub Buffer);
+
+impl FromWorld for NoShading {
+    fn from_world(world: &mut World) -> Self {
+        let device = world.resource::<RenderDevice>();
+        Self(device.create_buffer(&BufferDescriptor {
+            label: Some("splat_no_shading"),
+            size: 16,
+            usage: BufferUsages::STORAGE,
+            mapped_at_creation: false,
+        }))
+    }
+}
+
+/// Uploads the grids of changed [`SplatShading`] and frees those of removed ones.
+pub fn upload_shading(
+    mut extracted: ResMut<ExtractedSplats>,
+    mut buffers: ResMut<ShadingBuffers>,
+    device: Res<RenderDevice>,
+    queue: Res<RenderQueue>,
+) {
+    let live = &extracted.shading_live;
+    buffers.0.retain(|entity, _| live.contains(entity));
+    for (entity, packed) in std::mem::take(&mut extracted.shading_uploads) {
+        let bytes: &[u8] = bytemuck::cast_slice(&packed.values);
+        let reuse = buffers.0.get(&entity).map(|(b, _)| b.clone()).filter(|b| b.size() == bytes.len() as u64);
+        let buffer = reuse.unwrap_or_else(|| {
+            device.create_buffer(&BufferDescriptor {
+                label: Some("splat_shading"),
+                size: bytes.len() as u64,
+                usage: BufferUsages::STORAGE | BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        });
+        queue.write_buffer(&buffer, 0, bytes);
+        buffers.0.insert(entity, (buffer, packed.params));
+    }
+}
+
+/// The packed shading of `shading`, or `None` with a warning naming `entity`.
+pub fn pack_component(entity: Entity, shading: &SplatShading) -> Option<PackedShading> {
+    pack_shading(&shading.0).map_err(|why| warn!("surface shading of {entity} not uploaded: {why}")).ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shading_params_match_the_shader_layout() {
+        // WGSL: 6 × vec4 + 4 × u32 after the cloud block's 2 × mat4 + 4 × u32.
+        assert_eq!(size_of::<ShadingParams>(), 112);
+    }
+}
