@@ -546,3 +546,44 @@ fn a_preset_or_mesh_that_fails_to_load_leaves_the_scene_drawn_and_says_why() {
         assert_eq!(scene_instances(&mut app, e), 1, "{file}: the scene is still drawn");
     }
 }
+
+/// Rain darkens the scene without re-uploading it: the scene child keeps drawing the scene
+/// asset itself (`SplatCloudInstance`, no `DynamicSplats` copy) and carries the effect's
+/// `SplatShading`, refreshed every `SCENE_REFRESH_FRAMES` frames, whose wetness grid follows
+/// the landed drops — applied on the CPU it darkens the scene where the rain fell.
+#[test]
+fn rain_shades_the_scene_asset_instead_of_copying_it() {
+    use bevy_splat_weather::plugin::{SCENE_REFRESH_FRAMES, SplatShading};
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut preset = builtin_preset("rainfall").expect("rainfall");
+    preset.grid_resolution = 32;
+    preset.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(200);
+    preset.emitter.region.min = Vec3::new(0.1, 0.30, 0.1);
+    preset.emitter.region.max = Vec3::new(0.9, 0.35, 0.9);
+    std::fs::write(dir.path().join("rain.weather.ron"), preset.to_ron_string()).expect("write");
+    let mut app = app(dir.path());
+    let (cloud, mesh) = block_scene();
+    let handle: Handle<WeatherPreset> = app.world().resource::<AssetServer>().load("rain.weather.ron");
+    let effect = spawn_on(&mut app, &cloud, &mesh, 5, WeatherEffect { draw_scene: true, ..WeatherEffect::new(handle) });
+    let frames = 6 * SCENE_REFRESH_FRAMES;
+    run_until(&mut app, "the rain to land", |app| stats(app, effect).frame >= frames);
+    let s = stats(&app, effect);
+    assert!(s.collided_total > 100 && s.last_error.is_none(), "{s:?}");
+    let scene = app.world().get::<WeatherEffect>(effect).and_then(|e| e.scene.clone()).expect("scene");
+    let world = app.world_mut();
+    let mut q = world.query_filtered::<(&SplatCloudInstance, Option<&SplatShading>, Has<DynamicSplats>, &ChildOf), With<WeatherScene>>();
+    let children: Vec<_> = q.iter(world).filter(|(.., c)| c.parent() == effect).collect();
+    assert_eq!(children.len(), 1, "one scene child");
+    let (instance, shading, copied, _) = children[0];
+    assert!(!copied, "the scene is drawn from its asset, not a copy");
+    assert_eq!(instance.0.id(), scene.id(), "the effect's own scene asset");
+    let shading = shading.expect("the scene child carries the rain's shading").0.clone();
+    let wetness = shading.wetness.as_ref().expect("rain wets");
+    assert!(wetness.total() > 0.0 && shading.cover.is_none(), "the landed drops wet the grid");
+    let dark = shading.apply(&cloud);
+    let darker = (0..cloud.len())
+        .filter(|&i| dark.base_color(i).max_element() < cloud.base_color(i).max_element() - 1e-4)
+        .count();
+    eprintln!("{} frames, {} drops landed; {darker} of {} Gaussians darker", s.frame, s.collided_total, cloud.len());
+    assert!(darker > cloud.len() / 20, "the rain darkens the scene where it fell: {darker} Gaussians");
+}

@@ -207,9 +207,10 @@ impl WeatherRun {
         }
     }
 
-    /// The scene as the weather has changed it so far (wet, snow-covered).
-    pub fn weathered_scene(&self, scene: &GaussianCloud) -> GaussianCloud {
-        self.composer.weathered_scene(scene)
+    /// The grids and constants through which the weather so far changes the scene's colours
+    /// (wet, snow-covered), for the splat projection to apply.
+    pub fn shading(&self) -> crate::effects::shading::SurfaceShading {
+        self.composer.shading()
     }
 
     /// Simulates one frame (endless mode: within the budget, see the module notes).

@@ -17,15 +17,15 @@ use crate::effects::volume::Footprint;
 use crate::mesh::CollisionMesh;
 use crate::plugin::{
     BakedLoaderError, BakedWeather, DynamicSplats, GpuResidentSplats, PresetLoaderError, SplatCloud,
-    SplatCloudInstance, SplatLoaderError, WeatherPreset,
+    SplatCloudInstance, SplatLoaderError, SplatShading, WeatherPreset,
 };
 use crate::scene::frame::SimFrame;
 use crate::scene::ground::{GroundOptions, SceneError, UpAxis};
 use crate::splat::GaussianCloud;
 
-/// The darkened scene of a wetting effect is rewritten every this many simulated frames: the
-/// wetness changes slowly (it is snapshotted at the same interval) and a scene re-upload is
-/// the size of the whole capture.
+/// The surface shading of a wetting or snowing effect's scene (its grids) is re-sent every
+/// this many simulated frames: the wetness changes slowly (it is snapshotted at the same
+/// interval). The scene itself is never re-uploaded: the projection shades it as it draws.
 pub const SCENE_REFRESH_FRAMES: u32 = WETNESS_SNAPSHOT_INTERVAL;
 
 /// Fixed ticks that have simulated this app update.
@@ -73,7 +73,7 @@ impl BuildKey {
 enum SceneDraw {
     /// The asset as it is.
     Instance,
-    /// A weathered copy (effects that wet or cover the scene).
+    /// The asset with the effect's surface shading (effects that wet or cover the scene).
     Weathered,
 }
 
@@ -103,7 +103,7 @@ pub(super) struct EffectState {
     scene_child: Option<(Entity, SceneDraw)>,
     /// Stepped (or built) since the last publish.
     fresh: bool,
-    /// Frame at which the darkened scene was last written.
+    /// Frame at which the scene's surface shading was last written.
     scene_frame: Option<u32>,
 }
 
@@ -637,7 +637,6 @@ fn collided_child(commands: &mut Commands, parent: Entity, slot: &mut Option<Ent
 /// step with `draw_scene` and the effect's wetness).
 pub(super) fn publish(
     mut commands: Commands,
-    scenes: Res<Assets<SplatCloud>>,
     mut effects: Query<(Entity, &WeatherEffect, &mut WeatherEffectState, &mut WeatherStats)>,
     mut splats: Query<&mut DynamicSplats>,
 ) {
@@ -690,23 +689,21 @@ pub(super) fn publish(
                 c.try_despawn();
             }
             if let (Some(h), Some(draw)) = (handle, wanted) {
-                let mut child = commands.spawn((Name::new("weather scene"), WeatherScene, ChildOf(entity)));
-                match draw {
-                    SceneDraw::Instance => child.insert(SplatCloudInstance(h.clone())),
-                    SceneDraw::Weathered => child.insert(DynamicSplats::default()),
-                };
+                let child = commands.spawn((
+                    Name::new("weather scene"),
+                    WeatherScene,
+                    SplatCloudInstance(h.clone()),
+                    ChildOf(entity),
+                ));
                 state.scene_child = Some((child.id(), draw));
                 state.scene_frame = None;
             }
         }
-        if let (Some((child, SceneDraw::Weathered)), Some(h), Some(run)) = (state.scene_child, handle, run) {
+        if let (Some((child, SceneDraw::Weathered)), Some(run)) = (state.scene_child, run) {
             let frame = run.frames_done();
             let due = state.scene_frame.is_none_or(|f| frame >= f + SCENE_REFRESH_FRAMES);
-            if due
-                && let Some(scene) = scenes.get(h)
-                && let Ok(mut s) = splats.get_mut(child)
-            {
-                s.cloud = run.weathered_scene(&scene.cloud);
+            if due && let Ok(mut c) = commands.get_entity(child) {
+                c.insert(SplatShading(run.shading()));
                 state.scene_frame = Some(frame);
             }
         }
