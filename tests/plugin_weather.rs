@@ -578,6 +578,9 @@ fn rain_shades_the_scene_asset_instead_of_copying_it() {
     assert!(!copied, "the scene is drawn from its asset, not a copy");
     assert_eq!(instance.0.id(), scene.id(), "the effect's own scene asset");
     let shading = shading.expect("the scene child carries the rain's shading").0.clone();
+    let state = app.world().get::<bevy_splat_weather::plugin::WeatherEffectState>(effect).expect("state");
+    let now = state.shading().expect("the effect's shading, for an app that draws the scene itself");
+    assert!(now.wetness.as_ref().is_some_and(|w| w.total() > 0.0) && now.cover.is_none());
     let wetness = shading.wetness.as_ref().expect("rain wets");
     assert!(wetness.total() > 0.0 && shading.cover.is_none(), "the landed drops wet the grid");
     let dark = shading.apply(&cloud);

@@ -111,8 +111,10 @@ pub struct WeatherEffect {
     /// [`WeatherStats::backend`]).
     pub backend: WeatherBackend,
     /// Also draw the scene: a child with the scene's [`SplatCloudInstance`](crate::plugin::SplatCloudInstance),
-    /// or, for an effect that wets surfaces (rain), a [`DynamicSplats`] child with the
-    /// darkened scene. Leave it off when the scene is drawn by another entity.
+    /// plus, for an effect that wets or covers surfaces (rain, snow), the effect's
+    /// [`SplatShading`](crate::plugin::SplatShading), with which the projection darkens and
+    /// whitens the scene as it draws it. Leave it off when the scene is drawn by another
+    /// entity (give that entity [`WeatherEffectState::shading`] to weather it).
     pub draw_scene: bool,
 }
 
@@ -233,6 +235,16 @@ pub struct WeatherScene;
 /// The running simulation of an effect (internal; read [`WeatherStats`]).
 #[derive(Component, Default)]
 pub struct WeatherEffectState(systems::EffectState);
+
+impl WeatherEffectState {
+    /// The surface shading of the effect's weather so far (wetness, snow cover), for an app
+    /// that draws the scene with an entity of its own: put it there as a
+    /// [`SplatShading`](crate::plugin::SplatShading). `None` before the run is built or for
+    /// effects that change no colours (sand, fog).
+    pub fn shading(&self) -> Option<crate::effects::shading::SurfaceShading> {
+        self.0.shading()
+    }
+}
 
 /// System sets of the live weather, to order other systems against.
 #[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]

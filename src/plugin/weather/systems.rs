@@ -107,6 +107,13 @@ pub(super) struct EffectState {
     scene_frame: Option<u32>,
 }
 
+impl EffectState {
+    /// See [`super::WeatherEffectState::shading`].
+    pub(super) fn shading(&self) -> Option<crate::effects::shading::SurfaceShading> {
+        self.run.as_ref().filter(|r| r.changes_scene()).map(WeatherRun::shading)
+    }
+}
+
 pub(super) fn reset_step_count(mut steps: ResMut<StepsThisUpdate>) {
     steps.0 = 0;
 }
