@@ -12,12 +12,15 @@
 //! | the moving weather's Gaussians | `shaders/weather_look.wgsl` (`super::gpu_look`) | `FrameParticles::splat` |
 //! | the collided weather's Gaussians | `shaders/weather_collided.wgsl` (`super::gpu_collided`) | `FrameComposer::push` |
 //!
-//! What crosses the bus per frame: the batch plan (a 192-byte uniform) and three 16-byte
-//! reads — the largest signal speed (the CPU chooses the substeps, as the design
-//! asks), the status words, the events' counts — then the freeze events (64 bytes per
-//! collided particle) and, when the caller wants a trajectory record, the live particles'
+//! What crosses the bus per frame: the batch plan (a 192-byte uniform) and two waits on the
+//! device — the largest signal speed (16 bytes: the CPU chooses the substeps, as the issue's
+//! design asks), then, in one read after the frame's kernels, the status words, the events'
+//! counts and the freeze events (64 bytes per collided particle; the read takes twice as many
+//! as the last frame landed, at least [`MIN_EVENTS_READ`], and a frame with more reads the
+//! rest in a third wait) — and, when the caller wants a trajectory record, the live particles'
 //! positions, velocities and ids (36 bytes each;
-//! [`super::WeatherSimulation::set_reads_moving`] turns that off).
+//! [`super::WeatherSimulation::set_reads_moving`] turns that off). Every wait is counted
+//! ([`GpuContext::reads`]).
 //! Nothing is uploaded per particle. The rain wetness grid is deposited on the CPU from the
 //! events (it is a small dense grid, written into the trajectory every few frames).
 //!
@@ -69,6 +72,9 @@ pub const DISTANCE_CELLS_PER_CELL: f32 = 4.0;
 /// Room for this many particles at least when the buffers are first made (they double
 /// when a batch does not fit).
 const MIN_CAPACITY: usize = 4096;
+/// Freeze events read with the status at least (4 KiB): a frame reads twice as many as the
+/// last one landed, so a steady effect reads its events in the same wait as the status.
+const MIN_EVENTS_READ: usize = 64;
 
 /// `Freeze` of `weather_freeze.wgsl`.
 #[repr(C)]
@@ -190,6 +196,8 @@ pub(super) struct ResidentGpu {
     kept: Kept,
     count: usize,
     next_id: u64,
+    /// Particles that landed in the last frame (sizes the next frame's events read).
+    last_landed: usize,
 }
 
 impl ResidentGpu {
@@ -317,6 +325,7 @@ impl ResidentGpu {
             kept,
             count,
             next_id: cpu.next_id(),
+            last_landed: 0,
         })
     }
 
@@ -390,10 +399,32 @@ impl ResidentGpu {
         // The survivors' positions are the next frame's previous positions.
         encoder.copy_buffer_to_buffer(self.solver.buffers().state.x, 0, &self.prev, 0, self.count as u64 * 16);
         ctx.queue.submit([encoder.finish()]);
-        let status = self.solver.read_status()?;
-        let header: Vec<u32> = ctx.read_buffer(&self.events, EVENTS_HEADER)?;
-        let (landed, removed) = (header[0] as usize, header[1] as usize);
-        let freezes = self.read_events(landed)?;
+        // One wait for the status, the events' counts and as many events as the last frame
+        // had (twice, at least `MIN_EVENTS_READ`); a frame with more reads the rest after.
+        let guess = (2 * self.last_landed).max(MIN_EVENTS_READ).min(self.solver.capacity());
+        let status_buffer = self.solver.buffers().status;
+        let parts =
+            ctx.read_ranges(&[(status_buffer, 0, 16), (&self.events, 0, EVENTS_HEADER + guess as u64 * EVENT_BYTES)])?;
+        let words = |bytes: &[u8]| bytemuck::pod_collect_to_vec::<u8, u32>(bytes);
+        let status = GpuSolver::check_status(&words(&parts[0]))?;
+        let events = words(&parts[1]);
+        let (landed, removed) = (events[0] as usize, events[1] as usize);
+        let first = landed.min(guess);
+        let mut raw: Vec<[u32; 16]> = events[EVENTS_HEADER as usize / 4..]
+            .chunks_exact(16)
+            .take(first)
+            .map(|c| <[u32; 16]>::try_from(c).unwrap_or([0; 16]))
+            .collect();
+        if landed > first {
+            let offset = EVENTS_HEADER + first as u64 * EVENT_BYTES;
+            raw.extend(ctx.read_buffer_range::<[u32; 16]>(
+                &self.events,
+                offset,
+                (landed - first) as u64 * EVENT_BYTES,
+            )?);
+        }
+        self.last_landed = landed;
+        let freezes = parse_events(&raw);
         self.count = status[STATUS_LIVE] as usize;
         self.solver.set_len(self.count)?;
         Ok(GpuFrame { substeps, dt: 0.0, entering, freezes, removed })
@@ -445,30 +476,6 @@ impl ResidentGpu {
         let [deposit_group, fold_group] = &self.deposit_groups;
         self.deposit.dispatch(encoder, deposit_group, groups);
         self.fold.dispatch(encoder, fold_group, groups);
-    }
-
-    fn read_events(&self, landed: usize) -> Result<Vec<GpuFreeze>, GpuError> {
-        if landed == 0 {
-            return Ok(Vec::new());
-        }
-        let ctx = self.solver.context();
-        let raw: Vec<[u32; 16]> = ctx.read_buffer_range(&self.events, EVENTS_HEADER, landed as u64 * EVENT_BYTES)?;
-        let v3 = |w: &[u32]| Vec3::new(f32::from_bits(w[0]), f32::from_bits(w[1]), f32::from_bits(w[2]));
-        let mut freezes: Vec<GpuFreeze> = raw
-            .iter()
-            .enumerate()
-            .map(|(slot, e)| GpuFreeze {
-                id: e[3],
-                slot: slot as u32,
-                position: v3(&e[0..3]),
-                sim: v3(&e[4..7]),
-                normal: v3(&e[8..11]),
-                surface: v3(&e[12..15]),
-            })
-            .collect();
-        // Threads append in no fixed order; ids grow with the particle index (the CPU's order).
-        freezes.sort_unstable_by_key(|f| f.id);
-        Ok(freezes)
     }
 
     /// The live particles' positions, velocities (box units) and ids, read back.
@@ -552,6 +559,26 @@ impl ResidentGpu {
     pub fn adapter(&self) -> &str {
         self.solver.adapter()
     }
+}
+
+/// Freeze events of `raw` (16 words each, the events buffer's order), sorted by id.
+fn parse_events(raw: &[[u32; 16]]) -> Vec<GpuFreeze> {
+    let v3 = |w: &[u32]| Vec3::new(f32::from_bits(w[0]), f32::from_bits(w[1]), f32::from_bits(w[2]));
+    let mut freezes: Vec<GpuFreeze> = raw
+        .iter()
+        .enumerate()
+        .map(|(slot, e)| GpuFreeze {
+            id: e[3],
+            slot: slot as u32,
+            position: v3(&e[0..3]),
+            sim: v3(&e[4..7]),
+            normal: v3(&e[8..11]),
+            surface: v3(&e[12..15]),
+        })
+        .collect();
+    // Threads append in no fixed order; ids grow with the particle index (the CPU's order).
+    freezes.sort_unstable_by_key(|f| f.id);
+    freezes
 }
 
 /// Workgroups for `items` threads of the freeze and deposit kernels.

@@ -440,3 +440,47 @@ fn an_accumulation_overflow_is_reported_not_wrapped() {
         assert!(matches!(err, crate::sim::gpu::GpuError::Overflow { .. }), "{count} × {mass_factor}: {err}");
     }
 }
+
+/// A resident frame that records no moving particles waits on the device twice: once for the
+/// signal speed that sets the substeps, once for the status, the events' counts and the
+/// events together (a frame with over twice the last frame's landings reads the rest in a
+/// third wait) — over 60 frames of a snowfall that lands from frame ~10 on, except the frames
+/// whose batch outgrew the buffers (the state is read back and uploaded again, see `grow`).
+#[test]
+fn a_resident_frame_waits_on_the_device_twice() {
+    let Some(ctx) = crate::sim::gpu::tests::context() else { return };
+    let mut preset = builtin_preset("snowfall").expect("preset");
+    preset.grid_resolution = 32;
+    preset.emitter.rate = crate::effects::preset::EmissionRate::PerBatch(300);
+    preset.emitter.region.min = Vec3::new(0.2, 0.12, 0.2);
+    preset.emitter.region.max = Vec3::new(0.8, 0.16, 0.8);
+    let setup = SimulationSetup {
+        preset: &preset,
+        frame: SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::ZERO).expect("frame"),
+        stationary: &[],
+        mesh: None,
+        footprint: None,
+        seed: 3,
+    };
+    let mut sim = WeatherSimulation::new(setup).expect("setup");
+    sim.use_gpu(ctx.clone()).expect("gpu");
+    sim.set_reads_moving(false);
+    let (mut landed, mut extra, mut waits, mut grown) = (0, 0, Vec::new(), 0);
+    let capacity = |sim: &WeatherSimulation| sim.gpu.as_ref().map(|g| g.capacity());
+    for _ in 0..60 {
+        let (before, room) = (ctx.reads(), capacity(&sim));
+        let r = sim.step().expect("step").record;
+        let n = ctx.reads() - before;
+        landed += r.freezes.len();
+        if capacity(&sim) != room {
+            grown += 1;
+            continue;
+        }
+        waits.push(n);
+        assert!((2..=3).contains(&n), "frame {}: {n} waits", r.frame);
+        extra += usize::from(n == 3);
+    }
+    eprintln!("{landed} landed; waits per frame {waits:?}; {grown} frames grew the buffers");
+    assert!(landed > 2000 && grown <= 3, "the snow lands ({landed}), the buffers grew {grown} times");
+    assert!(extra <= 6, "{extra} frames needed a third wait: {waits:?}");
+}

@@ -371,10 +371,20 @@ impl GpuSolver {
     /// `[2]` the particles a compaction kept), read back; fails on an overflow.
     pub fn read_status(&self) -> Result<[u32; 4], GpuError> {
         let status: Vec<u32> = self.read(&self.status, 16)?;
-        if status[0] != 0 {
+        Self::check_status(&status)
+    }
+
+    /// The status words as read back (by [`read_status`](Self::read_status) or with other
+    /// ranges at once); fails on an overflow.
+    pub fn check_status(words: &[u32]) -> Result<[u32; 4], GpuError> {
+        let [a, b, c, d] = words
+            .get(..4)
+            .and_then(|w| <[u32; 4]>::try_from(w).ok())
+            .ok_or_else(|| GpuError::ReadBack(format!("{} status words, expected 4", words.len())))?;
+        if a != 0 {
             return Err(GpuError::Overflow { capacity: fixed::mass_capacity() });
         }
-        Ok([status[0], status[1], status[2], status[3]])
+        Ok([a, b, c, d])
     }
 
     fn check_overflow(&self) -> Result<(), GpuError> {
