@@ -1,7 +1,7 @@
 //! Surface shading benchmark: what a wetting or snowing effect costs per refresh of the
 //! scene's shading (every `SCENE_REFRESH_FRAMES` simulated frames) in the Bevy plugin, on the
 //! demo scene grown to `BSW_BENCH_GAUSSIANS` Gaussians (default 1,000,000) under the built-in
-//! rain's 64³ wetness grid and snow's 64³ cover grid (made-up patterns).
+//! rain's 64³ wetness grid and snow's 64³ cover grid (`SurfaceShading::sample`).
 //!
 //! Peer, measured in the same run: the path the plugin took until this benchmark was written —
 //! a weathered copy of the scene baked on the CPU (`SurfaceShading::apply`, what
@@ -16,10 +16,7 @@
 use std::time::Instant;
 
 use bevy_splat_weather::demo::{DemoSceneOptions, build_demo_scene};
-use bevy_splat_weather::effects::builtin_preset;
 use bevy_splat_weather::effects::shading::SurfaceShading;
-use bevy_splat_weather::effects::surface::{GridParams, SurfaceGrid};
-use bevy_splat_weather::glam::Vec3;
 use bevy_splat_weather::splat::packed::GpuGaussian;
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -27,39 +24,12 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-fn pattern(g: &mut SurfaceGrid, phase: f32) {
-    let r = g.resolution as usize;
-    for (i, v) in g.values.iter_mut().enumerate() {
-        let (x, y, z) = ((i % r) as f32, ((i / r) % r) as f32, (i / (r * r)) as f32);
-        let s = (0.31 * x + phase).sin() * (0.23 * z).cos() + 0.4 * (0.17 * y).sin();
-        *v = (0.6 * s + 0.5).max(0.0);
-    }
-}
-
 fn main() {
     let env = |name: &str, default: usize| std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default);
     let runs = env("BSW_BENCH_RUNS", 5).max(1);
     let n = env("BSW_BENCH_GAUSSIANS", 1_000_000);
     let scene = build_demo_scene(&DemoSceneOptions { target_gaussians: n, ..DemoSceneOptions::default() }).cloud;
-    let bounds = scene.bounds().expect("bounds");
-    let rain = builtin_preset("rainfall").expect("rainfall");
-    let snow = builtin_preset("snowfall").expect("snowfall");
-    let (Some(wet), Some(cover)) = (rain.collision.wetness.as_ref(), snow.collision.cover.as_ref()) else {
-        panic!("the built-in rain wets and the snow covers");
-    };
-    let mut wetness = SurfaceGrid::new(bounds, &GridParams::from(wet));
-    pattern(&mut wetness, 0.0);
-    let mut cover_grid = SurfaceGrid::new(bounds, &GridParams::cover(cover, bounds, 1.0));
-    pattern(&mut cover_grid, 1.3);
-    let shading = SurfaceShading {
-        wetness: Some(wetness),
-        darkening: wet.darkening,
-        cover: Some(cover_grid),
-        cover_strength: cover.strength,
-        cover_facing: cover.facing,
-        cover_color: cover.color,
-        up: Vec3::Y,
-    };
+    let shading = SurfaceShading::sample(scene.bounds().expect("bounds"));
     let (mut baked_ms, mut ours_ms) = (Vec::new(), Vec::new());
     let mut checksum = 0.0f32;
     for _ in 0..runs {

@@ -584,44 +584,18 @@ fn the_gpu_weather_draws_the_collided_snow_in_place_within_the_endless_budget() 
 }
 
 /// A weathered scene is shaded by the projection as it draws (`SplatShading` on the asset's
-/// instance): the demo scene under a wetness grid and a snow cover grid (smooth made-up
-/// patterns over the scene's box, both up to past saturation) renders within the parity PSNR
+/// instance): the demo scene under a wetness grid and a snow cover grid
+/// (`SurfaceShading::sample`: smooth made-up patterns over the scene's box) renders within the parity PSNR
 /// of the CPU reference drawing `SurfaceShading::apply`'s baked copy — and visibly unlike the
 /// scene as captured, so the shading is really applied.
 #[test]
 fn surface_shading_in_the_projection_matches_the_cpu_weathered_scene() {
-    use bevy_splat_weather::effects::builtin_preset;
     use bevy_splat_weather::effects::shading::SurfaceShading;
-    use bevy_splat_weather::effects::surface::{GridParams, SurfaceGrid};
     use bevy_splat_weather::plugin::SplatShading;
     let Some(mut gpu) = gpu(true) else { return };
     let (cloud, cameras) = demo();
-    let bounds = cloud.bounds().expect("bounds");
-    let rain = builtin_preset("rainfall").expect("rainfall");
-    let snow = builtin_preset("snowfall").expect("snowfall");
-    let wet = rain.collision.wetness.as_ref().expect("rain wets");
-    let cover = snow.collision.cover.as_ref().expect("snow covers");
-    let pattern = |g: &mut SurfaceGrid, phase: f32| {
-        let r = g.resolution as usize;
-        for (i, v) in g.values.iter_mut().enumerate() {
-            let (x, y, z) = ((i % r) as f32, ((i / r) % r) as f32, (i / (r * r)) as f32);
-            let s = (0.31 * x + phase).sin() * (0.23 * z).cos() + 0.4 * (0.17 * y).sin();
-            *v = (0.6 * s + 0.5).max(0.0);
-        }
-    };
-    let mut wetness = SurfaceGrid::new(bounds, &GridParams::from(wet));
-    pattern(&mut wetness, 0.0);
-    let mut cover_grid = SurfaceGrid::new(bounds, &GridParams::cover(cover, bounds, 1.0));
-    pattern(&mut cover_grid, 1.3);
-    let shading = SurfaceShading {
-        wetness: Some(wetness),
-        darkening: wet.darkening,
-        cover: Some(cover_grid),
-        cover_strength: cover.strength,
-        cover_facing: cover.facing,
-        cover_color: cover.color,
-        up: Vec3::Y,
-    };
+    let shading = SurfaceShading::sample(cloud.bounds().expect("bounds"));
+    assert!(shading.wetness.is_some() && shading.cover.is_some() && !shading.is_clear());
     let weathered = shading.apply(&cloud);
     let instance = gpu.add_cloud(cloud.clone(), Transform::IDENTITY);
     gpu.app.world_mut().entity_mut(instance).insert(SplatShading(shading));

@@ -15,11 +15,12 @@
 use glam::Vec3;
 use rayon::prelude::*;
 
+use super::builtin::builtin_preset;
 use super::compose::Surfaces;
 use super::look::Look;
-use super::surface::SurfaceGrid;
+use super::surface::{GridParams, SurfaceGrid};
 use crate::splat::packed::shortest_axis;
-use crate::splat::{GaussianCloud, SH_C0};
+use crate::splat::{Aabb, GaussianCloud, SH_C0};
 
 /// `facing(n) = clamp((|n·up| − threshold) / (1 − threshold), 0, 1)`.
 pub fn facing(n: Vec3, up: Vec3, threshold: f32) -> f32 {
@@ -57,6 +58,35 @@ impl SurfaceShading {
             cover_facing: c.cover.as_ref().map_or(0.0, |c| c.facing),
             cover_color: c.cover.as_ref().map_or(Vec3::ZERO, |c| c.color),
             up: look.frame.up_in_scene(),
+        }
+    }
+
+    /// The built-in rain's wetness grid and snow's cover grid over `bounds` (scene space)
+    /// with the two presets' constants, filled with smooth made-up patterns (rising past
+    /// saturation in places, 0 in others): a stand-in for a run's grids, for previews,
+    /// tests and benchmarks of the shading.
+    pub fn sample(bounds: Aabb) -> Self {
+        let pattern = |mut g: SurfaceGrid, phase: f32| {
+            let r = g.resolution as usize;
+            for (i, v) in g.values.iter_mut().enumerate() {
+                let (x, y, z) = ((i % r) as f32, ((i / r) % r) as f32, (i / (r * r)) as f32);
+                let s = (0.31 * x + phase).sin() * (0.23 * z).cos() + 0.4 * (0.17 * y).sin();
+                *v = (0.6 * s + 0.5).max(0.0);
+            }
+            g
+        };
+        let rain = builtin_preset("rainfall").ok();
+        let snow = builtin_preset("snowfall").ok();
+        let wet = rain.as_ref().and_then(|p| p.collision.wetness.clone());
+        let cover = snow.as_ref().and_then(|p| p.collision.cover.clone());
+        Self {
+            wetness: wet.as_ref().map(|w| pattern(SurfaceGrid::new(bounds, &GridParams::from(w)), 0.0)),
+            darkening: wet.as_ref().map_or(0.0, |w| w.darkening),
+            cover: cover.as_ref().map(|c| pattern(SurfaceGrid::new(bounds, &GridParams::cover(c, bounds, 1.0)), 1.3)),
+            cover_strength: cover.as_ref().map_or(0.0, |c| c.strength),
+            cover_facing: cover.as_ref().map_or(0.0, |c| c.facing),
+            cover_color: cover.as_ref().map_or(Vec3::ZERO, |c| c.color),
+            up: Vec3::Y,
         }
     }
 

@@ -448,7 +448,11 @@ fn an_accumulation_overflow_is_reported_not_wrapped() {
 /// whose batch outgrew the buffers (the state is read back and uploaded again, see `grow`).
 #[test]
 fn a_resident_frame_waits_on_the_device_twice() {
-    let Some(ctx) = crate::sim::gpu::tests::context() else { return };
+    if crate::sim::gpu::tests::context().is_none() {
+        return;
+    }
+    // A device of its own: the shared one counts the waits of the tests running beside it.
+    let ctx = std::sync::Arc::new(crate::sim::gpu::GpuContext::headless().expect("a second device"));
     let mut preset = builtin_preset("snowfall").expect("preset");
     preset.grid_resolution = 32;
     preset.emitter.rate = crate::effects::preset::EmissionRate::PerBatch(300);
