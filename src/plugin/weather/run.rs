@@ -13,7 +13,9 @@
 //!    recycled: dropped from the drawn set ([`FrameComposer::drop_oldest_collided`]) and
 //!    their static mass is taken back out of the grid
 //!    ([`WeatherSimulation::release_collided`]), so the pile they formed stops being an
-//!    obstacle. [`RECYCLE_SLACK_DIVISOR`] sets how far below the budget it recycles to.
+//!    obstacle. A run whose collided weather is drawn on the GPU (feature `gpu`) does both
+//!    there: `WeatherSimulation::recycle_collided_on_gpu` drops the oldest slots of the
+//!    collided buffers and releases their mass where the deposit kernel added it. [`RECYCLE_SLACK_DIVISOR`] sets how far below the budget it recycles to.
 //!
 //! The frame then can only lower the count (a freeze turns `per` moving Gaussians into at
 //! most one collided one, a particle leaving the box removes `per`), so after every frame
@@ -241,7 +243,8 @@ impl WeatherRun {
         emitter.max_batch = Some(max_live.saturating_sub(live));
         let batch = if emitter.emits_at(f) { emitter.batch_size() } else { 0 };
         let room = budget.saturating_sub((live + batch) * self.per_active);
-        let collided = self.collided_drawn();
+        // The collided particles drawn: on the GPU's buffers, or the events kept here.
+        let collided = if self.collided_on_gpu() { self.collided_drawn() } else { self.collided.len() };
         if collided <= room {
             return Ok(());
         }
