@@ -102,8 +102,14 @@ fn storage_bytes<T: Pod>(data: &[T]) -> Vec<u8> {
     bytes
 }
 
-/// Writes `bytes` into `existing` when it is large enough, else creates a new buffer.
-fn upload(device: &RenderDevice, queue: &RenderQueue, existing: Option<&Buffer>, bytes: &[u8], label: &str) -> Buffer {
+/// Writes `bytes` into `existing` when it is large enough, else creates a new storage buffer.
+pub(super) fn upload(
+    device: &RenderDevice,
+    queue: &RenderQueue,
+    existing: Option<&Buffer>,
+    bytes: &[u8],
+    label: &str,
+) -> Buffer {
     if let Some(buffer) = existing.filter(|b| b.size() >= bytes.len() as u64) {
         queue.write_buffer(buffer, 0, bytes);
         return buffer.clone();

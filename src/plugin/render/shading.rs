@@ -13,6 +13,7 @@ use bevy::render::renderer::{RenderDevice, RenderQueue};
 use bytemuck::{Pod, Zeroable};
 
 use super::extract::ExtractedSplats;
+use super::gpu_cloud::upload;
 use crate::effects::shading::SurfaceShading;
 use crate::effects::surface::SurfaceGrid;
 use crate::plugin::SplatShading;
@@ -108,17 +109,8 @@ pub fn upload_shading(
     let live = &extracted.shading_live;
     buffers.0.retain(|entity, _| live.contains(entity));
     for (entity, packed) in std::mem::take(&mut extracted.shading_uploads) {
-        let bytes: &[u8] = bytemuck::cast_slice(&packed.values);
-        let reuse = buffers.0.get(&entity).map(|(b, _)| b.clone()).filter(|b| b.size() == bytes.len() as u64);
-        let buffer = reuse.unwrap_or_else(|| {
-            device.create_buffer(&BufferDescriptor {
-                label: Some("splat_shading"),
-                size: bytes.len() as u64,
-                usage: BufferUsages::STORAGE | BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            })
-        });
-        queue.write_buffer(&buffer, 0, bytes);
+        let existing = buffers.0.get(&entity).map(|(b, _)| b);
+        let buffer = upload(&device, &queue, existing, bytemuck::cast_slice(&packed.values), "splat_shading");
         buffers.0.insert(entity, (buffer, packed.params));
     }
 }
