@@ -494,8 +494,8 @@ fn the_gpu_weather_backend_runs_on_bevys_render_device_and_draws_in_place() {
 /// Gaussians are appended on the GPU to the resident splats of the `WeatherCollided` child
 /// (one slot per collided flake drawn), the particles child's `DynamicSplats` stay empty and
 /// untouched (no Gaussian is uploaded per frame), and endless mode recycles the oldest
-/// collided snow on the GPU so the drawn count keeps within the budget every frame; the
-/// settled snow shows in the image.
+/// collided snow on the GPU so the drawn count keeps within the budget over 2,000 frames
+/// (checked every frame for 150 frames, then every 4); the settled snow shows in the image.
 #[test]
 fn the_gpu_weather_draws_the_collided_snow_in_place_within_the_endless_budget() {
     use bevy_splat_weather::plugin::{EndlessSettings, GpuResidentSplats, WeatherCollided, WeatherParticles};
@@ -556,8 +556,14 @@ fn the_gpu_weather_draws_the_collided_snow_in_place_within_the_endless_budget() 
             Some(t) => assert_eq!(changed, t, "frame {}: the CPU cloud was written again", s.frame),
             None => {}
         }
-        if s.recycled > 0 && s.frame >= 150 {
+        if s.frame >= 2_000 {
             break;
+        }
+        if s.frame == 150 {
+            // Checked after every frame so far; from here after every 4 (4 ticks per update:
+            // the rendering of each update is what costs on lavapipe).
+            gpu.app
+                .insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(16)));
         }
     }
     let s = stats(&gpu.app);
@@ -566,6 +572,7 @@ fn the_gpu_weather_draws_the_collided_snow_in_place_within_the_endless_budget() 
         s.backend, s.frame, s.emitted, s.collided_total, s.recycled
     );
     assert!(s.backend.ends_with("drawn in place"), "{}", s.backend);
+    assert!(s.frame >= 2_000, "{s:?}");
     assert!(s.recycled > 0 && s.collided > 0, "the oldest collided snow was recycled, the rest stays: {s:?}");
     assert!(max_drawn > budget * 3 / 4, "the budget is used: at most {max_drawn}");
     assert_eq!(s.collided_total, s.recycled + s.collided as u64, "drawn = collided − recycled (none left the box)");
