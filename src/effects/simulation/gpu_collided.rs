@@ -71,6 +71,11 @@ impl Slots {
         })
     }
 
+    /// Slots the buffers hold.
+    fn slots(&self) -> usize {
+        (self.gaussians.size() / GAUSSIAN_BYTES) as usize
+    }
+
     /// Records a copy of slots `from..from + n` of `self` to slots `0..n` of `to`.
     fn copy_to(&self, encoder: &mut wgpu::CommandEncoder, to: &Slots, from: usize, n: usize) {
         if n == 0 {
@@ -91,7 +96,6 @@ pub(super) struct GpuCollided {
     front: Slots,
     /// The other pair (made on the first drop), as large as `front`.
     back: Option<Slots>,
-    slots: usize,
     /// Box position of each slot's particle, slot order.
     at: VecDeque<Vec3>,
     params: CollidedUniform,
@@ -121,7 +125,7 @@ impl GpuCollided {
         use Slot::{Read, Uniform, Write};
         let kernel = ComputeKernel::new(&ctx, "weather_collided", &source, "collided", &[Uniform, Read, Write, Write])?;
         let front = Slots::new(&ctx, MIN_SLOTS)?;
-        Ok(Self { ctx, kernel, uniform, front, back: None, slots: MIN_SLOTS, at: VecDeque::new(), params })
+        Ok(Self { ctx, kernel, uniform, front, back: None, at: VecDeque::new(), params })
     }
 
     /// Collided Gaussians held.
@@ -139,13 +143,11 @@ impl GpuCollided {
         let base = self.len();
         let needed = base.checked_add(n).ok_or(GpuError::Step("collided slots overflow".into()))?;
         let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-        if needed > self.slots {
-            let slots = needed.next_power_of_two();
-            let grown = Slots::new(&self.ctx, slots)?;
+        if needed > self.front.slots() {
+            let grown = Slots::new(&self.ctx, needed.next_power_of_two())?;
             self.front.copy_to(&mut encoder, &grown, 0, base);
             self.front = grown;
             self.back = None;
-            self.slots = slots;
         }
         self.params.base = u32::try_from(base).map_err(|_| GpuError::Step("collided slots overflow".into()))?;
         self.params.count = n as u32;
@@ -176,7 +178,7 @@ impl GpuCollided {
         let dropped: Vec<Vec3> = self.at.drain(..n).collect();
         let back = match self.back.take() {
             Some(b) => b,
-            None => Slots::new(&self.ctx, self.slots)?,
+            None => Slots::new(&self.ctx, self.front.slots())?,
         };
         let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
         self.front.copy_to(&mut encoder, &back, n, self.len());
