@@ -1,7 +1,7 @@
 //! The moving weather's Gaussians written on the GPU, in the layout the splat projection reads
 //! (`splat::packed::GpuGaussian`, SH degree 0), straight from the resident particles
-//! (prefixed with `splitmix.wgsl`, `scene_frame.wgsl` and `splat_pack.wgsl`, whose packing
-//! it shares with `weather_collided.wgsl`). CPU twin: `effects::look::FrameParticles::splat`
+//! (prefixed with `splitmix.wgsl`, `scene_frame.wgsl`, `weather_traits.wgsl` and
+//! `splat_pack.wgsl`, whose packing it shares with `weather_collided.wgsl`). CPU twin: `effects::look::FrameParticles::splat`
 //! for `WeatherSource::Active` and `WeatherSource::Clone`, then the packing of
 //! `plugin::render::gpu_cloud`.
 //!
@@ -15,10 +15,10 @@
 //! - clone k of the particle (sand): at `p + U(offset_min, offset_max)³` from the stream
 //!   `key ^ (id << 32 | k)`, the clone scale and opacity, the particle's physical rotation.
 //!
+//! - a baked effect's particle (and its clones, which share its state) refined by the
+//!   recurrence's state (`weather_refine.wgsl`; CPU twin `dynamics::draw::draw_weather`).
+//!
 //! Slot i holds particle i's Gaussian, slots `count + i·clones + k` its clones.
-
-const TAU: f32 = 6.28318530718;
-const TRAITS_STREAM: u32 = 0xFFFFFFFFu;
 
 struct LookParams {
     // Scene ↔ box (`scene_frame.wgsl`, prefixed).
@@ -45,9 +45,15 @@ struct LookParams {
     offset_min: f32,
     offset_max: f32,
     footprint_resolution: u32,
-    pad0: u32,
+    // 0: the physics' look; 1: refined by each particle's state (`weather_refine.wgsl`);
+    // 2: refined by its offset and spin, with the shared deltas below (the *fixed
+    // appearance* ablation).
+    refine: u32,
     pad1: u32,
     pad2: u32,
+    // The shared deltas (Δσ̃, Δs̃) and (Δc, 0) of `refine` = 2.
+    shared_a: vec4<f32>,
+    shared_c: vec4<f32>,
 }
 
 @group(0) @binding(0) var<uniform> lp: LookParams;
@@ -57,6 +63,8 @@ struct LookParams {
 @group(0) @binding(4) var<storage, read> footprint: array<u32>;
 @group(0) @binding(5) var<storage, read_write> gaussians: array<Gaussian>;
 @group(0) @binding(6) var<storage, read_write> sh: array<f32>;
+/// The baked recurrence's state, `REFINE_VEC4S` per particle (one placeholder without).
+@group(0) @binding(7) var<storage, read> refine: array<vec4<f32>>;
 
 
 fn covered(cx: f32, cz: f32) -> f32 {
@@ -98,15 +106,28 @@ fn fade(p: vec3<f32>) -> f32 {
     return side_fade(p, lo, hi, width) * top * ground;
 }
 
-fn quat_axis_angle(axis: vec3<f32>, angle: f32) -> vec4<f32> {
-    return vec4<f32>(axis * sin(0.5 * angle), cos(0.5 * angle));
+/// Particle `i`'s refinement (`weather_refine.wgsl`; none when `refine` is 0 or the
+/// recurrence has not seen it).
+fn refinement(i: u32) -> Refinement {
+    let b = REFINE_VEC4S * i;
+    if lp.refine == 0u || refine[b].w == 0.0 {
+        return no_refinement();
+    }
+    var a = refine[b + 2u];
+    var c = refine[b + 3u];
+    if lp.refine == 2u {
+        a = lp.shared_a;
+        c = lp.shared_c;
+    }
+    return Refinement(refine[b].xyz, refine[b + 1u], a.x, a.yzw, c.xyz);
 }
 
 /// Writes slot `k`: the packed Gaussian at `p` with rotation `q`, scale `s` and opacity `a`,
-/// in the active colour.
-fn write(k: u32, p: vec3<f32>, q: vec4<f32>, s: vec3<f32>, a: f32) {
-    gaussians[k] = pack_gaussian(p, q, s, a);
-    let dc = sh_dc_of(lp.color.xyz);
+/// in the active colour, refined by `r` (CPU twin: `Recurrence::draw`).
+fn write(k: u32, p: vec3<f32>, q: vec4<f32>, s: vec3<f32>, a: f32, r: Refinement) {
+    let at = p + frame_vector_to_scene(lp.frame, r.offset);
+    gaussians[k] = pack_gaussian(at, quat_mul(r.spin, q), s * exp(r.log_scale), opacity_of(a, r.opacity_logit));
+    let dc = sh_dc_of(clamp(lp.color.xyz + r.color, vec3<f32>(0.0), vec3<f32>(1.0)));
     sh[3u * k] = dc.x;
     sh[3u * k + 1u] = dc.y;
     sh[3u * k + 2u] = dc.z;
@@ -121,22 +142,12 @@ fn look(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         let p = frame_to_scene(lp.frame, x);
         let v = frame_vector_to_scene(lp.frame, vs[i].xyz);
         let f = fade(x);
-        let stream = vec2<u32>(lp.key.x ^ TRAITS_STREAM, lp.key.y ^ id);
+        let stream = traits_stream(lp.key, id);
         let z = sqrt(-2.0 * log(1.0 - unit_at(stream, 0u))) * cos(TAU * unit_at(stream, 1u));
         let size = exp(lp.scale.w * z);
         let opacity = 1.0 - lp.opacity_variation * unit_at(stream, 2u);
         // The physical rotation: the simulation's (identity) turned by the tumbling.
-        var q = vec4<f32>(0.0, 0.0, 0.0, 1.0);
-        if lp.spin > 0.0 {
-            let cos_t = -1.0 + 2.0 * unit_at(stream, 3u);
-            let azimuth = TAU * unit_at(stream, 4u);
-            let speed = lp.spin * (0.5 + unit_at(stream, 5u));
-            let phase = TAU * unit_at(stream, 6u);
-            let sin_t = sqrt(max(1.0 - cos_t * cos_t, 0.0));
-            let axis = vec3<f32>(sin_t * cos(azimuth), cos_t, sin_t * sin(azimuth));
-            let angle = phase + speed * lp.time;
-            q = normalize(quat_axis_angle(axis, angle - TAU * floor(angle / TAU)));
-        }
+        let q = tumbling(stream, lp.spin, lp.time);
         var s = lp.scale.xyz * size;
         var qa = q;
         let speed = length(v);
@@ -146,7 +157,8 @@ fn look(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
             // π about Y's `any_orthonormal_vector`, −z, when falling straight down.
             qa = rotation_arc(vec3<f32>(0.0, 1.0, 0.0), vec3<f32>(0.0, 0.0, -1.0), v / speed);
         }
-        write(i, p, qa, s, lp.color.w * opacity * lp.ramp * f);
+        let r = refinement(i);
+        write(i, p, qa, s, lp.color.w * opacity * lp.ramp * f, r);
         for (var k = 0u; k < lp.clones; k++) {
             let cs = vec2<u32>(lp.key.x ^ k, lp.key.y ^ id);
             let span = lp.offset_max - lp.offset_min;
@@ -155,7 +167,7 @@ fn look(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
                 lp.offset_min + span * unit_at(cs, 1u),
                 lp.offset_min + span * unit_at(cs, 2u),
             );
-            write(lp.count + i * lp.clones + k, p + offset, q, lp.clone_scale.xyz, lp.clone_scale.w * lp.ramp * f);
+            write(lp.count + i * lp.clones + k, p + offset, q, lp.clone_scale.xyz, lp.clone_scale.w * lp.ramp * f, r);
         }
     }
 }

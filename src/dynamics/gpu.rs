@@ -17,7 +17,7 @@ const SHADER: &str = include_str!("../../shaders/dynamics_mlp.wgsl");
 /// `MAX_HIDDEN` of the WGSL: the widest hidden layer the kernel holds.
 pub const MAX_HIDDEN: usize = 256;
 /// Outputs per row: appearance then motion.
-const OUTPUTS: usize = APPEARANCE_OUTPUTS + MOTION_OUTPUTS;
+pub const OUTPUTS: usize = APPEARANCE_OUTPUTS + MOTION_OUTPUTS;
 
 /// `Shape` of the WGSL: sizes and the offsets of each tensor in the weight array.
 #[repr(C)]
@@ -114,6 +114,32 @@ impl GpuMlp {
             usage: wgpu::BufferUsages::STORAGE,
         });
         self.run(&input, rows, |_| {})
+    }
+
+    /// A uniform for [`Self::write_rows`] and [`Self::bind`].
+    pub(super) fn shape_uniform(&self) -> wgpu::Buffer {
+        self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("dynamics shape"),
+            contents: bytemuck::bytes_of(&self.shape),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        })
+    }
+
+    /// Sets the rows of the next dispatch through `uniform` (written at the next submit).
+    pub(super) fn write_rows(&self, uniform: &wgpu::Buffer, rows: usize) {
+        let shape = Shape { rows: rows as u32, ..self.shape };
+        self.ctx.queue.write_buffer(uniform, 0, bytemuck::bytes_of(&shape));
+    }
+
+    /// The bind group of a network run from `input` (`rows × inputs`) into `output`
+    /// (`rows × 13`: appearance, then motion).
+    pub(super) fn bind(&self, uniform: &wgpu::Buffer, input: &wgpu::Buffer, output: &wgpu::Buffer) -> wgpu::BindGroup {
+        self.kernel.bind(&self.ctx, &[uniform, &self.weights, input, output])
+    }
+
+    /// Records the network over `rows` rows with `bind_group`.
+    pub(super) fn dispatch(&self, encoder: &mut wgpu::CommandEncoder, bind_group: &wgpu::BindGroup, rows: usize) {
+        self.kernel.dispatch(encoder, bind_group, (rows.div_ceil(64) as u32).clamp(1, 65_535));
     }
 
     /// Records `before` (e.g. the encoder writing `input`), then the network over `rows` rows

@@ -10,9 +10,9 @@ use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
 
 use super::embedding::time_embedding;
-use super::gpu::{GpuMlp, GpuOutputs};
+use super::gpu::{GpuMlp, GpuOutputs, OUTPUTS};
 use super::model::{ParticleInput, ParticleNetwork};
-use crate::sim::gpu::pipeline::{ComputeKernel, Slot};
+use crate::sim::gpu::pipeline::{ComputeKernel, Slot, storage_buffer};
 use crate::sim::gpu::{GpuContext, GpuError};
 
 const SHADER: &str = include_str!("../../shaders/dynamics_encode.wgsl");
@@ -42,6 +42,23 @@ pub struct GpuNetwork {
     /// The Fourier frequencies, position then velocity.
     frequencies: Vec<f32>,
     kernel: ComputeKernel,
+}
+
+/// Rows one encoder dispatch takes (the kernel has no grid-stride loop).
+const MAX_ROWS: usize = 65_535 * 64;
+
+/// A network's buffers for running over raw inputs that stay on the GPU
+/// ([`GpuNetwork::resident_run`]), with room for `rows` rows.
+pub(super) struct ResidentRun {
+    info: wgpu::Buffer,
+    table: wgpu::Buffer,
+    shape: wgpu::Buffer,
+    /// `rows × 13` outputs (appearance, then motion) of the last run.
+    pub outputs: wgpu::Buffer,
+    encode_group: wgpu::BindGroup,
+    mlp_group: wgpu::BindGroup,
+    /// Rows the buffers hold.
+    pub rows: usize,
 }
 
 /// One particle's raw inputs in the kernel's order (the rotation as w, x, y, z).
@@ -81,6 +98,57 @@ impl GpuNetwork {
         Ok(Self { ctx, mlp, info, frequencies, kernel })
     }
 
+    /// Buffers for runs over the raw inputs in `raw` ([`RAW_INPUTS`] floats per row), for up
+    /// to `rows` rows, with the outputs left on the GPU.
+    pub(super) fn resident_run(&self, raw: &wgpu::Buffer, rows: usize) -> Result<ResidentRun, GpuError> {
+        if rows > MAX_ROWS {
+            return Err(GpuError::Step(format!("{rows} rows in one dispatch, at most {MAX_ROWS}")));
+        }
+        let device = &self.ctx.device;
+        let rows = rows.max(1);
+        let info = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("encode info"),
+            contents: bytemuck::bytes_of(&self.info),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        });
+        let table = storage_buffer(device, "encode table", ((self.info.time_width as usize + self.frequencies.len()).max(1) * 4) as u64);
+        let features = storage_buffer(device, "encoded rows", (rows * self.info.width as usize * 4) as u64);
+        let outputs = storage_buffer(device, "dynamics outputs", (rows * OUTPUTS * 4) as u64);
+        let shape = self.mlp.shape_uniform();
+        let encode_group = self.kernel.bind(&self.ctx, &[&info, &table, raw, &features]);
+        let mlp_group = self.mlp.bind(&shape, &features, &outputs);
+        Ok(ResidentRun { info, table, shape, outputs, encode_group, mlp_group, rows })
+    }
+
+    /// Records the encoder and the network over the first `rows` rows of `run` at frame `t`
+    /// (the uniforms are written now, so they hold when the encoder is submitted).
+    pub(super) fn record(
+        &self,
+        run: &ResidentRun,
+        encoder: &mut wgpu::CommandEncoder,
+        rows: usize,
+        t: u32,
+    ) -> Result<(), GpuError> {
+        if rows > run.rows {
+            return Err(GpuError::Step(format!("{rows} rows in buffers of {}", run.rows)));
+        }
+        if rows == 0 {
+            return Ok(());
+        }
+        let mut table = vec![0.0f32; self.info.time_width as usize];
+        time_embedding(t, table.len(), &mut table);
+        table.extend_from_slice(&self.frequencies);
+        let q = &self.ctx.queue;
+        if !table.is_empty() {
+            q.write_buffer(&run.table, 0, bytemuck::cast_slice(&table));
+        }
+        q.write_buffer(&run.info, 0, bytemuck::bytes_of(&EncodeInfo { rows: rows as u32, ..self.info }));
+        self.mlp.write_rows(&run.shape, rows);
+        self.kernel.dispatch(encoder, &run.encode_group, rows.div_ceil(64) as u32);
+        self.mlp.dispatch(encoder, &run.mlp_group, rows);
+        Ok(())
+    }
+
     /// The network on the rows of `inputs` at frame `t`: [`ParticleNetwork::encode`] and
     /// [`super::mlp::Mlp::forward`] in one submission.
     pub fn forward_inputs(&self, inputs: &[ParticleInput], t: u32) -> Result<GpuOutputs, GpuError> {
@@ -88,8 +156,8 @@ impl GpuNetwork {
         if rows == 0 {
             return Ok(GpuOutputs::default());
         }
-        if rows > 65_535 * 64 {
-            return Err(GpuError::Step(format!("{rows} rows in one dispatch, at most {}", 65_535 * 64)));
+        if rows > MAX_ROWS {
+            return Err(GpuError::Step(format!("{rows} rows in one dispatch, at most {MAX_ROWS}")));
         }
         let device = &self.ctx.device;
         let info = EncodeInfo { rows: rows as u32, ..self.info };

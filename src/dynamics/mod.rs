@@ -13,6 +13,7 @@
 //! | [`optim`] | Adam and the cosine learning-rate schedule |
 //! | [`playback`] | baked networks played over a simulated run, frame by frame |
 //! | `gpu`, `gpu_encode` | (feature `gpu`) the MLP and the encoding of its input rows as WGSL kernels, tested against the CPU |
+//! | `gpu_recurrence` | (feature `gpu`) the active particles' recurrence on the resident GPU particles, drawn in place |
 //!
 //! Everything is f32, batched over particles, parallel (rayon) and deterministic: the same
 //! inputs give the same bits on any thread count.
@@ -23,6 +24,8 @@ pub mod embedding;
 pub mod gpu;
 #[cfg(feature = "gpu")]
 pub mod gpu_encode;
+#[cfg(feature = "gpu")]
+pub mod gpu_recurrence;
 pub mod mlp;
 pub mod model;
 pub mod optim;
@@ -32,6 +35,8 @@ pub mod recurrence;
 
 pub use model::{DynamicsConfig, DynamicsGrad, NeuralDynamics, ParticleClass, ParticleNetwork};
 pub use optim::{Adam, AdamSettings, CosineSchedule};
+#[cfg(feature = "gpu")]
+pub use gpu_recurrence::GpuRecurrence;
 pub use playback::BakedPlayback;
 pub use recurrence::{
     ActiveState, ActiveStateGrad, AppearanceDelta, BaseAppearance, CollidedState, DrawnGrad, Recurrence, StepLosses,

@@ -121,6 +121,11 @@ impl BakedPlayback {
         &self.dynamics
     }
 
+    /// The recurrence's bases and box frame.
+    pub fn recurrence(&self) -> &Recurrence {
+        &self.recurrence
+    }
+
     /// Steps every particle to the composer's current frame.
     pub fn advance(&mut self, composer: &FrameComposer) {
         let t = composer.frame();

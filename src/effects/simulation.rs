@@ -43,7 +43,9 @@ mod snapshot;
 
 pub use budget::DRIVER_BYTES_PER_PARTICLE;
 #[cfg(feature = "gpu")]
-pub use gpu_look::GpuWeatherSplats;
+pub use gpu::{GpuParticles, MOTION_WORDS, REFINE_WORDS};
+#[cfg(feature = "gpu")]
+pub use gpu_look::{GpuWeatherSplats, LookRefinement, REFINE_SHADER, TRAITS_SHADER};
 pub use snapshot::{EmitterState, SimulationState, SurfaceState};
 
 use glam::{Quat, Vec3};
@@ -217,6 +219,10 @@ pub struct WeatherSimulation {
     /// Whether GPU frames write their collided Gaussians ([`Self::draw_collided_on_gpu`]).
     #[cfg(feature = "gpu")]
     draws_collided: bool,
+    /// How [`draw_on_gpu`](Self::draw_on_gpu) refines the moving weather
+    /// ([`Self::refine_on_gpu`]).
+    #[cfg(feature = "gpu")]
+    refinement: LookRefinement,
 }
 
 impl WeatherSimulation {
@@ -279,6 +285,8 @@ impl WeatherSimulation {
             gpu_collided: None,
             #[cfg(feature = "gpu")]
             draws_collided: false,
+            #[cfg(feature = "gpu")]
+            refinement: LookRefinement::None,
         })
     }
 
@@ -302,7 +310,29 @@ impl WeatherSimulation {
         self.gpu = Some(gpu::ResidentGpu::new(context, &self.solver, &self.prev, &setup, capacity)?);
         self.gpu_look = None;
         self.gpu_collided = None;
+        self.refinement = LookRefinement::None;
         Ok(())
+    }
+
+    /// From now on the particles on the GPU carry a baked recurrence's state, which a
+    /// recurrence kernel steps between frames ([`Self::gpu_particles`]; e.g.
+    /// `dynamics::GpuRecurrence`), and [`draw_on_gpu`](Self::draw_on_gpu) draws the moving
+    /// weather refined by it as `refinement` says. Returns whether it took effect (the frames
+    /// run on the GPU).
+    #[cfg(feature = "gpu")]
+    pub fn refine_on_gpu(&mut self, refinement: LookRefinement) -> Result<bool, SimulationError> {
+        let Some(gpu) = self.gpu.as_mut() else { return Ok(false) };
+        gpu.refine()?;
+        self.refinement = refinement;
+        self.gpu_look = None;
+        Ok(true)
+    }
+
+    /// The particles on the GPU with their recurrence states (after
+    /// [`Self::refine_on_gpu`]), as the last frame left them.
+    #[cfg(feature = "gpu")]
+    pub fn gpu_particles(&self) -> Option<GpuParticles<'_>> {
+        self.gpu.as_ref().and_then(gpu::ResidentGpu::particles)
     }
 
     /// Writes the moving weather's Gaussians of frame `t` (the frame just stepped) into GPU
@@ -315,7 +345,7 @@ impl WeatherSimulation {
             self.gpu_look = Some(gpu_look::GpuLook::new(gpu, look)?);
         }
         let Some(drawer) = self.gpu_look.as_mut() else { return Ok(None) };
-        drawer.draw(gpu, look, t);
+        drawer.draw(gpu, look, t, self.refinement);
         Ok(Some(drawer.splats()))
     }
 
@@ -326,6 +356,12 @@ impl WeatherSimulation {
     #[cfg(feature = "gpu")]
     pub fn set_reads_moving(&mut self, reads: bool) {
         self.reads_moving = reads;
+    }
+
+    /// The device the frames run on, when they run on the GPU.
+    #[cfg(feature = "gpu")]
+    pub fn gpu_context(&self) -> Option<&std::sync::Arc<crate::sim::gpu::GpuContext>> {
+        self.gpu.as_ref().map(gpu::ResidentGpu::context)
     }
 
     /// The adapter the frames run on, when they run on the GPU.

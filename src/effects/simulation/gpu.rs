@@ -150,6 +150,56 @@ pub(super) struct LookInputs<'a> {
     pub v: &'a wgpu::Buffer,
     pub ids: &'a wgpu::Buffer,
     pub footprint: &'a wgpu::Buffer,
+    /// The refinement states ([`REFINE_WORDS`] per particle), or a placeholder without.
+    pub refine: &'a wgpu::Buffer,
+}
+
+/// 4-byte words of one particle's refinement state (`weather_refine.wgsl`): (d, seen), q',
+/// (Δσ̃, Δs̃), (Δc, 0).
+pub const REFINE_WORDS: u32 = 16;
+/// 4-byte words of one particle's recurrence motion (`dynamics_step.wgsl`): the box position
+/// it was last seen at, and its velocity (box units per frame).
+pub const MOTION_WORDS: u32 = 8;
+
+/// A baked recurrence's per-particle state, moved with the particles by the compaction.
+struct Refine {
+    state: wgpu::Buffer,
+    motion: wgpu::Buffer,
+}
+
+impl Refine {
+    fn new(device: &wgpu::Device, capacity: usize) -> Self {
+        // wgpu zero-fills new buffers: every particle starts unseen.
+        Self {
+            state: storage_buffer(device, "refinement states", capacity as u64 * u64::from(REFINE_WORDS) * 4),
+            motion: storage_buffer(device, "recurrence motion", capacity as u64 * u64::from(MOTION_WORDS) * 4),
+        }
+    }
+
+    /// Records a copy of the first `n` particles' states into `to`.
+    fn copy_to(&self, encoder: &mut wgpu::CommandEncoder, to: &Refine, n: usize) {
+        if n > 0 {
+            encoder.copy_buffer_to_buffer(&self.state, 0, &to.state, 0, n as u64 * u64::from(REFINE_WORDS) * 4);
+            encoder.copy_buffer_to_buffer(&self.motion, 0, &to.motion, 0, n as u64 * u64::from(MOTION_WORDS) * 4);
+        }
+    }
+}
+
+/// The resident particles a baked recurrence on the GPU reads and refines
+/// ([`super::WeatherSimulation::gpu_particles`]).
+pub struct GpuParticles<'a> {
+    /// The device.
+    pub context: &'a Arc<GpuContext>,
+    /// Box positions (`vec4`, w unused) after the last frame.
+    pub x: &'a wgpu::Buffer,
+    /// Emission-order ids.
+    pub ids: &'a wgpu::Buffer,
+    /// [`REFINE_WORDS`] per particle, which the look kernel applies.
+    pub refine: &'a wgpu::Buffer,
+    /// [`MOTION_WORDS`] per particle, the recurrence's own.
+    pub motion: &'a wgpu::Buffer,
+    /// Particles held.
+    pub count: usize,
 }
 
 /// What the resident state is built from.
@@ -175,6 +225,8 @@ struct Kept {
     initial_jp: f32,
     particle_mass: f32,
     accumulate: bool,
+    /// Whether the particles carry a baked recurrence's state ([`ResidentGpu::refine`]).
+    refined: bool,
 }
 
 /// The particles and kernels of a weather run on the GPU (see the module notes).
@@ -192,6 +244,10 @@ pub(super) struct ResidentGpu {
     fold: ComputeKernel,
     deposit_groups: [wgpu::BindGroup; 2],
     compaction: GpuCompaction,
+    /// The baked recurrence's states (after [`ResidentGpu::refine`]).
+    refine: Option<Refine>,
+    /// Bound in their place without.
+    no_refine: wgpu::Buffer,
     /// The run's fixed inputs (kept for rebuilding at a larger capacity).
     kept: Kept,
     count: usize,
@@ -229,6 +285,7 @@ impl ResidentGpu {
             initial_jp: params.map_or(1.0, |m| m.initial_jp()),
             particle_mass: setup.particle_mass,
             accumulate: setup.accumulate,
+            refined: false,
         };
         Self::build(ctx, cpu, prev, capacity, kept)
     }
@@ -304,9 +361,8 @@ impl ResidentGpu {
         let fold = ComputeKernel::new(&ctx, "weather_fold", &deposit_source, "fold", &deposit_slots)?;
         let deposit_buffers = [b.params, &deposit_buffer, &events, b.grid, b.static_mass, b.status];
         let deposit_groups = [deposit.bind(&ctx, &deposit_buffers), fold.bind(&ctx, &deposit_buffers)];
-        let st = b.state;
-        let arrays = [(st.x, 4), (st.v, 4), (st.c, 12), (st.f, 12), (st.tau, 12), (st.flags, 1), (&ids, 1)];
-        let compaction = GpuCompaction::new(ctx.clone(), st.flags, b.status, &arrays, capacity)?;
+        let refine = kept.refined.then(|| Refine::new(device, capacity));
+        let compaction = compaction(&ctx, &solver, &ids, refine.as_ref(), capacity)?;
         let emitter = GpuEmitter::new(ctx.clone())?;
         Ok(Self {
             solver,
@@ -322,6 +378,8 @@ impl ResidentGpu {
             fold,
             deposit_groups,
             compaction,
+            refine,
+            no_refine: sized("no refinement", 16 * 4),
             kept,
             count,
             next_id: cpu.next_id(),
@@ -344,8 +402,42 @@ impl ResidentGpu {
     pub fn grow(&mut self, cpu: &mut MpmSolver, capacity: usize) -> Result<(), GpuError> {
         let prev = self.read_into(cpu)?;
         let ctx = self.solver.context().clone();
-        *self = Self::build(ctx, cpu, &prev, capacity, self.kept.clone())?;
+        let old = self.refine.take();
+        *self = Self::build(ctx.clone(), cpu, &prev, capacity, self.kept.clone())?;
+        if let (Some(old), Some(new)) = (old, self.refine.as_ref()) {
+            let mut encoder = ctx.device.create_command_encoder(&Default::default());
+            old.copy_to(&mut encoder, new, self.count);
+            ctx.queue.submit([encoder.finish()]);
+        }
         Ok(())
+    }
+
+    /// From now on the particles carry a baked recurrence's state ([`REFINE_WORDS`] and
+    /// [`MOTION_WORDS`] per particle, zero — unseen — for every particle held or emitted),
+    /// moved with them by the compaction and kept when the buffers grow.
+    pub fn refine(&mut self) -> Result<(), GpuError> {
+        if self.refine.is_some() {
+            return Ok(());
+        }
+        let ctx = self.solver.context().clone();
+        let refine = Refine::new(&ctx.device, self.solver.capacity());
+        self.compaction = compaction(&ctx, &self.solver, &self.ids, Some(&refine), self.solver.capacity())?;
+        self.refine = Some(refine);
+        self.kept.refined = true;
+        Ok(())
+    }
+
+    /// The particles and their recurrence states (after [`Self::refine`]).
+    pub fn particles(&self) -> Option<GpuParticles<'_>> {
+        let r = self.refine.as_ref()?;
+        Some(GpuParticles {
+            context: self.solver.context(),
+            x: self.solver.buffers().state.x,
+            ids: &self.ids,
+            refine: &r.state,
+            motion: &r.motion,
+            count: self.count,
+        })
     }
 
     /// Emits `plan`'s particles after the held ones.
@@ -366,6 +458,11 @@ impl ResidentGpu {
         self.emitter.record(&mut encoder, plan, &buffers, offset, self.kept.initial_jp, self.kept.flags_word)?;
         // A new particle's previous position is where it spawned.
         encoder.copy_buffer_to_buffer(b.state.x, offset as u64 * 16, &self.prev, offset as u64 * 16, n as u64 * 16);
+        if let Some(r) = &self.refine {
+            // Not yet seen by the recurrence.
+            let words = u64::from(REFINE_WORDS) * 4;
+            encoder.clear_buffer(&r.state, offset as u64 * words, Some(n as u64 * words));
+        }
         self.solver.context().queue.submit([encoder.finish()]);
         self.count += n;
         self.next_id += n as u64;
@@ -546,7 +643,8 @@ impl ResidentGpu {
     /// The buffers the look kernel reads.
     pub fn look_inputs(&self) -> LookInputs<'_> {
         let b = self.solver.buffers();
-        LookInputs { x: b.state.x, v: b.state.v, ids: &self.ids, footprint: &self.kept.footprint }
+        let refine = self.refine.as_ref().map_or(&self.no_refine, |r| &r.state);
+        LookInputs { x: b.state.x, v: b.state.v, ids: &self.ids, footprint: &self.kept.footprint, refine }
     }
 
     /// The static mass field, read back.
@@ -559,6 +657,24 @@ impl ResidentGpu {
     pub fn adapter(&self) -> &str {
         self.solver.adapter()
     }
+}
+
+/// The compaction of the solver's per-particle arrays, the ids and (when held) the
+/// recurrence states.
+fn compaction(
+    ctx: &Arc<GpuContext>,
+    solver: &GpuSolver,
+    ids: &wgpu::Buffer,
+    refine: Option<&Refine>,
+    capacity: usize,
+) -> Result<GpuCompaction, GpuError> {
+    let b = solver.buffers();
+    let st = b.state;
+    let mut arrays = vec![(st.x, 4), (st.v, 4), (st.c, 12), (st.f, 12), (st.tau, 12), (st.flags, 1), (ids, 1)];
+    if let Some(r) = refine {
+        arrays.extend([(&r.state, REFINE_WORDS), (&r.motion, MOTION_WORDS)]);
+    }
+    GpuCompaction::new(ctx.clone(), st.flags, b.status, &arrays, capacity)
 }
 
 /// Freeze events of `raw` (16 words each, the events buffer's order), sorted by id.

@@ -23,6 +23,16 @@ use crate::splat::packed::GpuGaussian;
 pub(super) const LOOK: &str = include_str!("../../../shaders/weather_look.wgsl");
 /// The packing of one Gaussian, shared with the collided look (`shaders/splat_pack.wgsl`).
 pub(super) const PACK: &str = include_str!("../../../shaders/splat_pack.wgsl");
+/// A moving particle's tumbling (`shaders/weather_traits.wgsl`, prefixed with
+/// [`SPLITMIX_SHADER`]), shared with the baked recurrence.
+pub const TRAITS_SHADER: &str = include_str!("../../../shaders/weather_traits.wgsl");
+/// A Gaussian refined by a recurrence state (`shaders/weather_refine.wgsl`, prefixed with
+/// [`PACK`]).
+pub(super) const REFINE: &str = include_str!("../../../shaders/weather_refine.wgsl");
+/// [`PACK`] then [`REFINE`]: the refinement's functions for other kernels (the baked
+/// recurrence).
+pub const REFINE_SHADER: &str =
+    concat!(include_str!("../../../shaders/splat_pack.wgsl"), "\n", include_str!("../../../shaders/weather_refine.wgsl"));
 const WORKGROUP: usize = 64;
 const MAX_GROUPS: usize = 65_535;
 
@@ -48,7 +58,24 @@ struct LookUniform {
     offset_min: f32,
     offset_max: f32,
     footprint_resolution: u32,
-    pad: [u32; 3],
+    refine: u32,
+    pad: [u32; 2],
+    shared_a: [f32; 4],
+    shared_c: [f32; 4],
+}
+
+/// How the look kernel refines the moving weather by the baked recurrence's states
+/// (`shaders/weather_refine.wgsl`).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum LookRefinement {
+    /// The physics' look.
+    #[default]
+    None,
+    /// Each particle by its own state.
+    PerParticle,
+    /// By each particle's offset and spin, with one shared appearance delta (Δσ̃, Δs̃, Δc: the
+    /// *fixed appearance* ablation).
+    Shared([f32; 7]),
 }
 
 /// The weather's Gaussians on the GPU: `len` slots of the two buffers (particles first, then
@@ -74,6 +101,8 @@ pub(super) struct GpuLook {
     slots: usize,
     clones: u32,
     len: usize,
+    /// Whether the bound refinement buffer holds states (not the placeholder).
+    refined: bool,
 }
 
 impl GpuLook {
@@ -94,23 +123,27 @@ impl GpuLook {
             contents: bytemuck::bytes_of(&LookUniform::zeroed()),
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         });
-        let source = format!("{SPLITMIX_SHADER}\n{SCENE_FRAME_SHADER}\n{PACK}\n{LOOK}");
+        let source = format!("{SPLITMIX_SHADER}\n{SCENE_FRAME_SHADER}\n{TRAITS_SHADER}\n{PACK}\n{REFINE}\n{LOOK}");
         use Slot::{Read, Uniform, Write};
-        let slots_kinds = [Uniform, Read, Read, Read, Read, Write, Write];
+        let slots_kinds = [Uniform, Read, Read, Read, Read, Write, Write, Read];
         let kernel = ComputeKernel::new(&ctx, "weather_look", &source, "look", &slots_kinds)?;
         let b = resident.look_inputs();
-        let bind_group = kernel.bind(&ctx, &[&uniform, b.x, b.v, b.ids, b.footprint, &gaussians, &sh]);
-        Ok(Self { ctx, kernel, uniform, gaussians, sh, bind_group, slots, clones, len: 0 })
+        let bind_group = kernel.bind(&ctx, &[&uniform, b.x, b.v, b.ids, b.footprint, &gaussians, &sh, b.refine]);
+        let refined = resident.particles().is_some();
+        Ok(Self { ctx, kernel, uniform, gaussians, sh, bind_group, slots, clones, len: 0, refined })
     }
 
     /// Whether these buffers were made for `resident`'s current buffers and `look`.
     pub fn fits(&self, resident: &ResidentGpu, look: &Look) -> bool {
         let clones = look.preset.appearance.clones.as_ref().map_or(0, |c| c.count_per_particle);
-        clones == self.clones && resident.capacity() * (1 + clones as usize) <= self.slots
+        clones == self.clones
+            && resident.capacity() * (1 + clones as usize) <= self.slots
+            && self.refined == resident.particles().is_some()
     }
 
-    /// Writes frame `t`'s Gaussians of `resident`'s `count` particles.
-    pub fn draw(&mut self, resident: &ResidentGpu, look: &Look, t: u32) {
+    /// Writes frame `t`'s Gaussians of `resident`'s `count` particles, refined as `refine`
+    /// says (when `resident` holds recurrence states).
+    pub fn draw(&mut self, resident: &ResidentGpu, look: &Look, t: u32, refine: LookRefinement) {
         let count = resident.len();
         let a = &look.preset.appearance;
         let f = &look.frame;
@@ -138,7 +171,20 @@ impl GpuLook {
             offset_min,
             offset_max,
             footprint_resolution: look.volume.footprint.as_ref().map_or(0, |fp| fp.resolution()),
-            pad: [0; 3],
+            refine: 0,
+            pad: [0; 2],
+            shared_a: [0.0; 4],
+            shared_c: [0.0; 4],
+        };
+        let uniform = match (self.refined, refine) {
+            (false, _) | (_, LookRefinement::None) => uniform,
+            (true, LookRefinement::PerParticle) => LookUniform { refine: 1, ..uniform },
+            (true, LookRefinement::Shared(d)) => LookUniform {
+                refine: 2,
+                shared_a: [d[0], d[1], d[2], d[3]],
+                shared_c: [d[4], d[5], d[6], 0.0],
+                ..uniform
+            },
         };
         self.ctx.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&uniform));
         let mut encoder = self.ctx.device.create_command_encoder(&Default::default());

@@ -60,6 +60,10 @@ pub(super) struct WeatherRun {
     recycled: u64,
     /// The baked networks' inference, after every step (baked effects only).
     playback: Option<BakedPlayback>,
+    /// The baked recurrence on the resident GPU particles, in the playback's place (after
+    /// [`Self::draw_on_gpu`]).
+    #[cfg(feature = "gpu")]
+    gpu_recurrence: Option<crate::dynamics::GpuRecurrence>,
     /// Whether the weather is drawn by the GPU look kernels (`draw_on_gpu`, feature `gpu`).
     gpu_draw: bool,
 }
@@ -89,6 +93,8 @@ impl WeatherRun {
             collided: VecDeque::new(),
             recycled: 0,
             playback,
+            #[cfg(feature = "gpu")]
+            gpu_recurrence: None,
             gpu_draw: false,
         })
     }
@@ -107,19 +113,29 @@ impl WeatherRun {
     /// back: the moving particles by [`WeatherSimulation::draw_on_gpu`] ([`Self::gpu_splats`]),
     /// the collided ones by [`WeatherSimulation::draw_collided_on_gpu`]
     /// ([`Self::gpu_collided_splats`]); [`Self::weather_gaussians`] is then empty. Only for a
-    /// run on the GPU without baked networks (whose recurrence runs on the CPU and needs the
-    /// positions); returns whether it took effect.
+    /// run on the GPU. A baked effect's recurrence then runs there too
+    /// ([`crate::dynamics::GpuRecurrence`], the particles held starting from the physics),
+    /// except for effects that draw their collided particles, whose networks' collided deltas
+    /// run on the CPU and need the positions read back; returns whether it took effect (with
+    /// the reason when not).
     #[cfg(feature = "gpu")]
-    pub fn draw_on_gpu(&mut self) -> bool {
-        if self.playback.is_some() || self.sim.gpu_adapter().is_none() {
-            return false;
+    pub fn draw_on_gpu(&mut self) -> Result<(), String> {
+        let Some(ctx) = self.sim.gpu_context().cloned() else { return Err("the frames do not run on the GPU".into()) };
+        if let Some(p) = &self.playback {
+            if self.sim.accumulates_mass() {
+                return Err("a baked effect whose collided weather is drawn steps its collided particles on the CPU".into());
+            }
+            let recurrence = crate::dynamics::GpuRecurrence::new(ctx, p.dynamics(), p.recurrence(), self.composer.look())
+                .map_err(|e| e.to_string())?;
+            self.sim.refine_on_gpu(recurrence.refinement()).map_err(|e| e.to_string())?;
+            self.gpu_recurrence = Some(recurrence);
         }
         self.sim.set_reads_moving(false);
         if self.sim.draw_collided_on_gpu() {
             self.composer.set_keeps_collided(false);
         }
         self.gpu_draw = true;
-        true
+        Ok(())
     }
 
     /// Whether the weather is drawn on the GPU (`draw_on_gpu`, feature `gpu`).
@@ -227,6 +243,13 @@ impl WeatherRun {
             self.collided.extend(drawn);
         }
         self.composer.push(&outcome.record);
+        #[cfg(feature = "gpu")]
+        if let Some(r) = self.gpu_recurrence.as_mut() {
+            if let Some(particles) = self.sim.gpu_particles() {
+                r.step(&particles, outcome.record.frame)?;
+            }
+            return Ok(outcome);
+        }
         if let Some(p) = self.playback.as_mut() {
             p.advance(&self.composer);
         }

@@ -449,10 +449,16 @@ fn choose_backend(
             Ok((ctx, on)) => run.use_gpu(ctx.clone()).map_err(|e| e.to_string()).map(|()| {
                 // On Bevy's device the look kernel's buffers are the renderer's to bind.
                 let gpu_sort = bevy.settings.as_ref().is_none_or(|s| s.sort == crate::plugin::render::SortMode::Gpu);
-                if *on == ON_BEVY_DEVICE && gpu_sort && run.draw_on_gpu() {
-                    format!("{}, {on}, drawn in place", ctx.adapter)
+                let drawn = if *on != ON_BEVY_DEVICE {
+                    Err("not on the renderer's device".to_string())
+                } else if !gpu_sort {
+                    Err("the splats are sorted on the CPU".to_string())
                 } else {
-                    format!("{}, {on}", ctx.adapter)
+                    run.draw_on_gpu()
+                };
+                match drawn {
+                    Ok(()) => format!("{}, {on}, drawn in place", ctx.adapter),
+                    Err(why) => format!("{}, {on}, read back: {why}", ctx.adapter),
                 }
             }),
         };
