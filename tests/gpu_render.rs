@@ -590,6 +590,84 @@ fn the_gpu_weather_draws_the_collided_snow_in_place_within_the_endless_budget() 
     assert!(with > without + 0.01, "the settled snow comes from the collided child's resident buffers");
 }
 
+/// Mean of blue minus red over the covered pixels, and how many are covered.
+fn blueness(rgba: &[u8]) -> (f64, usize) {
+    let covered: Vec<&[u8]> = rgba.chunks(4).filter(|p| p[..3].iter().any(|&c| c > 8)).collect();
+    let sum: f64 = covered.iter().map(|p| f64::from(p[2]) - f64::from(p[0])).sum();
+    (sum / covered.len().max(1) as f64, covered.len())
+}
+
+/// A baked snowfall on Bevy's render device runs its networks on the GPU as well
+/// (`dynamics::GpuRecurrence`) and is drawn in place: the backend says so, the moving and the
+/// collided snow are resident splats (one slot per moving flake, one per collided one) with
+/// no CPU cloud, and the networks' work shows in the image — they turn every flake and every
+/// collided Gaussian bluer each frame, and the baked snow is clearly bluer than the same
+/// physics (same seed) drawn without them.
+#[test]
+fn a_baked_effect_runs_its_networks_on_the_gpu_and_draws_in_place() {
+    use bevy_splat_weather::bake::BakedEffect;
+    use bevy_splat_weather::dynamics::{DynamicsConfig, NeuralDynamics};
+    use bevy_splat_weather::plugin::{
+        BakedWeather, DynamicSplats, GpuResidentSplats, WeatherCollided, WeatherParticles,
+    };
+    let Some(mut gpu) = gpu(false) else { return };
+    gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(4)));
+    let mut preset = bevy_splat_weather::effects::builtin_preset("snowfall").expect("snowfall");
+    preset.grid_resolution = 32;
+    preset.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(200);
+    preset.emitter.region.min = Vec3::new(0.25, 0.12, 0.25);
+    preset.emitter.region.max = Vec3::new(0.75, 0.3, 0.75);
+    preset.appearance.active.warmup_frames = 0;
+    let mut dynamics = NeuralDynamics::new(DynamicsConfig::default(), 3);
+    dynamics.active.mlp.appearance_head.bias[4..7].copy_from_slice(&[-0.03, -0.03, 0.0]);
+    dynamics.collided.mlp.appearance_head.bias[4..7].copy_from_slice(&[-0.03, -0.03, 0.0]);
+    let baked = BakedEffect::new(preset.clone(), dynamics, common::baked::metadata());
+    let baked = gpu.app.world_mut().resource_mut::<Assets<BakedWeather>>().add(BakedWeather(baked));
+    let plain = gpu.app.world_mut().resource_mut::<Assets<WeatherPreset>>().add(WeatherPreset(preset));
+    let camera = Transform::from_xyz(0.5, 0.35, 2.2).looking_at(Vec3::new(0.5, 0.2, 0.5), Vec3::Y);
+    gpu.app.world_mut().entity_mut(gpu.camera).insert(camera);
+    let frames = 40;
+    let run = |gpu: &mut Gpu, effect: WeatherEffect| -> Option<(WeatherStats, (f64, usize))> {
+        gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(4)));
+        let e = gpu.app.world_mut().spawn(WeatherEffect { seed: 5, backend: WeatherBackend::Gpu, ..effect }).id();
+        let stats = |app: &App| app.world().get::<WeatherStats>(e).expect("stats").clone();
+        for _ in 0..20_000 {
+            gpu.app.update();
+            if stats(&gpu.app).frame >= frames {
+                break;
+            }
+        }
+        let s = stats(&gpu.app);
+        if !s.backend.starts_with("GPU") {
+            assert!(!common::in_ci(), "CI=true but the GPU backend fell back: {}", s.backend);
+            eprintln!("skipping: {}", s.backend);
+            return None;
+        }
+        assert!(s.backend.ends_with("drawn in place"), "{}", s.backend);
+        assert!(s.last_error.is_none() && s.collided > 0 && s.live > 0, "{s:?}");
+        gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::ZERO));
+        gpu.app.update();
+        let s = stats(&gpu.app);
+        let world = gpu.app.world_mut();
+        let mut q = world.query::<(&GpuResidentSplats, Has<WeatherCollided>, Has<WeatherParticles>)>();
+        let mut count =
+            |collided: bool| q.iter(world).find(|(_, c, _)| *c == collided).map_or(0, |(r, ..)| r.count as usize);
+        let (moving, collided) = (count(false), count(true));
+        assert_eq!((moving, collided), (s.live, s.collided), "one resident slot per flake");
+        let mut q = world.query_filtered::<&DynamicSplats, With<WeatherParticles>>();
+        assert!(q.single(world).expect("one particles child").cloud.is_empty(), "no CPU cloud");
+        let image = blueness(&gpu.frame());
+        gpu.app.world_mut().entity_mut(e).despawn();
+        Some((s, image))
+    };
+    let Some((b, baked_image)) = run(&mut gpu, WeatherEffect::baked(baked)) else { return };
+    let Some((p, plain_image)) = run(&mut gpu, WeatherEffect::new(plain)) else { return };
+    eprintln!("baked {b:?}: blueness {baked_image:?}; plain {p:?}: {plain_image:?}");
+    assert!(b.baked.is_some() && p.baked.is_none(), "{:?} / {:?}", b.baked, p.baked);
+    assert!(baked_image.1 > 200 && plain_image.1 > 200, "the snow covers the image");
+    assert!(baked_image.0 > plain_image.0 + 20.0, "the networks turned the snow blue on the GPU");
+}
+
 /// A weathered scene is shaded by the projection as it draws (`SplatShading` on the asset's
 /// instance): the demo scene under a wetness grid and a snow cover grid
 /// (`SurfaceShading::sample`: smooth made-up patterns over the scene's box) renders within the parity PSNR

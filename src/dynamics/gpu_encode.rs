@@ -111,7 +111,11 @@ impl GpuNetwork {
             contents: bytemuck::bytes_of(&self.info),
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         });
-        let table = storage_buffer(device, "encode table", ((self.info.time_width as usize + self.frequencies.len()).max(1) * 4) as u64);
+        let table = storage_buffer(
+            device,
+            "encode table",
+            ((self.info.time_width as usize + self.frequencies.len()).max(1) * 4) as u64,
+        );
         let features = storage_buffer(device, "encoded rows", (rows * self.info.width as usize * 4) as u64);
         let outputs = storage_buffer(device, "dynamics outputs", (rows * OUTPUTS * 4) as u64);
         let shape = self.mlp.shape_uniform();

@@ -6,9 +6,13 @@
 //! crosses the bus but two small uniforms and the time features (48 floats); the look kernel
 //! then draws the refined Gaussians in place (`shaders/weather_refine.wgsl`).
 //!
-//! CPU twin: [`super::BakedPlayback::advance`] for the active particles
-//! ([`super::recurrence::Recurrence::step_active_with`]); the tests compare states and drawn
-//! Gaussians over whole runs. The collided particles' deltas stay with the CPU playback.
+//! The collided particles' appearance deltas step likewise over the collided slots on the GPU
+//! ([`GpuRecurrence::step_collided`], `shaders/dynamics_collided.wgsl`), which
+//! `WeatherSimulation::redraw_collided_on_gpu` then redraws.
+//!
+//! CPU twin: [`super::BakedPlayback::advance`]
+//! ([`super::recurrence::Recurrence::step_active_with`], `step_collided_with`); the tests
+//! compare states and drawn Gaussians over whole runs.
 
 use std::sync::Arc;
 
@@ -19,13 +23,15 @@ use super::gpu_encode::{GpuNetwork, RAW_INPUTS, ResidentRun};
 use super::model::NeuralDynamics;
 use super::recurrence::Recurrence;
 use crate::effects::gpu_emit::SPLITMIX_SHADER;
+use crate::effects::gpu_frame::{SCENE_FRAME_SHADER, SceneFrameUniform};
 use crate::effects::look::Look;
-use crate::effects::simulation::{GpuParticles, LookRefinement, REFINE_SHADER, TRAITS_SHADER};
+use crate::effects::simulation::{GpuCollidedParticles, GpuParticles, LookRefinement, REFINE_SHADER, TRAITS_SHADER};
 use crate::sim::gpu::pipeline::{ComputeKernel, Slot, storage_buffer};
 use crate::sim::gpu::{GpuContext, GpuError};
 use crate::splat::logit;
 
 const SHADER: &str = include_str!("../../shaders/dynamics_step.wgsl");
+const COLLIDED_SHADER: &str = include_str!("../../shaders/dynamics_collided.wgsl");
 const WORKGROUP: usize = 64;
 const MAX_GROUPS: usize = 65_535;
 
@@ -46,10 +52,50 @@ struct StepUniform {
     log_scale: [f32; 4],
 }
 
+/// `CollidedStep` of `dynamics_collided.wgsl`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct CollidedUniform {
+    frame: SceneFrameUniform,
+    count: u32,
+    shared_appearance: u32,
+    pad: [u32; 2],
+    base: [f32; 4],
+    log_scale: [f32; 4],
+}
+
 /// The raw inputs and the network's buffers, for up to `rows` particles.
 struct Rows {
     raw: wgpu::Buffer,
     run: ResidentRun,
+}
+
+/// `rows`, grown (to a power of two) when they hold fewer than `count` rows.
+fn rows_for<'a>(
+    ctx: &GpuContext,
+    network: &GpuNetwork,
+    rows: &'a mut Option<Rows>,
+    count: usize,
+) -> Result<&'a Rows, GpuError> {
+    if rows.as_ref().is_none_or(|r| r.run.rows < count) {
+        let n = count.next_power_of_two();
+        let raw = storage_buffer(&ctx.device, "dynamics raw inputs", (n * RAW_INPUTS * 4) as u64);
+        let run = network.resident_run(&raw, n)?;
+        *rows = Some(Rows { raw, run });
+    }
+    rows.as_ref().ok_or_else(|| GpuError::Step("no rows".into()))
+}
+
+/// The collided network and its step kernels.
+struct CollidedPart {
+    network: GpuNetwork,
+    inputs: ComputeKernel,
+    apply: ComputeKernel,
+    uniform: wgpu::Buffer,
+    params: CollidedUniform,
+    rows: Option<Rows>,
+    /// The shared deltas (the ablation).
+    shared: [f32; 7],
 }
 
 /// The active network and the step kernels (see the module notes).
@@ -62,6 +108,7 @@ pub struct GpuRecurrence {
     params: StepUniform,
     refinement: LookRefinement,
     rows: Option<Rows>,
+    collided: CollidedPart,
 }
 
 impl GpuRecurrence {
@@ -103,12 +150,47 @@ impl GpuRecurrence {
             Some([active, _]) => LookRefinement::Shared(active.delta),
             None => LookRefinement::PerParticle,
         };
-        Ok(Self { ctx, network, inputs, apply, uniform, params, refinement, rows: None })
+        let collided = CollidedPart::new(&ctx, dynamics, recurrence)?;
+        Ok(Self { ctx, network, inputs, apply, uniform, params, refinement, rows: None, collided })
     }
 
     /// How the look kernel draws the states this recurrence keeps.
     pub fn refinement(&self) -> LookRefinement {
         self.refinement
+    }
+
+    /// How the collided redraw applies the collided deltas.
+    pub fn collided_refinement(&self) -> LookRefinement {
+        match self.refinement {
+            LookRefinement::Shared(_) => LookRefinement::Shared(self.collided.shared),
+            other => other,
+        }
+    }
+
+    /// Steps the appearance deltas of the collided slots held before frame `t` from t − 1 to
+    /// t (the frame's new slots start at zero); nothing with a shared appearance.
+    pub fn step_collided(&mut self, slots: &GpuCollidedParticles<'_>, t: u32) -> Result<(), GpuError> {
+        if !Arc::ptr_eq(slots.context, &self.ctx) {
+            return Err(GpuError::Step("the collided slots live on another device than the networks".into()));
+        }
+        let c = &mut self.collided;
+        let count = slots.stepped;
+        if count == 0 || c.params.shared_appearance != 0 {
+            return Ok(());
+        }
+        let rows = rows_for(&self.ctx, &c.network, &mut c.rows, count)?;
+        let params = CollidedUniform { count: count as u32, ..c.params };
+        self.ctx.queue.write_buffer(&c.uniform, 0, bytemuck::bytes_of(&params));
+        let buffers = [&c.uniform, slots.bases, slots.deltas, &rows.raw, &rows.run.outputs];
+        let inputs = c.inputs.bind(&self.ctx, &buffers);
+        let apply = c.apply.bind(&self.ctx, &buffers);
+        let groups = count.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32;
+        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+        c.inputs.dispatch(&mut encoder, &inputs, groups);
+        c.network.record(&rows.run, &mut encoder, count, t)?;
+        c.apply.dispatch(&mut encoder, &apply, groups);
+        self.ctx.queue.submit([encoder.finish()]);
+        Ok(())
     }
 
     /// Steps every particle of `particles` (as the frame `t` just simulated left them) from
@@ -121,21 +203,22 @@ impl GpuRecurrence {
         if count == 0 {
             return Ok(());
         }
-        if self.rows.as_ref().is_none_or(|r| r.run.rows < count) {
-            let rows = count.next_power_of_two();
-            let raw = storage_buffer(&self.ctx.device, "dynamics raw inputs", (rows * RAW_INPUTS * 4) as u64);
-            let run = self.network.resident_run(&raw, rows)?;
-            self.rows = Some(Rows { raw, run });
-        }
-        let Some(rows) = self.rows.as_ref() else { return Ok(()) };
+        let rows = rows_for(&self.ctx, &self.network, &mut self.rows, count)?;
         let params = StepUniform {
             count: count as u32,
             time_prev: t.saturating_sub(1) as f32 * self.params.frame_dt,
             ..self.params
         };
         self.ctx.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&params));
-        let buffers =
-            [&self.uniform, particles.refine, particles.motion, particles.x, particles.ids, &rows.raw, &rows.run.outputs];
+        let buffers = [
+            &self.uniform,
+            particles.refine,
+            particles.motion,
+            particles.x,
+            particles.ids,
+            &rows.raw,
+            &rows.run.outputs,
+        ];
         let inputs = self.inputs.bind(&self.ctx, &buffers);
         let apply = self.apply.bind(&self.ctx, &buffers);
         let groups = count.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32;
@@ -148,6 +231,37 @@ impl GpuRecurrence {
     }
 }
 
+impl CollidedPart {
+    fn new(ctx: &Arc<GpuContext>, dynamics: &NeuralDynamics, recurrence: &Recurrence) -> Result<Self, GpuError> {
+        let network = GpuNetwork::new(ctx.clone(), &dynamics.collided)?;
+        let base = &recurrence.collided;
+        let params = CollidedUniform {
+            frame: SceneFrameUniform::of(&recurrence.frame),
+            count: 0,
+            shared_appearance: u32::from(dynamics.config.shared_appearance),
+            pad: [0; 2],
+            base: [logit(base.opacity), base.color.x, base.color.y, base.color.z],
+            log_scale: base.log_scale.extend(recurrence.frame.scale().ln()).to_array(),
+        };
+        let uniform = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("dynamics collided step"),
+            contents: bytemuck::bytes_of(&params),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        });
+        let source = format!("{SCENE_FRAME_SHADER}\n{COLLIDED_SHADER}");
+        use Slot::{Read, Uniform, Write};
+        let slots = [Uniform, Read, Write, Write, Read];
+        let inputs = ComputeKernel::new(ctx, "dynamics_collided_inputs", &source, "inputs", &slots)?;
+        let apply = ComputeKernel::new(ctx, "dynamics_collided_apply", &source, "apply", &slots)?;
+        Ok(Self { network, inputs, apply, uniform, params, rows: None, shared: shared_collided(dynamics) })
+    }
+}
+
+/// The shared collided deltas of the *fixed appearance* ablation (zero without).
+fn shared_collided(dynamics: &NeuralDynamics) -> [f32; 7] {
+    dynamics.shared.as_ref().map_or([0.0; 7], |[_, c]| c.delta)
+}
+
 #[cfg(test)]
 mod tests {
     use glam::{Quat, Vec3, Vec4};
@@ -156,6 +270,7 @@ mod tests {
     use crate::dynamics::{BakedPlayback, DynamicsConfig};
     use crate::effects::builtin_preset;
     use crate::effects::compose::FrameComposer;
+    use crate::effects::look::WeatherSource;
     use crate::effects::simulation::{MOTION_WORDS, REFINE_WORDS, SimulationSetup, WeatherSimulation};
     use crate::rng::SplitMix64;
     use crate::scene::frame::SimFrame;
@@ -169,12 +284,15 @@ mod tests {
         let mut randomise = |t: &mut [f32], r: f32| t.iter_mut().for_each(|w| *w = rng.range_f32(-r, r));
         randomise(&mut d.active.mlp.appearance_head.weight, 0.003);
         randomise(&mut d.active.mlp.appearance_head.bias, 0.01);
+        randomise(&mut d.collided.mlp.appearance_head.weight, 0.003);
+        randomise(&mut d.collided.mlp.appearance_head.bias, 0.01);
         if let Some(m) = d.active.mlp.motion_head.as_mut() {
             randomise(&mut m.weight, 0.01);
             randomise(&mut m.bias, 0.05);
         }
         if let Some(s) = d.shared.as_mut() {
             randomise(&mut s[0].delta, 0.3);
+            randomise(&mut s[1].delta, 0.3);
         }
         d
     }
@@ -210,6 +328,10 @@ mod tests {
             preset.emitter.rate = crate::effects::preset::EmissionRate::PerBatch(300);
             let frame = SimFrame::from_parts(Quat::from_rotation_y(0.4), Vec3::new(0.2, -0.1, 0.3), 0.7, Vec3::ZERO)
                 .expect("frame");
+            // Emitted just above the ground, so the weather lands within the run.
+            let ground = frame.ground_height();
+            preset.emitter.region.min.y = ground + 0.03;
+            preset.emitter.region.max.y = ground + 0.1;
             let setup =
                 SimulationSetup { preset: &preset, frame, stationary: &[], mesh: None, footprint: None, seed: 9 };
             let mut sim = WeatherSimulation::new(setup).expect("setup");
@@ -221,6 +343,8 @@ mod tests {
             let mut playback = BakedPlayback::new(dynamics.clone(), &composer, frame);
             let mut gpu = GpuRecurrence::new(ctx.clone(), &dynamics, playback.recurrence(), &look).expect("upload");
             assert!(sim.refine_on_gpu(gpu.refinement()).expect("refine"), "{label}: on the GPU");
+            assert!(sim.draw_collided_on_gpu(), "{label}: collided drawn on the GPU");
+            assert!(sim.refine_collided_on_gpu(gpu.collided_refinement()), "{label}: collided refined");
             let mut t = 0;
             for _ in 0..frames {
                 let record = sim.step().expect("step").record;
@@ -228,6 +352,10 @@ mod tests {
                 composer.push(&record);
                 playback.advance(&composer);
                 gpu.step(&sim.gpu_particles().expect("particles"), t).expect("gpu step");
+                if let Some(slots) = sim.gpu_collided_particles() {
+                    gpu.step_collided(&slots, t).expect("collided step");
+                }
+                sim.redraw_collided_on_gpu();
             }
             let n = composer.active().len();
             assert!(n > 300, "{label}: {n} particles");
@@ -279,13 +407,29 @@ mod tests {
             let sh: Vec<[f32; 3]> = ctx.read_buffer(splats.sh, (len * 12) as u64).expect("read");
             assert!(want.len() >= len, "{label}: {} CPU Gaussians for {len} slots", want.len());
             let scene = frame.length_to_scene(1.0).max(1.0);
+            // The CPU draws only the visible particles' sources; the GPU writes every slot
+            // (particles, then clones) and flags the invisible ones.
+            let clones = preset.appearance.clones.as_ref().map_or(0, |c| c.count_per_particle as usize);
+            let mut cpu_index = vec![None; len];
+            for (at, source) in composer.particles().sources().into_iter().enumerate() {
+                match source {
+                    WeatherSource::Active(i) => cpu_index[i] = Some(at),
+                    WeatherSource::Clone(i, k) => cpu_index[n + i * clones + k as usize] = Some(at),
+                    WeatherSource::Collided(_) => {}
+                }
+            }
             let mut drawn = 0;
             for (slot, g) in got.iter().enumerate() {
-                let drawable = crate::splat::packed::is_drawable(&want, slot);
+                let Some(slot_cpu) = cpu_index[slot] else {
+                    assert!(g.cov_b[2] != 1.0, "{label} slot {slot}: drawn where the CPU draws nothing");
+                    continue;
+                };
+                let drawable = crate::splat::packed::is_drawable(&want, slot_cpu);
                 assert_eq!(g.cov_b[2] == 1.0, drawable, "{label} slot {slot}: drawable");
                 if !drawable {
                     continue;
                 }
+                let (gpu_slot, slot) = (slot, slot_cpu);
                 drawn += 1;
                 let p = Vec3::from_array(g.position);
                 let e = (p - want.positions[slot]).length();
@@ -298,11 +442,49 @@ mod tests {
                 let size = cw[0].max(cw[3]).max(cw[5]);
                 assert!(worst(&cg, &cw) <= 1e-3 * size, "{label} slot {slot}: covariance {cg:?} vs {cw:?}");
                 let dc = want.sh_dc[slot];
-                let e = (Vec3::from_array(sh[slot]) - dc).abs().max_element();
-                assert!(e <= 1e-5, "{label} slot {slot}: colour {:?} vs {dc}", sh[slot]);
+                let e = (Vec3::from_array(sh[gpu_slot]) - dc).abs().max_element();
+                assert!(e <= 1e-5, "{label} slot {slot}: colour {:?} vs {dc}", sh[gpu_slot]);
             }
             eprintln!("{label}: {len} slots, {drawn} drawn");
             assert!(drawn > 300, "{label}: only {drawn} drawable");
+
+            // The collided weather: the GPU's slots (appended in no fixed order within a
+            // frame) against the CPU's collided Gaussians, both sorted by position (the same
+            // bits: the CPU's came from the GPU's events).
+            let collided = sim.collided_on_gpu().expect("collided on the GPU");
+            let m = collided.len;
+            assert!(m > 100, "{label}: {m} collided");
+            let first = want.len() - m;
+            assert_eq!(first, cpu_index.iter().flatten().count(), "{label}: CPU collided Gaussians");
+            let got: Vec<GpuGaussian> = ctx.read_buffer(collided.gaussians, (m * 48) as u64).expect("read");
+            let sh: Vec<[f32; 3]> = ctx.read_buffer(collided.sh, (m * 12) as u64).expect("read");
+            let key = |p: [f32; 3]| p.map(f32::to_bits);
+            let mut gpu_order: Vec<usize> = (0..m).collect();
+            gpu_order.sort_by_key(|&k| key(got[k].position));
+            let mut cpu_order: Vec<usize> = (first..first + m).collect();
+            cpu_order.sort_by_key(|&k| key(want.positions[k].to_array()));
+            let (mut opacity, mut covariance, mut colour) = (0.0f32, 0.0f32, 0.0f32);
+            let mut moved = 0.0f32;
+            for (&g, &w) in gpu_order.iter().zip(&cpu_order) {
+                let gg = &got[g];
+                assert_eq!(gg.position, want.positions[w].to_array(), "{label}: collided slot {g} position");
+                if !crate::splat::packed::is_drawable(&want, w) {
+                    continue;
+                }
+                let o = crate::splat::sigmoid(want.opacity_logits[w]);
+                opacity = opacity.max((gg.opacity - o).abs());
+                let c = want.covariance(w);
+                let cw = [c.x_axis.x, c.y_axis.x, c.z_axis.x, c.y_axis.y, c.z_axis.y, c.z_axis.z];
+                let cg = [gg.cov_a[0], gg.cov_a[1], gg.cov_a[2], gg.cov_a[3], gg.cov_b[0], gg.cov_b[1]];
+                let size = cw[0].max(cw[3]).max(cw[5]);
+                covariance = covariance.max(worst(&cg, &cw) / size);
+                colour = colour.max((Vec3::from_array(sh[g]) - want.sh_dc[w]).abs().max_element());
+                let physics = (preset.appearance.collided.color - Vec3::splat(0.5)) / crate::splat::SH_C0;
+                moved = moved.max((want.sh_dc[w] - physics).abs().max_element());
+            }
+            eprintln!("{label}: {m} collided, opacity {opacity:.1e}, covariance {covariance:.1e}, colour {colour:.1e}");
+            assert!(opacity <= 1e-4 && covariance <= 1e-3 && colour <= 1e-5, "{label}: collided look");
+            assert!(moved > 1e-3, "{label}: the collided network changed the look ({moved})");
         }
     }
 }

@@ -33,10 +33,10 @@ pub mod playback;
 pub mod quat;
 pub mod recurrence;
 
-pub use model::{DynamicsConfig, DynamicsGrad, NeuralDynamics, ParticleClass, ParticleNetwork};
-pub use optim::{Adam, AdamSettings, CosineSchedule};
 #[cfg(feature = "gpu")]
 pub use gpu_recurrence::GpuRecurrence;
+pub use model::{DynamicsConfig, DynamicsGrad, NeuralDynamics, ParticleClass, ParticleNetwork};
+pub use optim::{Adam, AdamSettings, CosineSchedule};
 pub use playback::BakedPlayback;
 pub use recurrence::{
     ActiveState, ActiveStateGrad, AppearanceDelta, BaseAppearance, CollidedState, DrawnGrad, Recurrence, StepLosses,

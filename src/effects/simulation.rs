@@ -45,6 +45,8 @@ pub use budget::DRIVER_BYTES_PER_PARTICLE;
 #[cfg(feature = "gpu")]
 pub use gpu::{GpuParticles, MOTION_WORDS, REFINE_WORDS};
 #[cfg(feature = "gpu")]
+pub use gpu_collided::{GpuCollidedParticles, REFINE_BYTES};
+#[cfg(feature = "gpu")]
 pub use gpu_look::{GpuWeatherSplats, LookRefinement, REFINE_SHADER, TRAITS_SHADER};
 pub use snapshot::{EmitterState, SimulationState, SurfaceState};
 
@@ -223,6 +225,9 @@ pub struct WeatherSimulation {
     /// ([`Self::refine_on_gpu`]).
     #[cfg(feature = "gpu")]
     refinement: LookRefinement,
+    /// How the collided slots are refined ([`Self::refine_collided_on_gpu`]).
+    #[cfg(feature = "gpu")]
+    collided_refinement: LookRefinement,
 }
 
 impl WeatherSimulation {
@@ -287,6 +292,8 @@ impl WeatherSimulation {
             draws_collided: false,
             #[cfg(feature = "gpu")]
             refinement: LookRefinement::None,
+            #[cfg(feature = "gpu")]
+            collided_refinement: LookRefinement::None,
         })
     }
 
@@ -311,6 +318,7 @@ impl WeatherSimulation {
         self.gpu_look = None;
         self.gpu_collided = None;
         self.refinement = LookRefinement::None;
+        self.collided_refinement = LookRefinement::None;
         Ok(())
     }
 

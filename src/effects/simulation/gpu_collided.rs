@@ -21,7 +21,7 @@ use glam::Vec3;
 use wgpu::util::DeviceExt;
 
 use super::gpu::{GpuFreeze, ResidentGpu};
-use super::gpu_look::{GpuWeatherSplats, PACK};
+use super::gpu_look::{GpuWeatherSplats, LookRefinement, REFINE_SHADER};
 use crate::effects::preset::EffectPreset;
 use crate::effects::volume::WeatherVolume;
 use crate::sim::gpu::pipeline::{ComputeKernel, Slot, storage_buffer};
@@ -49,25 +49,41 @@ struct CollidedUniform {
     base: u32,
     count: u32,
     flatten: u32,
-    pad: u32,
+    refine: u32,
+    shared_a: [f32; 4],
+    shared_c: [f32; 4],
 }
 
-/// One pair of slot buffers.
+/// One set of slot buffers: the drawn Gaussians and, for a baked effect, each slot's base and
+/// appearance deltas ([`REFINE_BYTES`] each).
 struct Slots {
     gaussians: wgpu::Buffer,
     sh: wgpu::Buffer,
+    /// (scene position, opacity), rotation.
+    bases: wgpu::Buffer,
+    /// (Δσ̃, Δs̃), (Δc, 0).
+    deltas: wgpu::Buffer,
+    refined: bool,
 }
 
+/// Bytes of one slot's base, and of its deltas (two `vec4`s each).
+pub const REFINE_BYTES: u64 = 32;
+
 impl Slots {
-    fn new(ctx: &GpuContext, slots: usize) -> Result<Self, GpuError> {
+    fn new(ctx: &GpuContext, slots: usize, refined: bool) -> Result<Self, GpuError> {
         let bytes = slots as u64 * GAUSSIAN_BYTES;
         let limit = ctx.device.limits().max_storage_buffer_binding_size;
         if bytes > limit {
             return Err(GpuError::TooLarge { what: "collided weather Gaussians", bytes, limit });
         }
+        // Without refinement the base and delta bindings get one-slot placeholders.
+        let per = if refined { slots as u64 } else { 1 };
         Ok(Self {
             gaussians: storage_buffer(&ctx.device, "collided weather gaussians", bytes),
             sh: storage_buffer(&ctx.device, "collided weather sh", slots as u64 * SH_BYTES),
+            bases: storage_buffer(&ctx.device, "collided weather bases", per * REFINE_BYTES),
+            deltas: storage_buffer(&ctx.device, "collided weather deltas", per * REFINE_BYTES),
+            refined,
         })
     }
 
@@ -84,6 +100,21 @@ impl Slots {
         let (from, n) = (from as u64, n as u64);
         encoder.copy_buffer_to_buffer(&self.gaussians, from * GAUSSIAN_BYTES, &to.gaussians, 0, n * GAUSSIAN_BYTES);
         encoder.copy_buffer_to_buffer(&self.sh, from * SH_BYTES, &to.sh, 0, n * SH_BYTES);
+        if self.refined && to.refined {
+            let r = REFINE_BYTES;
+            encoder.copy_buffer_to_buffer(&self.bases, from * r, &to.bases, 0, n * r);
+            encoder.copy_buffer_to_buffer(&self.deltas, from * r, &to.deltas, 0, n * r);
+        }
+    }
+
+    fn bind(
+        &self,
+        kernel: &ComputeKernel,
+        ctx: &GpuContext,
+        uniform: &wgpu::Buffer,
+        events: &wgpu::Buffer,
+    ) -> wgpu::BindGroup {
+        kernel.bind(ctx, &[uniform, events, &self.gaussians, &self.sh, &self.bases, &self.deltas])
     }
 }
 
@@ -91,6 +122,8 @@ impl Slots {
 pub(super) struct GpuCollided {
     ctx: Arc<GpuContext>,
     kernel: ComputeKernel,
+    /// The redraw of every slot from its base and deltas (baked effects).
+    redraw: ComputeKernel,
     uniform: wgpu::Buffer,
     /// Every collided Gaussian so far, oldest first.
     front: Slots,
@@ -99,11 +132,34 @@ pub(super) struct GpuCollided {
     /// Box position of each slot's particle, slot order.
     at: VecDeque<Vec3>,
     params: CollidedUniform,
+    /// Slots appended by the last frame (the last ones; a baked recurrence starts them).
+    appended: usize,
+}
+
+/// The collided slots a baked recurrence on the GPU steps
+/// ([`super::WeatherSimulation::gpu_collided_particles`]).
+pub struct GpuCollidedParticles<'a> {
+    /// The device.
+    pub context: &'a Arc<GpuContext>,
+    /// (scene position, opacity), rotation per slot.
+    pub bases: &'a wgpu::Buffer,
+    /// (Δσ̃, Δs̃), (Δc, 0) per slot, which the recurrence steps.
+    pub deltas: &'a wgpu::Buffer,
+    /// Slots held before the last frame's: those the recurrence steps (the last frame's start
+    /// with zero deltas).
+    pub stepped: usize,
 }
 
 impl GpuCollided {
     /// The kernel and empty buffers for `preset`'s collided look in `volume`.
-    pub fn new(ctx: Arc<GpuContext>, preset: &EffectPreset, volume: &WeatherVolume) -> Result<Self, GpuError> {
+    /// `refine`: whether slots keep their bases and deltas for a baked recurrence, and how the
+    /// redraw applies them.
+    pub fn new(
+        ctx: Arc<GpuContext>,
+        preset: &EffectPreset,
+        volume: &WeatherVolume,
+        refine: LookRefinement,
+    ) -> Result<Self, GpuError> {
         let c = &preset.appearance.collided;
         let anisotropy = if preset.collision.flatten { c.anisotropy } else { 1.0 };
         let params = CollidedUniform {
@@ -114,18 +170,62 @@ impl GpuCollided {
             base: 0,
             count: 0,
             flatten: u32::from(preset.collision.flatten),
-            pad: 0,
+            refine: 0,
+            shared_a: [0.0; 4],
+            shared_c: [0.0; 4],
+        };
+        let params = match refine {
+            LookRefinement::None => params,
+            LookRefinement::PerParticle => CollidedUniform { refine: 1, ..params },
+            LookRefinement::Shared(d) => CollidedUniform {
+                refine: 2,
+                shared_a: [d[0], d[1], d[2], d[3]],
+                shared_c: [d[4], d[5], d[6], 0.0],
+                ..params
+            },
         };
         let uniform = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("collided weather"),
             contents: bytemuck::bytes_of(&params),
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         });
-        let source = format!("{EVENT}\n{PACK}\n{COLLIDED}");
+        let source = format!("{EVENT}\n{REFINE_SHADER}\n{COLLIDED}");
         use Slot::{Read, Uniform, Write};
-        let kernel = ComputeKernel::new(&ctx, "weather_collided", &source, "collided", &[Uniform, Read, Write, Write])?;
-        let front = Slots::new(&ctx, MIN_SLOTS)?;
-        Ok(Self { ctx, kernel, uniform, front, back: None, at: VecDeque::new(), params })
+        let slots = [Uniform, Read, Write, Write, Write, Read];
+        let kernel = ComputeKernel::new(&ctx, "weather_collided", &source, "collided", &slots)?;
+        let redraw = ComputeKernel::new(&ctx, "weather_collided_refined", &source, "refined", &slots)?;
+        let front = Slots::new(&ctx, MIN_SLOTS, params.refine != 0)?;
+        Ok(Self { ctx, kernel, redraw, uniform, front, back: None, at: VecDeque::new(), params, appended: 0 })
+    }
+
+    fn refined(&self) -> bool {
+        self.params.refine != 0
+    }
+
+    /// The slots a baked recurrence steps (with refinement).
+    pub fn particles(&self) -> Option<GpuCollidedParticles<'_>> {
+        self.refined().then(|| GpuCollidedParticles {
+            context: &self.ctx,
+            bases: &self.front.bases,
+            deltas: &self.front.deltas,
+            stepped: self.len() - self.appended.min(self.len()),
+        })
+    }
+
+    /// Redraws every slot from its base and deltas (with refinement; after the recurrence
+    /// stepped them).
+    pub fn redraw(&mut self) {
+        let n = self.len();
+        if !self.refined() || n == 0 {
+            return;
+        }
+        let params = CollidedUniform { base: 0, count: n as u32, ..self.params };
+        self.ctx.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&params));
+        // The events binding is not read by the redraw; any storage buffer of the layout fits.
+        let bind = self.front.bind(&self.redraw, &self.ctx, &self.uniform, &self.front.deltas);
+        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+        self.redraw.dispatch(&mut encoder, &bind, n.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32);
+        self.ctx.queue.submit([encoder.finish()]);
     }
 
     /// Collided Gaussians held.
@@ -137,6 +237,7 @@ impl GpuCollided {
     /// buffer (`freezes` are those events as read back, which give each slot's box position).
     pub fn append(&mut self, resident: &ResidentGpu, freezes: &[GpuFreeze]) -> Result<(), GpuError> {
         let n = freezes.len();
+        self.appended = n;
         if n == 0 {
             return Ok(());
         }
@@ -144,7 +245,7 @@ impl GpuCollided {
         let needed = base.checked_add(n).ok_or(GpuError::Step("collided slots overflow".into()))?;
         let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
         if needed > self.front.slots() {
-            let grown = Slots::new(&self.ctx, needed.next_power_of_two())?;
+            let grown = Slots::new(&self.ctx, needed.next_power_of_two(), self.refined())?;
             self.front.copy_to(&mut encoder, &grown, 0, base);
             self.front = grown;
             self.back = None;
@@ -152,8 +253,12 @@ impl GpuCollided {
         self.params.base = u32::try_from(base).map_err(|_| GpuError::Step("collided slots overflow".into()))?;
         self.params.count = n as u32;
         self.ctx.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&self.params));
-        let bind =
-            self.kernel.bind(&self.ctx, &[&self.uniform, resident.events(), &self.front.gaussians, &self.front.sh]);
+        if self.refined() {
+            // New slots start with zero deltas.
+            let r = REFINE_BYTES;
+            encoder.clear_buffer(&self.front.deltas, base as u64 * r, Some(n as u64 * r));
+        }
+        let bind = self.front.bind(&self.kernel, &self.ctx, &self.uniform, resident.events());
         self.kernel.dispatch(&mut encoder, &bind, n.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32);
         self.ctx.queue.submit([encoder.finish()]);
         let mut at = vec![Vec3::NAN; n];
@@ -178,7 +283,7 @@ impl GpuCollided {
         let dropped: Vec<Vec3> = self.at.drain(..n).collect();
         let back = match self.back.take() {
             Some(b) => b,
-            None => Slots::new(&self.ctx, self.front.slots())?,
+            None => Slots::new(&self.ctx, self.front.slots(), self.refined())?,
         };
         let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
         self.front.copy_to(&mut encoder, &back, n, self.len());
@@ -210,6 +315,33 @@ impl super::WeatherSimulation {
         self.gpu_collided.as_ref().map(GpuCollided::splats)
     }
 
+    /// From the next frame on (before any collided Gaussian is written on the GPU), the
+    /// collided slots also keep their bases and appearance deltas for a baked recurrence
+    /// ([`Self::gpu_collided_particles`], stepped e.g. by `dynamics::GpuRecurrence`), and
+    /// [`Self::redraw_collided_on_gpu`] redraws them refined as `refinement` says. Returns
+    /// whether it took effect: after [`Self::draw_collided_on_gpu`], before the first slot.
+    pub fn refine_collided_on_gpu(&mut self, refinement: LookRefinement) -> bool {
+        if !self.draws_collided || self.collided_on_gpu_len() > 0 {
+            return false;
+        }
+        self.collided_refinement = refinement;
+        self.gpu_collided = None;
+        true
+    }
+
+    /// The collided slots with their bases and deltas (after [`Self::refine_collided_on_gpu`]
+    /// and a first frame).
+    pub fn gpu_collided_particles(&self) -> Option<GpuCollidedParticles<'_>> {
+        self.gpu_collided.as_ref().and_then(GpuCollided::particles)
+    }
+
+    /// Redraws every collided slot from its base and the deltas the recurrence stepped.
+    pub fn redraw_collided_on_gpu(&mut self) {
+        if let Some(c) = self.gpu_collided.as_mut() {
+            c.redraw();
+        }
+    }
+
     /// Collided Gaussians held on the GPU.
     pub fn collided_on_gpu_len(&self) -> usize {
         self.gpu_collided.as_ref().map_or(0, GpuCollided::len)
@@ -235,7 +367,12 @@ impl super::WeatherSimulation {
         }
         let collided = match &mut self.gpu_collided {
             Some(c) => c,
-            None => self.gpu_collided.insert(GpuCollided::new(gpu.context().clone(), &self.preset, &self.volume)?),
+            None => self.gpu_collided.insert(GpuCollided::new(
+                gpu.context().clone(),
+                &self.preset,
+                &self.volume,
+                self.collided_refinement,
+            )?),
         };
         Ok(collided.append(gpu, freezes)?)
     }

@@ -31,8 +31,11 @@ pub const TRAITS_SHADER: &str = include_str!("../../../shaders/weather_traits.wg
 pub(super) const REFINE: &str = include_str!("../../../shaders/weather_refine.wgsl");
 /// [`PACK`] then [`REFINE`]: the refinement's functions for other kernels (the baked
 /// recurrence).
-pub const REFINE_SHADER: &str =
-    concat!(include_str!("../../../shaders/splat_pack.wgsl"), "\n", include_str!("../../../shaders/weather_refine.wgsl"));
+pub const REFINE_SHADER: &str = concat!(
+    include_str!("../../../shaders/splat_pack.wgsl"),
+    "\n",
+    include_str!("../../../shaders/weather_refine.wgsl")
+);
 const WORKGROUP: usize = 64;
 const MAX_GROUPS: usize = 65_535;
 

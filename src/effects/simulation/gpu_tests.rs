@@ -338,7 +338,8 @@ fn the_collided_kernel_writes_the_cpu_collided_look() {
         // At least two appends fit the first 4,096 slots, the last grows them.
         assert!((300..2048).contains(&n), "{name}: {n} collided");
         let copies = 4096 / n + 1;
-        let mut collided = gpu_collided::GpuCollided::new(ctx.clone(), &sim.preset, &sim.volume).expect("kernel");
+        let mut collided = gpu_collided::GpuCollided::new(ctx.clone(), &sim.preset, &sim.volume, LookRefinement::None)
+            .expect("kernel");
         for _ in 0..copies {
             collided.append(&gpu, &frame.freezes).expect("append");
         }

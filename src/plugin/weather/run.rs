@@ -113,27 +113,35 @@ impl WeatherRun {
     /// back: the moving particles by [`WeatherSimulation::draw_on_gpu`] ([`Self::gpu_splats`]),
     /// the collided ones by [`WeatherSimulation::draw_collided_on_gpu`]
     /// ([`Self::gpu_collided_splats`]); [`Self::weather_gaussians`] is then empty. Only for a
-    /// run on the GPU. A baked effect's recurrence then runs there too
-    /// ([`crate::dynamics::GpuRecurrence`], the particles held starting from the physics),
-    /// except for effects that draw their collided particles, whose networks' collided deltas
-    /// run on the CPU and need the positions read back; returns whether it took effect (with
-    /// the reason when not).
+    /// run on the GPU (call it before the first frame). A baked effect's recurrence then runs
+    /// there too ([`crate::dynamics::GpuRecurrence`]: the moving particles' states beside
+    /// them, the collided slots' deltas beside those); returns why not when it cannot.
     #[cfg(feature = "gpu")]
     pub fn draw_on_gpu(&mut self) -> Result<(), String> {
         let Some(ctx) = self.sim.gpu_context().cloned() else { return Err("the frames do not run on the GPU".into()) };
-        if let Some(p) = &self.playback {
-            if self.sim.accumulates_mass() {
-                return Err("a baked effect whose collided weather is drawn steps its collided particles on the CPU".into());
-            }
-            let recurrence = crate::dynamics::GpuRecurrence::new(ctx, p.dynamics(), p.recurrence(), self.composer.look())
-                .map_err(|e| e.to_string())?;
-            self.sim.refine_on_gpu(recurrence.refinement()).map_err(|e| e.to_string())?;
-            self.gpu_recurrence = Some(recurrence);
+        if self.playback.is_some() && self.sim.collided_on_gpu_len() > 0 {
+            return Err("the collided weather was already written without its deltas".into());
+        }
+        let recurrence = match &self.playback {
+            Some(p) => Some(
+                crate::dynamics::GpuRecurrence::new(ctx, p.dynamics(), p.recurrence(), self.composer.look())
+                    .map_err(|e| e.to_string())?,
+            ),
+            None => None,
+        };
+        if let Some(r) = &recurrence {
+            self.sim.refine_on_gpu(r.refinement()).map_err(|e| e.to_string())?;
         }
         self.sim.set_reads_moving(false);
         if self.sim.draw_collided_on_gpu() {
+            if let Some(r) = &recurrence
+                && !self.sim.refine_collided_on_gpu(r.collided_refinement())
+            {
+                return Err("the collided weather was already written without its deltas".into());
+            }
             self.composer.set_keeps_collided(false);
         }
+        self.gpu_recurrence = recurrence;
         self.gpu_draw = true;
         Ok(())
     }
@@ -245,9 +253,14 @@ impl WeatherRun {
         self.composer.push(&outcome.record);
         #[cfg(feature = "gpu")]
         if let Some(r) = self.gpu_recurrence.as_mut() {
+            let t = outcome.record.frame;
             if let Some(particles) = self.sim.gpu_particles() {
-                r.step(&particles, outcome.record.frame)?;
+                r.step(&particles, t)?;
             }
+            if let Some(slots) = self.sim.gpu_collided_particles() {
+                r.step_collided(&slots, t)?;
+            }
+            self.sim.redraw_collided_on_gpu();
             return Ok(outcome);
         }
         if let Some(p) = self.playback.as_mut() {
