@@ -188,14 +188,16 @@ mod tests {
     use crate::rng::SplitMix64;
 
     /// The WGSL forward equals `Mlp::forward` to 1e-5 (relative to the outputs' scale) for
-    /// the active network (47 inputs, motion head) and the collided one (35, none), with every
-    /// head made non-zero so each output is exercised.
+    /// the active network (47 inputs, motion head), the collided one (35, none) and the widest
+    /// hidden layer the kernel holds (the supplement's 83 inputs, 256 hidden), with every head
+    /// made non-zero so each output is exercised.
     #[test]
     fn gpu_inference_equals_the_cpu_forward() {
         let Some(ctx) = crate::sim::gpu::tests::context() else { return };
         let mut rng = SplitMix64::new(3);
-        for (inputs, motion) in [(47, true), (35, false)] {
-            let mut mlp = Mlp::new(inputs, 128, motion, &mut rng);
+        // The authors' networks, and the widest the kernel holds.
+        for (inputs, hidden, motion) in [(47, 128, true), (35, 128, false), (83, MAX_HIDDEN, true)] {
+            let mut mlp = Mlp::new(inputs, hidden, motion, &mut rng);
             let mut randomise = |t: &mut [f32]| t.iter_mut().for_each(|w| *w = rng.range_f32(-0.2, 0.2));
             randomise(&mut mlp.appearance_head.weight);
             randomise(&mut mlp.appearance_head.bias);
@@ -203,7 +205,8 @@ mod tests {
                 randomise(&mut m.weight);
                 randomise(&mut m.bias);
             }
-            let rows = 1000;
+            // Not a whole number of workgroups.
+            let rows = 1003;
             let features: Vec<f32> = (0..rows * inputs).map(|_| rng.range_f32(-1.0, 1.0)).collect();
             let cpu = mlp.forward(features.clone(), rows);
             let gpu = GpuMlp::new(ctx.clone(), &mlp).expect("upload").forward(&features, rows).expect("forward");

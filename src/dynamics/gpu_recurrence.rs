@@ -301,6 +301,22 @@ mod tests {
         a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
     }
 
+    #[test]
+    fn the_step_shaders_use_the_rust_sizes() {
+        use crate::dynamics::gpu::OUTPUTS;
+        use crate::dynamics::mlp::APPEARANCE_OUTPUTS;
+        use crate::wgsl_consts::wgsl_constant;
+        let value = |src: &str, name: &str| wgsl_constant(src, name).unwrap_or_else(|| panic!("no const {name}"))[0];
+        for src in [SHADER, COLLIDED_SHADER] {
+            assert_eq!(value(src, "RAW") as usize, RAW_INPUTS);
+            assert_eq!(value(src, "OUT") as usize, OUTPUTS);
+        }
+        assert_eq!(value(SHADER, "APPEARANCE") as usize, APPEARANCE_OUTPUTS);
+        assert_eq!(value(SHADER, "SMALL_ANGLE") as f32, crate::dynamics::quat::SMALL_ANGLE);
+        // The motion state: last position and velocity, one vec4 each.
+        assert_eq!(MOTION_WORDS, 8);
+    }
+
     /// Over whole GPU runs, the recurrence kernels keep the states the CPU playback keeps for
     /// the same particles (offsets, velocities and appearance deltas to 1e-4 of their scale,
     /// rotation corrections to 1e-4), and the look kernel draws the Gaussians the playback

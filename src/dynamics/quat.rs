@@ -11,7 +11,7 @@
 use glam::Vec4;
 
 /// θ below which the series forms of k and κ are used (their next terms are < 1e-10).
-const SMALL_ANGLE: f32 = 1e-2;
+pub(crate) const SMALL_ANGLE: f32 = 1e-2;
 
 /// Hamilton product, (x, y, z, w) order.
 #[inline]

@@ -383,6 +383,7 @@ impl WeatherSimulation {
     fn step_on_gpu(&mut self, f: u32, mut gpu: gpu::ResidentGpu) -> Result<FrameOutcome, SimulationError> {
         let plan = self.emitter.plan_batch(f).filter(|p| p.count > 0);
         let emitted = plan.as_ref().map_or(0, |p| p.count);
+        let emitted_speed = plan.as_ref().map_or(0.0, |p| self.emitted_signal_speed(p));
         if let Some(plan) = &plan {
             let holding = gpu.len() + emitted;
             if holding > self.max_particles {
@@ -394,7 +395,7 @@ impl WeatherSimulation {
             }
             gpu.emit(plan)?;
         }
-        let frame = gpu.step(self.preset.frame_dt)?;
+        let frame = gpu.step(self.preset.frame_dt, emitted_speed)?;
         self.append_collided_on_gpu(&gpu, &frame.freezes)?;
         let mut freezes = Vec::with_capacity(frame.freezes.len());
         for e in &frame.freezes {
@@ -425,6 +426,16 @@ impl WeatherSimulation {
             wetness,
         };
         Ok(FrameOutcome { record, substeps: frame.substeps, dt: frame.dt, emitted, removed: frame.removed })
+    }
+
+    /// The largest signal speed max(c(h(Jp)), |v|) of `plan`'s particles as emitted (m/s):
+    /// the wave speed of the material at its initial plastic state, or the fastest initial
+    /// velocity (the twin of the GPU's reduction over them, `mpm_g2p.wgsl`'s `max_speed`).
+    #[cfg(feature = "gpu")]
+    fn emitted_signal_speed(&self, plan: &super::emitter::BatchPlan) -> f32 {
+        let Some(m) = self.solver.materials().get(self.material.index()) else { return f32::INFINITY };
+        let c = m.wave_speed(m.hardening_factor(m.initial_jp()));
+        (0..plan.count).map(|i| plan.particle(i).1.length()).fold(c, f32::max)
     }
 
     /// The next frame's index.

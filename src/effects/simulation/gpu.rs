@@ -11,13 +11,17 @@
 //! | compaction | `shaders/mpm_compact*.wgsl` | `MpmSolver::remove_inactive` |
 //! | the moving weather's Gaussians | `shaders/weather_look.wgsl` (`super::gpu_look`) | `FrameParticles::splat` |
 //! | the collided weather's Gaussians | `shaders/weather_collided.wgsl` (`super::gpu_collided`) | `FrameComposer::push` |
+//! | a baked recurrence's states (moved with the particles) | `dynamics::GpuRecurrence` | `BakedPlayback::advance` |
 //!
-//! What crosses the bus per frame: the batch plan (a 192-byte uniform) and two waits on the
-//! device — the largest signal speed (16 bytes: the CPU chooses the substeps, as the issue's
-//! design asks), then, in one read after the frame's kernels, the status words, the events'
-//! counts and the freeze events (64 bytes per collided particle; the read takes twice as many
-//! as the last frame landed, at least [`MIN_EVENTS_READ`], and a frame with more reads the
-//! rest in a third wait) — and, when the caller wants a trajectory record, the live particles'
+//! What crosses the bus per frame: the batch plan (a 192-byte uniform) and one wait on the
+//! device, in one read after the frame's kernels: the status words, the events' counts and
+//! the freeze events (64 bytes per collided particle; the read takes twice as many as the
+//! last frame landed, at least [`MIN_EVENTS_READ`], and a frame with more reads the rest in a
+//! second wait). The substeps are still chosen on the CPU by its rule, from a signal speed
+//! that needs no wait of its own: the survivors' largest, reduced before the compaction and
+//! read with the status, maxed with the next batch's (computed from its plan on the CPU; the
+//! first frame on new buffers reduces it on the GPU and waits) — and, when the caller wants a
+//! trajectory record, the live particles'
 //! positions, velocities and ids (36 bytes each;
 //! [`super::WeatherSimulation::set_reads_moving`] turns that off). Every wait is counted
 //! ([`GpuContext::reads`]).
@@ -50,7 +54,7 @@ use crate::scene::frame::SimFrame;
 use crate::sim::gpu::compact::{GpuCompaction, STATUS_LIVE};
 use crate::sim::gpu::distance_grid::SAMPLE_SHADER;
 use crate::sim::gpu::pipeline::{ComputeKernel, Slot, storage_buffer};
-use crate::sim::gpu::{FLAG_ACTIVE, GpuContext, GpuDistanceGrid, GpuError, GpuSolver, MATERIAL_MASK};
+use crate::sim::gpu::{FLAG_ACTIVE, GpuContext, GpuDistanceGrid, GpuError, GpuSolver, MATERIAL_MASK, STATUS_MAX_SPEED};
 use crate::sim::{MaterialId, MpmSolver, SolverState};
 
 const COMMON: &str = include_str!("../../../shaders/mpm_common.wgsl");
@@ -254,6 +258,10 @@ pub(super) struct ResidentGpu {
     next_id: u64,
     /// Particles that landed in the last frame (sizes the next frame's events read).
     last_landed: usize,
+    /// The largest signal speed of the particles that survived the last frame (reduced
+    /// before its compaction, read with its status); `None` until a frame ran on these
+    /// buffers.
+    carried_speed: Option<f32>,
 }
 
 impl ResidentGpu {
@@ -384,6 +392,7 @@ impl ResidentGpu {
             count,
             next_id: cpu.next_id(),
             last_landed: 0,
+            carried_speed: None,
         })
     }
 
@@ -470,8 +479,15 @@ impl ResidentGpu {
     }
 
     /// Simulates the frame's substeps, then freezes, snaps, accumulates and compacts.
-    pub fn step(&mut self, frame_dt: f32) -> Result<GpuFrame, GpuError> {
-        let substeps = self.solver.plan_frame(frame_dt)?;
+    /// `emitted_speed` is the largest signal speed of the particles emitted since the last
+    /// frame (m/s; [`super::WeatherSimulation`] computes it from the batch plan): with the
+    /// survivors' speed carried from the last frame it gives the substeps without a wait;
+    /// the first frame on new buffers reduces it on the GPU and waits.
+    pub fn step(&mut self, frame_dt: f32, emitted_speed: f32) -> Result<GpuFrame, GpuError> {
+        let substeps = match self.carried_speed {
+            Some(carried) => self.solver.plan_frame_at(frame_dt, carried.max(emitted_speed))?,
+            None => self.solver.plan_frame(frame_dt)?,
+        };
         let mut frame = self.end_frame(substeps)?;
         frame.dt = frame_dt / substeps as f32;
         Ok(frame)
@@ -492,6 +508,9 @@ impl ResidentGpu {
         if self.kept.accumulate {
             self.record_deposit(&mut encoder, groups);
         }
+        // The survivors' signal speed (the freeze kernel has cleared the others' active
+        // flags), for the next frame's substeps.
+        self.solver.record_max_speed(&mut encoder);
         self.compaction.record(&mut encoder, self.count)?;
         // The survivors' positions are the next frame's previous positions.
         encoder.copy_buffer_to_buffer(self.solver.buffers().state.x, 0, &self.prev, 0, self.count as u64 * 16);
@@ -504,6 +523,7 @@ impl ResidentGpu {
             ctx.read_ranges(&[(status_buffer, 0, 16), (&self.events, 0, EVENTS_HEADER + guess as u64 * EVENT_BYTES)])?;
         let words = |bytes: &[u8]| bytemuck::pod_collect_to_vec::<u8, u32>(bytes);
         let status = GpuSolver::check_status(&words(&parts[0]))?;
+        self.carried_speed = Some(f32::from_bits(status[STATUS_MAX_SPEED]));
         let events = words(&parts[1]);
         let (landed, removed) = (events[0] as usize, events[1] as usize);
         let first = landed.min(guess);
@@ -645,6 +665,13 @@ impl ResidentGpu {
         let b = self.solver.buffers();
         let refine = self.refine.as_ref().map_or(&self.no_refine, |r| &r.state);
         LookInputs { x: b.state.x, v: b.state.v, ids: &self.ids, footprint: &self.kept.footprint, refine }
+    }
+
+    /// The signal speed carried from the last frame, and the same reduced afresh over the
+    /// particles held now (tests).
+    #[cfg(test)]
+    pub fn speeds(&mut self) -> Result<(Option<f32>, f32), GpuError> {
+        Ok((self.carried_speed, self.solver.max_speed()?))
     }
 
     /// The static mass field, read back.

@@ -195,8 +195,11 @@ fn the_look_shader_uses_the_rust_constants() {
     assert_eq!(c("MIN_QUAT_NORM2"), Some(ZERO_QUAT_NORM2));
     assert_eq!(c("OPACITY_CLAMP"), Some(LOGIT_CLAMP));
     assert_eq!(c("SH_C0"), Some(crate::splat::SH_C0));
-    let tau = wgsl_constant(gpu_look::LOOK, "TAU").map(|v| v[0] as f32);
+    let tau = wgsl_constant(gpu_look::TRAITS_SHADER, "TAU").map(|v| v[0] as f32);
     assert_eq!(tau, Some(std::f32::consts::TAU));
+    // A refinement is the state the compaction moves with its particle.
+    let vec4s = wgsl_constant(gpu_look::REFINE, "REFINE_VEC4S").map(|v| v[0] as u32);
+    assert_eq!(vec4s.map(|v| 4 * v), Some(gpu::REFINE_WORDS));
 }
 
 /// The look kernel writes, slot for slot, the Gaussians the CPU's `Look` gives the same
@@ -442,13 +445,15 @@ fn an_accumulation_overflow_is_reported_not_wrapped() {
     }
 }
 
-/// A resident frame that records no moving particles waits on the device twice: once for the
-/// signal speed that sets the substeps, once for the status, the events' counts and the
-/// events together (a frame with over twice the last frame's landings reads the rest in a
-/// third wait) — over 60 frames of a snowfall that lands from frame ~10 on, except the frames
-/// whose batch outgrew the buffers (the state is read back and uploaded again, see `grow`).
+/// A resident frame that records no moving particles waits on the device once: for the
+/// status (with the survivors' signal speed, which sets the next frame's substeps with the
+/// batch's), the events' counts and the events together (a frame with over twice the last
+/// frame's landings reads the rest in a second wait); the first frame also waits for the
+/// signal speed — over 60 frames of a snowfall that lands from frame ~10 on, except the
+/// frames whose batch outgrew the buffers (the state is read back and uploaded again, see
+/// `grow`, and the speed is reduced afresh). The speed carried is the survivors' own.
 #[test]
-fn a_resident_frame_waits_on_the_device_twice() {
+fn a_resident_frame_waits_on_the_device_once() {
     if crate::sim::gpu::tests::context().is_none() {
         return;
     }
@@ -481,9 +486,15 @@ fn a_resident_frame_waits_on_the_device_twice() {
             grown += 1;
             continue;
         }
+        // The speed carried into the next frame is the survivors' own (bit for bit).
+        let (carried, fresh) = sim.gpu.as_mut().expect("on the GPU").speeds().expect("speeds");
+        assert_eq!(carried.map(f32::to_bits), Some(fresh.to_bits()), "frame {}: carried speed", r.frame);
         waits.push(n);
-        assert!((2..=3).contains(&n), "frame {}: {n} waits", r.frame);
-        extra += usize::from(n == 3);
+        // The first frame on new buffers reduces the signal speed and waits for it; later
+        // ones carry it from the last frame's end (with the batch's, from its plan).
+        let base = if r.frame == 0 { 2 } else { 1 };
+        assert!((base..=base + 1).contains(&n), "frame {}: {n} waits", r.frame);
+        extra += usize::from(n == base + 1);
     }
     eprintln!("{landed} landed; waits per frame {waits:?}; {grown} frames grew the buffers");
     assert!(landed > 2000 && grown <= 3, "the snow lands ({landed}), the buffers grew {grown} times");

@@ -12,8 +12,9 @@
 //!    per fixed tick, at most [`WeatherPlugin::max_steps_per_update`] per app update (a
 //!    simulation slower than real time runs in slow motion instead of piling up ticks). An
 //!    effect with a baked effect ([`WeatherEffect::baked`]) runs its networks' inference
-//!    right after each step ([`crate::dynamics::BakedPlayback`], on the CPU), from the first
-//!    frame on, as the paper renders;
+//!    right after each step ([`crate::dynamics::BakedPlayback`] on the CPU, or
+//!    [`crate::dynamics::GpuRecurrence`] when drawn in place), from the first frame on, as
+//!    the paper renders;
 //! 3. **publish** (`Update`, [`WeatherSystems::Publish`]): after a step, the composer's
 //!    Gaussians go into the [`DynamicSplats`] of a child entity ([`WeatherParticles`]); the
 //!    render side uploads them through change detection. [`WeatherStats`] on the effect
@@ -21,8 +22,9 @@
 //!    milliseconds per step.
 //!
 //! **On the GPU** ([`WeatherBackend`], feature `gpu`): the particles live in the GPU solver's
-//! buffers from frame to frame. On Bevy's render device with the GPU sort, a run without
-//! baked networks is also *drawn in place*: look kernels write the moving weather into the
+//! buffers from frame to frame. On Bevy's render device with the GPU sort, a run is also
+//! *drawn in place* (a baked effect's recurrence then runs there too,
+//! [`crate::dynamics::GpuRecurrence`]): look kernels write the moving weather into the
 //! [`crate::plugin::GpuResidentSplats`] of the [`WeatherParticles`] child every frame, and
 //! append each frame's collided Gaussians to those of a [`WeatherCollided`] child, which keep
 //! the whole settled cover; the children's `DynamicSplats` stay empty, so no Gaussian is

@@ -5,7 +5,8 @@
 //!
 //! The arrays are moved one at a time through one scratch buffer (element → scratch slot
 //! `dest_i`, then scratch → array), so the extra memory is one array of the widest element
-//! (48 bytes per particle for a `mat3x3`), not a second copy of the whole state.
+//! (48 bytes per particle for a `mat3x3`, 64 with a baked recurrence's refinement states), not
+//! a second copy of the whole state.
 
 use std::sync::Arc;
 

@@ -51,7 +51,8 @@ pub(crate) mod tests;
 pub use distance_grid::GpuDistanceGrid;
 pub(crate) use solver::mat_from_gpu;
 pub use solver::{
-    FLAG_ACTIVE, FLAG_LEFT, GpuParticles, GpuSolver, MATERIAL_MASK, P2gMethod, SolverBuffers, StateBuffers,
+    FLAG_ACTIVE, FLAG_LEFT, GpuParticles, GpuSolver, MATERIAL_MASK, P2gMethod, STATUS_MAX_SPEED, SolverBuffers,
+    StateBuffers,
 };
 
 use super::MpmSolver;

@@ -25,6 +25,9 @@ pub const FLAG_ACTIVE: u32 = 0x8000_0000;
 pub const FLAG_LEFT: u32 = 0x4000_0000;
 /// Flags word: the material index bits.
 pub const MATERIAL_MASK: u32 = 0xffff;
+/// The status word holding the largest signal speed's f32 bits (`STATUS_MAX_SPEED` of
+/// `mpm_common.wgsl`; [`GpuSolver::record_max_speed`]).
+pub const STATUS_MAX_SPEED: usize = 1;
 
 /// A `mat3x3<f32>` read from a storage buffer (three 16-byte columns) as a [`Mat3`].
 pub(crate) fn mat_from_gpu(m: &[f32]) -> Mat3 {
@@ -337,20 +340,35 @@ impl GpuSolver {
 
     /// The largest signal speed max(c(h(Jp)), |v|) of the active particles, m/s.
     pub fn max_speed(&mut self) -> Result<f32, GpuError> {
-        self.ctx.queue.write_buffer(&self.status, 4, bytemuck::bytes_of(&0u32));
-        self.submit(|e| self.dispatch(e, &self.max_speed, self.len()));
+        self.submit(|e| self.record_max_speed(e));
         let status: Vec<u32> = self.read(&self.status, 16)?;
-        Ok(f32::from_bits(status[1]))
+        Ok(f32::from_bits(status[STATUS_MAX_SPEED]))
+    }
+
+    /// Records the reduction of [`max_speed`](Self::max_speed) into `encoder` (the status word
+    /// cleared first), for a caller that reads the status later anyway: the largest signal
+    /// speed of the particles active when it runs, without a wait of its own.
+    pub fn record_max_speed(&self, encoder: &mut wgpu::CommandEncoder) {
+        let word = 4 * STATUS_MAX_SPEED as u64;
+        encoder.clear_buffer(&self.status, word, Some(4));
+        self.dispatch(encoder, &self.max_speed, self.len());
     }
 
     /// Chooses the frame's substeps by the CPU's rule (`MpmSolver::step_frame`):
     /// `max(⌈frame_dt / dt_cfl⌉, ⌊frame_dt / (0.02 dx)⌋ + 1)`, with the largest signal speed
     /// reduced on the GPU (a 16-byte read), and sets their length; returns their number.
     pub fn plan_frame(&mut self, frame_dt: f32) -> Result<u32, GpuError> {
+        let speed = self.max_speed()?;
+        self.plan_frame_at(frame_dt, speed)
+    }
+
+    /// [`plan_frame`](Self::plan_frame) for a largest signal speed already known (m/s; e.g.
+    /// reduced at the end of the last frame with [`record_max_speed`](Self::record_max_speed)
+    /// and maxed with the new particles'), with no wait on the device.
+    pub fn plan_frame_at(&mut self, frame_dt: f32, speed: f32) -> Result<u32, GpuError> {
         if !(frame_dt.is_finite() && frame_dt > 0.0) {
             return Err(GpuError::Step(format!("frame length {frame_dt} s: must be finite and positive")));
         }
-        let speed = self.max_speed()?;
         let dt_cfl = cfl_dt_for(speed, self.params.dx);
         self.last_dt_cfl = dt_cfl;
         let k = substeps_for(frame_dt, dt_cfl, self.params.dx).map_err(|e| GpuError::Step(e.to_string()))?;

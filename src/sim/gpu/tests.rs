@@ -410,6 +410,7 @@ fn the_mpm_shaders_use_the_rust_constants() {
     let ints = [
         (common, "FLAG_ACTIVE", u64::from(super::solver::FLAG_ACTIVE)),
         (common, "MATERIAL_MASK", u64::from(super::solver::MATERIAL_MASK)),
+        (common, "STATUS_MAX_SPEED", super::solver::STATUS_MAX_SPEED as u64),
         (common, "WORKGROUP", u64::from(super::solver::WORKGROUP)),
         (common, "BLOCK", crate::sim::blocks::BLOCK as u64),
         (grid, "BOUNDARY_CELLS", crate::sim::grid::BOUNDARY_CELLS as u64),
