@@ -18,9 +18,10 @@ const OUT: u32 = 13u;
 
 struct CollidedStep {
     frame: SceneFrame,
+    // `count` slots from `first` in this pass (row j is slot `first + j`).
     count: u32,
     shared_appearance: u32,
-    pad0: u32,
+    first: u32,
     pad1: u32,
     // logit(σ) of the preset's collided look in x; its colour in yzw.
     base: vec4<f32>,
@@ -37,7 +38,8 @@ struct CollidedStep {
 @compute @workgroup_size(64)
 fn inputs(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
     let stride = groups.x * 64u;
-    for (var k = gid.x; k < cs.count; k += stride) {
+    for (var j = gid.x; j < cs.count; j += stride) {
+        let k = cs.first + j;
         let a = deltas[2u * k];
         let c = deltas[2u * k + 1u];
         let s = (cs.log_scale.xyz + a.yzw) + cs.log_scale.w;
@@ -49,9 +51,9 @@ fn inputs(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
             q.w, q.x, q.y, q.z,
             x.x, x.y, x.z, 0.0, 0.0, 0.0,
         );
-        let r = RAW * k;
-        for (var j = 0u; j < RAW; j++) {
-            raw[r + j] = row[j];
+        let r = RAW * j;
+        for (var c = 0u; c < RAW; c++) {
+            raw[r + c] = row[c];
         }
     }
 }
@@ -62,8 +64,9 @@ fn apply(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups)
     if cs.shared_appearance != 0u {
         return;
     }
-    for (var k = gid.x; k < cs.count; k += stride) {
-        let o = OUT * k;
+    for (var j = gid.x; j < cs.count; j += stride) {
+        let k = cs.first + j;
+        let o = OUT * j;
         deltas[2u * k] += vec4<f32>(outputs[o], outputs[o + 1u], outputs[o + 2u], outputs[o + 3u]);
         deltas[2u * k + 1u] += vec4<f32>(outputs[o + 4u], outputs[o + 5u], outputs[o + 6u], 0.0);
     }

@@ -11,6 +11,8 @@
 //! d     += Δv·dt,  v = v^sim + Δv·dt,  q' = normalize(dq(ω) ⊗ q')   (with motion, rotation)
 //! ```
 //!
+//! A pass takes `count` particles from `first` (row j is particle `first + j`), so the rows'
+//! buffers stay within the device's binding limit however many particles there are.
 //! `inputs` writes each particle's 17 raw inputs (`RAW` of `dynamics_encode.wgsl`) from the
 //! state it had at t − 1; `apply` steps the state to t from the network's outputs, or — for
 //! a particle not yet seen (emitted this frame) — starts it as simulated with the preset's
@@ -36,7 +38,8 @@ struct StepParams {
     frame_dt: f32,
     // (t − 1) · frame_dt: the tumbling of the states' frame.
     time_prev: f32,
-    pad0: u32,
+    // The first particle of this pass (`count` rows from it).
+    first: u32,
     pad1: u32,
     pad2: u32,
     // logit(σ) of the preset in x; the colour in yzw.
@@ -66,9 +69,10 @@ fn dq(omega: vec3<f32>) -> vec4<f32> {
 @compute @workgroup_size(64)
 fn inputs(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
     let stride = groups.x * 64u;
-    for (var i = gid.x; i < sp.count; i += stride) {
+    for (var j = gid.x; j < sp.count; j += stride) {
+        let i = sp.first + j;
         let b = REFINE_VEC4S * i;
-        let r = RAW * i;
+        let r = RAW * j;
         if refine[b].w == 0.0 {
             for (var k = 0u; k < RAW; k++) {
                 raw[r + k] = 0.0;
@@ -96,7 +100,8 @@ fn inputs(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
 @compute @workgroup_size(64)
 fn apply(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
     let stride = groups.x * 64u;
-    for (var i = gid.x; i < sp.count; i += stride) {
+    for (var j = gid.x; j < sp.count; j += stride) {
+        let i = sp.first + j;
         let b = REFINE_VEC4S * i;
         let x = xs[i].xyz;
         if refine[b].w == 0.0 {
@@ -108,7 +113,7 @@ fn apply(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups)
             motion[2u * i + 1u] = vec4<f32>(0.0);
             continue;
         }
-        let o = OUT * i;
+        let o = OUT * j;
         let v_sim = x - motion[2u * i].xyz;
         if sp.shared_appearance == 0u {
             refine[b + 2u] += vec4<f32>(outputs[o], outputs[o + 1u], outputs[o + 2u], outputs[o + 3u]);

@@ -16,6 +16,12 @@ use crate::sim::gpu::{GpuContext, GpuError};
 const SHADER: &str = include_str!("../../shaders/dynamics_mlp.wgsl");
 /// `MAX_HIDDEN` of the WGSL: the widest hidden layer the kernel holds.
 pub const MAX_HIDDEN: usize = 256;
+/// The most multiply-adds of the backbone per row (`inputs · hidden + hidden²`) a network may
+/// take on the GPU: the most verified against the CPU (47 inputs, 224 hidden). On lavapipe a
+/// row of more (47 × 240 + 240², 128 × 224 + 224²) comes out wrong — zeros, for a reason not
+/// found (a 150,000-float weight array reads back correctly) — so a network beyond it is
+/// refused and runs on the CPU. The authors' networks take 24,000, the supplement's 27,000.
+pub const MAX_ROW_WORK: usize = 47 * 224 + 224 * 224;
 /// Outputs per row: appearance then motion.
 pub const OUTPUTS: usize = APPEARANCE_OUTPUTS + MOTION_OUTPUTS;
 
@@ -56,10 +62,19 @@ pub struct GpuOutputs {
 }
 
 impl GpuMlp {
-    /// Uploads `mlp`'s weights; a hidden layer wider than [`MAX_HIDDEN`] is refused.
+    /// Uploads `mlp`'s weights; a hidden layer wider than [`MAX_HIDDEN`], or a row of more work
+    /// than [`MAX_ROW_WORK`], is refused.
     pub fn new(ctx: Arc<GpuContext>, mlp: &Mlp) -> Result<Self, GpuError> {
         if mlp.hidden() > MAX_HIDDEN {
             return Err(GpuError::Step(format!("hidden width {} > {MAX_HIDDEN}", mlp.hidden())));
+        }
+        let work = mlp.inputs() * mlp.hidden() + mlp.hidden() * mlp.hidden();
+        if work > MAX_ROW_WORK {
+            return Err(GpuError::Step(format!(
+                "{} inputs and {} hidden units: {work} multiply-adds per row, more than the {MAX_ROW_WORK} verified on the GPU",
+                mlp.inputs(),
+                mlp.hidden()
+            )));
         }
         let mut weights: Vec<f32> = Vec::new();
         let mut put = |t: &[f32]| {
@@ -188,15 +203,18 @@ mod tests {
     use crate::rng::SplitMix64;
 
     /// The WGSL forward equals `Mlp::forward` to 1e-5 (relative to the outputs' scale) for
-    /// the active network (47 inputs, motion head), the collided one (35, none) and the widest
-    /// hidden layer the kernel holds (the supplement's 83 inputs, 256 hidden), with every head
-    /// made non-zero so each output is exercised.
+    /// the active network (47 inputs, motion head), the collided one (35, none), the
+    /// supplement's active one (83 inputs) and the most work per row allowed
+    /// ([`MAX_ROW_WORK`]: 224 hidden), on a row count that is not a whole number of
+    /// workgroups, with every head made non-zero so each output is exercised; a network
+    /// beyond that work is refused.
     #[test]
     fn gpu_inference_equals_the_cpu_forward() {
         let Some(ctx) = crate::sim::gpu::tests::context() else { return };
         let mut rng = SplitMix64::new(3);
-        // The authors' networks, and the widest the kernel holds.
-        for (inputs, hidden, motion) in [(47, 128, true), (35, 128, false), (83, MAX_HIDDEN, true)] {
+        // The authors' networks, the supplement's (24-wide embeddings: 83 inputs) and the most
+        // work per row the kernel takes (47 × 224 + 224² multiply-adds).
+        for (inputs, hidden, motion) in [(47, 128, true), (35, 128, false), (83, 128, true), (47, 224, true)] {
             let mut mlp = Mlp::new(inputs, hidden, motion, &mut rng);
             let mut randomise = |t: &mut [f32]| t.iter_mut().for_each(|w| *w = rng.range_f32(-0.2, 0.2));
             randomise(&mut mlp.appearance_head.weight);
@@ -222,6 +240,8 @@ mod tests {
             }
             assert!(GpuMlp::new(ctx.clone(), &mlp).expect("upload").forward(&features[1..], rows).is_err());
         }
+        let beyond = Mlp::new(47, 240, true, &mut rng);
+        assert!(GpuMlp::new(ctx.clone(), &beyond).is_err(), "more work per row than verified is refused");
     }
 
     #[test]

@@ -45,7 +45,7 @@ pub struct GpuNetwork {
 }
 
 /// Rows one encoder dispatch takes (the kernel has no grid-stride loop).
-const MAX_ROWS: usize = 65_535 * 64;
+pub(super) const MAX_ROWS: usize = 65_535 * 64;
 
 /// A network's buffers for running over raw inputs that stay on the GPU
 /// ([`GpuNetwork::resident_run`]), with room for `rows` rows.
@@ -96,6 +96,11 @@ impl GpuNetwork {
         let slots = [Slot::Uniform, Slot::Read, Slot::Read, Slot::Write];
         let kernel = ComputeKernel::new(&ctx, "dynamics_encode", SHADER, "encode", &slots)?;
         Ok(Self { ctx, mlp, info, frequencies, kernel })
+    }
+
+    /// Floats per encoded row (the network's input width).
+    pub(super) fn width(&self) -> usize {
+        self.info.width as usize
     }
 
     /// Buffers for runs over the raw inputs in `raw` ([`RAW_INPUTS`] floats per row), for up

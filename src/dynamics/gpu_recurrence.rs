@@ -19,7 +19,8 @@ use std::sync::Arc;
 use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
 
-use super::gpu_encode::{GpuNetwork, RAW_INPUTS, ResidentRun};
+use super::gpu::OUTPUTS;
+use super::gpu_encode::{GpuNetwork, MAX_ROWS as MAX_ENCODE_ROWS, RAW_INPUTS, ResidentRun};
 use super::model::NeuralDynamics;
 use super::recurrence::Recurrence;
 use crate::effects::gpu_emit::SPLITMIX_SHADER;
@@ -47,7 +48,8 @@ struct StepUniform {
     spin: f32,
     frame_dt: f32,
     time_prev: f32,
-    pad: [u32; 3],
+    first: u32,
+    pad: [u32; 2],
     base: [f32; 4],
     log_scale: [f32; 4],
 }
@@ -59,7 +61,8 @@ struct CollidedUniform {
     frame: SceneFrameUniform,
     count: u32,
     shared_appearance: u32,
-    pad: [u32; 2],
+    first: u32,
+    pad: u32,
     base: [f32; 4],
     log_scale: [f32; 4],
 }
@@ -70,15 +73,26 @@ struct Rows {
     run: ResidentRun,
 }
 
-/// `rows`, grown (to a power of two) when they hold fewer than `count` rows.
+/// Rows one pass may take: the most whose raw inputs, encoded rows and outputs each fit the
+/// device's storage-binding limit (e.g. 128 MiB holds 714,000 rows of the authors' active
+/// network, 47 floats each), and the encoder's dispatch.
+fn pass_rows(ctx: &GpuContext, network: &GpuNetwork) -> usize {
+    let limit = ctx.device.limits().max_storage_buffer_binding_size;
+    let widest = 4 * RAW_INPUTS.max(network.width()).max(OUTPUTS) as u64;
+    usize::try_from(limit / widest).unwrap_or(usize::MAX).clamp(1, MAX_ENCODE_ROWS)
+}
+
+/// `rows`, grown (to a power of two, at most `most`) when they hold fewer than `count` rows.
 fn rows_for<'a>(
     ctx: &GpuContext,
     network: &GpuNetwork,
     rows: &'a mut Option<Rows>,
     count: usize,
+    most: usize,
 ) -> Result<&'a Rows, GpuError> {
+    let count = count.min(most);
     if rows.as_ref().is_none_or(|r| r.run.rows < count) {
-        let n = count.next_power_of_two();
+        let n = count.next_power_of_two().min(most);
         let raw = storage_buffer(&ctx.device, "dynamics raw inputs", (n * RAW_INPUTS * 4) as u64);
         let run = network.resident_run(&raw, n)?;
         *rows = Some(Rows { raw, run });
@@ -96,6 +110,8 @@ struct CollidedPart {
     rows: Option<Rows>,
     /// The shared deltas (the ablation).
     shared: [f32; 7],
+    /// Rows per pass at most ([`pass_rows`]).
+    pass: usize,
 }
 
 /// The active network and the step kernels (see the module notes).
@@ -109,6 +125,8 @@ pub struct GpuRecurrence {
     refinement: LookRefinement,
     rows: Option<Rows>,
     collided: CollidedPart,
+    /// Rows per pass at most ([`pass_rows`]).
+    pass: usize,
 }
 
 impl GpuRecurrence {
@@ -132,7 +150,8 @@ impl GpuRecurrence {
             spin: look.preset.appearance.active.spin,
             frame_dt: recurrence.frame_dt,
             time_prev: 0.0,
-            pad: [0; 3],
+            first: 0,
+            pad: [0; 2],
             base: [logit(base.opacity), base.color.x, base.color.y, base.color.z],
             log_scale: base.log_scale.extend(recurrence.frame.scale().ln()).to_array(),
         };
@@ -151,7 +170,18 @@ impl GpuRecurrence {
             None => LookRefinement::PerParticle,
         };
         let collided = CollidedPart::new(&ctx, dynamics, recurrence)?;
-        Ok(Self { ctx, network, inputs, apply, uniform, params, refinement, rows: None, collided })
+        let pass = pass_rows(&ctx, &network);
+        Ok(Self { ctx, network, inputs, apply, uniform, params, refinement, rows: None, collided, pass })
+    }
+
+    /// Takes at most `rows` particles (or collided slots) per pass, for bounded memory: the
+    /// raw inputs, encoded rows and outputs are sized for one pass (by default as many as the
+    /// device's binding limit allows).
+    pub fn set_pass_rows(&mut self, rows: usize) {
+        self.pass = rows.clamp(1, pass_rows(&self.ctx, &self.network));
+        self.collided.pass = rows.clamp(1, pass_rows(&self.ctx, &self.collided.network));
+        self.rows = None;
+        self.collided.rows = None;
     }
 
     /// How the look kernel draws the states this recurrence keeps.
@@ -178,18 +208,20 @@ impl GpuRecurrence {
         if count == 0 || c.params.shared_appearance != 0 {
             return Ok(());
         }
-        let rows = rows_for(&self.ctx, &c.network, &mut c.rows, count)?;
-        let params = CollidedUniform { count: count as u32, ..c.params };
-        self.ctx.queue.write_buffer(&c.uniform, 0, bytemuck::bytes_of(&params));
+        let rows = rows_for(&self.ctx, &c.network, &mut c.rows, count, c.pass)?;
         let buffers = [&c.uniform, slots.bases, slots.deltas, &rows.raw, &rows.run.outputs];
         let inputs = c.inputs.bind(&self.ctx, &buffers);
         let apply = c.apply.bind(&self.ctx, &buffers);
-        let groups = count.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32;
-        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-        c.inputs.dispatch(&mut encoder, &inputs, groups);
-        c.network.record(&rows.run, &mut encoder, count, t)?;
-        c.apply.dispatch(&mut encoder, &apply, groups);
-        self.ctx.queue.submit([encoder.finish()]);
+        for first in (0..count).step_by(rows.run.rows) {
+            let n = rows.run.rows.min(count - first);
+            let params = CollidedUniform { count: n as u32, first: first as u32, ..c.params };
+            self.ctx.queue.write_buffer(&c.uniform, 0, bytemuck::bytes_of(&params));
+            let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+            c.inputs.dispatch(&mut encoder, &inputs, groups(n));
+            c.network.record(&rows.run, &mut encoder, n, t)?;
+            c.apply.dispatch(&mut encoder, &apply, groups(n));
+            self.ctx.queue.submit([encoder.finish()]);
+        }
         Ok(())
     }
 
@@ -203,13 +235,7 @@ impl GpuRecurrence {
         if count == 0 {
             return Ok(());
         }
-        let rows = rows_for(&self.ctx, &self.network, &mut self.rows, count)?;
-        let params = StepUniform {
-            count: count as u32,
-            time_prev: t.saturating_sub(1) as f32 * self.params.frame_dt,
-            ..self.params
-        };
-        self.ctx.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&params));
+        let rows = rows_for(&self.ctx, &self.network, &mut self.rows, count, self.pass)?;
         let buffers = [
             &self.uniform,
             particles.refine,
@@ -221,12 +247,18 @@ impl GpuRecurrence {
         ];
         let inputs = self.inputs.bind(&self.ctx, &buffers);
         let apply = self.apply.bind(&self.ctx, &buffers);
-        let groups = count.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32;
-        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-        self.inputs.dispatch(&mut encoder, &inputs, groups);
-        self.network.record(&rows.run, &mut encoder, count, t)?;
-        self.apply.dispatch(&mut encoder, &apply, groups);
-        self.ctx.queue.submit([encoder.finish()]);
+        let time_prev = t.saturating_sub(1) as f32 * self.params.frame_dt;
+        // One submission per pass: each sees its own uniform.
+        for first in (0..count).step_by(rows.run.rows) {
+            let n = rows.run.rows.min(count - first);
+            let params = StepUniform { count: n as u32, first: first as u32, time_prev, ..self.params };
+            self.ctx.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&params));
+            let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+            self.inputs.dispatch(&mut encoder, &inputs, groups(n));
+            self.network.record(&rows.run, &mut encoder, n, t)?;
+            self.apply.dispatch(&mut encoder, &apply, groups(n));
+            self.ctx.queue.submit([encoder.finish()]);
+        }
         Ok(())
     }
 }
@@ -239,7 +271,8 @@ impl CollidedPart {
             frame: SceneFrameUniform::of(&recurrence.frame),
             count: 0,
             shared_appearance: u32::from(dynamics.config.shared_appearance),
-            pad: [0; 2],
+            first: 0,
+            pad: 0,
             base: [logit(base.opacity), base.color.x, base.color.y, base.color.z],
             log_scale: base.log_scale.extend(recurrence.frame.scale().ln()).to_array(),
         };
@@ -253,8 +286,14 @@ impl CollidedPart {
         let slots = [Uniform, Read, Write, Write, Read];
         let inputs = ComputeKernel::new(ctx, "dynamics_collided_inputs", &source, "inputs", &slots)?;
         let apply = ComputeKernel::new(ctx, "dynamics_collided_apply", &source, "apply", &slots)?;
-        Ok(Self { network, inputs, apply, uniform, params, rows: None, shared: shared_collided(dynamics) })
+        let pass = pass_rows(ctx, &network);
+        Ok(Self { network, inputs, apply, uniform, params, rows: None, shared: shared_collided(dynamics), pass })
     }
+}
+
+/// Workgroups for `n` rows of the step kernels (they loop beyond the dispatch limit).
+fn groups(n: usize) -> u32 {
+    n.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32
 }
 
 /// The shared collided deltas of the *fixed appearance* ablation (zero without).
@@ -321,9 +360,10 @@ mod tests {
     /// the same particles (offsets, velocities and appearance deltas to 1e-4 of their scale,
     /// rotation corrections to 1e-4), and the look kernel draws the Gaussians the playback
     /// draws (positions to 1e-5 of the scene, opacity 1e-4, covariance 1e-3 of its size,
-    /// colour 1e-5) — for a tumbling snowfall with the authors' networks, a sandstorm whose
-    /// clones share their particle's state, and the *fixed rotation* and *w/o PG* + *fixed
-    /// appearance* ablations.
+    /// colour 1e-5), and the collided slots' redrawn Gaussians the playback's collided ones —
+    /// for a tumbling snowfall with the authors' networks (stepped in passes of 333 rows), a
+    /// sandstorm whose clones share their particle's state, and the *fixed rotation* and *w/o PG*
+    /// + *fixed appearance* ablations.
     #[test]
     fn the_gpu_recurrence_keeps_and_draws_the_cpu_playback_states() {
         let Some(ctx) = crate::sim::gpu::tests::context() else { return };
@@ -358,6 +398,11 @@ mod tests {
             let mut composer = FrameComposer::new(look.clone(), None);
             let mut playback = BakedPlayback::new(dynamics.clone(), &composer, frame);
             let mut gpu = GpuRecurrence::new(ctx.clone(), &dynamics, playback.recurrence(), &look).expect("upload");
+            if k == 0 {
+                // Passes of 333 rows: the moving particles and the collided slots cross pass
+                // boundaries every frame.
+                gpu.set_pass_rows(333);
+            }
             assert!(sim.refine_on_gpu(gpu.refinement()).expect("refine"), "{label}: on the GPU");
             assert!(sim.draw_collided_on_gpu(), "{label}: collided drawn on the GPU");
             assert!(sim.refine_collided_on_gpu(gpu.collided_refinement()), "{label}: collided refined");

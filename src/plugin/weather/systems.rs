@@ -449,16 +449,18 @@ fn choose_backend(
             Ok((ctx, on)) => run.use_gpu(ctx.clone()).map_err(|e| e.to_string()).map(|()| {
                 // On Bevy's device the look kernel's buffers are the renderer's to bind.
                 let gpu_sort = bevy.settings.as_ref().is_none_or(|s| s.sort == crate::plugin::render::SortMode::Gpu);
+                // On a device of its own the weather is read back to be drawn: no reason given.
                 let drawn = if *on != ON_BEVY_DEVICE {
-                    Err("not on the renderer's device".to_string())
+                    None
                 } else if !gpu_sort {
-                    Err("the splats are sorted on the CPU".to_string())
+                    Some(Err("the splats are sorted on the CPU".to_string()))
                 } else {
-                    run.draw_on_gpu()
+                    Some(run.draw_on_gpu())
                 };
                 match drawn {
-                    Ok(()) => format!("{}, {on}, drawn in place", ctx.adapter),
-                    Err(why) => format!("{}, {on}, read back: {why}", ctx.adapter),
+                    None => format!("{}, {on}", ctx.adapter),
+                    Some(Ok(())) => format!("{}, {on}, drawn in place", ctx.adapter),
+                    Some(Err(why)) => format!("{}, {on}, read back: {why}", ctx.adapter),
                 }
             }),
         };
