@@ -590,6 +590,45 @@ fn the_gpu_weather_draws_the_collided_snow_in_place_within_the_endless_budget() 
     assert!(with > without + 0.01, "the settled snow comes from the collided child's resident buffers");
 }
 
+/// A baked effect whose networks are wider than the GPU kernels take (more multiply-adds per
+/// row than `dynamics::gpu::MAX_ROW_WORK`) still runs its MPM on the GPU, with the networks
+/// on the CPU and the weather read back, and the backend says why.
+#[test]
+fn a_bake_too_wide_for_the_gpu_kernels_plays_on_the_cpu_and_says_why() {
+    use bevy_splat_weather::bake::BakedEffect;
+    use bevy_splat_weather::dynamics::{DynamicsConfig, NeuralDynamics};
+    use bevy_splat_weather::plugin::BakedWeather;
+    let Some(mut gpu) = gpu(false) else { return };
+    gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(4)));
+    let mut preset = bevy_splat_weather::effects::builtin_preset("snowfall").expect("snowfall");
+    preset.grid_resolution = 32;
+    preset.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(100);
+    let dynamics = NeuralDynamics::new(DynamicsConfig { hidden: 240, ..DynamicsConfig::default() }, 3);
+    let baked = BakedEffect::new(preset, dynamics, common::baked::metadata());
+    let baked = gpu.app.world_mut().resource_mut::<Assets<BakedWeather>>().add(BakedWeather(baked));
+    let e = gpu
+        .app
+        .world_mut()
+        .spawn(WeatherEffect { seed: 2, backend: WeatherBackend::Gpu, ..WeatherEffect::baked(baked) })
+        .id();
+    let stats = |app: &App| app.world().get::<WeatherStats>(e).expect("stats").clone();
+    for _ in 0..5_000 {
+        gpu.app.update();
+        if stats(&gpu.app).frame >= 4 {
+            break;
+        }
+    }
+    let s = stats(&gpu.app);
+    if !s.backend.starts_with("GPU") {
+        assert!(!common::in_ci(), "CI=true but the GPU backend fell back: {}", s.backend);
+        eprintln!("skipping: {}", s.backend);
+        return;
+    }
+    eprintln!("backend: {}", s.backend);
+    assert!(s.backend.contains("read back: ") && s.backend.contains("verified on the GPU"), "{}", s.backend);
+    assert!(s.frame >= 4 && s.live > 0 && s.last_error.is_none(), "{s:?}");
+}
+
 /// Mean of blue minus red over the covered pixels, and how many are covered.
 fn blueness(rgba: &[u8]) -> (f64, usize) {
     let covered: Vec<&[u8]> = rgba.chunks(4).filter(|p| p[..3].iter().any(|&c| c > 8)).collect();

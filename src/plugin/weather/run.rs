@@ -100,13 +100,17 @@ impl WeatherRun {
     }
 
     /// Runs the MPM substeps, and a baked effect's inference, on the GPU of `context` from the
-    /// next frame on.
+    /// next frame on. Networks the GPU kernels do not take (`dynamics::gpu::MAX_ROW_WORK`)
+    /// keep their inference on the CPU; the solver moves all the same (and
+    /// [`Self::draw_on_gpu`] then says why the weather is read back).
     #[cfg(feature = "gpu")]
     pub fn use_gpu(&mut self, context: std::sync::Arc<crate::sim::gpu::GpuContext>) -> Result<(), SimulationError> {
+        self.sim.use_gpu(context.clone())?;
         if let Some(p) = self.playback.as_mut() {
-            p.use_gpu(context.clone())?;
+            // An error here leaves the playback's inference on the CPU, as it was.
+            let _ = p.use_gpu(context);
         }
-        self.sim.use_gpu(context)
+        Ok(())
     }
 
     /// From the next frame on, the weather is drawn by the GPU look kernels and no longer read
