@@ -430,6 +430,27 @@ fn radix_sort_matches_a_cpu_sort_of_random_keys() {
     }
 }
 
+/// Spawns `effect` on the GPU backend and updates the app until it has simulated `frames`
+/// frames; `None` (a skip, a failure under CI) when the backend fell back to the CPU.
+fn spawn_on_gpu(gpu: &mut Gpu, effect: WeatherEffect, frames: u32) -> Option<(Entity, WeatherStats)> {
+    let e = gpu.app.world_mut().spawn(WeatherEffect { backend: WeatherBackend::Gpu, ..effect }).id();
+    let stats = |app: &App| app.world().get::<WeatherStats>(e).expect("stats").clone();
+    for _ in 0..20_000 {
+        gpu.app.update();
+        if stats(&gpu.app).frame >= frames {
+            break;
+        }
+    }
+    let s = stats(&gpu.app);
+    if !s.backend.starts_with("GPU") {
+        assert!(!common::in_ci(), "CI=true but the GPU backend fell back: {}", s.backend);
+        eprintln!("skipping: {}", s.backend);
+        return None;
+    }
+    eprintln!("backend: {}", s.backend);
+    Some((e, s))
+}
+
 /// The live weather's GPU backend in an app that renders runs the MPM on Bevy's own render
 /// device (one device for the solver and the splats), not on a second headless one, and draws
 /// the moving particles in place: the particles child holds `GpuResidentSplats` (one slot
@@ -448,25 +469,10 @@ fn the_gpu_weather_backend_runs_on_bevys_render_device_and_draws_in_place() {
     preset.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(400);
     preset.appearance.active.warmup_frames = 0;
     let handle = gpu.app.world_mut().resource_mut::<Assets<WeatherPreset>>().add(WeatherPreset(preset));
-    let effect = gpu
-        .app
-        .world_mut()
-        .spawn(WeatherEffect { seed: 3, backend: WeatherBackend::Gpu, ..WeatherEffect::new(handle) })
-        .id();
-    let stats = |app: &App| app.world().get::<WeatherStats>(effect).expect("stats").clone();
-    for _ in 0..2_000 {
-        gpu.app.update();
-        if stats(&gpu.app).frame >= 6 {
-            break;
-        }
-    }
-    let s = stats(&gpu.app);
-    if !s.backend.starts_with("GPU") {
-        assert!(!common::in_ci(), "CI=true but the GPU backend fell back: {}", s.backend);
-        eprintln!("skipping: {}", s.backend);
+    let Some((effect, s)) = spawn_on_gpu(&mut gpu, WeatherEffect { seed: 3, ..WeatherEffect::new(handle) }, 6) else {
         return;
-    }
-    eprintln!("backend: {}", s.backend);
+    };
+    let stats = |app: &App| app.world().get::<WeatherStats>(effect).expect("stats").clone();
     assert!(s.backend.ends_with("Bevy's render device, drawn in place"), "{}", s.backend);
     assert!(s.frame >= 6 && s.emitted > 0 && s.live > 0 && s.last_error.is_none(), "{s:?}");
     // Stop the clock so the image settles, then look at the box from the front.
@@ -606,25 +612,9 @@ fn a_bake_too_wide_for_the_gpu_kernels_plays_on_the_cpu_and_says_why() {
     let dynamics = NeuralDynamics::new(DynamicsConfig { hidden: 240, ..DynamicsConfig::default() }, 3);
     let baked = BakedEffect::new(preset, dynamics, common::baked::metadata());
     let baked = gpu.app.world_mut().resource_mut::<Assets<BakedWeather>>().add(BakedWeather(baked));
-    let e = gpu
-        .app
-        .world_mut()
-        .spawn(WeatherEffect { seed: 2, backend: WeatherBackend::Gpu, ..WeatherEffect::baked(baked) })
-        .id();
-    let stats = |app: &App| app.world().get::<WeatherStats>(e).expect("stats").clone();
-    for _ in 0..5_000 {
-        gpu.app.update();
-        if stats(&gpu.app).frame >= 4 {
-            break;
-        }
-    }
-    let s = stats(&gpu.app);
-    if !s.backend.starts_with("GPU") {
-        assert!(!common::in_ci(), "CI=true but the GPU backend fell back: {}", s.backend);
-        eprintln!("skipping: {}", s.backend);
+    let Some((_, s)) = spawn_on_gpu(&mut gpu, WeatherEffect { seed: 2, ..WeatherEffect::baked(baked) }, 4) else {
         return;
-    }
-    eprintln!("backend: {}", s.backend);
+    };
     assert!(s.backend.contains("read back: ") && s.backend.contains("verified on the GPU"), "{}", s.backend);
     assert!(s.frame >= 4 && s.live > 0 && s.last_error.is_none(), "{s:?}");
 }
@@ -668,20 +658,8 @@ fn a_baked_effect_runs_its_networks_on_the_gpu_and_draws_in_place() {
     let frames = 40;
     let run = |gpu: &mut Gpu, effect: WeatherEffect| -> Option<(WeatherStats, (f64, usize))> {
         gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(4)));
-        let e = gpu.app.world_mut().spawn(WeatherEffect { seed: 5, backend: WeatherBackend::Gpu, ..effect }).id();
+        let (e, s) = spawn_on_gpu(gpu, WeatherEffect { seed: 5, ..effect }, frames)?;
         let stats = |app: &App| app.world().get::<WeatherStats>(e).expect("stats").clone();
-        for _ in 0..20_000 {
-            gpu.app.update();
-            if stats(&gpu.app).frame >= frames {
-                break;
-            }
-        }
-        let s = stats(&gpu.app);
-        if !s.backend.starts_with("GPU") {
-            assert!(!common::in_ci(), "CI=true but the GPU backend fell back: {}", s.backend);
-            eprintln!("skipping: {}", s.backend);
-            return None;
-        }
         assert!(s.backend.ends_with("drawn in place"), "{}", s.backend);
         assert!(s.last_error.is_none() && s.collided > 0 && s.live > 0, "{s:?}");
         gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::ZERO));
