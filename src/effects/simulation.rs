@@ -322,27 +322,6 @@ impl WeatherSimulation {
         Ok(())
     }
 
-    /// From now on the particles on the GPU carry a baked recurrence's state, which a
-    /// recurrence kernel steps between frames ([`Self::gpu_particles`]; e.g.
-    /// `dynamics::GpuRecurrence`), and [`draw_on_gpu`](Self::draw_on_gpu) draws the moving
-    /// weather refined by it as `refinement` says. Returns whether it took effect (the frames
-    /// run on the GPU).
-    #[cfg(feature = "gpu")]
-    pub fn refine_on_gpu(&mut self, refinement: LookRefinement) -> Result<bool, SimulationError> {
-        let Some(gpu) = self.gpu.as_mut() else { return Ok(false) };
-        gpu.refine()?;
-        self.refinement = refinement;
-        self.gpu_look = None;
-        Ok(true)
-    }
-
-    /// The particles on the GPU with their recurrence states (after
-    /// [`Self::refine_on_gpu`]), as the last frame left them.
-    #[cfg(feature = "gpu")]
-    pub fn gpu_particles(&self) -> Option<GpuParticles<'_>> {
-        self.gpu.as_ref().and_then(gpu::ResidentGpu::particles)
-    }
-
     /// Writes the moving weather's Gaussians of frame `t` (the frame just stepped) into GPU
     /// buffers in the splat projection's layout, by `look`, without reading anything back
     /// (`gpu_look`'s module notes); `None` when the frames do not run on the GPU.

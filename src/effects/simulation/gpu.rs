@@ -57,6 +57,11 @@ use crate::sim::gpu::pipeline::{ComputeKernel, Slot, storage_buffer};
 use crate::sim::gpu::{FLAG_ACTIVE, GpuContext, GpuDistanceGrid, GpuError, GpuSolver, MATERIAL_MASK, STATUS_MAX_SPEED};
 use crate::sim::{MaterialId, MpmSolver, SolverState};
 
+mod refine;
+
+pub use refine::{GpuParticles, MOTION_WORDS, REFINE_WORDS};
+use refine::{Refine, compaction};
+
 const COMMON: &str = include_str!("../../../shaders/mpm_common.wgsl");
 pub(super) const FREEZE: &str = include_str!("../../../shaders/weather_freeze.wgsl");
 const EVENT: &str = include_str!("../../../shaders/weather_event.wgsl");
@@ -156,54 +161,6 @@ pub(super) struct LookInputs<'a> {
     pub footprint: &'a wgpu::Buffer,
     /// The refinement states ([`REFINE_WORDS`] per particle), or a placeholder without.
     pub refine: &'a wgpu::Buffer,
-}
-
-/// 4-byte words of one particle's refinement state (`weather_refine.wgsl`): (d, seen), q',
-/// (Δσ̃, Δs̃), (Δc, 0).
-pub const REFINE_WORDS: u32 = 16;
-/// 4-byte words of one particle's recurrence motion (`dynamics_step.wgsl`): the box position
-/// it was last seen at, and its velocity (box units per frame).
-pub const MOTION_WORDS: u32 = 8;
-
-/// A baked recurrence's per-particle state, moved with the particles by the compaction.
-struct Refine {
-    state: wgpu::Buffer,
-    motion: wgpu::Buffer,
-}
-
-impl Refine {
-    fn new(device: &wgpu::Device, capacity: usize) -> Self {
-        // wgpu zero-fills new buffers: every particle starts unseen.
-        Self {
-            state: storage_buffer(device, "refinement states", capacity as u64 * u64::from(REFINE_WORDS) * 4),
-            motion: storage_buffer(device, "recurrence motion", capacity as u64 * u64::from(MOTION_WORDS) * 4),
-        }
-    }
-
-    /// Records a copy of the first `n` particles' states into `to`.
-    fn copy_to(&self, encoder: &mut wgpu::CommandEncoder, to: &Refine, n: usize) {
-        if n > 0 {
-            encoder.copy_buffer_to_buffer(&self.state, 0, &to.state, 0, n as u64 * u64::from(REFINE_WORDS) * 4);
-            encoder.copy_buffer_to_buffer(&self.motion, 0, &to.motion, 0, n as u64 * u64::from(MOTION_WORDS) * 4);
-        }
-    }
-}
-
-/// The resident particles a baked recurrence on the GPU reads and refines
-/// ([`super::WeatherSimulation::gpu_particles`]).
-pub struct GpuParticles<'a> {
-    /// The device.
-    pub context: &'a Arc<GpuContext>,
-    /// Box positions (`vec4`, w unused) after the last frame.
-    pub x: &'a wgpu::Buffer,
-    /// Emission-order ids.
-    pub ids: &'a wgpu::Buffer,
-    /// [`REFINE_WORDS`] per particle, which the look kernel applies.
-    pub refine: &'a wgpu::Buffer,
-    /// [`MOTION_WORDS`] per particle, the recurrence's own.
-    pub motion: &'a wgpu::Buffer,
-    /// Particles held.
-    pub count: usize,
 }
 
 /// What the resident state is built from.
@@ -419,34 +376,6 @@ impl ResidentGpu {
             ctx.queue.submit([encoder.finish()]);
         }
         Ok(())
-    }
-
-    /// From now on the particles carry a baked recurrence's state ([`REFINE_WORDS`] and
-    /// [`MOTION_WORDS`] per particle, zero — unseen — for every particle held or emitted),
-    /// moved with them by the compaction and kept when the buffers grow.
-    pub fn refine(&mut self) -> Result<(), GpuError> {
-        if self.refine.is_some() {
-            return Ok(());
-        }
-        let ctx = self.solver.context().clone();
-        let refine = Refine::new(&ctx.device, self.solver.capacity());
-        self.compaction = compaction(&ctx, &self.solver, &self.ids, Some(&refine), self.solver.capacity())?;
-        self.refine = Some(refine);
-        self.kept.refined = true;
-        Ok(())
-    }
-
-    /// The particles and their recurrence states (after [`Self::refine`]).
-    pub fn particles(&self) -> Option<GpuParticles<'_>> {
-        let r = self.refine.as_ref()?;
-        Some(GpuParticles {
-            context: self.solver.context(),
-            x: self.solver.buffers().state.x,
-            ids: &self.ids,
-            refine: &r.state,
-            motion: &r.motion,
-            count: self.count,
-        })
     }
 
     /// Emits `plan`'s particles after the held ones.
@@ -684,24 +613,6 @@ impl ResidentGpu {
     pub fn adapter(&self) -> &str {
         self.solver.adapter()
     }
-}
-
-/// The compaction of the solver's per-particle arrays, the ids and (when held) the
-/// recurrence states.
-fn compaction(
-    ctx: &Arc<GpuContext>,
-    solver: &GpuSolver,
-    ids: &wgpu::Buffer,
-    refine: Option<&Refine>,
-    capacity: usize,
-) -> Result<GpuCompaction, GpuError> {
-    let b = solver.buffers();
-    let st = b.state;
-    let mut arrays = vec![(st.x, 4), (st.v, 4), (st.c, 12), (st.f, 12), (st.tau, 12), (st.flags, 1), (ids, 1)];
-    if let Some(r) = refine {
-        arrays.extend([(&r.state, REFINE_WORDS), (&r.motion, MOTION_WORDS)]);
-    }
-    GpuCompaction::new(ctx.clone(), st.flags, b.status, &arrays, capacity)
 }
 
 /// Freeze events of `raw` (16 words each, the events buffer's order), sorted by id.

@@ -24,13 +24,13 @@ pub(super) const LOOK: &str = include_str!("../../../shaders/weather_look.wgsl")
 /// The packing of one Gaussian, shared with the collided look (`shaders/splat_pack.wgsl`).
 pub(super) const PACK: &str = include_str!("../../../shaders/splat_pack.wgsl");
 /// A moving particle's tumbling (`shaders/weather_traits.wgsl`, prefixed with
-/// [`SPLITMIX_SHADER`]), shared with the baked recurrence.
+/// `splitmix.wgsl`), shared with the baked recurrence.
 pub const TRAITS_SHADER: &str = include_str!("../../../shaders/weather_traits.wgsl");
 /// A Gaussian refined by a recurrence state (`shaders/weather_refine.wgsl`, prefixed with
 /// [`PACK`]).
 pub(super) const REFINE: &str = include_str!("../../../shaders/weather_refine.wgsl");
-/// [`PACK`] then [`REFINE`]: the refinement's functions for other kernels (the baked
-/// recurrence).
+/// `splat_pack.wgsl` then `weather_refine.wgsl`: the refinement's functions for other
+/// kernels (the baked recurrence).
 pub const REFINE_SHADER: &str = concat!(
     include_str!("../../../shaders/splat_pack.wgsl"),
     "\n",
