@@ -1,8 +1,8 @@
 //! The neural-dynamics MLP on the GPU (feature `gpu`): `shaders/dynamics_mlp.wgsl`, the twin
 //! of [`Mlp::forward`], tested against it. The weights of a network (e.g. from a `.baked.ron`)
 //! are uploaded once; each call runs every row (one particle's features) in one dispatch.
-//! The input rows can be built on the GPU too ([`super::gpu_encode`]); the recurrence around
-//! the network stays on the CPU for now.
+//! The input rows can be built on the GPU too ([`super::gpu_encode`]), and the recurrence
+//! around the network runs there as well ([`super::gpu_recurrence`]).
 
 use std::sync::Arc;
 
