@@ -174,16 +174,8 @@ impl GpuCollided {
             shared_a: [0.0; 4],
             shared_c: [0.0; 4],
         };
-        let params = match refine {
-            LookRefinement::None => params,
-            LookRefinement::PerParticle => CollidedUniform { refine: 1, ..params },
-            LookRefinement::Shared(d) => CollidedUniform {
-                refine: 2,
-                shared_a: [d[0], d[1], d[2], d[3]],
-                shared_c: [d[4], d[5], d[6], 0.0],
-                ..params
-            },
-        };
+        let (refine, shared_a, shared_c) = refine.uniform_words();
+        let params = CollidedUniform { refine, shared_a, shared_c, ..params };
         let uniform = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("collided weather"),
             contents: bytemuck::bytes_of(&params),

@@ -81,6 +81,18 @@ pub enum LookRefinement {
     Shared([f32; 7]),
 }
 
+impl LookRefinement {
+    /// The kernels' `refine` mode (0 none, 1 per particle, 2 shared) and the shared deltas as
+    /// (Δσ̃, Δs̃), (Δc, 0): how `weather_look.wgsl` and `weather_collided.wgsl` take it.
+    pub(super) fn uniform_words(self) -> (u32, [f32; 4], [f32; 4]) {
+        match self {
+            LookRefinement::None => (0, [0.0; 4], [0.0; 4]),
+            LookRefinement::PerParticle => (1, [0.0; 4], [0.0; 4]),
+            LookRefinement::Shared(d) => (2, [d[0], d[1], d[2], d[3]], [d[4], d[5], d[6], 0.0]),
+        }
+    }
+}
+
 /// The weather's Gaussians on the GPU: `len` slots of the two buffers (particles first, then
 /// their clones), in the layout the splat projection binds.
 pub struct GpuWeatherSplats<'a> {
@@ -179,16 +191,9 @@ impl GpuLook {
             shared_a: [0.0; 4],
             shared_c: [0.0; 4],
         };
-        let uniform = match (self.refined, refine) {
-            (false, _) | (_, LookRefinement::None) => uniform,
-            (true, LookRefinement::PerParticle) => LookUniform { refine: 1, ..uniform },
-            (true, LookRefinement::Shared(d)) => LookUniform {
-                refine: 2,
-                shared_a: [d[0], d[1], d[2], d[3]],
-                shared_c: [d[4], d[5], d[6], 0.0],
-                ..uniform
-            },
-        };
+        let refine = if self.refined { refine } else { LookRefinement::None };
+        let (mode, shared_a, shared_c) = refine.uniform_words();
+        let uniform = LookUniform { refine: mode, shared_a, shared_c, ..uniform };
         self.ctx.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&uniform));
         let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
         let groups = count.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32;
