@@ -37,6 +37,8 @@ pub mod format;
 pub mod gpu_emit;
 #[cfg(feature = "gpu")]
 pub(crate) mod gpu_frame;
+#[cfg(feature = "gpu")]
+pub mod gpu_surface;
 pub mod look;
 pub mod preset;
 pub mod shading;

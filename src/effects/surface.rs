@@ -167,6 +167,12 @@ impl SurfaceGrid {
         &self.params
     }
 
+    /// The deposit kernel: (dx, dy, dz) in cells and its normalised weight K, in the order
+    /// [`deposit`](Self::deposit) sums them.
+    pub fn kernel(&self) -> &[(i32, i32, i32, f32)] {
+        &self.kernel
+    }
+
     /// The value at a grid node on an infinite horizontal plane of nodes that received one
     /// unit of deposit per cell: Σ over the kernel's horizontal slice through its centre,
     /// `Σ_{dx,dz} K(dx, 0, dz)` (≈ 0.40 for r = 2). A plane receiving `n` landings per

@@ -1,0 +1,238 @@
+//! The surface grids on the GPU (feature `gpu`): the wetness and snow-cover grids of
+//! [`super::surface`] deposited by a kernel straight from a frame's freeze events and
+//! decayed at its end (`shaders/weather_surface.wgsl`; CPU twin [`SurfaceGrid::deposit`] and
+//! [`SurfaceGrid::end_frame`]), so the values the splat projection shades the scene with are
+//! written where it reads them. The values of both grids share one buffer in the layout of
+//! the projection's shading binding: the wetness grid's `r³` values, then the cover grid's.
+//!
+//! Sums are fixed point (f32 has no atomic add and the events come in no fixed order): each
+//! term is rounded to [`unit`] = deposit · 2⁻[`FRACTION_BITS`], so a cell's sum holds 2047
+//! whole deposits per frame (2048 reach 2³¹⁻²⁰ · 2²⁰ = 2³¹) before the add overflows — which the kernel
+//! reports in the solver's status word, never wraps.
+
+use std::sync::Arc;
+
+use bytemuck::{Pod, Zeroable};
+use wgpu::util::DeviceExt;
+
+use super::surface::{Decay, SurfaceGrid, TRACE};
+use super::volume::WeatherVolume;
+use crate::sim::gpu::pipeline::{ComputeKernel, Slot, storage_buffer};
+use crate::sim::gpu::{GpuContext, GpuError};
+
+const COMMON: &str = include_str!("../../shaders/mpm_common.wgsl");
+const EVENT: &str = include_str!("../../shaders/weather_event.wgsl");
+const PACK: &str = include_str!("../../shaders/splat_pack.wgsl");
+const SURFACE: &str = include_str!("../../shaders/weather_surface.wgsl");
+
+/// Fraction bits of a deposit in the fixed-point sums: the rounding of one term is at most
+/// ½ · 2⁻²⁰ ≈ 4.8e-7 of a whole deposit (below f32's own ε of a cell value ≥ 0.25 deposit),
+/// and one cell takes 2047 whole deposits per frame before its i32 sum overflows — at the demo's
+/// heaviest rain (≈ 600 landings per frame over the whole scene, spread by the kernel) a
+/// margin of thousands.
+pub const FRACTION_BITS: i32 = 20;
+
+/// Words of the state buffer per grid (`STATE_WORDS` in the WGSL): landed this frame, idle
+/// frames, decays this frame, a pad.
+const STATE_WORDS: usize = 4;
+/// Threads per workgroup of the per-event and per-cell kernels (`WORKGROUP`).
+const WORKGROUP: usize = 64;
+/// Most workgroups of one dispatch: the kernels stride over the rest.
+const MAX_GROUPS: usize = 65_535;
+
+/// The fixed-point unit of a grid that deposits `deposit` per landing (1 when it deposits
+/// nothing, so the kernel never divides by zero).
+pub fn unit(deposit: f32) -> f32 {
+    if deposit > 0.0 && deposit.is_finite() { deposit * (-FRACTION_BITS as f32).exp2() } else { 1.0 }
+}
+
+/// The WGSL `Grid`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, Pod, Zeroable)]
+struct GridUniform {
+    min_deposit: [f32; 4],
+    cell_unit: [f32; 4],
+    res: u32,
+    offset: u32,
+    kernel_first: u32,
+    kernel_len: u32,
+    decay_rate: f32,
+    interval: u32,
+    decay: u32,
+    pad: u32,
+}
+
+/// The WGSL `Surfaces`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, Pod, Zeroable)]
+struct SurfacesUniform {
+    grids: [GridUniform; 2],
+    region_min: [f32; 4],
+    region_max: [f32; 4],
+    frame: u32,
+    cells: u32,
+    trace: f32,
+    pad: u32,
+}
+
+/// The wetness and cover grids resident on the GPU (see the module notes).
+pub struct GpuSurfaces {
+    ctx: Arc<GpuContext>,
+    deposit: ComputeKernel,
+    tick: ComputeKernel,
+    fold: ComputeKernel,
+    params: SurfacesUniform,
+    uniform: wgpu::Buffer,
+    kernels: wgpu::Buffer,
+    sums: wgpu::Buffer,
+    values: wgpu::Buffer,
+    state: wgpu::Buffer,
+    /// The grids as built (their boxes and numbers), [wetness, cover].
+    grids: [Option<SurfaceGrid>; 2],
+}
+
+impl GpuSurfaces {
+    /// The kernels and buffers for `grids` ([wetness, cover]; either may be absent) holding
+    /// their current state, in the weather volume `volume` whose side walls fade landings
+    /// over `edge_fade` (box units). `None` when both are absent.
+    pub fn new(
+        ctx: Arc<GpuContext>,
+        grids: [Option<&SurfaceGrid>; 2],
+        volume: &WeatherVolume,
+        edge_fade: f32,
+    ) -> Result<Option<Self>, GpuError> {
+        if grids.iter().all(Option::is_none) {
+            return Ok(None);
+        }
+        let mut params = SurfacesUniform {
+            region_min: volume.region.min.extend(edge_fade).to_array(),
+            region_max: volume.region.max.extend(0.0).to_array(),
+            trace: TRACE,
+            ..Default::default()
+        };
+        let mut kernels: Vec<[f32; 4]> = Vec::new();
+        let mut cells = 0usize;
+        for (slot, grid) in params.grids.iter_mut().zip(grids) {
+            let Some(g) = grid else { continue };
+            let p = g.params();
+            let too_many =
+                || GpuError::Step(format!("a {}³ surface grid does not fit the GPU's u32 indices", g.resolution));
+            *slot = GridUniform {
+                min_deposit: g.bounds.min.extend(p.deposit).to_array(),
+                cell_unit: g.cell_size().extend(unit(p.deposit)).to_array(),
+                res: g.resolution,
+                offset: u32::try_from(cells).map_err(|_| too_many())?,
+                kernel_first: kernels.len() as u32,
+                kernel_len: g.kernel().len() as u32,
+                decay_rate: p.decay_rate,
+                interval: p.decay_interval_frames,
+                decay: match p.decay {
+                    Decay::Always => 1,
+                    Decay::WhenIdle => 2,
+                },
+                pad: 0,
+            };
+            kernels.extend(g.kernel().iter().map(|&(x, y, z, w)| [x as f32, y as f32, z as f32, w]));
+            cells = cells.checked_add(g.values.len()).filter(|&n| u32::try_from(n).is_ok()).ok_or_else(too_many)?;
+        }
+        params.cells = cells as u32;
+        let device = &ctx.device;
+        let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("surface grids"),
+            contents: bytemuck::bytes_of(&params),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        });
+        let kernels = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("surface grid kernels"),
+            contents: bytemuck::cast_slice(&kernels),
+            usage: wgpu::BufferUsages::STORAGE,
+        });
+        let bytes = cells as u64 * 4;
+        let sums = storage_buffer(device, "surface grid sums", bytes);
+        let values = storage_buffer(device, "surface grid values", bytes);
+        let state = storage_buffer(device, "surface grid state", (2 * STATE_WORDS * 4) as u64);
+        let source = format!("{COMMON}\n{EVENT}\n{PACK}\n{SURFACE}");
+        use Slot::{Read, Uniform, Write};
+        let slots = [Uniform, Read, Read, Write, Write, Write, Write];
+        let kernel =
+            |entry: &str| ComputeKernel::new(&ctx, &format!("weather_surface {entry}"), &source, entry, &slots);
+        let (deposit, tick, fold) = (kernel("deposit")?, kernel("tick")?, kernel("fold")?);
+        let grids = grids.map(|g| g.cloned());
+        let surfaces = Self { ctx, deposit, tick, fold, params, uniform, kernels, sums, values, state, grids };
+        surfaces.upload();
+        Ok(Some(surfaces))
+    }
+
+    /// Writes the grids' values and states ([`SurfaceGrid::state`]) to the GPU, with empty sums.
+    fn upload(&self) {
+        let queue = &self.ctx.queue;
+        let mut values = Vec::with_capacity(self.params.cells as usize);
+        let mut state = [0u32; 2 * STATE_WORDS];
+        for (k, g) in self.grids.iter().enumerate() {
+            let Some(g) = g else { continue };
+            let (v, idle, landed) = g.state();
+            values.extend_from_slice(v);
+            state[k * STATE_WORDS] = u32::from(landed);
+            state[k * STATE_WORDS + 1] = idle;
+        }
+        queue.write_buffer(&self.values, 0, bytemuck::cast_slice(&values));
+        queue.write_buffer(&self.sums, 0, &vec![0u8; values.len() * 4]);
+        queue.write_buffer(&self.state, 0, bytemuck::cast_slice(&state));
+    }
+
+    /// Records frame `frame`'s deposits from the freeze events in `events` (the layout of
+    /// `weather_event.wgsl` after a 16-byte header whose first word counts them, at most
+    /// `capacity`) and its end — idle counts, decay — into `encoder`. An overflowing sum sets
+    /// word `STATUS_OVERFLOW` of `status` (the solver's status buffer).
+    pub fn record(
+        &mut self,
+        encoder: &mut wgpu::CommandEncoder,
+        events: &wgpu::Buffer,
+        capacity: usize,
+        status: &wgpu::Buffer,
+        frame: u32,
+    ) {
+        self.params.frame = frame;
+        let at = std::mem::offset_of!(SurfacesUniform, frame) as u64;
+        self.ctx.queue.write_buffer(&self.uniform, at, bytemuck::bytes_of(&frame));
+        let buffers = [&self.uniform, events, &self.kernels, &self.sums, &self.values, &self.state, status];
+        let bind = |k: &ComputeKernel| k.bind(&self.ctx, &buffers);
+        let groups = |n: usize| n.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32;
+        self.deposit.dispatch(encoder, &bind(&self.deposit), groups(capacity));
+        self.tick.dispatch(encoder, &bind(&self.tick), 1);
+        self.fold.dispatch(encoder, &bind(&self.fold), groups(self.params.cells as usize));
+    }
+
+    /// The values of both grids (wetness first) in the projection's layout.
+    pub fn values(&self) -> &wgpu::Buffer {
+        &self.values
+    }
+
+    /// The first value of the cover grid in [`values`](Self::values).
+    pub fn cover_offset(&self) -> u32 {
+        if self.grids[1].is_some() { self.params.grids[1].offset } else { 0 }
+    }
+
+    /// The grids as they are now on the GPU ([wetness, cover]), read back in one wait.
+    pub fn read(&self) -> Result<[Option<SurfaceGrid>; 2], GpuError> {
+        let bytes = u64::from(self.params.cells) * 4;
+        let parts =
+            self.ctx.read_ranges(&[(&self.values, 0, bytes), (&self.state, 0, (2 * STATE_WORDS * 4) as u64)])?;
+        let values: Vec<f32> = bytemuck::pod_collect_to_vec(&parts[0]);
+        let state: Vec<u32> = bytemuck::pod_collect_to_vec(&parts[1]);
+        let mut out = self.grids.clone();
+        for (k, g) in out.iter_mut().enumerate() {
+            let Some(g) = g else { continue };
+            let first = self.params.grids[k].offset as usize;
+            let mine = values.get(first..first + g.values.len()).map(<[f32]>::to_vec);
+            let mine = mine.ok_or_else(|| GpuError::ReadBack("the surface grids' values came back short".into()))?;
+            let (idle, landed) = (state[k * STATE_WORDS + 1], state[k * STATE_WORDS] != 0);
+            g.restore_state(mine, idle, landed).map_err(|why| GpuError::ReadBack(format!("surface grid: {why}")))?;
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+#[path = "gpu_surface_tests.rs"]
+mod tests;
