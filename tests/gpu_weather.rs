@@ -9,9 +9,11 @@
 
 mod common;
 
+use std::collections::HashSet;
 use std::sync::Arc;
 
 use bevy_splat_weather::effects::simulation::{SimulationSetup, SimulationTotals, WeatherSimulation};
+use bevy_splat_weather::effects::surface::{GridParams, SurfaceGrid, TRACE};
 use bevy_splat_weather::effects::trajectory::FreezeEvent;
 use bevy_splat_weather::sim::gpu::GpuContext;
 use common::weather::{block, block_gaussians, frame, small};
@@ -153,4 +155,90 @@ fn baked_inference_on_the_gpu_draws_what_the_cpu_draws() {
     eprintln!("40 frames: worst |Δx| {:e}, |Δ opacity logit| {:e}", worst.0, worst.1);
     assert!(worst.0 < 1e-5 && worst.1 < 1e-4, "{worst:?}");
     assert!(!cpu.is_physics(), "the networks changed the weather");
+}
+
+/// Where a GPU grid may differ from its CPU twin: the rounding of its fixed-point terms (1e-5
+/// of the largest value) and, in a cell that decays to within that rounding of the trace and
+/// is cleared on one side only (the cut at `TRACE` turns a 1e-7 difference into 1e-4), a few
+/// traces while that side holds it — invisible (a trace changes a colour by under a fortieth
+/// of an 8-bit level). Returns the worst difference outside such cells.
+fn compare_grids(what: &str, gpu: &[f32], cpu: &SurfaceGrid, cut_cells: &mut HashSet<usize>) -> f32 {
+    let tolerance = 1e-5 * cpu.values.iter().fold(1.0f32, |m, &v| m.max(v));
+    let mut worst = 0.0f32;
+    for (i, (&g, &c)) in gpu.iter().zip(&cpu.values).enumerate() {
+        let cut = |a: f32, b: f32| a == 0.0 && b > 0.0 && b <= TRACE / cpu.params().decay_rate + tolerance;
+        if (g - c).abs() > tolerance && (cut(g, c) || cut(c, g)) {
+            cut_cells.insert(i);
+        }
+        let allowed = tolerance + if cut_cells.contains(&i) { 3.0 * TRACE } else { 0.0 };
+        worst = worst.max(if cut_cells.contains(&i) { 0.0 } else { (g - c).abs() });
+        assert!((g - c).abs() <= allowed, "{what}, cell {i}: GPU {g} vs CPU {c}");
+    }
+    worst
+}
+
+/// The surface grids on the GPU (`shaders/weather_surface.wgsl`, deposited from the freeze
+/// events in the frame's own encoder) are the CPU grids of the same landings: a GPU
+/// rainfall's wetness snapshots (every `WETNESS_SNAPSHOT_INTERVAL` frames) and a GPU
+/// snowfall's snow cover (`WeatherSimulation::shade_on_gpu`), against `SurfaceGrid`s fed the
+/// runs' own freeze events, each decayed on the same frames.
+#[test]
+fn the_gpu_surface_grids_are_the_cpu_grids_of_the_same_landings() {
+    let Some(ctx) = context() else { return };
+    for name in ["rainfall", "snowfall"] {
+        let preset = small(name, 60);
+        let stationary = block_gaussians();
+        let mut sim = WeatherSimulation::new(SimulationSetup {
+            preset: &preset,
+            frame: frame(),
+            stationary: &stationary,
+            mesh: Some(block()),
+            footprint: None,
+            seed: 4,
+        })
+        .expect("setup");
+        sim.use_gpu(ctx.clone()).expect("gpu");
+        let bounds = block().bounds();
+        let mut wetness = preset.collision.wetness.as_ref().map(|w| SurfaceGrid::new(bounds, &GridParams::from(w)));
+        let mut cover =
+            preset.collision.cover.as_ref().map(|c| SurfaceGrid::new(bounds, &GridParams::cover(c, bounds, 2e4)));
+        assert!(sim.shade_on_gpu(cover.as_ref()).expect("cover"), "{name}: the frames run on the GPU");
+        assert_eq!(sim.wetness().map(|w| w.bounds), wetness.as_ref().map(|w| w.bounds), "{name}: the same grid box");
+        let (offset, fade) = (preset.appearance.collided.surface_offset, preset.appearance.edge_fade);
+        let (mut snapshots, mut worst, mut landed) = (0, 0.0f32, 0);
+        let mut cut_cells = HashSet::new();
+        for _ in 0..60 {
+            let r = sim.step().expect("step").record;
+            for grid in [&mut wetness, &mut cover].into_iter().flatten() {
+                for e in &r.freezes {
+                    let weight = sim.volume().side_fade(frame().to_sim(e.position), fade);
+                    grid.deposit(e.position - e.normal * offset, weight);
+                }
+                grid.end_frame(r.frame);
+            }
+            landed += r.freezes.len();
+            if let (Some(snapshot), Some(grid)) = (&r.wetness, &wetness) {
+                snapshots += 1;
+                let what = format!("{name}, frame {}", r.frame);
+                worst = worst.max(compare_grids(&what, &snapshot.to_dense(), grid, &mut cut_cells));
+            }
+        }
+        let [gpu_wetness, gpu_cover] = sim.gpu_surfaces().expect("grids on the GPU").read().expect("read");
+        for (what, gpu, cpu) in [("wetness", gpu_wetness, &wetness), ("cover", gpu_cover, &cover)] {
+            assert_eq!(gpu.is_some(), cpu.is_some(), "{name}: the {what} grid");
+            if let (Some(g), Some(c)) = (gpu, cpu) {
+                worst =
+                    worst.max(compare_grids(&format!("{name}, the {what} at the end"), &g.values, c, &mut cut_cells));
+                assert!(c.total() > 1.0, "{name}: the landings raised the {what}: {}", c.total());
+                eprintln!("{name}: {what} total {:.3} on the GPU, {:.3} on the CPU", g.total(), c.total());
+            }
+        }
+        let touched = [&wetness, &cover].into_iter().flatten().map(|g| g.cells_above(0.0)).sum::<usize>();
+        eprintln!(
+            "{name}: {landed} landings, {snapshots} wetness snapshots: worst |GPU − CPU| {worst:.2e}; {} of {touched} cells cut at the trace on one side only",
+            cut_cells.len()
+        );
+        assert!(landed > 500 && (wetness.is_none() || snapshots >= 6), "{name}: {landed} landings");
+        assert!(cut_cells.len() * 100 <= touched, "{name}: few cells differ at the trace: {}", cut_cells.len());
+    }
 }

@@ -37,6 +37,8 @@ mod gpu;
 mod gpu_collided;
 #[cfg(feature = "gpu")]
 mod gpu_look;
+#[cfg(feature = "gpu")]
+mod gpu_shade;
 #[cfg(all(test, feature = "gpu"))]
 mod gpu_tests;
 mod snapshot;
@@ -314,7 +316,9 @@ impl WeatherSimulation {
             particle_mass: self.particle_mass,
             accumulate: self.accumulates_mass(),
         };
-        self.gpu = Some(gpu::ResidentGpu::new(context, &self.solver, &self.prev, &setup, capacity)?);
+        let mut resident = gpu::ResidentGpu::new(context.clone(), &self.solver, &self.prev, &setup, capacity)?;
+        resident.shade(self.gpu_surfaces_of(&context, None)?);
+        self.gpu = Some(resident);
         self.gpu_look = None;
         self.gpu_collided = None;
         self.refinement = LookRefinement::None;
@@ -374,19 +378,18 @@ impl WeatherSimulation {
             }
             gpu.emit(plan)?;
         }
-        let frame = gpu.step(self.preset.frame_dt, emitted_speed)?;
+        let frame = gpu.step(f, self.preset.frame_dt, emitted_speed)?;
         self.append_collided_on_gpu(&gpu, &frame.freezes)?;
-        let mut freezes = Vec::with_capacity(frame.freezes.len());
-        for e in &frame.freezes {
-            if let Some(w) = &mut self.wetness {
-                w.deposit(e.surface, self.volume.side_fade(e.sim, self.preset.appearance.edge_fade));
-            }
-            freezes.push(FreezeEvent { id: e.id, position: e.position, normal: e.normal, frame: f });
-        }
+        let freezes: Vec<FreezeEvent> = frame
+            .freezes
+            .iter()
+            .map(|e| FreezeEvent { id: e.id, position: e.position, normal: e.normal, frame: f })
+            .collect();
         let gpu::LiveParticles { x, v, ids } =
             if self.reads_moving { gpu.live_particles()? } else { gpu::LiveParticles::default() };
         self.gpu = Some(gpu);
-        let wetness = self.end_wetness_frame(f);
+        // The wetness was deposited and dried by the frame's kernels.
+        let wetness = self.end_wetness_frame_on_gpu(f)?;
         self.totals.emitted += emitted as u64;
         self.totals.collided += freezes.len() as u64;
         self.totals.removed += frame.removed as u64;
@@ -441,7 +444,8 @@ impl WeatherSimulation {
         self.solver.active_count()
     }
 
-    /// The wetness grid, for effects that have one.
+    /// The wetness grid, for effects that have one (when the frames run on the GPU, as of the
+    /// last wetness snapshot or [`state`](Self::state)).
     pub fn wetness(&self) -> Option<&SurfaceGrid> {
         self.wetness.as_ref()
     }

@@ -8,6 +8,7 @@
 //! | substeps | `shaders/mpm_*.wgsl` | `MpmSolver::step_frame` |
 //! | freeze rule, snapping, drops | `shaders/weather_freeze.wgsl` | `freeze_and_snap`, `snap` |
 //! | accumulation | `shaders/weather_deposit.wgsl` | `MpmSolver::add_static_mass_at` |
+//! | wetness and snow cover | `shaders/weather_surface.wgsl` | `SurfaceGrid::deposit`, `end_frame` |
 //! | compaction | `shaders/mpm_compact*.wgsl` | `MpmSolver::remove_inactive` |
 //! | the moving weather's Gaussians | `shaders/weather_look.wgsl` (`super::gpu_look`) | `FrameParticles::splat` |
 //! | the collided weather's Gaussians | `shaders/weather_collided.wgsl` (`super::gpu_collided`) | `FrameComposer::push` |
@@ -25,8 +26,11 @@
 //! positions, velocities and ids (36 bytes each;
 //! [`super::WeatherSimulation::set_reads_moving`] turns that off). Every wait is counted
 //! ([`GpuContext::reads`]).
-//! Nothing is uploaded per particle. The rain wetness grid is deposited on the CPU from the
-//! events (it is a small dense grid, written into the trajectory every few frames).
+//! Nothing is uploaded per particle. The surface grids — rain's wetness, and the snow cover
+//! an app asks for ([`super::WeatherSimulation::shade_on_gpu`]) — are deposited from the
+//! events and decayed by `shaders/weather_surface.wgsl` (CPU twin `SurfaceGrid`;
+//! [`crate::effects::gpu_surface`]) in the frame's encoder, and read back only when a
+//! trajectory record snapshots the wetness (every `WETNESS_SNAPSHOT_INTERVAL` frames).
 //!
 //! Differences from the CPU run, all bounded in the tests (`tests/gpu_weather.rs`):
 //! - the collision mesh is its signed-distance grid ([`DISTANCE_CELLS_PER_CELL`] grid
@@ -47,6 +51,7 @@ use super::{MAX_SNAP_DISTANCE_CELLS, RESTING_STATIC_MASS_FRACTION};
 use crate::effects::emitter::BatchPlan;
 use crate::effects::gpu_emit::{EmitMesh, GpuEmitter, ParticleBuffers};
 use crate::effects::gpu_frame::{SCENE_FRAME_SHADER, SceneFrameUniform};
+use crate::effects::gpu_surface::GpuSurfaces;
 use crate::effects::preset::{EffectPreset, FreezeRule};
 use crate::effects::volume::WeatherVolume;
 use crate::mesh::{CollisionMesh, DistanceGrid};
@@ -127,8 +132,6 @@ pub(super) struct GpuFreeze {
     pub position: Vec3,
     /// Unit surface normal, scene space.
     pub normal: Vec3,
-    /// The surface point, scene space.
-    pub surface: Vec3,
     /// The snapped position, simulation units.
     pub sim: Vec3,
 }
@@ -209,6 +212,8 @@ pub(super) struct ResidentGpu {
     refine: Option<Refine>,
     /// Bound in their place without.
     no_refine: wgpu::Buffer,
+    /// The surface grids deposited from the events ([`ResidentGpu::shade`]).
+    surfaces: Option<GpuSurfaces>,
     /// The run's fixed inputs (kept for rebuilding at a larger capacity).
     kept: Kept,
     count: usize,
@@ -345,6 +350,7 @@ impl ResidentGpu {
             compaction,
             refine,
             no_refine: sized("no refinement", 16 * 4),
+            surfaces: None,
             kept,
             count,
             next_id: cpu.next_id(),
@@ -369,7 +375,9 @@ impl ResidentGpu {
         let prev = self.read_into(cpu)?;
         let ctx = self.solver.context().clone();
         let old = self.refine.take();
+        let surfaces = self.surfaces.take();
         *self = Self::build(ctx.clone(), cpu, &prev, capacity, self.kept.clone())?;
+        self.surfaces = surfaces;
         if let (Some(old), Some(new)) = (old, self.refine.as_ref()) {
             let mut encoder = ctx.device.create_command_encoder(&Default::default());
             old.copy_to(&mut encoder, new, self.count);
@@ -412,19 +420,20 @@ impl ResidentGpu {
     /// frame (m/s; [`super::WeatherSimulation`] computes it from the batch plan): with the
     /// survivors' speed carried from the last frame it gives the substeps without a wait;
     /// the first frame on new buffers reduces it on the GPU and waits.
-    pub fn step(&mut self, frame_dt: f32, emitted_speed: f32) -> Result<GpuFrame, GpuError> {
+    pub fn step(&mut self, f: u32, frame_dt: f32, emitted_speed: f32) -> Result<GpuFrame, GpuError> {
         let substeps = match self.carried_speed {
             Some(carried) => self.solver.plan_frame_at(frame_dt, carried.max(emitted_speed))?,
             None => self.solver.plan_frame(frame_dt)?,
         };
-        let mut frame = self.end_frame(substeps)?;
+        let mut frame = self.end_frame(f, substeps)?;
         frame.dt = frame_dt / substeps as f32;
         Ok(frame)
     }
 
-    /// Runs `substeps` substeps of the length set last, then the freeze rule, snapping,
-    /// accumulation and compaction (0 substeps: the end of a frame alone, for the tests).
-    pub fn end_frame(&mut self, substeps: u32) -> Result<GpuFrame, GpuError> {
+    /// Runs frame `f`'s `substeps` substeps of the length set last, then the freeze rule,
+    /// snapping, accumulation, the surface grids and compaction (0 substeps: the end of a
+    /// frame alone, for the tests).
+    pub fn end_frame(&mut self, f: u32, substeps: u32) -> Result<GpuFrame, GpuError> {
         let entering = self.count;
         let ctx = self.solver.context().clone();
         self.kept.freeze_uniform.count = self.count as u32;
@@ -436,6 +445,9 @@ impl ResidentGpu {
         self.freeze.dispatch(&mut encoder, &self.freeze_group, groups);
         if self.kept.accumulate {
             self.record_deposit(&mut encoder, groups);
+        }
+        if let Some(surfaces) = &mut self.surfaces {
+            surfaces.record(&mut encoder, &self.events, self.count, self.solver.buffers().status, f);
         }
         // The survivors' signal speed (the freeze kernel has cleared the others' active
         // flags), for the next frame's substeps.
@@ -583,6 +595,16 @@ impl ResidentGpu {
         self.solver.capacity()
     }
 
+    /// Deposits `surfaces` from every later frame's events (`None`: no grids on the GPU).
+    pub fn shade(&mut self, surfaces: Option<GpuSurfaces>) {
+        self.surfaces = surfaces;
+    }
+
+    /// The surface grids deposited on the GPU, if any.
+    pub fn surfaces(&self) -> Option<&GpuSurfaces> {
+        self.surfaces.as_ref()
+    }
+
     /// The freeze events of the last frame (`weather_event.wgsl`'s layout after a 16-byte
     /// header), which the collided look kernel (`super::gpu_collided`) reads.
     pub fn events(&self) -> &wgpu::Buffer {
@@ -627,7 +649,6 @@ fn parse_events(raw: &[[u32; 16]]) -> Vec<GpuFreeze> {
             position: v3(&e[0..3]),
             sim: v3(&e[4..7]),
             normal: v3(&e[8..11]),
-            surface: v3(&e[12..15]),
         })
         .collect();
     // Threads append in no fixed order; ids grow with the particle index (the CPU's order).

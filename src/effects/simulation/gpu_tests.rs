@@ -78,7 +78,7 @@ fn the_freeze_kernel_collides_and_drops_what_the_cpu_does() {
     let mut sim = state(n);
     sim.use_gpu(ctx).expect("gpu");
     let mut gpu = sim.gpu.take().expect("resident");
-    let frame = gpu.end_frame(0).expect("gpu frame");
+    let frame = gpu.end_frame(0, 0).expect("gpu frame");
     assert!(cpu_events.len() > 2000 && cpu_dropped > 500, "{} collided, {cpu_dropped} dropped", cpu_events.len());
     // A distance-grid cell in scene units (DISTANCE_CELLS_PER_CELL per MPM cell).
     let cell = cpu.frame.length_to_scene(1.0 / (32.0 * gpu::DISTANCE_CELLS_PER_CELL));
@@ -336,7 +336,7 @@ fn the_collided_kernel_writes_the_cpu_collided_look() {
         sim.preset.appearance.edge_fade = 0.05;
         sim.use_gpu(ctx.clone()).expect("gpu");
         let mut gpu = sim.gpu.take().expect("resident");
-        let frame = gpu.end_frame(0).expect("gpu frame");
+        let frame = gpu.end_frame(0, 0).expect("gpu frame");
         let n = frame.freezes.len();
         // At least two appends fit the first 4,096 slots, the last grows them.
         assert!((300..2048).contains(&n), "{name}: {n} collided");

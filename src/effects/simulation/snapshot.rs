@@ -65,6 +65,8 @@ impl WeatherSimulation {
         if let Some(gpu) = &self.gpu {
             self.prev = gpu.read_into(&mut self.solver)?;
         }
+        #[cfg(feature = "gpu")]
+        self.read_wetness_from_gpu()?;
         let (carry, rng) = self.emitter.state();
         Ok(SimulationState {
             solver: self.solver.state(),

@@ -1,0 +1,63 @@
+//! The surface grids of a simulation whose frames run on the GPU: deposited there by
+//! [`crate::effects::gpu_surface::GpuSurfaces`] in each frame's encoder (the rain's wetness
+//! always, a snow cover when an app asks), and read back into the CPU's grid only for the
+//! trajectory's wetness snapshots and checkpoints.
+
+use super::{SimulationError, WETNESS_SNAPSHOT_INTERVAL, WeatherSimulation, WetnessState};
+use crate::effects::gpu_surface::GpuSurfaces;
+use crate::effects::surface::SurfaceGrid;
+
+impl WeatherSimulation {
+    /// Surface grids for the GPU frames: the wetness grid as it is now, and `cover`.
+    pub(super) fn gpu_surfaces_of(
+        &self,
+        ctx: &std::sync::Arc<crate::sim::gpu::GpuContext>,
+        cover: Option<&SurfaceGrid>,
+    ) -> Result<Option<GpuSurfaces>, SimulationError> {
+        let fade = self.preset.appearance.edge_fade;
+        Ok(GpuSurfaces::new(ctx.clone(), [self.wetness.as_ref(), cover], &self.volume, fade)?)
+    }
+
+    /// Deposits `cover` (a snow-cover grid, as [`crate::effects::compose::FrameComposer`]
+    /// builds it, in its current state) on the GPU beside the wetness from the next frame on,
+    /// so [`gpu_surfaces`](Self::gpu_surfaces) holds both grids in the splat projection's
+    /// layout; `None` deposits the wetness alone. Returns whether the frames run on the GPU
+    /// (without, nothing changes).
+    pub fn shade_on_gpu(&mut self, cover: Option<&SurfaceGrid>) -> Result<bool, SimulationError> {
+        self.read_wetness_from_gpu()?;
+        let Some(ctx) = self.gpu_context().cloned() else { return Ok(false) };
+        let surfaces = self.gpu_surfaces_of(&ctx, cover)?;
+        if let Some(gpu) = &mut self.gpu {
+            gpu.shade(surfaces);
+        }
+        Ok(true)
+    }
+
+    /// The surface grids the GPU frames deposit (wetness first, then the cover of
+    /// [`shade_on_gpu`](Self::shade_on_gpu)), for the splat projection to shade the scene
+    /// with in place.
+    pub fn gpu_surfaces(&self) -> Option<&GpuSurfaces> {
+        self.gpu.as_ref().and_then(|g| g.surfaces())
+    }
+
+    /// Brings the CPU's wetness grid up to the GPU's.
+    pub(super) fn read_wetness_from_gpu(&mut self) -> Result<(), SimulationError> {
+        let Some(surfaces) = self.gpu_surfaces() else { return Ok(()) };
+        let [wetness, _] = surfaces.read()?;
+        if self.wetness.is_some() {
+            self.wetness = wetness;
+        }
+        Ok(())
+    }
+
+    /// The GPU twin of `end_wetness_frame`: the kernels have dried the grid; every
+    /// [`WETNESS_SNAPSHOT_INTERVAL`] frames and on the last it is read back for the record.
+    pub(super) fn end_wetness_frame_on_gpu(&mut self, f: u32) -> Result<Option<WetnessState>, SimulationError> {
+        let last = f + 1 == self.preset.frames;
+        if self.wetness.is_none() || !(last || f.is_multiple_of(WETNESS_SNAPSHOT_INTERVAL)) {
+            return Ok(None);
+        }
+        self.read_wetness_from_gpu()?;
+        Ok(self.wetness.as_ref().map(|w| WetnessState::from_dense(w.resolution, &w.values)))
+    }
+}
