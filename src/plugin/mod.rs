@@ -20,7 +20,7 @@ pub use render::{
     DRAW_SPAN, GpuRadixSort, PROJECT_SORT_SPAN, RadixSortBuffers, SortMode, SplatRenderPlugin, SplatRenderSettings,
     bevy_camera_for, camera_from_bevy, camera_from_view_matrices,
 };
-pub use splats::{DynamicSplats, GpuResidentSplats, SplatCloudInstance, SplatShading};
+pub use splats::{DynamicSplats, GpuResidentShading, GpuResidentSplats, SplatCloudInstance, SplatShading};
 pub use weather::{
     CollisionMeshAsset, CollisionMeshLoader, CollisionMeshLoaderError, DEFAULT_BOX_FRAME, DEFAULT_PARTICLE_BUDGET,
     EndlessSettings, MOVING_SHARE_WHEN_ACCUMULATING, RECYCLE_SLACK_DIVISOR, SCENE_REFRESH_FRAMES, SIM_MS_SMOOTHING,

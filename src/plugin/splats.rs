@@ -50,3 +50,17 @@ pub struct GpuResidentSplats {
 /// entity's local space.
 #[derive(Component, Debug, Clone)]
 pub struct SplatShading(pub crate::effects::shading::SurfaceShading);
+
+/// Surface shading whose grids' values are already on the GPU — the GPU weather's, which its
+/// frames deposit there ([`crate::effects::gpu_surface`]) — for this entity's cloud: as
+/// [`SplatShading`], but the projection reads `values` where it would read an upload of
+/// `shading`'s grids, so nothing is uploaded as the values change. `shading` gives the
+/// grids' boxes and resolutions and the shading constants (its grids' values are not read).
+/// Give an entity this or [`SplatShading`], not both. Coordinates are the entity's local space.
+#[derive(Component, Debug, Clone)]
+pub struct GpuResidentShading {
+    /// The wetness grid's `r³` values (f32, x fastest), then the cover grid's.
+    pub values: bevy::render::render_resource::Buffer,
+    /// What the values are.
+    pub shading: crate::effects::shading::SurfaceShading,
+}

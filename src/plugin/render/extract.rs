@@ -6,7 +6,8 @@
 //! changes, shared by every instance). Dynamic clouds are packed here when their component
 //! changed (`Ref::is_changed`, which includes being added) and uploaded in `Render`.
 //! [`GpuResidentSplats`] are already on the GPU: their buffer handles are passed on as they are.
-//! Changed [`SplatShading`] grids are packed here too (`super::shading`).
+//! Changed [`SplatShading`] grids are packed here too (`super::shading`); a
+//! [`GpuResidentShading`]'s grids are on the GPU already: its buffer is passed on.
 
 use bevy::camera::Projection;
 use bevy::math::Affine3A;
@@ -18,8 +19,10 @@ use bevy::render::sync_world::RenderEntity;
 
 use super::SplatRenderSettings;
 use super::gpu_cloud::{GpuCloud, PackedCloud, pack_for_device};
-use super::shading::{PackedShading, pack_component};
-use crate::plugin::{DynamicSplats, GpuResidentSplats, SplatCloud, SplatCloudInstance, SplatShading};
+use super::shading::{PackedShading, ShadingParams, pack_component, resident_component};
+use crate::plugin::{
+    DynamicSplats, GpuResidentShading, GpuResidentSplats, SplatCloud, SplatCloudInstance, SplatShading,
+};
 
 /// Where an instance's Gaussians live on the GPU.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -55,7 +58,10 @@ pub struct ExtractedSplats {
     pub dynamic_live: HashSet<Entity>,
     /// Surface shadings whose component changed, packed for upload.
     pub shading_uploads: Vec<(Entity, PackedShading)>,
-    /// Every entity that has [`SplatShading`]; GPU copies of others are freed.
+    /// [`GpuResidentShading`]s whose component changed: their buffers and uniform blocks.
+    pub shading_resident: Vec<(Entity, bevy::render::render_resource::Buffer, ShadingParams)>,
+    /// Every entity that has [`SplatShading`] or [`GpuResidentShading`]; GPU copies of
+    /// others are freed.
     pub shading_live: HashSet<Entity>,
     /// The GPU-resident clouds of this frame, by main-world entity.
     pub resident: HashMap<Entity, GpuCloud>,
@@ -74,6 +80,7 @@ pub fn extract_splats(
     instances: Extract<Query<(Entity, &SplatCloudInstance, &GlobalTransform, &InheritedVisibility)>>,
     dynamics: Extract<Query<(Entity, Ref<DynamicSplats>, &GlobalTransform, &InheritedVisibility)>>,
     shadings: Extract<Query<(Entity, Ref<SplatShading>)>>,
+    resident_shadings: Extract<Query<(Entity, Ref<GpuResidentShading>)>>,
     residents: Extract<Query<(Entity, &GpuResidentSplats, &GlobalTransform, &InheritedVisibility)>>,
     cameras: Extract<Query<(RenderEntity, &Projection)>>,
 ) {
@@ -91,6 +98,15 @@ pub fn extract_splats(
             && let Some(packed) = pack_component(entity, &shading)
         {
             out.shading_uploads.push((entity, packed));
+        }
+        out.shading_live.insert(entity);
+    }
+    out.shading_resident.clear();
+    for (entity, shading) in &resident_shadings {
+        if shading.is_changed()
+            && let Some((buffer, params)) = resident_component(entity, &shading)
+        {
+            out.shading_resident.push((entity, buffer, params));
         }
         out.shading_live.insert(entity);
     }

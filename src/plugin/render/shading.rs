@@ -16,7 +16,7 @@ use super::extract::ExtractedSplats;
 use super::gpu_cloud::upload;
 use crate::effects::shading::SurfaceShading;
 use crate::effects::surface::SurfaceGrid;
-use crate::plugin::SplatShading;
+use crate::plugin::{GpuResidentShading, SplatShading};
 
 /// The shading part of the projection's `Cloud` uniform (`wet_min` … `_pad2` in the WGSL);
 /// all zero for a cloud without shading.
@@ -46,16 +46,31 @@ pub struct PackedShading {
 
 /// Packs `shading`; an error names what does not fit (more than 2³² values).
 pub fn pack_shading(shading: &SurfaceShading) -> Result<PackedShading, String> {
-    let mut values = Vec::new();
+    let (params, cells) = shading_params(shading)?;
+    let mut values = Vec::with_capacity(cells.max(1));
+    for g in [&shading.wetness, &shading.cover].into_iter().flatten() {
+        if g.values.len() != (g.resolution as usize).pow(3) {
+            return Err(format!("a {}³ surface grid with {} values", g.resolution, g.values.len()));
+        }
+        values.extend_from_slice(&g.values);
+    }
+    if values.is_empty() {
+        values.push(0.0);
+    }
+    Ok(PackedShading { params, values })
+}
+
+/// The uniform block of `shading` and the values its grids take (the wetness grid's `r³`,
+/// then the cover grid's), from the grids' boxes and resolutions alone; an error names what
+/// does not fit (more than 2³² values).
+pub fn shading_params(shading: &SurfaceShading) -> Result<(ShadingParams, usize), String> {
+    let mut cells = 0usize;
     let mut grid = |g: &Option<SurfaceGrid>| -> Result<([f32; 3], [f32; 3], u32, u32), String> {
         let Some(g) = g else { return Ok(([0.0; 3], [0.0; 3], 0, 0)) };
-        let n = (g.resolution as usize).checked_pow(3).filter(|&n| n == g.values.len());
-        let Some(n) = n else {
-            return Err(format!("a {}³ surface grid with {} values", g.resolution, g.values.len()));
-        };
-        let offset = u32::try_from(values.len()).map_err(|_| "surface grids over 2³² values".to_owned())?;
-        values.reserve(n);
-        values.extend_from_slice(&g.values);
+        let too_many = || "surface grids over 2³² values".to_owned();
+        let offset = u32::try_from(cells).map_err(|_| too_many())?;
+        let n = (g.resolution as usize).checked_pow(3).ok_or_else(too_many)?;
+        cells = cells.checked_add(n).filter(|&c| u32::try_from(c).is_ok()).ok_or_else(too_many)?;
         Ok((g.bounds.min.to_array(), g.cell_size().to_array(), g.resolution, offset))
     };
     let (wet_min, wet_cell, wet_res, _) = grid(&shading.wetness)?;
@@ -73,10 +88,7 @@ pub fn pack_shading(shading: &SurfaceShading) -> Result<PackedShading, String> {
         cover_offset,
         _pad: 0,
     };
-    if values.is_empty() {
-        values.push(0.0);
-    }
-    Ok(PackedShading { params, values })
+    Ok((params, cells))
 }
 
 /// The GPU copies of the shaded clouds' grids, by main-world entity.
@@ -99,7 +111,8 @@ impl FromWorld for NoShading {
     }
 }
 
-/// Uploads the grids of changed [`SplatShading`] and frees those of removed ones.
+/// Uploads the grids of changed [`SplatShading`], takes the buffers of changed
+/// [`GpuResidentShading`] as they are, and frees those of removed ones.
 pub fn upload_shading(
     mut extracted: ResMut<ExtractedSplats>,
     mut buffers: ResMut<ShadingBuffers>,
@@ -113,11 +126,27 @@ pub fn upload_shading(
         let buffer = upload(&device, &queue, existing, bytemuck::cast_slice(&packed.values), "splat_shading");
         buffers.0.insert(entity, (buffer, packed.params));
     }
+    for (entity, buffer, params) in std::mem::take(&mut extracted.shading_resident) {
+        buffers.0.insert(entity, (buffer, params));
+    }
 }
 
 /// The packed shading of `shading`, or `None` with a warning naming `entity`.
 pub fn pack_component(entity: Entity, shading: &SplatShading) -> Option<PackedShading> {
     pack_shading(&shading.0).map_err(|why| warn!("surface shading of {entity} not uploaded: {why}")).ok()
+}
+
+/// The buffer and uniform block of a [`GpuResidentShading`], or `None` with a warning naming
+/// `entity` when its buffer is smaller than its grids.
+pub fn resident_component(entity: Entity, shading: &GpuResidentShading) -> Option<(Buffer, ShadingParams)> {
+    let checked = shading_params(&shading.shading).and_then(|(params, cells)| {
+        let size = shading.values.size();
+        if size < cells as u64 * 4 {
+            return Err(format!("a {size}-byte buffer for {cells} values"));
+        }
+        Ok((shading.values.clone(), params))
+    });
+    checked.map_err(|why| warn!("resident surface shading of {entity} not drawn: {why}")).ok()
 }
 
 #[cfg(test)]

@@ -66,6 +66,9 @@ pub(super) struct WeatherRun {
     gpu_recurrence: Option<crate::dynamics::GpuRecurrence>,
     /// Whether the weather is drawn by the GPU look kernels (`draw_on_gpu`, feature `gpu`).
     gpu_draw: bool,
+    /// Whether the GPU frames deposit the composer's surface grids (`draw_on_gpu`).
+    #[cfg(feature = "gpu")]
+    gpu_shading: bool,
 }
 
 impl WeatherRun {
@@ -96,6 +99,8 @@ impl WeatherRun {
             #[cfg(feature = "gpu")]
             gpu_recurrence: None,
             gpu_draw: false,
+            #[cfg(feature = "gpu")]
+            gpu_shading: false,
         })
     }
 
@@ -147,7 +152,34 @@ impl WeatherRun {
         }
         self.gpu_recurrence = recurrence;
         self.gpu_draw = true;
+        self.shade_on_gpu().map_err(|e| e.to_string())?;
         Ok(())
+    }
+
+    /// Has the GPU frames deposit the composer's surface grids too (the wetness, which the
+    /// simulation deposits there already, and the snow cover), when the simulation's grids
+    /// have the composer's layout.
+    #[cfg(feature = "gpu")]
+    fn shade_on_gpu(&mut self) -> Result<(), SimulationError> {
+        let surfaces = self.composer.surfaces();
+        self.gpu_shading = match (self.sim.wetness(), surfaces.wetness.as_ref()) {
+            (Some(a), Some(b)) => a.bounds == b.bounds && a.resolution == b.resolution,
+            (a, b) => a.is_none() == b.is_none(),
+        };
+        if self.gpu_shading && surfaces.cover.is_some() {
+            self.sim.shade_on_gpu(surfaces.cover.as_ref())?;
+        }
+        Ok(())
+    }
+
+    /// The values of the surface grids the GPU frames deposit (wetness, then cover: the
+    /// layout of [`Self::shading`]'s grids) when drawn on the GPU; `None` otherwise.
+    #[cfg(feature = "gpu")]
+    pub fn gpu_shading(&self) -> Option<&wgpu::Buffer> {
+        if !(self.gpu_draw && self.gpu_shading) {
+            return None;
+        }
+        self.sim.gpu_surfaces().map(crate::effects::gpu_surface::GpuSurfaces::values)
     }
 
     /// Whether the weather is drawn on the GPU (`draw_on_gpu`, feature `gpu`).

@@ -16,8 +16,8 @@ use crate::effects::simulation::{SimulationSetup, WETNESS_SNAPSHOT_INTERVAL, pre
 use crate::effects::volume::Footprint;
 use crate::mesh::CollisionMesh;
 use crate::plugin::{
-    BakedLoaderError, BakedWeather, DynamicSplats, GpuResidentSplats, PresetLoaderError, SplatCloud,
-    SplatCloudInstance, SplatLoaderError, SplatShading, WeatherPreset,
+    BakedLoaderError, BakedWeather, DynamicSplats, GpuResidentShading, GpuResidentSplats, PresetLoaderError,
+    SplatCloud, SplatCloudInstance, SplatLoaderError, SplatShading, WeatherPreset,
 };
 use crate::scene::frame::SimFrame;
 use crate::scene::ground::{GroundOptions, SceneError, UpAxis};
@@ -105,6 +105,9 @@ pub(super) struct EffectState {
     fresh: bool,
     /// Frame at which the scene's surface shading was last written.
     scene_frame: Option<u32>,
+    /// Whether the scene child is shaded from the GPU frames' own grids
+    /// ([`GpuResidentShading`], given once per run).
+    scene_on_gpu: bool,
 }
 
 impl EffectState {
@@ -372,6 +375,7 @@ pub(super) fn build_effects(
                 state.built = Some(key);
                 state.fresh = true;
                 state.scene_frame = None;
+                state.scene_on_gpu = false;
                 if state.particles.is_none() {
                     state.particles = Some(commands.spawn(particles_child(entity, default())).id());
                 }
@@ -602,6 +606,18 @@ fn resident_splats(_: &mut WeatherRun, _: Resident) -> Result<Option<GpuResident
     Ok(None)
 }
 
+/// The values of the surface grids a run drawn on the GPU deposits there, for the scene child.
+#[cfg(feature = "gpu")]
+fn resident_shading(run: &WeatherRun) -> Option<bevy::render::render_resource::Buffer> {
+    run.gpu_shading().map(|b| b.clone().into())
+}
+
+/// Without the GPU solver the grids are uploaded from the CPU.
+#[cfg(not(feature = "gpu"))]
+fn resident_shading(_: &WeatherRun) -> Option<bevy::render::render_resource::Buffer> {
+    None
+}
+
 /// Puts a [`resident_splats`] cloud on `child`, or takes it off.
 fn publish_resident(
     commands: &mut Commands,
@@ -712,14 +728,29 @@ pub(super) fn publish(
                 ));
                 state.scene_child = Some((child.id(), draw));
                 state.scene_frame = None;
+                state.scene_on_gpu = false;
             }
         }
         if let (Some((child, SceneDraw::Weathered)), Some(run)) = (state.scene_child, run) {
             let frame = run.frames_done();
             let due = state.scene_frame.is_none_or(|f| frame >= f + SCENE_REFRESH_FRAMES);
-            if due && let Ok(mut c) = commands.get_entity(child) {
-                c.insert(SplatShading(run.shading()));
-                state.scene_frame = Some(frame);
+            let on_gpu = resident_shading(run);
+            if let Ok(mut c) = commands.get_entity(child) {
+                match on_gpu {
+                    // The GPU frames change the values in place: given once.
+                    Some(values) if !state.scene_on_gpu => {
+                        c.remove::<SplatShading>().insert(GpuResidentShading { values, shading: run.shading() });
+                        state.scene_on_gpu = true;
+                        state.scene_frame = Some(frame);
+                    }
+                    Some(_) => {}
+                    None if due => {
+                        c.remove::<GpuResidentShading>().insert(SplatShading(run.shading()));
+                        state.scene_on_gpu = false;
+                        state.scene_frame = Some(frame);
+                    }
+                    None => {}
+                }
             }
         }
     }
