@@ -51,6 +51,9 @@ struct FrameEvents {
 @group(0) @binding(4) var<storage, read_write> bases: array<vec4<f32>>;
 /// (Δσ̃, Δs̃), (Δc, 0) per slot (with `refine` only).
 @group(0) @binding(5) var<storage, read> deltas: array<vec4<f32>>;
+/// The particle's box position per slot (xyz), where endless mode's recycling takes its
+/// static mass back out (`weather_deposit.wgsl` with a negative mass).
+@group(0) @binding(6) var<storage, read_write> at: array<vec4<f32>>;
 
 /// The collided scale (flattened along the local z for sand).
 fn collided_scale() -> vec3<f32> {
@@ -86,6 +89,7 @@ fn collided(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
         let k = cp.base + j;
         gaussians[k] = pack_gaussian(e.scene, q, s, a);
         write_sh(k, cp.color.xyz);
+        at[k] = vec4<f32>(e.sim, 0.0);
         if cp.refine != 0u {
             bases[2u * k] = vec4<f32>(e.scene, a);
             bases[2u * k + 1u] = q;

@@ -15,25 +15,26 @@
 //!    (so exactly one thread gets it) and adds it to the field.
 //!
 //! The only difference from the CPU's f32 sums is the rounding: at most ½ unit per term.
+//!
+//! The positions are `vec4`s read with a stride: a frame's freeze events (the box position
+//! is the second `vec4` of each 64-byte event after the 16-byte header, whose first word
+//! counts them), or the box positions the collided slots keep (`weather_collided.wgsl`), when
+//! endless mode takes the oldest slots' mass back out (`particle_mass` < 0).
 
 struct Deposit {
     particle_mass: f32,
-    pad0: u32,
-    pad1: u32,
-    pad2: u32,
+    // The first position's index, the stride between positions (both in `vec4`s), and how
+    // many (`COUNT_IN_HEADER`: the first word of the buffer).
+    first: u32,
+    stride: u32,
+    count: u32,
 }
 
-struct Events {
-    landed: u32,
-    removed: u32,
-    pad0: u32,
-    pad1: u32,
-    items: array<Event>,
-}
+const COUNT_IN_HEADER: u32 = 0xffffffffu;
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<uniform> dep: Deposit;
-@group(0) @binding(2) var<storage, read> events: Events;
+@group(0) @binding(2) var<storage, read> points: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read_write> sums: array<atomic<i32>>;
 @group(0) @binding(4) var<storage, read_write> static_mass: array<f32>;
 @group(0) @binding(5) var<storage, read_write> status: array<atomic<u32>>;
@@ -51,7 +52,7 @@ fn stencil_node(s: Stencil, o: vec3<u32>) -> i32 {
 /// Adds event `k`'s term to each of its stencil nodes' sums (`folding` false), or moves each
 /// node's sum into the field (`folding` true).
 fn visit_event(k: u32, folding: bool) {
-    let x = events.items[k].sim.xyz;
+    let x = points[dep.first + k * dep.stride].xyz;
     if !all(abs(x) < vec3<f32>(3.0e38)) {
         return;
     }
@@ -83,16 +84,25 @@ fn visit_event(k: u32, folding: bool) {
     }
 }
 
+fn count() -> u32 {
+    if dep.count == COUNT_IN_HEADER {
+        return bitcast<u32>(points[0].x);
+    }
+    return dep.count;
+}
+
 @compute @workgroup_size(64)
 fn deposit(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
-    for (var k = gid.x; k < events.landed; k += groups.x * WORKGROUP) {
+    let n = count();
+    for (var k = gid.x; k < n; k += groups.x * WORKGROUP) {
         visit_event(k, false);
     }
 }
 
 @compute @workgroup_size(64)
 fn fold(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
-    for (var k = gid.x; k < events.landed; k += groups.x * WORKGROUP) {
+    let n = count();
+    for (var k = gid.x; k < n; k += groups.x * WORKGROUP) {
         visit_event(k, true);
     }
 }

@@ -716,11 +716,13 @@ fn surface_shading_in_the_projection_matches_the_cpu_weathered_scene() {
 }
 
 /// Rain on Bevy's render device wets the scene from the grid its own frames deposit there
-/// (`effects::gpu_surface`): the scene child carries `GpuResidentShading` — the GPU weather's
-/// wetness buffer, given once — and no `SplatShading`, so no grid is uploaded as it changes;
-/// the image it gives equals the same scene shaded from the CPU twin of the grid (the
-/// composer's, deposited from the read-back events), and differs from the scene as captured,
-/// so the projection really reads the wetness the kernels deposited.
+/// (`effects::gpu_surface`; its parity with the CPU grid is
+/// `the_gpu_surface_grids_are_the_cpu_grids_of_the_same_landings`): the scene child carries
+/// `GpuResidentShading` — the GPU weather's wetness buffer, given once — and no
+/// `SplatShading`, so no grid is uploaded as it changes; the image it gives equals the same
+/// scene shaded from an upload of that grid (`WeatherEffectState::shading`, read back), so
+/// the projection binds the resident values in the right layout, and it differs from the
+/// scene as captured, so it really reads the wetness the kernels deposited.
 #[test]
 fn rain_on_the_gpu_wets_the_scene_from_the_grid_it_deposits_in_place() {
     use bevy_splat_weather::mesh::{CollisionMesh, box_mesh};
@@ -772,7 +774,7 @@ fn rain_on_the_gpu_wets_the_scene_from_the_grid_it_deposits_in_place() {
     assert!(resident && !uploaded, "the scene is shaded from the GPU frames' own grid");
     let on_gpu = gpu.frame();
     let twin = gpu.app.world().get::<WeatherEffectState>(e).and_then(WeatherEffectState::shading).expect("shading");
-    assert!(twin.wetness.as_ref().is_some_and(|w| w.total() > 0.0), "the rain wetted the CPU twin");
+    assert!(twin.wetness.as_ref().is_some_and(|w| w.total() > 0.0), "the rain wetted the grid");
     gpu.app.world_mut().entity_mut(child).remove::<GpuResidentShading>().insert(SplatShading(twin));
     let on_cpu = gpu.frame();
     gpu.app.world_mut().entity_mut(child).remove::<SplatShading>();
@@ -787,9 +789,9 @@ fn rain_on_the_gpu_wets_the_scene_from_the_grid_it_deposits_in_place() {
     };
     let (dark_gpu, dark_cpu) = (darker(&on_gpu), darker(&on_cpu));
     eprintln!(
-        "wet block: {same:.1} dB against the CPU twin's shading, {unlike:.1} dB against the dry scene; {dark_gpu} / {dark_cpu} pixels darker ({s:?})"
+        "wet block: {same:.1} dB against the uploaded grid's shading, {unlike:.1} dB against the dry scene; {dark_gpu} / {dark_cpu} pixels darker ({s:?})"
     );
-    assert!(same >= 50.0, "the GPU's wetness shades as its CPU twin: {same:.1} dB");
+    assert!(same >= 50.0, "the resident grid shades as its upload: {same:.1} dB");
     assert!(
         dark_gpu > 100,
         "the wetness darkens the image: {dark_gpu} pixels darker ({unlike:.1} dB against the dry scene)"

@@ -242,3 +242,54 @@ fn the_gpu_surface_grids_are_the_cpu_grids_of_the_same_landings() {
         assert!(cut_cells.len() * 100 <= touched, "{name}: few cells differ at the trace: {}", cut_cells.len());
     }
 }
+
+/// A GPU run that keeps its freeze events on the GPU (`set_reads_events(false)`: the collided
+/// weather drawn from the GPU's slots, the grids deposited there, each frame reading its
+/// status and the events' counts alone) simulates the same weather as one that reads them:
+/// bit for bit the same moving particles and wetness snapshots every frame, the same totals
+/// and collided slots — also after recycling the oldest collided particles from the slots'
+/// own positions — and records without freeze events.
+#[test]
+fn a_gpu_run_that_keeps_its_events_on_the_gpu_simulates_the_same_weather() {
+    let Some(ctx) = context() else { return };
+    for name in ["snowfall", "rainfall"] {
+        let preset = small(name, 60);
+        let stationary = block_gaussians();
+        let mut runs: Vec<WeatherSimulation> = (0..2)
+            .map(|_| {
+                let mut sim = WeatherSimulation::new(SimulationSetup {
+                    preset: &preset,
+                    frame: frame(),
+                    stationary: &stationary,
+                    mesh: Some(block()),
+                    footprint: None,
+                    seed: 6,
+                })
+                .expect("setup");
+                sim.use_gpu(ctx.clone()).expect("gpu");
+                sim.draw_collided_on_gpu();
+                sim
+            })
+            .collect();
+        runs[1].set_reads_events(false);
+        let mut landed = 0;
+        for f in 0..50 {
+            if f == 40 {
+                for sim in &mut runs {
+                    let n = sim.collided_on_gpu_len() / 2;
+                    sim.recycle_collided_on_gpu(n).expect("recycle");
+                }
+            }
+            let (a, b) = (runs[0].step().expect("step").record, runs[1].step().expect("step").record);
+            assert!(b.freezes.is_empty(), "{name}, frame {f}: no events read");
+            landed += a.freezes.len();
+            assert_eq!(a.ids, b.ids, "{name}, frame {f}: the moving particles");
+            assert_eq!(a.positions, b.positions, "{name}, frame {f}: positions");
+            assert_eq!(a.wetness, b.wetness, "{name}, frame {f}: the wetness snapshot");
+            assert_eq!(runs[0].totals(), runs[1].totals(), "{name}, frame {f}: totals");
+            assert_eq!(runs[0].collided_on_gpu_len(), runs[1].collided_on_gpu_len(), "{name}, frame {f}: slots");
+        }
+        eprintln!("{name}: {landed} landed, {} collided slots at the end", runs[1].collided_on_gpu_len());
+        assert!(landed > 500, "{name}: {landed} landed");
+    }
+}

@@ -379,7 +379,7 @@ impl WeatherSimulation {
             gpu.emit(plan)?;
         }
         let frame = gpu.step(f, self.preset.frame_dt, emitted_speed)?;
-        self.append_collided_on_gpu(&gpu, &frame.freezes)?;
+        self.append_collided_on_gpu(&gpu, frame.landed)?;
         let freezes: Vec<FreezeEvent> = frame
             .freezes
             .iter()
@@ -391,7 +391,7 @@ impl WeatherSimulation {
         // The wetness was deposited and dried by the frame's kernels.
         let wetness = self.end_wetness_frame_on_gpu(f)?;
         self.totals.emitted += emitted as u64;
-        self.totals.collided += freezes.len() as u64;
+        self.totals.collided += frame.landed as u64;
         self.totals.removed += frame.removed as u64;
         self.totals.substeps += u64::from(frame.substeps);
         self.totals.particle_substeps += frame.entering as u64 * u64::from(frame.substeps);

@@ -18,7 +18,10 @@
 //! device, in one read after the frame's kernels: the status words, the events' counts and
 //! the freeze events (64 bytes per collided particle; the read takes twice as many as the
 //! last frame landed, at least [`MIN_EVENTS_READ`], and a frame with more reads the rest in a
-//! second wait). The substeps are still chosen on the CPU by its rule, from a signal speed
+//! second wait) — or, for an app that needs no freeze event on the CPU
+//! ([`ResidentGpu::set_reads_events`]: the collided weather drawn from the GPU's slots, which
+//! keep their particles' box positions for endless mode's recycling, and the scene shaded from
+//! the GPU's grids), the status and the counts alone, 32 bytes. The substeps are still chosen on the CPU by its rule, from a signal speed
 //! that needs no wait of its own: the survivors' largest, reduced before the compaction and
 //! read with the status, maxed with the next batch's (computed from its plan on the CPU; the
 //! first frame on new buffers reduces it on the GPU and waits) — and, when the caller wants a
@@ -111,7 +114,30 @@ struct FreezeUniform {
 #[derive(Debug, Clone, Copy, Pod, Zeroable)]
 struct DepositUniform {
     particle_mass: f32,
-    pad: [u32; 3],
+    first: u32,
+    stride: u32,
+    count: u32,
+}
+
+/// `COUNT_IN_HEADER` of `weather_deposit.wgsl`: the count is the buffer's first word.
+const COUNT_IN_HEADER: u32 = u32::MAX;
+
+impl DepositUniform {
+    /// `mass` at the box position of each freeze event of the events buffer (the second
+    /// `vec4` of each), as many as its header counts.
+    fn at_events(mass: f32) -> Self {
+        Self {
+            particle_mass: mass,
+            first: (EVENTS_HEADER / 16 + 1) as u32,
+            stride: (EVENT_BYTES / 16) as u32,
+            count: COUNT_IN_HEADER,
+        }
+    }
+
+    /// `mass` at each of the first `n` box positions of a `vec4` array.
+    fn at_points(mass: f32, n: u32) -> Self {
+        Self { particle_mass: mass, first: 0, stride: 1, count: n }
+    }
 }
 
 /// `GridInfo` of `distance_sample.wgsl` for a run without a mesh (never read).
@@ -142,8 +168,11 @@ pub(super) struct GpuFrame {
     pub dt: f32,
     /// Particles moving when the substeps began.
     pub entering: usize,
-    /// Collided particles, by id.
+    /// Collided particles, by id (none when the events are not read,
+    /// [`ResidentGpu::set_reads_events`]).
     pub freezes: Vec<GpuFreeze>,
+    /// How many collided (as the events' header counts).
+    pub landed: usize,
     /// Particles dropped (left the grid or the box, or fell past the scene).
     pub removed: usize,
 }
@@ -191,6 +220,8 @@ struct Kept {
     accumulate: bool,
     /// Whether the particles carry a baked recurrence's state ([`ResidentGpu::refine`]).
     refined: bool,
+    /// Whether a frame reads its freeze events back ([`ResidentGpu::set_reads_events`]).
+    reads_events: bool,
 }
 
 /// The particles and kernels of a weather run on the GPU (see the module notes).
@@ -256,6 +287,7 @@ impl ResidentGpu {
             particle_mass: setup.particle_mass,
             accumulate: setup.accumulate,
             refined: false,
+            reads_events: true,
         };
         Self::build(ctx, cpu, prev, capacity, kept)
     }
@@ -294,10 +326,8 @@ impl ResidentGpu {
             })
         };
         let freeze_buffer = uniform("weather freeze", bytemuck::bytes_of(&kept.freeze_uniform));
-        let deposit_buffer = uniform(
-            "weather deposit",
-            bytemuck::bytes_of(&DepositUniform { particle_mass: kept.particle_mass, pad: [0; 3] }),
-        );
+        let deposit_buffer =
+            uniform("weather deposit", bytemuck::bytes_of(&DepositUniform::at_events(kept.particle_mass)));
         let placeholder = sized("no distance grid", 16);
         let no_info = uniform("no distance grid info", bytemuck::bytes_of(&NoGridInfo { words: [0; 8] }));
         let (info, values) = match &kept.distance {
@@ -325,7 +355,7 @@ impl ResidentGpu {
                 &ids,
             ],
         );
-        let deposit_source = format!("{COMMON}\n{EVENT}\n{DEPOSIT}");
+        let deposit_source = format!("{COMMON}\n{DEPOSIT}");
         let deposit_slots = [Uniform, Uniform, Read, Write, Write, Write];
         let deposit = ComputeKernel::new(&ctx, "weather_deposit", &deposit_source, "deposit", &deposit_slots)?;
         let fold = ComputeKernel::new(&ctx, "weather_fold", &deposit_source, "fold", &deposit_slots)?;
@@ -458,7 +488,12 @@ impl ResidentGpu {
         ctx.queue.submit([encoder.finish()]);
         // One wait for the status, the events' counts and as many events as the last frame
         // had (twice, at least `MIN_EVENTS_READ`); a frame with more reads the rest after.
-        let guess = (2 * self.last_landed).max(MIN_EVENTS_READ).min(self.solver.capacity());
+        // Without the events, the counts alone.
+        let guess = if self.kept.reads_events {
+            (2 * self.last_landed).max(MIN_EVENTS_READ).min(self.solver.capacity())
+        } else {
+            0
+        };
         let status_buffer = self.solver.buffers().status;
         let parts =
             ctx.read_ranges(&[(status_buffer, 0, 16), (&self.events, 0, EVENTS_HEADER + guess as u64 * EVENT_BYTES)])?;
@@ -473,7 +508,7 @@ impl ResidentGpu {
             .take(first)
             .map(|c| <[u32; 16]>::try_from(c).unwrap_or([0; 16]))
             .collect();
-        if landed > first {
+        if landed > first && self.kept.reads_events {
             let offset = EVENTS_HEADER + first as u64 * EVENT_BYTES;
             raw.extend(ctx.read_buffer_range::<[u32; 16]>(
                 &self.events,
@@ -485,7 +520,7 @@ impl ResidentGpu {
         let freezes = parse_events(&raw);
         self.count = status[STATUS_LIVE] as usize;
         self.solver.set_len(self.count)?;
-        Ok(GpuFrame { substeps, dt: 0.0, entering, freezes, removed })
+        Ok(GpuFrame { substeps, dt: 0.0, entering, freezes, landed, removed })
     }
 
     /// Takes the mass of earlier collided particles (box positions `at`) back out of the
@@ -516,17 +551,51 @@ impl ResidentGpu {
                 bytes.extend_from_slice(bytemuck::cast_slice(&words));
             }
             ctx.queue.write_buffer(&self.events, 0, &bytes);
-            let asked = DepositUniform { particle_mass: mass, pad: [0; 3] };
+            let asked = DepositUniform::at_events(mass);
             ctx.queue.write_buffer(&self.deposit_buffer, 0, bytemuck::bytes_of(&asked));
             let mut encoder = ctx.device.create_command_encoder(&Default::default());
             self.record_deposit(&mut encoder, groups(chunk.len()));
             ctx.queue.submit([encoder.finish()]);
-            let restore = DepositUniform { particle_mass: self.kept.particle_mass, pad: [0; 3] };
+            let restore = DepositUniform::at_events(self.kept.particle_mass);
             ctx.queue.write_buffer(&self.deposit_buffer, 0, bytemuck::bytes_of(&restore));
             self.solver.read_status()?;
             total += chunk.len() as f32 * mass;
         }
         Ok(total)
+    }
+
+    /// Takes the mass of the particles at the first `n` box positions of `at` (a `vec4` per
+    /// particle, the collided slots' positions on the GPU) back out of the static field: the
+    /// deposit kernel run with the negative mass, nothing read or uploaded but a uniform.
+    /// Returns the mass removed, kg.
+    pub fn release_points(&mut self, at: &wgpu::Buffer, n: usize) -> Result<f32, GpuError> {
+        if !self.kept.accumulate || n == 0 {
+            return Ok(0.0);
+        }
+        let ctx = self.solver.context().clone();
+        let count = u32::try_from(n).map_err(|_| GpuError::Step(format!("{n} particles to release")))?;
+        let asked = DepositUniform::at_points(-self.kept.particle_mass, count);
+        let uniform = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("weather release"),
+            contents: bytemuck::bytes_of(&asked),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let b = self.solver.buffers();
+        let buffers = [b.params, &uniform, at, b.grid, b.static_mass, b.status];
+        let (deposit, fold) = (self.deposit.bind(&ctx, &buffers), self.fold.bind(&ctx, &buffers));
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        encoder.clear_buffer(b.grid, 0, None);
+        self.deposit.dispatch(&mut encoder, &deposit, groups(n));
+        self.fold.dispatch(&mut encoder, &fold, groups(n));
+        ctx.queue.submit([encoder.finish()]);
+        Ok(n as f32 * self.kept.particle_mass)
+    }
+
+    /// Whether each frame reads its freeze events back (the default): an app that needs
+    /// none on the CPU — the weather drawn in place, its surface grids on the GPU — turns it
+    /// off, and a frame then reads the status and the events' counts alone.
+    pub fn set_reads_events(&mut self, reads: bool) {
+        self.kept.reads_events = reads;
     }
 
     fn record_deposit(&self, encoder: &mut wgpu::CommandEncoder, groups: u32) {

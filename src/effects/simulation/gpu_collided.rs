@@ -5,22 +5,21 @@
 //! CPU twin is the collided Gaussian of [`FrameComposer::push`](crate::effects::compose::FrameComposer::push),
 //! then the plugin's packing.
 //!
-//! Slots follow the events buffer's order (threads append events in no fixed order); the
-//! host keeps each slot's box position, in the same order, so endless mode's recycling
-//! ([`GpuCollided::drop_oldest`]) knows where the dropped particles' static mass lies. A drop
+//! Slots follow the events buffer's order (threads append events in no fixed order); each
+//! slot also keeps its particle's box position on the GPU, so endless mode's recycling
+//! ([`GpuCollided::recycle`]) takes the dropped particles' static mass back out where it lies
+//! without any position crossing the bus. A drop
 //! copies the surviving slots to the front of a second pair of buffers and swaps the pairs
 //! (a buffer cannot be copied onto itself where the ranges overlap); recycling drops an
 //! eighth of the budget at once (`RECYCLE_SLACK_DIVISOR`), so this copy is rare. The buffers
 //! double when a frame's events do not fit, keeping their slots (a GPU-side copy).
 
-use std::collections::VecDeque;
 use std::sync::Arc;
 
 use bytemuck::{Pod, Zeroable};
-use glam::Vec3;
 use wgpu::util::DeviceExt;
 
-use super::gpu::{GpuFreeze, ResidentGpu};
+use super::gpu::ResidentGpu;
 use super::gpu_look::{GpuWeatherSplats, LookRefinement, REFINE_SHADER};
 use crate::effects::preset::EffectPreset;
 use crate::effects::volume::WeatherVolume;
@@ -36,6 +35,8 @@ const MAX_GROUPS: usize = 65_535;
 const MIN_SLOTS: usize = 4096;
 /// Bytes of one slot's SH (three DC floats).
 const SH_BYTES: u64 = 12;
+/// Bytes of one slot's box position (a `vec4`).
+const AT_BYTES: u64 = 16;
 const GAUSSIAN_BYTES: u64 = std::mem::size_of::<GpuGaussian>() as u64;
 
 /// `CollidedParams` of the WGSL.
@@ -63,6 +64,8 @@ struct Slots {
     bases: wgpu::Buffer,
     /// (Δσ̃, Δs̃), (Δc, 0).
     deltas: wgpu::Buffer,
+    /// The particle's box position (xyz).
+    at: wgpu::Buffer,
     refined: bool,
 }
 
@@ -83,6 +86,7 @@ impl Slots {
             sh: storage_buffer(&ctx.device, "collided weather sh", slots as u64 * SH_BYTES),
             bases: storage_buffer(&ctx.device, "collided weather bases", per * REFINE_BYTES),
             deltas: storage_buffer(&ctx.device, "collided weather deltas", per * REFINE_BYTES),
+            at: storage_buffer(&ctx.device, "collided weather positions", slots as u64 * AT_BYTES),
             refined,
         })
     }
@@ -100,6 +104,7 @@ impl Slots {
         let (from, n) = (from as u64, n as u64);
         encoder.copy_buffer_to_buffer(&self.gaussians, from * GAUSSIAN_BYTES, &to.gaussians, 0, n * GAUSSIAN_BYTES);
         encoder.copy_buffer_to_buffer(&self.sh, from * SH_BYTES, &to.sh, 0, n * SH_BYTES);
+        encoder.copy_buffer_to_buffer(&self.at, from * AT_BYTES, &to.at, 0, n * AT_BYTES);
         if self.refined && to.refined {
             let r = REFINE_BYTES;
             encoder.copy_buffer_to_buffer(&self.bases, from * r, &to.bases, 0, n * r);
@@ -114,7 +119,7 @@ impl Slots {
         uniform: &wgpu::Buffer,
         events: &wgpu::Buffer,
     ) -> wgpu::BindGroup {
-        kernel.bind(ctx, &[uniform, events, &self.gaussians, &self.sh, &self.bases, &self.deltas])
+        kernel.bind(ctx, &[uniform, events, &self.gaussians, &self.sh, &self.bases, &self.deltas, &self.at])
     }
 }
 
@@ -129,8 +134,8 @@ pub(super) struct GpuCollided {
     front: Slots,
     /// The other pair (made on the first drop), as large as `front`.
     back: Option<Slots>,
-    /// Box position of each slot's particle, slot order.
-    at: VecDeque<Vec3>,
+    /// Slots held.
+    len: usize,
     params: CollidedUniform,
     /// Slots appended by the last frame (the last ones; a baked recurrence starts them).
     appended: usize,
@@ -183,11 +188,11 @@ impl GpuCollided {
         });
         let source = format!("{EVENT}\n{REFINE_SHADER}\n{COLLIDED}");
         use Slot::{Read, Uniform, Write};
-        let slots = [Uniform, Read, Write, Write, Write, Read];
+        let slots = [Uniform, Read, Write, Write, Write, Read, Write];
         let kernel = ComputeKernel::new(&ctx, "weather_collided", &source, "collided", &slots)?;
         let redraw = ComputeKernel::new(&ctx, "weather_collided_refined", &source, "refined", &slots)?;
         let front = Slots::new(&ctx, MIN_SLOTS, params.refine != 0)?;
-        Ok(Self { ctx, kernel, redraw, uniform, front, back: None, at: VecDeque::new(), params, appended: 0 })
+        Ok(Self { ctx, kernel, redraw, uniform, front, back: None, len: 0, params, appended: 0 })
     }
 
     fn refined(&self) -> bool {
@@ -222,13 +227,18 @@ impl GpuCollided {
 
     /// Collided Gaussians held.
     pub fn len(&self) -> usize {
-        self.at.len()
+        self.len
     }
 
-    /// Appends the Gaussians of the frame's freeze events, still in `resident`'s events
-    /// buffer (`freezes` are those events as read back, which give each slot's box position).
-    pub fn append(&mut self, resident: &ResidentGpu, freezes: &[GpuFreeze]) -> Result<(), GpuError> {
-        let n = freezes.len();
+    /// The box position of each slot's particle (a `vec4` per slot, slot order).
+    #[cfg(test)]
+    pub fn positions(&self) -> &wgpu::Buffer {
+        &self.front.at
+    }
+
+    /// Appends the Gaussians of the frame's `n` freeze events, still in `resident`'s events
+    /// buffer (`n` as its header counts them; nothing of the events is read back).
+    pub fn append(&mut self, resident: &ResidentGpu, n: usize) -> Result<(), GpuError> {
         self.appended = n;
         if n == 0 {
             return Ok(());
@@ -253,26 +263,27 @@ impl GpuCollided {
         let bind = self.front.bind(&self.kernel, &self.ctx, &self.uniform, resident.events());
         self.kernel.dispatch(&mut encoder, &bind, n.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32);
         self.ctx.queue.submit([encoder.finish()]);
-        let mut at = vec![Vec3::NAN; n];
-        for f in freezes {
-            if let Some(slot) = at.get_mut(f.slot as usize) {
-                *slot = f.sim;
-            }
-        }
-        if at.iter().any(|p| p.x.is_nan()) {
-            return Err(GpuError::ReadBack(format!("the {n} freeze events do not name every slot once")));
-        }
-        self.at.extend(at);
+        self.len = needed;
         Ok(())
     }
 
-    /// Drops the `n` oldest collided Gaussians and returns their particles' box positions.
-    pub fn drop_oldest(&mut self, n: usize) -> Result<Vec<Vec3>, GpuError> {
+    /// Drops the `n` oldest collided Gaussians and takes their particles' static mass back
+    /// out of `resident`'s field, at the box positions the slots keep. Returns the mass
+    /// removed, kg.
+    pub fn recycle(&mut self, n: usize, resident: &mut ResidentGpu) -> Result<f32, GpuError> {
+        let n = n.min(self.len());
+        let released = resident.release_points(&self.front.at, n)?;
+        self.drop_oldest(n)?;
+        Ok(released)
+    }
+
+    /// Drops the `n` oldest collided Gaussians (the rest move to the front, in order).
+    pub fn drop_oldest(&mut self, n: usize) -> Result<(), GpuError> {
         let n = n.min(self.len());
         if n == 0 {
-            return Ok(Vec::new());
+            return Ok(());
         }
-        let dropped: Vec<Vec3> = self.at.drain(..n).collect();
+        self.len -= n;
         let back = match self.back.take() {
             Some(b) => b,
             None => Slots::new(&self.ctx, self.front.slots(), self.refined())?,
@@ -281,7 +292,7 @@ impl GpuCollided {
         self.front.copy_to(&mut encoder, &back, n, self.len());
         self.ctx.queue.submit([encoder.finish()]);
         self.back = Some(std::mem::replace(&mut self.front, back));
-        Ok(dropped)
+        Ok(())
     }
 
     /// The buffers and the slots they hold.
@@ -344,15 +355,15 @@ impl super::WeatherSimulation {
     /// (the GPU twin of [`Self::release_collided`]). Returns the mass removed, kg.
     pub fn recycle_collided_on_gpu(&mut self, n: usize) -> Result<f32, super::SimulationError> {
         let (Some(collided), Some(gpu)) = (self.gpu_collided.as_mut(), self.gpu.as_mut()) else { return Ok(0.0) };
-        let at = collided.drop_oldest(n)?;
-        Ok(gpu.release(&at)?)
+        Ok(collided.recycle(n, gpu)?)
     }
 
-    /// The collided look of a GPU frame's `freezes` (when on), still in `gpu`'s events buffer.
+    /// The collided look of a GPU frame's `landed` freeze events (when on), still in `gpu`'s
+    /// events buffer.
     pub(super) fn append_collided_on_gpu(
         &mut self,
         gpu: &ResidentGpu,
-        freezes: &[GpuFreeze],
+        landed: usize,
     ) -> Result<(), super::SimulationError> {
         if !self.draws_collided {
             return Ok(());
@@ -366,6 +377,6 @@ impl super::WeatherSimulation {
                 self.collided_refinement,
             )?),
         };
-        Ok(collided.append(gpu, freezes)?)
+        Ok(collided.append(gpu, landed)?)
     }
 }

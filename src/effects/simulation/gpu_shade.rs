@@ -40,6 +40,18 @@ impl WeatherSimulation {
         self.gpu.as_ref().and_then(|g| g.surfaces())
     }
 
+    /// Whether each GPU frame reads its freeze events back into its record (the default). An
+    /// app that needs none of them on the CPU turns it off — one that draws the moving and
+    /// the collided weather in place ([`Self::draw_on_gpu`], [`Self::draw_collided_on_gpu`])
+    /// and shades the scene from [`Self::gpu_surfaces`] — and a frame then reads its status
+    /// and the events' counts alone (32 bytes); its records hold no freeze events (the
+    /// totals still count them, and the wetness snapshots are still read).
+    pub fn set_reads_events(&mut self, reads: bool) {
+        if let Some(gpu) = &mut self.gpu {
+            gpu.set_reads_events(reads);
+        }
+    }
+
     /// Brings the CPU's wetness grid up to the GPU's.
     pub(super) fn read_wetness_from_gpu(&mut self) -> Result<(), SimulationError> {
         let Some(surfaces) = self.gpu_surfaces() else { return Ok(()) };

@@ -321,9 +321,10 @@ fn the_look_kernel_writes_the_cpu_look() {
 /// The collided look kernel writes, slot for slot, the collided Gaussians the CPU composer
 /// makes of the same freeze events (slot `base + j` for event j of the events buffer), packed
 /// as the plugin packs them — snow as it lands, sand flattened along the surface normal, both
-/// faded at the side walls; the buffers keep their slots when they grow, and dropping the
-/// oldest `k` leaves the rest in order at the front and returns the dropped particles' box
-/// positions.
+/// faded at the side walls; each slot keeps its particle's box position; the buffers keep
+/// their slots when they grow; recycling the oldest takes their static mass back out exactly
+/// where the deposit put it (from the slots' positions, nothing read back) and leaves the rest
+/// in order at the front.
 #[test]
 fn the_collided_kernel_writes_the_cpu_collided_look() {
     use crate::effects::compose::FrameComposer;
@@ -344,7 +345,7 @@ fn the_collided_kernel_writes_the_cpu_collided_look() {
         let mut collided = gpu_collided::GpuCollided::new(ctx.clone(), &sim.preset, &sim.volume, LookRefinement::None)
             .expect("kernel");
         for _ in 0..copies {
-            collided.append(&gpu, &frame.freezes).expect("append");
+            collided.append(&gpu, n).expect("append");
         }
         assert_eq!(collided.len(), copies * n);
         let read = |c: &gpu_collided::GpuCollided| {
@@ -399,14 +400,23 @@ fn the_collided_kernel_writes_the_cpu_collided_look() {
             assert_eq!(tilted, 0, "{name}: not flattened");
         }
 
-        let k = n + n / 2;
-        let before: Vec<[f32; 4]> =
-            got.iter().map(|g| [g.position[0], g.position[1], g.position[2], g.opacity]).collect();
-        let dropped = collided.drop_oldest(k).expect("drop");
-        assert_eq!(dropped.len(), k);
         let mut at = vec![Vec3::ZERO; n];
         frame.freezes.iter().for_each(|e| at[e.slot as usize] = e.sim);
-        assert!(dropped.iter().enumerate().all(|(i, &p)| p == at[i % n]), "{name}: the oldest slots' positions");
+        let kept: Vec<[f32; 4]> = ctx.read_buffer(collided.positions(), (copies * n * 16) as u64).expect("read");
+        assert!(kept.iter().enumerate().all(|(i, p)| p[..3] == at[i % n].to_array()), "{name}: the slots' positions");
+        // Recycling the first copy takes each event's mass once; adding it back from the
+        // positions read here restores the field but for the f32 rounding of the two adds.
+        let k = n;
+        let before: Vec<[f32; 4]> =
+            got.iter().map(|g| [g.position[0], g.position[1], g.position[2], g.opacity]).collect();
+        let field = gpu.static_masses().expect("read");
+        let m = sim.particle_mass;
+        let released = collided.recycle(k, &mut gpu).expect("recycle");
+        assert_eq!(released, k as f32 * m, "{name}: the mass released");
+        gpu.deposit_at(&at, m).expect("deposit");
+        let back = gpu.static_masses().expect("read");
+        let residue = back.iter().zip(&field).fold(0.0f32, |r, (&g, &b)| r.max((g - b).abs() / b.abs().max(m)));
+        assert!(residue <= 1e-6, "{name}: residue {residue} of the node mass after the release and the deposit");
         let (rest, rest_sh) = read(&collided);
         assert_eq!(rest.len(), copies * n - k);
         for (j, g) in rest.iter().enumerate() {

@@ -69,6 +69,10 @@ pub(super) struct WeatherRun {
     /// Whether the GPU frames deposit the composer's surface grids (`draw_on_gpu`).
     #[cfg(feature = "gpu")]
     gpu_shading: bool,
+    /// Whether the freeze events stay on the GPU (`draw_on_gpu`): the composer then sees no
+    /// landing, and [`Self::shading`] reads the GPU's grids.
+    #[cfg(feature = "gpu")]
+    events_on_gpu: bool,
 }
 
 impl WeatherRun {
@@ -101,6 +105,8 @@ impl WeatherRun {
             gpu_draw: false,
             #[cfg(feature = "gpu")]
             gpu_shading: false,
+            #[cfg(feature = "gpu")]
+            events_on_gpu: false,
         })
     }
 
@@ -142,7 +148,8 @@ impl WeatherRun {
             self.sim.refine_on_gpu(r.refinement()).map_err(|e| e.to_string())?;
         }
         self.sim.set_reads_moving(false);
-        if self.sim.draw_collided_on_gpu() {
+        let drew_collided = self.sim.draw_collided_on_gpu();
+        if drew_collided {
             if let Some(r) = &recurrence
                 && !self.sim.refine_collided_on_gpu(r.collided_refinement())
             {
@@ -153,6 +160,12 @@ impl WeatherRun {
         self.gpu_recurrence = recurrence;
         self.gpu_draw = true;
         self.shade_on_gpu().map_err(|e| e.to_string())?;
+        // Nothing on the CPU needs the freeze events any more: the collided weather is
+        // drawn from the GPU's slots (or not at all) and the scene shaded from its grids.
+        if self.gpu_shading && (drew_collided || !self.sim.accumulates_mass()) {
+            self.sim.set_reads_events(false);
+            self.events_on_gpu = true;
+        }
         Ok(())
     }
 
@@ -270,9 +283,19 @@ impl WeatherRun {
     }
 
     /// The grids and constants through which the weather so far changes the scene's colours
-    /// (wet, snow-covered), for the splat projection to apply.
+    /// (wet, snow-covered), for the splat projection to apply. When the freeze events stay
+    /// on the GPU the grids are read from there (one wait).
     pub fn shading(&self) -> crate::effects::shading::SurfaceShading {
-        self.composer.shading()
+        let mut shading = self.composer.shading();
+        #[cfg(feature = "gpu")]
+        if self.events_on_gpu {
+            match self.sim.gpu_surfaces().map(crate::effects::gpu_surface::GpuSurfaces::read) {
+                Some(Ok([wetness, cover])) => (shading.wetness, shading.cover) = (wetness, cover),
+                Some(Err(e)) => bevy::log::warn!("the surface grids were not read from the GPU: {e}"),
+                None => {}
+            }
+        }
+        shading
     }
 
     /// Simulates one frame (endless mode: within the budget, see the module notes).
