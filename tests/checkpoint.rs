@@ -99,7 +99,8 @@ fn read(path: &Path) -> Vec<u8> {
 }
 
 /// The GPU backend resumes too: the state is restored on the CPU and uploaded after. Both
-/// runs use the same fixed-point P2G, whose integer sums do not depend on the order.
+/// runs use the same fixed-point P2G, whose integer sums do not depend on the order; the
+/// rain's wetness, deposited on the GPU, is read back into the checkpoint and uploaded again.
 #[cfg(feature = "gpu")]
 #[test]
 fn a_resumed_gpu_run_is_byte_identical_to_an_uninterrupted_one() {
@@ -112,27 +113,34 @@ fn a_resumed_gpu_run_is_byte_identical_to_an_uninterrupted_one() {
             return;
         }
     };
-    let (frames, seed, every) = (20, 3, 5);
-    let p = preset("snowfall", frames);
-    let dir = tempfile::tempdir().expect("temp dir");
-    let go = |out: &Path, until: u32, resume: bool| {
-        let mut sim = new_sim(&p, seed);
-        let mut w = if resume {
-            TrajectoryFileWriter::resume(out, &header(&p, seed), INPUTS, &mut sim).expect("resume")
-        } else {
-            TrajectoryFileWriter::create_resumable(out, &header(&p, seed), INPUTS).expect("create")
+    for name in ["snowfall", "rainfall"] {
+        let (frames, seed, every) = (60, 3, 10);
+        let p = preset(name, frames);
+        let dir = tempfile::tempdir().expect("temp dir");
+        let go = |out: &Path, until: u32, resume: bool| {
+            let mut sim = new_sim(&p, seed);
+            let mut w = if resume {
+                TrajectoryFileWriter::resume(out, &header(&p, seed), INPUTS, &mut sim).expect("resume")
+            } else {
+                TrajectoryFileWriter::create_resumable(out, &header(&p, seed), INPUTS).expect("create")
+            };
+            sim.use_gpu(ctx.clone()).expect("gpu");
+            run(&mut sim, &mut w, until, every);
+            if until == frames {
+                w.finish().expect("finish");
+            }
         };
-        sim.use_gpu(ctx.clone()).expect("gpu");
-        run(&mut sim, &mut w, until, every);
-        if until == frames {
-            w.finish().expect("finish");
+        let (whole, killed) = (dir.path().join("whole.wtraj"), dir.path().join("killed.wtraj"));
+        go(&whole, frames, false);
+        go(&killed, 47, false);
+        let at = Checkpoint::read(&checkpoint_path(&killed)).expect("the checkpoint");
+        if name == "rainfall" {
+            let wet = at.state.surface.as_ref().map_or(0.0, |s| s.values.iter().map(|&v| f64::from(v)).sum::<f64>());
+            assert!(at.state.totals.collided > 0 && wet > 0.0, "the checkpoint holds the GPU's wetness: {wet}");
         }
-    };
-    let (whole, killed) = (dir.path().join("whole.wtraj"), dir.path().join("killed.wtraj"));
-    go(&whole, frames, false);
-    go(&killed, 13, false);
-    go(&killed, frames, true);
-    assert!(read(&whole) == read(&killed), "the resumed GPU trajectory differs");
+        go(&killed, frames, true);
+        assert!(read(&whole) == read(&killed), "{name}: the resumed GPU trajectory differs");
+    }
 }
 
 #[test]
