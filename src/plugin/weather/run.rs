@@ -73,6 +73,9 @@ pub(super) struct WeatherRun {
     /// landing, and [`Self::shading`] reads the GPU's grids.
     #[cfg(feature = "gpu")]
     events_on_gpu: bool,
+    /// The device a baked effect's inference moves to at the next step (`use_gpu`).
+    #[cfg(feature = "gpu")]
+    playback_gpu: Option<std::sync::Arc<crate::sim::gpu::GpuContext>>,
 }
 
 impl WeatherRun {
@@ -107,6 +110,8 @@ impl WeatherRun {
             gpu_shading: false,
             #[cfg(feature = "gpu")]
             events_on_gpu: false,
+            #[cfg(feature = "gpu")]
+            playback_gpu: None,
         })
     }
 
@@ -117,10 +122,8 @@ impl WeatherRun {
     #[cfg(feature = "gpu")]
     pub fn use_gpu(&mut self, context: std::sync::Arc<crate::sim::gpu::GpuContext>) -> Result<(), SimulationError> {
         self.sim.use_gpu(context.clone())?;
-        if let Some(p) = self.playback.as_mut() {
-            // An error here leaves the playback's inference on the CPU, as it was.
-            let _ = p.use_gpu(context);
-        }
+        // Uploaded at the first step, unless `draw_on_gpu` moves the whole recurrence there.
+        self.playback_gpu = self.playback.is_some().then_some(context);
         Ok(())
     }
 
@@ -156,6 +159,9 @@ impl WeatherRun {
                 return Err("the collided weather was already written without its deltas".into());
             }
             self.composer.set_keeps_collided(false);
+        }
+        if recurrence.is_some() {
+            self.playback_gpu = None;
         }
         self.gpu_recurrence = recurrence;
         self.gpu_draw = true;
@@ -323,6 +329,11 @@ impl WeatherRun {
             return Ok(outcome);
         }
         if let Some(p) = self.playback.as_mut() {
+            #[cfg(feature = "gpu")]
+            if let Some(ctx) = self.playback_gpu.take() {
+                // An error here leaves the playback's inference on the CPU, as it was.
+                let _ = p.use_gpu(ctx);
+            }
             p.advance(&self.composer);
         }
         Ok(outcome)
