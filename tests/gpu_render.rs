@@ -715,27 +715,23 @@ fn surface_shading_in_the_projection_matches_the_cpu_weathered_scene() {
     }
 }
 
-/// Rain on Bevy's render device wets the scene from the grid its own frames deposit there
-/// (`effects::gpu_surface`; its parity with the CPU grid is
+/// Rain and snow on Bevy's render device change the scene from the grids their own frames
+/// deposit there (`effects::gpu_surface`; their parity with the CPU grids is
 /// `the_gpu_surface_grids_are_the_cpu_grids_of_the_same_landings`): the scene child carries
-/// `GpuResidentShading` — the GPU weather's wetness buffer, given once — and no
+/// `GpuResidentShading` — the GPU weather's wetness or cover values, given once — and no
 /// `SplatShading`, so no grid is uploaded as it changes; the image it gives equals the same
-/// scene shaded from an upload of that grid (`WeatherEffectState::shading`, read back), so
+/// scene shaded from an upload of those grids (`WeatherEffectState::shading`, read back), so
 /// the projection binds the resident values in the right layout, and it differs from the
-/// scene as captured, so it really reads the wetness the kernels deposited.
+/// scene as captured — rain darkens it, snow whitens it — so it really reads what the kernels
+/// deposited.
 #[test]
-fn rain_on_the_gpu_wets_the_scene_from_the_grid_it_deposits_in_place() {
+fn rain_and_snow_on_the_gpu_weather_the_scene_from_the_grids_they_deposit_in_place() {
     use bevy_splat_weather::mesh::{CollisionMesh, box_mesh};
     use bevy_splat_weather::plugin::{
-        CollisionMeshAsset, GpuResidentShading, SplatShading, WeatherEffectState, WeatherParticles, WeatherScene,
+        CollisionMeshAsset, GpuResidentShading, SplatShading, WeatherCollided, WeatherEffectState, WeatherParticles,
+        WeatherScene,
     };
     let Some(mut gpu) = gpu(false) else { return };
-    gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(4)));
-    let mut preset = bevy_splat_weather::effects::builtin_preset("rainfall").expect("rainfall");
-    preset.grid_resolution = 32;
-    preset.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(400);
-    preset.emitter.region.min = Vec3::new(0.1, 0.14, 0.1);
-    preset.emitter.region.max = Vec3::new(0.9, 0.2, 0.9);
     // A pale ground patch with a block on it, and the block's collision mesh over a slab.
     let mut cloud = GaussianCloud::with_degree(0);
     let n = 48;
@@ -744,7 +740,9 @@ fn rain_on_the_gpu_wets_the_scene_from_the_grid_it_deposits_in_place() {
             let (x, z) = (i as f32 / n as f32, k as f32 / n as f32);
             let y = if (0.3..=0.7).contains(&x) && (0.3..=0.7).contains(&z) { 0.2 } else { 0.0 };
             let dc = rgb_to_sh_dc(Vec3::new(0.8, 0.7, 0.6));
-            cloud.push(Vec3::new(x, y, z), Vec3::splat(-4.2), Quat::IDENTITY, 3.0, dc, &[]);
+            // Flat discs facing up, as a capture's Gaussians on a floor are (the cover whitens
+            // what faces up).
+            cloud.push(Vec3::new(x, y, z), Vec3::new(-4.2, -7.0, -4.2), Quat::IDENTITY, 3.0, dc, &[]);
         }
     }
     let mut mesh = box_mesh(Vec3::new(0.5, 0.1025, 0.5), Vec3::new(0.2, 0.1025, 0.2), Quat::IDENTITY);
@@ -753,48 +751,70 @@ fn rain_on_the_gpu_wets_the_scene_from_the_grid_it_deposits_in_place() {
     let world = gpu.app.world_mut();
     let scene = world.resource_mut::<Assets<SplatCloud>>().add(SplatCloud { cloud, format: SplatFormat::InriaPly });
     let mesh = world.resource_mut::<Assets<CollisionMeshAsset>>().add(mesh);
-    let handle = world.resource_mut::<Assets<WeatherPreset>>().add(WeatherPreset(preset));
-    let effect =
-        WeatherEffect { scene: Some(scene), mesh: Some(mesh), draw_scene: true, seed: 5, ..WeatherEffect::new(handle) };
-    let Some((e, s)) = spawn_on_gpu(&mut gpu, effect, 40) else { return };
-    assert!(s.backend.ends_with("drawn in place"), "{}", s.backend);
-    assert!(s.collided_total > 1_000 && s.last_error.is_none(), "{s:?}");
-    // Stop the clock, hide the drops themselves and look down at the wet block.
-    gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::ZERO));
-    let camera = Transform::from_xyz(0.5, 1.3, 1.2).looking_at(Vec3::new(0.5, 0.1, 0.5), Vec3::Y);
-    gpu.app.world_mut().entity_mut(gpu.camera).insert(camera);
-    gpu.app.update();
-    let world = gpu.app.world_mut();
-    let mut drops = world.query_filtered::<Entity, With<WeatherParticles>>();
-    for d in drops.iter(world).collect::<Vec<_>>() {
-        world.entity_mut(d).insert(Visibility::Hidden);
+    // +1: the weather darkens the scene (rain's wetness), −1: it whitens it (snow's cover).
+    for (name, darkens) in [("rainfall", 1), ("snowfall", -1)] {
+        gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(4)));
+        let mut preset = bevy_splat_weather::effects::builtin_preset(name).expect("preset");
+        preset.grid_resolution = 32;
+        preset.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(400);
+        preset.emitter.region.min = Vec3::new(0.1, 0.14, 0.1);
+        preset.emitter.region.max = Vec3::new(0.9, 0.2, 0.9);
+        if let Some(cover) = preset.collision.cover.as_mut() {
+            // A full cover after 0.1 s of snowfall (25 frames), so the 40 frames show it.
+            cover.full_seconds = 0.1;
+        }
+        let handle = gpu.app.world_mut().resource_mut::<Assets<WeatherPreset>>().add(WeatherPreset(preset));
+        let effect = WeatherEffect {
+            scene: Some(scene.clone()),
+            mesh: Some(mesh.clone()),
+            draw_scene: true,
+            seed: 5,
+            ..WeatherEffect::new(handle)
+        };
+        let Some((e, s)) = spawn_on_gpu(&mut gpu, effect, 40) else { return };
+        assert!(s.backend.ends_with("drawn in place"), "{name}: {}", s.backend);
+        assert!(s.collided_total > 1_000 && s.last_error.is_none(), "{name}: {s:?}");
+        // Stop the clock, hide the weather itself and look down at the block.
+        gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::ZERO));
+        let camera = Transform::from_xyz(0.5, 1.3, 1.2).looking_at(Vec3::new(0.5, 0.1, 0.5), Vec3::Y);
+        gpu.app.world_mut().entity_mut(gpu.camera).insert(camera);
+        gpu.app.update();
+        let world = gpu.app.world_mut();
+        let mut weather = world.query_filtered::<Entity, Or<(With<WeatherParticles>, With<WeatherCollided>)>>();
+        for d in weather.iter(world).collect::<Vec<_>>() {
+            world.entity_mut(d).insert(Visibility::Hidden);
+        }
+        let mut q = world.query_filtered::<(Entity, Has<GpuResidentShading>, Has<SplatShading>), With<WeatherScene>>();
+        let (child, resident, uploaded) = q.single(world).expect("one scene child");
+        assert!(resident && !uploaded, "{name}: the scene is shaded from the GPU frames' own grids");
+        let on_gpu = gpu.frame();
+        let twin = gpu.app.world().get::<WeatherEffectState>(e).and_then(WeatherEffectState::shading).expect("shading");
+        let grid = if darkens > 0 { &twin.wetness } else { &twin.cover };
+        let top = grid.as_ref().map_or(0.0, |g| g.values.iter().fold(0.0f32, |m, &v| m.max(v)));
+        eprintln!("{name}: largest grid value {top}");
+        assert!(top > 0.0, "{name}: the landings raised the grid");
+        gpu.app.world_mut().entity_mut(child).remove::<GpuResidentShading>().insert(SplatShading(twin));
+        let uploaded = gpu.frame();
+        gpu.app.world_mut().entity_mut(child).remove::<SplatShading>();
+        let plain = gpu.frame();
+        let (same, unlike) = (psnr(&on_gpu, &uploaded), psnr(&on_gpu, &plain));
+        // Pixels the weather made darker (rain) or lighter (snow) by 3 or more 8-bit levels.
+        let changed = |img: &[u8]| {
+            img.chunks(4)
+                .zip(plain.chunks(4))
+                .filter(|(w, d)| (0..3).all(|c| darkens * (i32::from(d[c]) - i32::from(w[c])) >= 3))
+                .count()
+        };
+        let (on, up) = (changed(&on_gpu), changed(&uploaded));
+        eprintln!(
+            "{name}: {same:.1} dB against the uploaded grids' shading, {unlike:.1} dB against the plain scene; {on} / {up} pixels changed ({s:?})"
+        );
+        assert!(same >= 50.0, "{name}: the resident grids shade as their upload: {same:.1} dB");
+        assert!(
+            on > 100,
+            "{name}: the weather changes the image: {on} pixels ({unlike:.1} dB against the plain scene)"
+        );
+        assert!(on.abs_diff(up) <= up / 50, "{name}: {on} vs {up} pixels changed");
+        gpu.app.world_mut().entity_mut(e).despawn();
     }
-    let mut q = world.query_filtered::<(Entity, Has<GpuResidentShading>, Has<SplatShading>), With<WeatherScene>>();
-    let (child, resident, uploaded) = q.single(world).expect("one scene child");
-    assert!(resident && !uploaded, "the scene is shaded from the GPU frames' own grid");
-    let on_gpu = gpu.frame();
-    let twin = gpu.app.world().get::<WeatherEffectState>(e).and_then(WeatherEffectState::shading).expect("shading");
-    assert!(twin.wetness.as_ref().is_some_and(|w| w.total() > 0.0), "the rain wetted the grid");
-    gpu.app.world_mut().entity_mut(child).remove::<GpuResidentShading>().insert(SplatShading(twin));
-    let on_cpu = gpu.frame();
-    gpu.app.world_mut().entity_mut(child).remove::<SplatShading>();
-    let plain = gpu.frame();
-    let (same, unlike) = (psnr(&on_gpu, &on_cpu), psnr(&on_gpu, &plain));
-    // Pixels the wetness made darker by 3 or more 8-bit levels.
-    let darker = |wet: &[u8]| {
-        wet.chunks(4)
-            .zip(plain.chunks(4))
-            .filter(|(w, d)| (0..3).all(|c| i32::from(d[c]) - i32::from(w[c]) >= 3))
-            .count()
-    };
-    let (dark_gpu, dark_cpu) = (darker(&on_gpu), darker(&on_cpu));
-    eprintln!(
-        "wet block: {same:.1} dB against the uploaded grid's shading, {unlike:.1} dB against the dry scene; {dark_gpu} / {dark_cpu} pixels darker ({s:?})"
-    );
-    assert!(same >= 50.0, "the resident grid shades as its upload: {same:.1} dB");
-    assert!(
-        dark_gpu > 100,
-        "the wetness darkens the image: {dark_gpu} pixels darker ({unlike:.1} dB against the dry scene)"
-    );
-    assert!(dark_gpu.abs_diff(dark_cpu) <= dark_cpu / 50, "{dark_gpu} vs {dark_cpu} pixels darker");
 }
