@@ -271,7 +271,7 @@ fn a_gpu_run_that_keeps_its_events_on_the_gpu_simulates_the_same_weather() {
                 sim
             })
             .collect();
-        runs[1].set_reads_events(false);
+        assert!(runs[1].set_reads_events(false), "{name}: the events can stay on the GPU");
         let mut landed = 0;
         for f in 0..50 {
             if f == 40 {
@@ -292,4 +292,41 @@ fn a_gpu_run_that_keeps_its_events_on_the_gpu_simulates_the_same_weather() {
         eprintln!("{name}: {landed} landed, {} collided slots at the end", runs[1].collided_on_gpu_len());
         assert!(landed > 500, "{name}: {landed} landed");
     }
+}
+
+/// A wetness grid too large for the device's storage bindings (330³ floats, 144 MB, over the
+/// default 128 MiB) stays on the CPU: the frames still run on the GPU, the grid is deposited
+/// from the freeze events read back (which then cannot stay on the GPU), and the records'
+/// wetness snapshots show the rain.
+#[test]
+fn a_wetness_grid_too_large_for_the_device_is_deposited_on_the_cpu() {
+    let Some(ctx) = context() else { return };
+    let mut preset = small("rainfall", 60);
+    let wet = preset.collision.wetness.as_mut().expect("rain wets");
+    wet.resolution = 330;
+    let limit = ctx.device.limits().max_storage_buffer_binding_size;
+    assert!(330u64.pow(3) * 4 > limit, "the grid exceeds the binding limit ({limit} bytes)");
+    let stationary = block_gaussians();
+    let mut sim = WeatherSimulation::new(SimulationSetup {
+        preset: &preset,
+        frame: frame(),
+        stationary: &stationary,
+        mesh: Some(block()),
+        footprint: None,
+        seed: 4,
+    })
+    .expect("setup");
+    sim.use_gpu(ctx).expect("the frames run on the GPU");
+    assert!(sim.gpu_surfaces().is_none(), "the grid stays on the CPU");
+    assert!(!sim.set_reads_events(false), "its deposits need the events");
+    let (mut landed, mut wet_total) = (0, 0.0);
+    for _ in 0..50 {
+        let r = sim.step().expect("step").record;
+        landed += r.freezes.len();
+        if let Some(w) = &r.wetness {
+            wet_total = w.cells.iter().map(|&(_, v)| f64::from(v)).sum();
+        }
+    }
+    eprintln!("{landed} drops on a 330³ grid on the CPU: wetness total {wet_total:.2}");
+    assert!(landed > 100 && wet_total > 0.1, "{landed} landed, wetness {wet_total}");
 }

@@ -94,7 +94,8 @@ pub struct GpuSurfaces {
 impl GpuSurfaces {
     /// The kernels and buffers for `grids` ([wetness, cover]; either may be absent) holding
     /// their current state, in the weather volume `volume` whose side walls fade landings
-    /// over `edge_fade` (box units). `None` when both are absent.
+    /// over `edge_fade` (box units). `None` when both are absent; [`GpuError::TooLarge`] when
+    /// their values exceed the device's storage-binding limit.
     pub fn new(
         ctx: Arc<GpuContext>,
         grids: [Option<&SurfaceGrid>; 2],
@@ -137,6 +138,11 @@ impl GpuSurfaces {
         }
         params.cells = cells as u32;
         let device = &ctx.device;
+        let bytes = cells as u64 * 4;
+        let limit = device.limits().max_storage_buffer_binding_size;
+        if bytes > limit {
+            return Err(GpuError::TooLarge { what: "surface grids", bytes, limit });
+        }
         let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("surface grids"),
             contents: bytemuck::bytes_of(&params),
@@ -147,7 +153,6 @@ impl GpuSurfaces {
             contents: bytemuck::cast_slice(&kernels),
             usage: wgpu::BufferUsages::STORAGE,
         });
-        let bytes = cells as u64 * 4;
         let sums = storage_buffer(device, "surface grid sums", bytes);
         let values = storage_buffer(device, "surface grid values", bytes);
         let state = storage_buffer(device, "surface grid state", (2 * STATE_WORDS * 4) as u64);

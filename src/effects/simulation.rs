@@ -388,8 +388,9 @@ impl WeatherSimulation {
         let gpu::LiveParticles { x, v, ids } =
             if self.reads_moving { gpu.live_particles()? } else { gpu::LiveParticles::default() };
         self.gpu = Some(gpu);
-        // The wetness was deposited and dried by the frame's kernels.
-        let wetness = self.end_wetness_frame_on_gpu(f)?;
+        // The wetness was deposited and dried by the frame's kernels (or, too large for the
+        // device, is deposited on the CPU from the events).
+        let wetness = self.end_wetness_frame_on_gpu(f, &freezes)?;
         self.totals.emitted += emitted as u64;
         self.totals.collided += frame.landed as u64;
         self.totals.removed += frame.removed as u64;

@@ -6,29 +6,36 @@
 use super::{SimulationError, WETNESS_SNAPSHOT_INTERVAL, WeatherSimulation, WetnessState};
 use crate::effects::gpu_surface::GpuSurfaces;
 use crate::effects::surface::SurfaceGrid;
+use crate::sim::gpu::GpuError;
 
 impl WeatherSimulation {
-    /// Surface grids for the GPU frames: the wetness grid as it is now, and `cover`.
+    /// Surface grids for the GPU frames: the wetness grid as it is now, and `cover`; `None`
+    /// when there are none, or when they are too large for the device (their values over its
+    /// storage-binding limit: they then stay on the CPU, deposited from the events read back).
     pub(super) fn gpu_surfaces_of(
         &self,
         ctx: &std::sync::Arc<crate::sim::gpu::GpuContext>,
         cover: Option<&SurfaceGrid>,
     ) -> Result<Option<GpuSurfaces>, SimulationError> {
         let fade = self.preset.appearance.edge_fade;
-        Ok(GpuSurfaces::new(ctx.clone(), [self.wetness.as_ref(), cover], &self.volume, fade)?)
+        match GpuSurfaces::new(ctx.clone(), [self.wetness.as_ref(), cover], &self.volume, fade) {
+            Err(GpuError::TooLarge { .. }) => Ok(None),
+            other => Ok(other?),
+        }
     }
 
     /// Deposits `cover` (a snow-cover grid, as [`crate::effects::compose::FrameComposer`]
     /// builds it, in its current state) on the GPU beside the wetness from the next frame on,
     /// so [`gpu_surfaces`](Self::gpu_surfaces) holds both grids in the splat projection's
-    /// layout; `None` deposits the wetness alone. Returns whether the frames run on the GPU
-    /// (without, nothing changes).
+    /// layout; `None` deposits the wetness alone. Returns whether the grids are deposited on
+    /// the GPU: not without GPU frames, nor when both grids together are too large for the
+    /// device (nothing changes then).
     pub fn shade_on_gpu(&mut self, cover: Option<&SurfaceGrid>) -> Result<bool, SimulationError> {
         self.read_wetness_from_gpu()?;
         let Some(ctx) = self.gpu_context().cloned() else { return Ok(false) };
-        let surfaces = self.gpu_surfaces_of(&ctx, cover)?;
+        let Some(surfaces) = self.gpu_surfaces_of(&ctx, cover)? else { return Ok(false) };
         if let Some(gpu) = &mut self.gpu {
-            gpu.shade(surfaces);
+            gpu.shade(Some(surfaces));
         }
         Ok(true)
     }
@@ -45,10 +52,17 @@ impl WeatherSimulation {
     /// the collided weather in place ([`Self::draw_on_gpu`], [`Self::draw_collided_on_gpu`])
     /// and shades the scene from [`Self::gpu_surfaces`] — and a frame then reads its status
     /// and the events' counts alone (32 bytes); its records hold no freeze events (the
-    /// totals still count them, and the wetness snapshots are still read).
-    pub fn set_reads_events(&mut self, reads: bool) {
-        if let Some(gpu) = &mut self.gpu {
-            gpu.set_reads_events(reads);
+    /// totals still count them, and the wetness snapshots are still read). Returns whether it
+    /// took effect: not without GPU frames, and the events are still read while a wetness grid
+    /// too large for the device is deposited on the CPU from them.
+    pub fn set_reads_events(&mut self, reads: bool) -> bool {
+        let cpu_wetness = self.wetness.is_some() && self.gpu_surfaces().is_none();
+        match &mut self.gpu {
+            Some(gpu) if reads || !cpu_wetness => {
+                gpu.set_reads_events(reads);
+                true
+            }
+            _ => false,
         }
     }
 
@@ -64,7 +78,23 @@ impl WeatherSimulation {
 
     /// The GPU twin of `end_wetness_frame`: the kernels have dried the grid; every
     /// [`WETNESS_SNAPSHOT_INTERVAL`] frames and on the last it is read back for the record.
-    pub(super) fn end_wetness_frame_on_gpu(&mut self, f: u32) -> Result<Option<WetnessState>, SimulationError> {
+    /// A grid that stays on the CPU (too large for the device) is deposited from the frame's
+    /// `freezes` here and ends its frame as on the CPU.
+    pub(super) fn end_wetness_frame_on_gpu(
+        &mut self,
+        f: u32,
+        freezes: &[crate::effects::trajectory::FreezeEvent],
+    ) -> Result<Option<WetnessState>, SimulationError> {
+        if self.gpu_surfaces().is_none() {
+            if let Some(w) = &mut self.wetness {
+                let offset = self.preset.appearance.collided.surface_offset;
+                for e in freezes {
+                    let fade = self.volume.side_fade(self.frame.to_sim(e.position), self.preset.appearance.edge_fade);
+                    w.deposit(e.position - e.normal * offset, fade);
+                }
+            }
+            return Ok(self.end_wetness_frame(f));
+        }
         let last = f + 1 == self.preset.frames;
         if self.wetness.is_none() || !(last || f.is_multiple_of(WETNESS_SNAPSHOT_INTERVAL)) {
             return Ok(None);

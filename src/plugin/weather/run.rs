@@ -169,8 +169,7 @@ impl WeatherRun {
         // Nothing on the CPU needs the freeze events any more: the collided weather is
         // drawn from the GPU's slots (or not at all) and the scene shaded from its grids.
         if self.gpu_shading && (drew_collided || !self.sim.accumulates_mass()) {
-            self.sim.set_reads_events(false);
-            self.events_on_gpu = true;
+            self.events_on_gpu = self.sim.set_reads_events(false);
         }
         Ok(())
     }
@@ -181,13 +180,16 @@ impl WeatherRun {
     #[cfg(feature = "gpu")]
     fn shade_on_gpu(&mut self) -> Result<(), SimulationError> {
         let surfaces = self.composer.surfaces();
-        self.gpu_shading = match (self.sim.wetness(), surfaces.wetness.as_ref()) {
+        let same = match (self.sim.wetness(), surfaces.wetness.as_ref()) {
             (Some(a), Some(b)) => a.bounds == b.bounds && a.resolution == b.resolution,
             (a, b) => a.is_none() == b.is_none(),
         };
-        if self.gpu_shading && surfaces.cover.is_some() {
-            self.sim.shade_on_gpu(surfaces.cover.as_ref())?;
-        }
+        // Both grids on the GPU, or none there (the composer's own, uploaded when they change).
+        self.gpu_shading = same
+            && match surfaces.cover.as_ref() {
+                Some(cover) => self.sim.shade_on_gpu(Some(cover))?,
+                None => surfaces.wetness.is_none() || self.sim.gpu_surfaces().is_some(),
+            };
         Ok(())
     }
 
