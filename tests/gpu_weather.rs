@@ -12,11 +12,11 @@ mod common;
 use std::collections::HashSet;
 use std::sync::Arc;
 
-use bevy_splat_weather::effects::simulation::{SimulationSetup, SimulationTotals, WeatherSimulation};
+use bevy_splat_weather::effects::simulation::{SimulationTotals, WeatherSimulation};
 use bevy_splat_weather::effects::surface::{GridParams, SurfaceGrid, TRACE};
 use bevy_splat_weather::effects::trajectory::FreezeEvent;
 use bevy_splat_weather::sim::gpu::GpuContext;
-use common::weather::{block, block_gaussians, frame, small};
+use common::weather::{block, block_simulation, frame, small};
 use glam::Vec3;
 
 fn context() -> Option<Arc<GpuContext>> {
@@ -39,16 +39,7 @@ struct Run {
 
 fn run(name: &str, frames: u32, gpu: Option<Arc<GpuContext>>) -> Run {
     let preset = small(name, 40);
-    let stationary = block_gaussians();
-    let mut sim = WeatherSimulation::new(SimulationSetup {
-        preset: &preset,
-        frame: frame(),
-        stationary: &stationary,
-        mesh: Some(block()),
-        footprint: None,
-        seed: 11,
-    })
-    .expect("setup");
+    let mut sim = block_simulation(&preset, 11);
     if let Some(ctx) = gpu {
         sim.use_gpu(ctx).expect("gpu");
     }
@@ -187,16 +178,7 @@ fn the_gpu_surface_grids_are_the_cpu_grids_of_the_same_landings() {
     let Some(ctx) = context() else { return };
     for name in ["rainfall", "snowfall"] {
         let preset = small(name, 60);
-        let stationary = block_gaussians();
-        let mut sim = WeatherSimulation::new(SimulationSetup {
-            preset: &preset,
-            frame: frame(),
-            stationary: &stationary,
-            mesh: Some(block()),
-            footprint: None,
-            seed: 4,
-        })
-        .expect("setup");
+        let mut sim = block_simulation(&preset, 4);
         sim.use_gpu(ctx.clone()).expect("gpu");
         let bounds = block().bounds();
         let mut wetness = preset.collision.wetness.as_ref().map(|w| SurfaceGrid::new(bounds, &GridParams::from(w)));
@@ -254,18 +236,9 @@ fn a_gpu_run_that_keeps_its_events_on_the_gpu_simulates_the_same_weather() {
     let Some(ctx) = context() else { return };
     for name in ["snowfall", "rainfall"] {
         let preset = small(name, 60);
-        let stationary = block_gaussians();
         let mut runs: Vec<WeatherSimulation> = (0..2)
             .map(|_| {
-                let mut sim = WeatherSimulation::new(SimulationSetup {
-                    preset: &preset,
-                    frame: frame(),
-                    stationary: &stationary,
-                    mesh: Some(block()),
-                    footprint: None,
-                    seed: 6,
-                })
-                .expect("setup");
+                let mut sim = block_simulation(&preset, 6);
                 sim.use_gpu(ctx.clone()).expect("gpu");
                 sim.draw_collided_on_gpu();
                 sim
@@ -306,16 +279,7 @@ fn a_wetness_grid_too_large_for_the_device_is_deposited_on_the_cpu() {
     wet.resolution = 330;
     let limit = ctx.device.limits().max_storage_buffer_binding_size;
     assert!(330u64.pow(3) * 4 > limit, "the grid exceeds the binding limit ({limit} bytes)");
-    let stationary = block_gaussians();
-    let mut sim = WeatherSimulation::new(SimulationSetup {
-        preset: &preset,
-        frame: frame(),
-        stationary: &stationary,
-        mesh: Some(block()),
-        footprint: None,
-        seed: 4,
-    })
-    .expect("setup");
+    let mut sim = block_simulation(&preset, 4);
     sim.use_gpu(ctx).expect("the frames run on the GPU");
     assert!(sim.gpu_surfaces().is_none(), "the grid stays on the CPU");
     assert!(!sim.set_reads_events(false), "its deposits need the events");

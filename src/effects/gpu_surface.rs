@@ -35,6 +35,11 @@ pub const FRACTION_BITS: i32 = 20;
 /// Words of the state buffer per grid (`STATE_WORDS` in the WGSL): landed this frame, idle
 /// frames, decays this frame, a pad.
 const STATE_WORDS: usize = 4;
+/// `Grid::decay` of a grid that decays every interval (`DECAY_ALWAYS` in the WGSL; 0 is no
+/// grid).
+const DECAY_ALWAYS: u32 = 1;
+/// `Grid::decay` of a grid that decays every interval of idle frames (`DECAY_WHEN_IDLE`).
+const DECAY_WHEN_IDLE: u32 = 2;
 /// Threads per workgroup of the per-event and per-cell kernels (`WORKGROUP`).
 const WORKGROUP: usize = 64;
 /// Most workgroups of one dispatch: the kernels stride over the rest.
@@ -128,8 +133,8 @@ impl GpuSurfaces {
                 decay_rate: p.decay_rate,
                 interval: p.decay_interval_frames,
                 decay: match p.decay {
-                    Decay::Always => 1,
-                    Decay::WhenIdle => 2,
+                    Decay::Always => DECAY_ALWAYS,
+                    Decay::WhenIdle => DECAY_WHEN_IDLE,
                 },
                 pad: 0,
             };

@@ -172,3 +172,15 @@ fn an_overflowing_cell_is_reported_not_wrapped() {
     let over = vec![at; 2049];
     assert_eq!(gpu_frame(&mut gpu, &events, &status, &over, 1), 1, "the overflow sets the status word");
 }
+
+#[test]
+fn the_surface_shader_uses_the_rust_sizes() {
+    use crate::wgsl_consts::wgsl_constant;
+    let c = |name: &str| wgsl_constant(SURFACE, name).map(|v| v[0]);
+    assert_eq!(c("STATE_WORDS"), Some(STATE_WORDS as f64));
+    assert_eq!(c("DECAY_ALWAYS"), Some(f64::from(DECAY_ALWAYS)));
+    assert_eq!(c("DECAY_WHEN_IDLE"), Some(f64::from(DECAY_WHEN_IDLE)));
+    assert_eq!(wgsl_constant(COMMON, "WORKGROUP").map(|v| v[0]), Some(WORKGROUP as f64));
+    // WGSL: two 64-byte `Grid`s, two vec4s, four words.
+    assert_eq!((size_of::<GridUniform>(), size_of::<SurfacesUniform>()), (64, 176));
+}

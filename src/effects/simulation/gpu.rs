@@ -73,7 +73,7 @@ use refine::{Refine, compaction};
 const COMMON: &str = include_str!("../../../shaders/mpm_common.wgsl");
 pub(super) const FREEZE: &str = include_str!("../../../shaders/weather_freeze.wgsl");
 const EVENT: &str = include_str!("../../../shaders/weather_event.wgsl");
-const DEPOSIT: &str = include_str!("../../../shaders/weather_deposit.wgsl");
+pub(super) const DEPOSIT: &str = include_str!("../../../shaders/weather_deposit.wgsl");
 /// Threads per workgroup of the freeze and deposit kernels (`WORKGROUP` of the WGSL).
 const WORKGROUP: usize = 64;
 /// Workgroups per dispatch at most (the kernels loop with a grid stride beyond).
@@ -120,7 +120,7 @@ struct DepositUniform {
 }
 
 /// `COUNT_IN_HEADER` of `weather_deposit.wgsl`: the count is the buffer's first word.
-const COUNT_IN_HEADER: u32 = u32::MAX;
+pub(super) const COUNT_IN_HEADER: u32 = u32::MAX;
 
 impl DepositUniform {
     /// `mass` at the box position of each freeze event of the events buffer (the second

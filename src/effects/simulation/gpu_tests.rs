@@ -183,6 +183,8 @@ fn the_freeze_shader_uses_the_rust_constants() {
     assert_eq!(c("SNAP_ITERATIONS"), Some(f64::from(SNAP_ITERATIONS)));
     assert_eq!(c("SNAP_TOLERANCE").map(|v| v as f32), Some(SNAP_TOLERANCE));
     assert_eq!(c("SNAP_CLEARANCE").map(|v| v as f32), Some(SNAP_CLEARANCE));
+    let count = wgsl_constant(gpu::DEPOSIT, "COUNT_IN_HEADER").map(|v| v[0]);
+    assert_eq!(count, Some(f64::from(gpu::COUNT_IN_HEADER)), "the deposit kernel's count word");
 }
 
 #[test]
