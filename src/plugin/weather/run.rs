@@ -294,14 +294,17 @@ impl WeatherRun {
     /// (wet, snow-covered), for the splat projection to apply. When the freeze events stay
     /// on the GPU the grids are read from there (one wait).
     pub fn shading(&self) -> crate::effects::shading::SurfaceShading {
-        let mut shading = self.composer.shading();
+        let shading = self.composer.shading();
         #[cfg(feature = "gpu")]
         if self.events_on_gpu {
-            match self.sim.gpu_surfaces().map(crate::effects::gpu_surface::GpuSurfaces::read) {
-                Some(Ok([wetness, cover])) => (shading.wetness, shading.cover) = (wetness, cover),
-                Some(Err(e)) => bevy::log::warn!("the surface grids were not read from the GPU: {e}"),
-                None => {}
-            }
+            return match self.sim.gpu_surfaces().map(crate::effects::gpu_surface::GpuSurfaces::read) {
+                Some(Ok([wetness, cover])) => crate::effects::shading::SurfaceShading { wetness, cover, ..shading },
+                Some(Err(e)) => {
+                    bevy::log::warn!("the surface grids were not read from the GPU: {e}");
+                    shading
+                }
+                None => shading,
+            };
         }
         shading
     }
