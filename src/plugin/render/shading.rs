@@ -153,6 +153,28 @@ pub fn resident_component(entity: Entity, shading: &GpuResidentShading) -> Optio
 mod tests {
     use super::*;
 
+    /// The uniform block from the grids' shapes alone is the packed one, and the values follow
+    /// it: the wetness grid's first, the cover's from its offset; a grid whose values do not
+    /// fill its resolution is refused by name.
+    #[test]
+    fn the_params_of_a_shading_need_no_values_and_match_its_packing() {
+        use crate::splat::Aabb;
+        let shading = SurfaceShading::sample(Aabb { min: glam::Vec3::ZERO, max: glam::Vec3::ONE });
+        let (wet, cover) = (shading.wetness.as_ref().expect("wetness"), shading.cover.as_ref().expect("cover"));
+        let packed = pack_shading(&shading).expect("pack");
+        let (params, cells) = shading_params(&shading).expect("params");
+        assert_eq!(params, packed.params);
+        assert_eq!(cells, wet.values.len() + cover.values.len());
+        assert_eq!(packed.values.len(), cells);
+        assert_eq!(params.cover_offset as usize, wet.values.len());
+        assert_eq!(&packed.values[wet.values.len()..], &cover.values[..]);
+        let mut short = shading.clone();
+        short.cover.as_mut().expect("cover").values.pop();
+        assert!(shading_params(&short).is_ok(), "the params do not read the values");
+        let e = pack_shading(&short).expect_err("a short grid");
+        assert!(e.contains("surface grid with"), "{e}");
+    }
+
     #[test]
     fn shading_params_match_the_shader_layout() {
         // WGSL: 6 × vec4 + 4 × u32 after the cloud block's 2 × mat4 + 4 × u32.
