@@ -257,8 +257,8 @@ fn a_gpu_run_that_keeps_its_events_on_the_gpu_simulates_the_same_weather() {
             assert!(b.freezes.is_empty(), "{name}, frame {f}: no events read");
             landed += a.freezes.len();
             assert_eq!(a.ids, b.ids, "{name}, frame {f}: the moving particles");
-            assert_eq!(a.positions, b.positions, "{name}, frame {f}: positions");
-            assert_eq!(a.wetness, b.wetness, "{name}, frame {f}: the wetness snapshot");
+            assert!(a.positions == b.positions, "{name}, frame {f}: the positions differ");
+            assert!(a.wetness == b.wetness, "{name}, frame {f}: the wetness snapshots differ");
             assert_eq!(runs[0].totals(), runs[1].totals(), "{name}, frame {f}: totals");
             assert_eq!(runs[0].collided_on_gpu_len(), runs[1].collided_on_gpu_len(), "{name}, frame {f}: slots");
         }
@@ -293,4 +293,38 @@ fn a_wetness_grid_too_large_for_the_device_is_deposited_on_the_cpu() {
     }
     eprintln!("{landed} drops on a 330³ grid on the CPU: wetness total {wet_total:.2}");
     assert!(landed > 100 && wet_total > 0.1, "{landed} landed, wetness {wet_total}");
+}
+
+/// Moving a GPU run to a device again mid-run (`use_gpu` a second time) reads its particles and
+/// its wetness back first: it goes on bit for bit as the run that stayed (the same particles,
+/// totals and wetness snapshots), not from the state it had before its first GPU frame.
+#[test]
+fn a_gpu_run_moved_to_a_device_again_goes_on_where_it_was() {
+    let Some(ctx) = context() else { return };
+    let preset = small("rainfall", 60);
+    let mut runs: Vec<WeatherSimulation> = (0..2)
+        .map(|_| {
+            let mut sim = block_simulation(&preset, 9);
+            sim.use_gpu(ctx.clone()).expect("gpu");
+            sim
+        })
+        .collect();
+    let (mut last, mut wet) = (None, 0.0);
+    for f in 0..60 {
+        if f == 45 {
+            runs[1].use_gpu(ctx.clone()).expect("the same device again");
+        }
+        let (a, b) = (runs[0].step().expect("step").record, runs[1].step().expect("step").record);
+        assert_eq!(a.ids, b.ids, "frame {f}: the moving particles");
+        assert!(a.positions == b.positions, "frame {f}: the positions differ");
+        assert!(a.wetness == b.wetness, "frame {f}: the wetness snapshots differ");
+        if let Some(w) = &b.wetness {
+            wet = w.cells.iter().map(|&(_, v)| f64::from(v)).sum();
+        }
+        last = Some((runs[0].totals(), runs[1].totals()));
+    }
+    let (a, b) = last.expect("frames");
+    eprintln!("moved at frame 45: totals {a:?} / {b:?}, wetness {wet:.2}");
+    assert_eq!((a.emitted, a.collided, a.removed), (b.emitted, b.collided, b.removed));
+    assert!(a.collided > 100 && wet > 0.1, "the rain landed and wetted the block");
 }

@@ -303,9 +303,15 @@ impl WeatherSimulation {
     /// buffers and stay there; emission, the substeps, freezing, snapping, accumulation and
     /// compaction run as kernels ([`gpu`]'s module notes). Call it after
     /// [`restore`](Self::restore) when resuming. Reading the state ([`state`](Self::state))
-    /// reads it back.
+    /// reads it back. Called again (another device, say), it first reads the particles and the
+    /// wetness back from the old one; what was drawn there (`draw_on_gpu` and the collided
+    /// slots) starts again empty.
     #[cfg(feature = "gpu")]
     pub fn use_gpu(&mut self, context: std::sync::Arc<crate::sim::gpu::GpuContext>) -> Result<(), SimulationError> {
+        if let Some(old) = &self.gpu {
+            self.prev = old.read_into(&mut self.solver)?;
+        }
+        self.read_wetness_from_gpu()?;
         let capacity = 2 * (self.solver.len() + self.emitter.mean_batch().ceil() as usize);
         let setup = gpu::ResidentSetup {
             preset: &self.preset,
