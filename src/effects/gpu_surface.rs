@@ -236,7 +236,11 @@ impl GpuSurfaces {
             let first = self.params.grids[k].offset as usize;
             let mine = values.get(first..first + g.values.len()).map(<[f32]>::to_vec);
             let mine = mine.ok_or_else(|| GpuError::ReadBack("the surface grids' values came back short".into()))?;
-            let (idle, landed) = (state[k * STATE_WORDS + 1], state[k * STATE_WORDS] != 0);
+            let word = |i: usize| state.get(k * STATE_WORDS + i).copied();
+            let (Some(landed), Some(idle)) = (word(0), word(1)) else {
+                return Err(GpuError::ReadBack("the surface grids' state came back short".into()));
+            };
+            let landed = landed != 0;
             g.restore_state(mine, idle, landed).map_err(|why| GpuError::ReadBack(format!("surface grid: {why}")))?;
         }
         Ok(out)
