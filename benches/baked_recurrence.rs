@@ -16,7 +16,10 @@
 //!
 //! `CARGO_TARGET_DIR=/tmp/trel cargo bench --no-default-features --features gpu --bench baked_recurrence`
 
-use std::sync::Arc;
+#[path = "common/gpu.rs"]
+mod gpu;
+use gpu::env;
+
 use std::time::Instant;
 
 use bevy_splat_weather::dynamics::{BakedPlayback, DynamicsConfig, GpuRecurrence, NeuralDynamics};
@@ -28,11 +31,6 @@ use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation
 use bevy_splat_weather::glam::{Quat, Vec3};
 use bevy_splat_weather::rng::SplitMix64;
 use bevy_splat_weather::scene::frame::SimFrame;
-use bevy_splat_weather::sim::gpu::GpuContext;
-
-fn env(key: &str, default: usize) -> usize {
-    std::env::var(key).ok().and_then(|s| s.trim().parse().ok()).unwrap_or(default)
-}
 
 /// Networks whose heads act (small random weights), as a trained bake's do.
 fn dynamics() -> NeuralDynamics {
@@ -48,13 +46,7 @@ fn dynamics() -> NeuralDynamics {
 }
 
 fn main() {
-    let ctx = match GpuContext::headless() {
-        Ok(c) => Arc::new(c),
-        Err(e) => {
-            eprintln!("no GPU adapter: {e}");
-            return;
-        }
-    };
+    let Some(ctx) = gpu::context("baked_recurrence") else { return };
     let (batch, warm, timed) =
         (env("BSW_BENCH_BATCH", 2_000), env("BSW_BENCH_WARM_FRAMES", 10), env("BSW_BENCH_TIMED_FRAMES", 8));
     println!("adapter: {} (software: {})", ctx.adapter, ctx.software);

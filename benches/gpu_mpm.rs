@@ -15,6 +15,9 @@
 //! without a GPU it runs on whatever adapter wgpu finds (lavapipe here): recorded, not judged.
 //! Results go into BENCHMARKS.md by hand.
 
+#[path = "common/gpu.rs"]
+mod gpu;
+
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -56,13 +59,7 @@ fn snow_block(n: usize) -> MpmSolver {
 }
 
 fn main() {
-    let context = match GpuContext::headless() {
-        Ok(c) => Arc::new(c),
-        Err(e) => {
-            println!("gpu_mpm: skipped: {e}");
-            return;
-        }
-    };
+    let Some(context) = gpu::context("gpu_mpm") else { return };
     let frames = env_list("BSW_BENCH_FRAMES", "3").first().copied().unwrap_or(3).max(1);
     println!("GPU MLS-MPM vs the CPU solver, 64³, snow, {frames} frames of 4 ms; adapter: {}", context.adapter);
     println!(

@@ -20,6 +20,10 @@
 //!
 //! `CARGO_TARGET_DIR=/tmp/trel cargo bench --no-default-features --features gpu --bench surface_grids`
 
+#[path = "common/gpu.rs"]
+mod gpu;
+use gpu::env;
+
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -34,10 +38,6 @@ use bevy_splat_weather::rng::SplitMix64;
 use bevy_splat_weather::scene::frame::SimFrame;
 use bevy_splat_weather::sim::gpu::GpuContext;
 use bevy_splat_weather::splat::Aabb;
-
-fn env(key: &str, default: usize) -> usize {
-    std::env::var(key).ok().and_then(|s| s.trim().parse().ok()).unwrap_or(default)
-}
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -147,13 +147,7 @@ fn whole_frames(ctx: &Arc<GpuContext>, batch: usize, warm: usize, timed: usize) 
 }
 
 fn main() {
-    let ctx = match GpuContext::headless() {
-        Ok(c) => Arc::new(c),
-        Err(e) => {
-            eprintln!("no GPU adapter: {e}");
-            return;
-        }
-    };
+    let Some(ctx) = gpu::context("surface_grids") else { return };
     println!("adapter: {} (software: {})", ctx.adapter, ctx.software);
     let events = std::env::var("BSW_BENCH_EVENTS").unwrap_or_else(|_| "600,6000".into());
     println!("| landings per frame | CPU deposit + decay | GPU kernels | CPU / GPU |");
