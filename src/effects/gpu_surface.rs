@@ -225,23 +225,32 @@ impl GpuSurfaces {
 
     /// The grids as they are now on the GPU ([wetness, cover]), read back in one wait.
     pub fn read(&self) -> Result<[Option<SurfaceGrid>; 2], GpuError> {
-        let bytes = u64::from(self.params.cells) * 4;
-        let parts =
-            self.ctx.read_ranges(&[(&self.values, 0, bytes), (&self.state, 0, (2 * STATE_WORDS * 4) as u64)])?;
-        let values: Vec<f32> = bytemuck::pod_collect_to_vec(&parts[0]);
-        let state: Vec<u32> = bytemuck::pod_collect_to_vec(&parts[1]);
-        let mut out = self.grids.clone();
-        for (k, g) in out.iter_mut().enumerate() {
-            let Some(g) = g else { continue };
-            let first = self.params.grids[k].offset as usize;
-            let mine = values.get(first..first + g.values.len()).map(<[f32]>::to_vec);
-            let mine = mine.ok_or_else(|| GpuError::ReadBack("the surface grids' values came back short".into()))?;
+        self.read_grids([true, true])
+    }
+
+    /// The grids `wanted` ([wetness, cover]) as they are now on the GPU, read back in one wait
+    /// (only their values); the others `None`.
+    pub fn read_grids(&self, wanted: [bool; 2]) -> Result<[Option<SurfaceGrid>; 2], GpuError> {
+        let state_bytes = (2 * STATE_WORDS * 4) as u64;
+        let mut ranges = vec![(&self.state, 0, state_bytes)];
+        let read: Vec<usize> = (0..2).filter(|&k| wanted[k] && self.grids[k].is_some()).collect();
+        for &k in &read {
+            let cells = self.grids[k].as_ref().map_or(0, |g| g.values.len()) as u64;
+            ranges.push((&self.values, u64::from(self.params.grids[k].offset) * 4, cells * 4));
+        }
+        let parts = self.ctx.read_ranges(&ranges)?;
+        let state: Vec<u32> = bytemuck::pod_collect_to_vec(&parts[0]);
+        let mut out = [None, None];
+        for (&k, bytes) in read.iter().zip(&parts[1..]) {
+            let Some(mut g) = self.grids[k].clone() else { continue };
+            let values: Vec<f32> = bytemuck::pod_collect_to_vec(bytes);
             let word = |i: usize| state.get(k * STATE_WORDS + i).copied();
             let (Some(landed), Some(idle)) = (word(0), word(1)) else {
                 return Err(GpuError::ReadBack("the surface grids' state came back short".into()));
             };
-            let landed = landed != 0;
-            g.restore_state(mine, idle, landed).map_err(|why| GpuError::ReadBack(format!("surface grid: {why}")))?;
+            g.restore_state(values, idle, landed != 0)
+                .map_err(|why| GpuError::ReadBack(format!("surface grid: {why}")))?;
+            out[k] = Some(g);
         }
         Ok(out)
     }

@@ -69,7 +69,7 @@ impl WeatherSimulation {
     /// Brings the CPU's wetness grid up to the GPU's.
     pub(super) fn read_wetness_from_gpu(&mut self) -> Result<(), SimulationError> {
         let Some(surfaces) = self.gpu_surfaces() else { return Ok(()) };
-        let [wetness, _] = surfaces.read()?;
+        let [wetness, _] = surfaces.read_grids([true, false])?;
         if self.wetness.is_some() {
             self.wetness = wetness;
         }
