@@ -43,12 +43,14 @@ pub mod compact;
 pub mod distance_grid;
 pub mod fixed;
 pub mod pipeline;
+mod read;
 mod setup;
 mod solver;
 #[cfg(test)]
 pub(crate) mod tests;
 
 pub use distance_grid::GpuDistanceGrid;
+pub use read::PendingRead;
 pub(crate) use solver::mat_from_gpu;
 pub use solver::{
     FLAG_ACTIVE, FLAG_LEFT, GpuParticles, GpuSolver, MATERIAL_MASK, P2gMethod, STATUS_MAX_SPEED, SolverBuffers,
@@ -104,8 +106,10 @@ pub struct GpuContext {
     /// Whether the adapter is a software rasteriser on the CPU (e.g. lavapipe): correct, but
     /// slower than the CPU solver, so automatic backend choices skip it.
     pub software: bool,
-    /// Host waits on the device so far ([`Self::reads`]).
+    /// Read-backs so far ([`Self::reads`]).
     reads: std::sync::atomic::AtomicU64,
+    /// Read-backs that found the device still busy and blocked the host ([`Self::blocked`]).
+    blocked: std::sync::atomic::AtomicU64,
 }
 
 impl GpuContext {
@@ -135,72 +139,7 @@ impl GpuContext {
     pub fn from_device(device: wgpu::Device, queue: wgpu::Queue, info: &wgpu::AdapterInfo) -> Self {
         let software = info.device_type == wgpu::DeviceType::Cpu;
         let adapter = format!("{} ({:?})", info.name, info.backend);
-        Self { device, queue, adapter, software, reads: std::sync::atomic::AtomicU64::new(0) }
-    }
-}
-
-impl GpuContext {
-    /// Copies the first `bytes` of `buffer` (which needs `COPY_SRC`) back to the host.
-    pub fn read_buffer<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<T>, GpuError> {
-        self.read_buffer_range(buffer, 0, bytes)
-    }
-
-    /// Copies `bytes` of `buffer` from byte `offset` (multiples of 4) back to the host.
-    pub fn read_buffer_range<T: bytemuck::Pod>(
-        &self,
-        buffer: &wgpu::Buffer,
-        offset: u64,
-        bytes: u64,
-    ) -> Result<Vec<T>, GpuError> {
-        let mut parts = self.read_ranges(&[(buffer, offset, bytes)])?;
-        Ok(bytemuck::pod_collect_to_vec::<u8, T>(&parts.pop().unwrap_or_default()))
-    }
-
-    /// Copies each `(buffer, offset, bytes)` range (offsets and sizes multiples of 4) back to
-    /// the host with one wait on the device: the ranges' bytes, in order.
-    pub fn read_ranges(&self, ranges: &[(&wgpu::Buffer, u64, u64)]) -> Result<Vec<Vec<u8>>, GpuError> {
-        let total: u64 = ranges.iter().map(|r| r.2).sum();
-        if total == 0 {
-            return Ok(ranges.iter().map(|_| Vec::new()).collect());
-        }
-        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("read-back"),
-            size: total,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        let mut encoder = self.device.create_command_encoder(&Default::default());
-        let mut at = 0;
-        for &(buffer, offset, bytes) in ranges {
-            if bytes > 0 {
-                encoder.copy_buffer_to_buffer(buffer, offset, &staging, at, bytes);
-            }
-            at += bytes;
-        }
-        self.queue.submit([encoder.finish()]);
-        let (tx, rx) = std::sync::mpsc::channel();
-        staging.map_async(wgpu::MapMode::Read, .., move |r| {
-            let _ = tx.send(r);
-        });
-        self.reads.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::ReadBack(e.to_string()))?;
-        rx.recv().map_err(|e| GpuError::ReadBack(e.to_string()))?.map_err(|e| GpuError::ReadBack(e.to_string()))?;
-        let mapped = staging.get_mapped_range(..);
-        let mut out = Vec::with_capacity(ranges.len());
-        let mut at = 0usize;
-        for r in ranges {
-            out.push(mapped[at..at + r.2 as usize].to_vec());
-            at += r.2 as usize;
-        }
-        drop(mapped);
-        staging.unmap();
-        Ok(out)
-    }
-
-    /// Host waits on the device so far (each read-back is one): what a frame costs in
-    /// synchronisation, counted for the tests.
-    pub fn reads(&self) -> u64 {
-        self.reads.load(std::sync::atomic::Ordering::Relaxed)
+        Self { device, queue, adapter, software, reads: Default::default(), blocked: Default::default() }
     }
 }
 
