@@ -328,3 +328,74 @@ fn a_gpu_run_moved_to_a_device_again_goes_on_where_it_was() {
     assert_eq!((a.emitted, a.collided, a.removed), (b.emitted, b.collided, b.removed));
     assert!(a.collided > 100 && wet > 0.1, "the rain landed and wetted the block");
 }
+
+/// A GPU frame can be submitted and collected apart (`submit_step`, `collect_step`), the host
+/// free in between. Polled (`step_ready`) until its read has arrived, its collection does not
+/// block (the context counts no blocked read) unless it reads more (events past the guess, a
+/// wetness snapshot), and the run is the same weather, record for record, and at the end
+/// its whole state bit for bit, as one stepped on the same device. While a frame is in
+/// flight a second submit, reading the state and releasing collided mass are refused with
+/// an error instead of racing the device; so is a collect with nothing in flight.
+#[test]
+fn a_gpu_frame_submitted_and_collected_apart_is_the_same_frame_and_fences_the_particles() {
+    if context().is_none() {
+        return;
+    }
+    // A device of its own: the shared one counts the blocked reads of the tests beside it.
+    let ctx = Arc::new(GpuContext::headless().expect("a second device"));
+    for name in ["snowfall", "rainfall"] {
+        let preset = small(name, 60);
+        let mut runs: Vec<WeatherSimulation> = (0..2)
+            .map(|_| {
+                let mut sim = block_simulation(&preset, 8);
+                sim.use_gpu(ctx.clone()).expect("gpu");
+                // No read of the moving particles per frame: compared at the end instead.
+                sim.set_reads_moving(false);
+                sim
+            })
+            .collect();
+        assert!(runs[1].collect_step().is_err(), "{name}: nothing to collect");
+        let (mut polls, mut landed, mut unblocked) = (0u32, 0, 0);
+        for f in 0..40 {
+            let a = runs[0].step().expect("step").record;
+            let apart = &mut runs[1];
+            apart.submit_step().expect("submit");
+            assert!(apart.step_in_flight());
+            let err = apart.submit_step().expect_err("a second frame in flight");
+            assert!(err.to_string().contains("in flight"), "{err}");
+            if f == 30 {
+                let err = apart.state().expect_err("no state read while the frame runs");
+                assert!(err.to_string().contains("in flight"), "{err}");
+                if name == "snowfall" {
+                    assert!(!a.freezes.is_empty(), "snow has landed by frame 30");
+                    let err = apart.release_collided(&a.freezes).expect_err("no release while the frame runs");
+                    assert!(err.to_string().contains("in flight"), "{err}");
+                }
+            }
+            let started = std::time::Instant::now();
+            while !apart.step_ready().expect("poll") {
+                polls += 1;
+                assert!(started.elapsed().as_secs() < 120, "{name}, frame {f}: the frame never finished");
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            let (blocked, reads) = (ctx.blocked(), ctx.reads());
+            let b = apart.collect_step().expect("collect").record;
+            if ctx.reads() == reads {
+                assert_eq!(ctx.blocked(), blocked, "{name}, frame {f}: a collect after the poll said done blocked");
+                unblocked += 1;
+            }
+            assert!(!apart.step_in_flight());
+            landed += a.freezes.len();
+            assert!(a == b, "{name}, frame {f}: the records differ");
+            assert_eq!(runs[0].totals(), runs[1].totals(), "{name}, frame {f}: totals");
+            assert_eq!(runs[0].live(), runs[1].live(), "{name}, frame {f}: live");
+        }
+        eprintln!(
+            "{name}: {landed} landed; {polls} polls found a frame still running; {unblocked} of 40 collects read nothing more"
+        );
+        assert!(landed > 300, "{name}: {landed} landed");
+        assert!(unblocked >= 20, "{name}: only {unblocked} collects read nothing more");
+        let (a, b) = (runs[0].state().expect("state"), runs[1].state().expect("state"));
+        assert!(a == b, "{name}: the final states differ");
+    }
+}

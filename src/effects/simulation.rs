@@ -39,6 +39,8 @@ mod gpu_collided;
 mod gpu_look;
 #[cfg(feature = "gpu")]
 mod gpu_shade;
+#[cfg(feature = "gpu")]
+mod gpu_step;
 #[cfg(all(test, feature = "gpu"))]
 mod gpu_tests;
 mod snapshot;
@@ -102,6 +104,19 @@ pub enum SimulationError {
     #[cfg(feature = "gpu")]
     #[error("{0}")]
     Gpu(#[from] crate::sim::gpu::GpuError),
+    /// A frame was begun while another was in flight, or collected when none was
+    /// ([`WeatherSimulation::submit_step`]).
+    #[error("simulation frames: {0}")]
+    Sequence(&'static str),
+}
+
+/// A frame begun by [`WeatherSimulation::submit_step`] and not yet collected.
+enum InFlightStep {
+    /// Simulated whole on the CPU: its outcome.
+    Done(Box<FrameOutcome>),
+    /// Submitted to the GPU: frame `f`, with `emitted` particles emitted.
+    #[cfg(feature = "gpu")]
+    Gpu { f: u32, emitted: usize },
 }
 
 /// What the driver needs.
@@ -207,6 +222,8 @@ pub struct WeatherSimulation {
     max_particles: usize,
     /// The limit it was computed from.
     limit: crate::limits::MemoryLimit,
+    /// The frame begun by [`submit_step`](Self::submit_step) and not yet collected.
+    in_flight: Option<InFlightStep>,
     /// The particles and kernels when the frames run on the GPU ([`WeatherSimulation::use_gpu`]).
     #[cfg(feature = "gpu")]
     gpu: Option<gpu::ResidentGpu>,
@@ -282,6 +299,7 @@ impl WeatherSimulation {
             totals: SimulationTotals::default(),
             max_particles,
             limit,
+            in_flight: None,
             #[cfg(feature = "gpu")]
             gpu: None,
             #[cfg(feature = "gpu")]
@@ -367,66 +385,6 @@ impl WeatherSimulation {
         self.gpu.as_ref().map(|g| g.adapter())
     }
 
-    /// One frame on the GPU: the CPU plans the batch and the substeps, the kernels do the rest.
-    #[cfg(feature = "gpu")]
-    fn step_on_gpu(&mut self, f: u32, mut gpu: gpu::ResidentGpu) -> Result<FrameOutcome, SimulationError> {
-        let plan = self.emitter.plan_batch(f).filter(|p| p.count > 0);
-        let emitted = plan.as_ref().map_or(0, |p| p.count);
-        let emitted_speed = plan.as_ref().map_or(0.0, |p| self.emitted_signal_speed(p));
-        if let Some(plan) = &plan {
-            let holding = gpu.len() + emitted;
-            if holding > self.max_particles {
-                Self::plan_particles(self.preset.grid_resolution, holding, self.limit)?;
-            }
-            if !gpu.has_room_for(emitted) {
-                gpu.grow(&mut self.solver, 2 * holding)?;
-                self.gpu_look = None;
-            }
-            gpu.emit(plan)?;
-        }
-        let frame = gpu.step(f, self.preset.frame_dt, emitted_speed)?;
-        self.append_collided_on_gpu(&gpu, frame.landed)?;
-        let freezes: Vec<FreezeEvent> = frame
-            .freezes
-            .iter()
-            .map(|e| FreezeEvent { id: e.id, position: e.position, normal: e.normal, frame: f })
-            .collect();
-        let gpu::LiveParticles { x, v, ids } =
-            if self.reads_moving { gpu.live_particles()? } else { gpu::LiveParticles::default() };
-        self.gpu = Some(gpu);
-        // The wetness was deposited and dried by the frame's kernels (or, too large for the
-        // device, is deposited on the CPU from the events).
-        let wetness = self.end_wetness_frame_on_gpu(f, &freezes)?;
-        self.totals.emitted += emitted as u64;
-        self.totals.collided += frame.landed as u64;
-        self.totals.removed += frame.removed as u64;
-        self.totals.substeps += u64::from(frame.substeps);
-        self.totals.particle_substeps += frame.entering as u64 * u64::from(frame.substeps);
-        self.frame_index += 1;
-        let time = f64::from(self.frame_index) * f64::from(self.preset.frame_dt);
-        let record = FrameRecord {
-            frame: f,
-            time,
-            ids,
-            positions: x.iter().map(|&p| self.frame.to_scene(p)).collect(),
-            velocities: v.iter().map(|&u| self.frame.vector_to_scene(u)).collect(),
-            rotations: vec![Quat::IDENTITY; x.len()],
-            freezes,
-            wetness,
-        };
-        Ok(FrameOutcome { record, substeps: frame.substeps, dt: frame.dt, emitted, removed: frame.removed })
-    }
-
-    /// The largest signal speed max(c(h(Jp)), |v|) of `plan`'s particles as emitted (m/s):
-    /// the wave speed of the material at its initial plastic state, or the fastest initial
-    /// velocity (the twin of the GPU's reduction over them, `mpm_g2p.wgsl`'s `max_speed`).
-    #[cfg(feature = "gpu")]
-    fn emitted_signal_speed(&self, plan: &super::emitter::BatchPlan) -> f32 {
-        let Some(m) = self.solver.materials().get(self.material.index()) else { return f32::INFINITY };
-        let c = m.wave_speed(m.hardening_factor(m.initial_jp()));
-        (0..plan.count).map(|i| plan.particle(i).1.length()).fold(c, f32::max)
-    }
-
     /// The next frame's index.
     pub fn frame_index(&self) -> u32 {
         self.frame_index
@@ -442,11 +400,16 @@ impl WeatherSimulation {
         self.totals
     }
 
-    /// Particles currently moving.
+    /// Particles moving at the end of the last frame collected (a frame in flight's batch is
+    /// not counted until it is collected).
     pub fn live(&self) -> usize {
         #[cfg(feature = "gpu")]
         if let Some(gpu) = &self.gpu {
-            return gpu.len();
+            let emitted = match self.in_flight {
+                Some(InFlightStep::Gpu { emitted, .. }) => emitted,
+                _ => 0,
+            };
+            return gpu.len().saturating_sub(emitted);
         }
         self.solver.active_count()
     }
@@ -500,13 +463,62 @@ impl WeatherSimulation {
         &self.solver
     }
 
-    /// Simulates one frame.
+    /// Simulates one frame ([`submit_step`](Self::submit_step), then
+    /// [`collect_step`](Self::collect_step)).
     pub fn step(&mut self) -> Result<FrameOutcome, SimulationError> {
-        let f = self.frame_index;
-        #[cfg(feature = "gpu")]
-        if let Some(gpu) = self.gpu.take() {
-            return self.step_on_gpu(f, gpu);
+        self.submit_step()?;
+        self.collect_step()
+    }
+
+    /// Begins the next frame: on the GPU its kernels are submitted and left running (the
+    /// host is free until [`collect_step`](Self::collect_step); in between, calls that touch
+    /// the particles on the GPU fail with a `GpuError`); on the CPU it is simulated whole.
+    /// [`frame_index`](Self::frame_index) and [`totals`](Self::totals) count a GPU frame once
+    /// collected.
+    pub fn submit_step(&mut self) -> Result<(), SimulationError> {
+        if self.in_flight.is_some() {
+            return Err(SimulationError::Sequence("a frame is in flight: collect it first"));
         }
+        #[cfg(feature = "gpu")]
+        if self.gpu.is_some() {
+            let (f, emitted) = self.submit_on_gpu()?;
+            self.in_flight = Some(InFlightStep::Gpu { f, emitted });
+            return Ok(());
+        }
+        let outcome = self.step_on_cpu()?;
+        self.in_flight = Some(InFlightStep::Done(Box::new(outcome)));
+        Ok(())
+    }
+
+    /// Whether a frame begun by [`submit_step`](Self::submit_step) awaits collecting.
+    pub fn step_in_flight(&self) -> bool {
+        self.in_flight.is_some()
+    }
+
+    /// Whether [`collect_step`](Self::collect_step) would return without blocking on the
+    /// device (polls it once); `true` for a CPU frame or none in flight.
+    pub fn step_ready(&mut self) -> Result<bool, SimulationError> {
+        #[cfg(feature = "gpu")]
+        if let (Some(InFlightStep::Gpu { .. }), Some(gpu)) = (&self.in_flight, self.gpu.as_mut()) {
+            return Ok(gpu.is_done()?);
+        }
+        Ok(true)
+    }
+
+    /// The outcome of the frame begun by [`submit_step`](Self::submit_step) (blocking only
+    /// while the device is still at work on it).
+    pub fn collect_step(&mut self) -> Result<FrameOutcome, SimulationError> {
+        match self.in_flight.take() {
+            None => Err(SimulationError::Sequence("no frame in flight to collect")),
+            Some(InFlightStep::Done(outcome)) => Ok(*outcome),
+            #[cfg(feature = "gpu")]
+            Some(InFlightStep::Gpu { f, emitted }) => self.collect_on_gpu(f, emitted),
+        }
+    }
+
+    /// One frame on the CPU solver.
+    fn step_on_cpu(&mut self) -> Result<FrameOutcome, SimulationError> {
+        let f = self.frame_index;
         let emitted = self.emit(f)?;
         let entering = self.solver.active_count() as u64;
         let report = self.solver.step_frame(self.preset.frame_dt)?;

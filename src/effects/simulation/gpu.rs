@@ -14,8 +14,9 @@
 //! | the collided weather's Gaussians | `shaders/weather_collided.wgsl` (`super::gpu_collided`) | `FrameComposer::push` |
 //! | a baked recurrence's states (moved with the particles) | `dynamics::GpuRecurrence` | `BakedPlayback::advance` |
 //!
-//! What crosses the bus per frame: the batch plan (a 192-byte uniform) and one wait on the
-//! device, in one read after the frame's kernels: the status words, the events' counts and
+//! What crosses the bus per frame: the batch plan (a 192-byte uniform) and one read after the
+//! frame's kernels, started with them and collected apart (`frame`'s module notes: the host
+//! waits only when the device has not finished the frame by then): the status words, the events' counts and
 //! the freeze events (64 bytes per collided particle; the read takes twice as many as the
 //! last frame landed, at least [`MIN_EVENTS_READ`], and a frame with more reads the rest in a
 //! second wait) — or, for an app that needs no freeze event on the CPU
@@ -59,14 +60,16 @@ use crate::effects::preset::{EffectPreset, FreezeRule};
 use crate::effects::volume::WeatherVolume;
 use crate::mesh::{CollisionMesh, DistanceGrid};
 use crate::scene::frame::SimFrame;
-use crate::sim::gpu::compact::{GpuCompaction, STATUS_LIVE};
+use crate::sim::gpu::compact::GpuCompaction;
 use crate::sim::gpu::distance_grid::SAMPLE_SHADER;
 use crate::sim::gpu::pipeline::{ComputeKernel, Slot, storage_buffer};
-use crate::sim::gpu::{FLAG_ACTIVE, GpuContext, GpuDistanceGrid, GpuError, GpuSolver, MATERIAL_MASK, STATUS_MAX_SPEED};
+use crate::sim::gpu::{FLAG_ACTIVE, GpuContext, GpuDistanceGrid, GpuError, GpuSolver, MATERIAL_MASK};
 use crate::sim::{MaterialId, MpmSolver, SolverState};
 
+mod frame;
 mod refine;
 
+use frame::InFlight;
 pub use refine::{GpuParticles, MOTION_WORDS, REFINE_WORDS};
 use refine::{Refine, compaction};
 
@@ -162,21 +165,6 @@ pub(super) struct GpuFreeze {
     pub sim: Vec3,
 }
 
-/// What one GPU frame did.
-pub(super) struct GpuFrame {
-    pub substeps: u32,
-    pub dt: f32,
-    /// Particles moving when the substeps began.
-    pub entering: usize,
-    /// Collided particles, by id (none when the events are not read,
-    /// [`ResidentGpu::set_reads_events`]).
-    pub freezes: Vec<GpuFreeze>,
-    /// How many collided (as the events' header counts).
-    pub landed: usize,
-    /// Particles dropped (left the grid or the box, or fell past the scene).
-    pub removed: usize,
-}
-
 /// The moving particles, read back for a trajectory record (box units).
 #[derive(Debug, Default)]
 pub(super) struct LiveParticles {
@@ -255,6 +243,8 @@ pub(super) struct ResidentGpu {
     /// before its compaction, read with its status); `None` until a frame ran on these
     /// buffers.
     carried_speed: Option<f32>,
+    /// The frame submitted and not yet collected ([`ResidentGpu::submit`]).
+    in_flight: Option<InFlight>,
 }
 
 impl ResidentGpu {
@@ -386,10 +376,12 @@ impl ResidentGpu {
             next_id: cpu.next_id(),
             last_landed: 0,
             carried_speed: None,
+            in_flight: None,
         })
     }
 
-    /// Particles held (all moving: every frame ends with a compaction).
+    /// Particles held (all moving: every frame ends with a compaction); while a frame is in
+    /// flight, those it began with.
     pub fn len(&self) -> usize {
         self.count
     }
@@ -402,6 +394,7 @@ impl ResidentGpu {
     /// Rebuilds the buffers with room for `capacity` particles, keeping the state: read back
     /// into `cpu` (which must be the solver this was built from), then uploaded again.
     pub fn grow(&mut self, cpu: &mut MpmSolver, capacity: usize) -> Result<(), GpuError> {
+        self.settled()?;
         let prev = self.read_into(cpu)?;
         let ctx = self.solver.context().clone();
         let old = self.refine.take();
@@ -418,6 +411,7 @@ impl ResidentGpu {
 
     /// Emits `plan`'s particles after the held ones.
     pub fn emit(&mut self, plan: &BatchPlan) -> Result<(), GpuError> {
+        self.settled()?;
         if plan.count == 0 {
             return Ok(());
         }
@@ -445,84 +439,6 @@ impl ResidentGpu {
         self.solver.set_len(self.count)
     }
 
-    /// Simulates the frame's substeps, then freezes, snaps, accumulates and compacts.
-    /// `emitted_speed` is the largest signal speed of the particles emitted since the last
-    /// frame (m/s; [`super::WeatherSimulation`] computes it from the batch plan): with the
-    /// survivors' speed carried from the last frame it gives the substeps without a wait;
-    /// the first frame on new buffers reduces it on the GPU and waits.
-    pub fn step(&mut self, f: u32, frame_dt: f32, emitted_speed: f32) -> Result<GpuFrame, GpuError> {
-        let substeps = match self.carried_speed {
-            Some(carried) => self.solver.plan_frame_at(frame_dt, carried.max(emitted_speed))?,
-            None => self.solver.plan_frame(frame_dt)?,
-        };
-        let mut frame = self.end_frame(f, substeps)?;
-        frame.dt = frame_dt / substeps as f32;
-        Ok(frame)
-    }
-
-    /// Runs frame `f`'s `substeps` substeps of the length set last, then the freeze rule,
-    /// snapping, accumulation, the surface grids and compaction (0 substeps: the end of a
-    /// frame alone, for the tests).
-    pub fn end_frame(&mut self, f: u32, substeps: u32) -> Result<GpuFrame, GpuError> {
-        let entering = self.count;
-        let ctx = self.solver.context().clone();
-        self.kept.freeze_uniform.count = self.count as u32;
-        ctx.queue.write_buffer(&self.freeze_buffer, 0, bytemuck::bytes_of(&self.kept.freeze_uniform));
-        ctx.queue.write_buffer(&self.events, 0, &[0u8; EVENTS_HEADER as usize]);
-        let mut encoder = ctx.device.create_command_encoder(&Default::default());
-        self.solver.record_substeps(&mut encoder, substeps);
-        let groups = groups(self.count);
-        self.freeze.dispatch(&mut encoder, &self.freeze_group, groups);
-        if self.kept.accumulate {
-            self.record_deposit(&mut encoder, groups);
-        }
-        if let Some(surfaces) = &mut self.surfaces {
-            surfaces.record(&mut encoder, &self.events, self.count, self.solver.buffers().status, f);
-        }
-        // The survivors' signal speed (the freeze kernel has cleared the others' active
-        // flags), for the next frame's substeps.
-        self.solver.record_max_speed(&mut encoder);
-        self.compaction.record(&mut encoder, self.count)?;
-        // The survivors' positions are the next frame's previous positions.
-        encoder.copy_buffer_to_buffer(self.solver.buffers().state.x, 0, &self.prev, 0, self.count as u64 * 16);
-        ctx.queue.submit([encoder.finish()]);
-        // One wait for the status, the events' counts and as many events as the last frame
-        // had (twice, at least `MIN_EVENTS_READ`); a frame with more reads the rest after.
-        // Without the events, the counts alone.
-        let guess = if self.kept.reads_events {
-            (2 * self.last_landed).max(MIN_EVENTS_READ).min(self.solver.capacity())
-        } else {
-            0
-        };
-        let status_buffer = self.solver.buffers().status;
-        let parts =
-            ctx.read_ranges(&[(status_buffer, 0, 16), (&self.events, 0, EVENTS_HEADER + guess as u64 * EVENT_BYTES)])?;
-        let words = |bytes: &[u8]| bytemuck::pod_collect_to_vec::<u8, u32>(bytes);
-        let status = GpuSolver::check_status(&words(&parts[0]))?;
-        self.carried_speed = Some(f32::from_bits(status[STATUS_MAX_SPEED]));
-        let events = words(&parts[1]);
-        let (landed, removed) = (events[0] as usize, events[1] as usize);
-        let first = landed.min(guess);
-        let mut raw: Vec<[u32; 16]> = events[EVENTS_HEADER as usize / 4..]
-            .chunks_exact(16)
-            .take(first)
-            .map(|c| <[u32; 16]>::try_from(c).unwrap_or([0; 16]))
-            .collect();
-        if landed > first && self.kept.reads_events {
-            let offset = EVENTS_HEADER + first as u64 * EVENT_BYTES;
-            raw.extend(ctx.read_buffer_range::<[u32; 16]>(
-                &self.events,
-                offset,
-                (landed - first) as u64 * EVENT_BYTES,
-            )?);
-        }
-        self.last_landed = landed;
-        let freezes = parse_events(&raw);
-        self.count = status[STATUS_LIVE] as usize;
-        self.solver.set_len(self.count)?;
-        Ok(GpuFrame { substeps, dt: 0.0, entering, freezes, landed, removed })
-    }
-
     /// Takes the mass of earlier collided particles (box positions `at`) back out of the
     /// static field: the deposit kernel run with the negative mass, so each node loses what
     /// the same rounding added. Returns the mass removed, kg.
@@ -536,6 +452,7 @@ impl ResidentGpu {
     /// Adds `mass` (kg, negative to take it away) at each of the box positions `at` into the
     /// static field, by the deposit kernel; returns the total asked for.
     pub fn deposit_at(&mut self, at: &[Vec3], mass: f32) -> Result<f32, GpuError> {
+        self.settled()?;
         if at.is_empty() {
             return Ok(0.0);
         }
@@ -569,6 +486,7 @@ impl ResidentGpu {
     /// deposit kernel run with the negative mass, nothing read or uploaded but a uniform.
     /// Returns the mass removed, kg.
     pub fn release_points(&mut self, at: &wgpu::Buffer, n: usize) -> Result<f32, GpuError> {
+        self.settled()?;
         if !self.kept.accumulate || n == 0 {
             return Ok(0.0);
         }
@@ -607,6 +525,7 @@ impl ResidentGpu {
 
     /// The live particles' positions, velocities (box units) and ids, read back.
     pub fn live_particles(&self) -> Result<LiveParticles, GpuError> {
+        self.settled()?;
         if self.count == 0 {
             return Ok(LiveParticles::default());
         }
@@ -624,6 +543,7 @@ impl ResidentGpu {
     /// particles' previous positions. The GPU keeps no SVD warm start, so `cpu`'s is reset
     /// to the identity (a CPU solver continuing from it converges to the same SVD).
     pub fn read_into(&self, cpu: &mut MpmSolver) -> Result<Vec<Vec3>, GpuError> {
+        self.settled()?;
         let n = self.count;
         let ctx = self.solver.context();
         let p = self.solver.particles()?;
@@ -704,25 +624,6 @@ impl ResidentGpu {
     pub fn adapter(&self) -> &str {
         self.solver.adapter()
     }
-}
-
-/// Freeze events of `raw` (16 words each, the events buffer's order), sorted by id.
-fn parse_events(raw: &[[u32; 16]]) -> Vec<GpuFreeze> {
-    let v3 = |w: &[u32]| Vec3::new(f32::from_bits(w[0]), f32::from_bits(w[1]), f32::from_bits(w[2]));
-    let mut freezes: Vec<GpuFreeze> = raw
-        .iter()
-        .enumerate()
-        .map(|(slot, e)| GpuFreeze {
-            id: e[3],
-            slot: slot as u32,
-            position: v3(&e[0..3]),
-            sim: v3(&e[4..7]),
-            normal: v3(&e[8..11]),
-        })
-        .collect();
-    // Threads append in no fixed order; ids grow with the particle index (the CPU's order).
-    freezes.sort_unstable_by_key(|f| f.id);
-    freezes
 }
 
 /// Workgroups for `items` threads of the freeze and deposit kernels.

@@ -1,0 +1,91 @@
+//! A [`WeatherSimulation`] frame on the GPU, begun and finished apart
+//! ([`WeatherSimulation::submit_step`], [`WeatherSimulation::collect_step`]): the CPU plans the
+//! batch and the substeps and submits the kernels (`gpu`'s module notes); collecting takes
+//! the frame's status and counts, appends its collided look, reads what the record needs and
+//! adds the frame to the totals.
+
+use glam::Quat;
+
+use super::gpu::LiveParticles;
+use super::{FrameOutcome, SimulationError, WeatherSimulation};
+use crate::effects::emitter::BatchPlan;
+use crate::effects::trajectory::{FrameRecord, FreezeEvent};
+
+impl WeatherSimulation {
+    /// Plans the next frame's batch, emits it on the GPU and submits the frame's kernels;
+    /// returns the frame's index and how many particles it emitted.
+    pub(super) fn submit_on_gpu(&mut self) -> Result<(u32, usize), SimulationError> {
+        let f = self.frame_index;
+        let plan = self.emitter.plan_batch(f).filter(|p| p.count > 0);
+        let emitted = plan.as_ref().map_or(0, |p| p.count);
+        let emitted_speed = plan.as_ref().map_or(0.0, |p| self.emitted_signal_speed(p));
+        let Some(gpu) = self.gpu.as_mut() else {
+            return Err(SimulationError::Sequence("the frames are not on the GPU"));
+        };
+        if let Some(plan) = &plan {
+            let holding = gpu.len() + emitted;
+            if holding > self.max_particles {
+                Self::plan_particles(self.preset.grid_resolution, holding, self.limit)?;
+            }
+            if !gpu.has_room_for(emitted) {
+                gpu.grow(&mut self.solver, 2 * holding)?;
+                self.gpu_look = None;
+            }
+            gpu.emit(plan)?;
+        }
+        gpu.submit(f, self.preset.frame_dt, emitted_speed)?;
+        Ok((f, emitted))
+    }
+
+    /// Finishes GPU frame `f` (which emitted `emitted` particles) into its outcome.
+    pub(super) fn collect_on_gpu(&mut self, f: u32, emitted: usize) -> Result<FrameOutcome, SimulationError> {
+        let Some(gpu) = self.gpu.as_mut() else {
+            return Err(SimulationError::Sequence("the frames are not on the GPU"));
+        };
+        let frame = gpu.collect()?;
+        let Some(gpu) = self.gpu.take() else { return Err(SimulationError::Sequence("the frames are not on the GPU")) };
+        let appended = self.append_collided_on_gpu(&gpu, frame.landed);
+        let live = match (&appended, self.reads_moving) {
+            (Ok(()), true) => gpu.live_particles(),
+            _ => Ok(LiveParticles::default()),
+        };
+        self.gpu = Some(gpu);
+        appended?;
+        let LiveParticles { x, v, ids } = live?;
+        let freezes: Vec<FreezeEvent> = frame
+            .freezes
+            .iter()
+            .map(|e| FreezeEvent { id: e.id, position: e.position, normal: e.normal, frame: f })
+            .collect();
+        // The wetness was deposited and dried by the frame's kernels (or, too large for the
+        // device, is deposited on the CPU from the events).
+        let wetness = self.end_wetness_frame_on_gpu(f, &freezes)?;
+        self.totals.emitted += emitted as u64;
+        self.totals.collided += frame.landed as u64;
+        self.totals.removed += frame.removed as u64;
+        self.totals.substeps += u64::from(frame.substeps);
+        self.totals.particle_substeps += frame.entering as u64 * u64::from(frame.substeps);
+        self.frame_index += 1;
+        let time = f64::from(self.frame_index) * f64::from(self.preset.frame_dt);
+        let record = FrameRecord {
+            frame: f,
+            time,
+            ids,
+            positions: x.iter().map(|&p| self.frame.to_scene(p)).collect(),
+            velocities: v.iter().map(|&u| self.frame.vector_to_scene(u)).collect(),
+            rotations: vec![Quat::IDENTITY; x.len()],
+            freezes,
+            wetness,
+        };
+        Ok(FrameOutcome { record, substeps: frame.substeps, dt: frame.dt, emitted, removed: frame.removed })
+    }
+
+    /// The largest signal speed max(c(h(Jp)), |v|) of `plan`'s particles as emitted (m/s):
+    /// the wave speed of the material at its initial plastic state, or the fastest initial
+    /// velocity (the twin of the GPU's reduction over them, `mpm_g2p.wgsl`'s `max_speed`).
+    fn emitted_signal_speed(&self, plan: &BatchPlan) -> f32 {
+        let Some(m) = self.solver.materials().get(self.material.index()) else { return f32::INFINITY };
+        let c = m.wave_speed(m.hardening_factor(m.initial_jp()));
+        (0..plan.count).map(|i| plan.particle(i).1.length()).fold(c, f32::max)
+    }
+}
