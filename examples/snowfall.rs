@@ -84,8 +84,9 @@ fn main() -> anyhow::Result<()> {
         EguiPlugin::default(),
     ))
     // One simulated frame per rendered frame: the paper's 4 ms frames in slow motion, but
-    // a steady frame rate whatever the simulation costs.
-    .insert_resource(WeatherSettings { max_steps_per_update: 1, drive_fixed_timestep: true })
+    // a steady frame rate whatever the simulation costs (a GPU frame stays in flight while
+    // the app renders).
+    .insert_resource(WeatherSettings { max_steps_per_update: 1, drive_fixed_timestep: true, overlap_gpu_frames: true })
     .insert_resource(scene)
     .insert_resource(AutoScreenshot::from_env())
     .init_resource::<FrameTime>()
@@ -330,6 +331,9 @@ fn panel(
         ui.label(format!("recycled: {}   frame: {}", stats.recycled, stats.frame));
         ui.label(format!("sim: {:.1} ms/frame ({} substeps)", stats.sim_ms_mean, stats.substeps));
         ui.label(format!("MPM: {}", stats.backend));
+        if stats.busy_ticks > 0 {
+            ui.label(format!("ticks skipped, GPU busy: {}", stats.busy_ticks));
+        }
         ui.label(format!("render: {:.1} ms/frame ({:.1} fps)", frame.ms, 1e3 / frame.ms.max(1e-3)));
         if let Some(e) = &stats.last_error {
             ui.colored_label(egui::Color32::from_rgb(230, 80, 60), e);

@@ -818,3 +818,76 @@ fn rain_and_snow_on_the_gpu_weather_the_scene_from_the_grids_they_deposit_in_pla
         gpu.app.world_mut().entity_mut(e).despawn();
     }
 }
+
+/// With `overlap_gpu_frames` (the default) a GPU run keeps one frame in flight: each fixed
+/// tick collects the frame the last tick submitted, then submits the next, and a frame the
+/// device has not finished by the next update skips the tick instead of being waited for
+/// (the rule is unit-tested in `plugin::weather::systems`). At one tick per update the app
+/// then blocks on the device at most once, for the first frame's signal speed, and the
+/// frames are the same weather: every frame's emitted, collided and live counts and its
+/// drawn slots equal those of the run that waits for each frame. (Lavapipe runs a
+/// submission inside `queue.submit`, so the run that waits rarely finds the device busy
+/// either: the waits saved show on a real GPU only.)
+#[test]
+fn overlapped_gpu_frames_do_not_wait_on_the_device_and_simulate_the_same_weather() {
+    use bevy_splat_weather::plugin::{GpuResidentSplats, WeatherCollided, WeatherParticles, WeatherSettings};
+    use std::collections::BTreeMap;
+    const FRAMES: u32 = 40;
+    let mut runs = Vec::new();
+    for overlap in [true, false] {
+        let Some(mut gpu) = gpu(false) else { return };
+        gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(4)));
+        {
+            let mut settings = gpu.app.world_mut().resource_mut::<WeatherSettings>();
+            settings.max_steps_per_update = 1;
+            settings.overlap_gpu_frames = overlap;
+        }
+        let mut preset = bevy_splat_weather::effects::builtin_preset("snowfall").expect("snowfall");
+        preset.grid_resolution = 32;
+        // Few enough flakes that the buffers never grow (a growth reads the state back).
+        preset.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(60);
+        preset.emitter.region.min = Vec3::new(0.25, 0.12, 0.25);
+        preset.emitter.region.max = Vec3::new(0.75, 0.16, 0.75);
+        preset.appearance.active.warmup_frames = 0;
+        let handle = gpu.app.world_mut().resource_mut::<Assets<WeatherPreset>>().add(WeatherPreset(preset));
+        let effect = WeatherEffect { seed: 5, backend: WeatherBackend::Gpu, ..WeatherEffect::new(handle) };
+        let e = gpu.app.world_mut().spawn(effect).id();
+        let stats = |app: &App| app.world().get::<WeatherStats>(e).expect("stats").clone();
+        let resident = |app: &mut App, collided: bool| -> u32 {
+            let world = app.world_mut();
+            let mut q = world.query::<(&GpuResidentSplats, Has<WeatherCollided>, Has<WeatherParticles>)>();
+            q.iter(world).find(|(_, c, p)| *c == collided && *p != collided).map_or(0, |(r, ..)| r.count)
+        };
+        let mut frames = BTreeMap::new();
+        for _ in 0..2_000 {
+            gpu.app.update();
+            let s = stats(&gpu.app);
+            if !s.backend.starts_with("GPU") && s.running {
+                assert!(!common::in_ci(), "CI=true but the GPU backend fell back: {}", s.backend);
+                eprintln!("skipping: {}", s.backend);
+                return;
+            }
+            assert!(s.last_error.is_none(), "{s:?}");
+            if s.frame > 0 {
+                let drawn = (resident(&mut gpu.app, false), resident(&mut gpu.app, true));
+                frames.insert(s.frame, (s.emitted, s.collided_total, s.live, drawn));
+            }
+            if s.frame >= FRAMES {
+                break;
+            }
+        }
+        let s = stats(&gpu.app);
+        eprintln!(
+            "overlap {overlap}: {} frames, {} emitted, {} collided; {} device waits, {} busy ticks ({})",
+            s.frame, s.emitted, s.collided_total, s.device_waits, s.busy_ticks, s.backend
+        );
+        assert!(s.backend.ends_with("drawn in place"), "{}", s.backend);
+        assert!(s.collided_total > 0 && s.live > 0, "{s:?}");
+        assert_eq!(frames.len(), FRAMES as usize, "overlap {overlap}: every frame was seen once");
+        runs.push((frames, s.device_waits));
+    }
+    let [(overlapped, overlapped_waits), (waited, waits)] = &runs[..] else { panic!("two runs") };
+    assert!(overlapped == waited, "the overlapped frames differ from the waited ones");
+    assert!(*overlapped_waits <= 1, "{overlapped_waits} waits with one frame in flight");
+    eprintln!("device waits: {overlapped_waits} overlapped, {waits} waiting for each frame");
+}

@@ -441,15 +441,18 @@ fn a_baked_effect_plays_its_networks_after_every_step() {
 }
 
 /// `WeatherBackend::Gpu` runs the MPM on the GPU (lavapipe here) and follows the CPU effect
-/// with the same seed; `Auto` skips a software adapter and says why.
+/// with the same seed, tick for tick (GPU frames not overlapped: an overlapped run is one
+/// tick behind, `tests/gpu_render.rs` compares it frame by frame); `Auto` skips a software
+/// adapter and says why.
 #[test]
 fn the_gpu_backend_runs_the_effect_and_auto_skips_software_adapters() {
-    use bevy_splat_weather::plugin::WeatherBackend;
+    use bevy_splat_weather::plugin::{WeatherBackend, WeatherSettings};
     let dir = tempfile::tempdir().expect("tempdir");
     let mut preset = small_snow(30, 1_000);
     preset.appearance.active.warmup_frames = 0;
     std::fs::write(dir.path().join("snow.weather.ron"), preset.to_ron_string()).expect("write");
     let mut app = app(dir.path());
+    app.world_mut().resource_mut::<WeatherSettings>().overlap_gpu_frames = false;
     let handle: Handle<WeatherPreset> = app.world().resource::<AssetServer>().load("snow.weather.ron");
     let spawn = |app: &mut App, backend| {
         app.world_mut().spawn(WeatherEffect { seed: 7, backend, ..WeatherEffect::new(handle.clone()) }).id()

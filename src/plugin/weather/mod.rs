@@ -207,10 +207,21 @@ pub struct WeatherStats {
     pub substeps: u32,
     /// Where the MPM runs: `CPU`, or `GPU: <adapter>`, with the reason of an automatic choice.
     pub backend: String,
-    /// Wall-clock milliseconds of the last simulated frame.
+    /// Wall-clock milliseconds the app spent on the last simulated frame: the whole frame on
+    /// the CPU; for overlapped GPU frames ([`WeatherSettings::overlap_gpu_frames`]), the tick
+    /// that collected it and submitted the next (a wait included, if there was one).
     pub sim_ms: f32,
     /// Exponential moving average of `sim_ms` (weight [`SIM_MS_SMOOTHING`] on the newest).
     pub sim_ms_mean: f32,
+    /// Fixed ticks skipped because the frame in flight, submitted in an earlier app update,
+    /// was still on the device (overlapped GPU frames): the weather then runs slower than real
+    /// time instead of the app waiting on the device.
+    pub busy_ticks: u64,
+    /// Times the app blocked on the device in the weather's ticks: reads that found the
+    /// device still at work (the frame's status without overlapping; with it, only the first
+    /// frame's signal speed and the reads of a buffer growth). Another effect on the same
+    /// device in the same tick is not counted here.
+    pub device_waits: u64,
     /// The last error: a preset edit that failed to load (the effect keeps its last good
     /// preset), a scene that could not be prepared, a solver failure. Cleared by the next
     /// successful build.
@@ -268,11 +279,18 @@ pub struct WeatherPlugin {
     pub max_steps_per_update: u32,
     /// Set `Time<Fixed>`'s timestep to the preset's `frame_dt` when an effect is built.
     pub drive_fixed_timestep: bool,
+    /// Keep one GPU frame in flight: a fixed tick collects the frame the last tick submitted
+    /// and submits the next, so the device simulates while the app goes on, and a frame the
+    /// device has not finished by the next update skips the tick instead of stalling the app
+    /// ([`WeatherStats::busy_ticks`]). What is drawn is the last frame collected, one
+    /// simulated frame behind the one in flight. Off: every tick submits its frame and waits
+    /// for it. CPU runs are never overlapped.
+    pub overlap_gpu_frames: bool,
 }
 
 impl Default for WeatherPlugin {
     fn default() -> Self {
-        Self { max_steps_per_update: 4, drive_fixed_timestep: true }
+        Self { max_steps_per_update: 4, drive_fixed_timestep: true, overlap_gpu_frames: true }
     }
 }
 
@@ -283,6 +301,8 @@ pub struct WeatherSettings {
     pub max_steps_per_update: u32,
     /// See [`WeatherPlugin::drive_fixed_timestep`].
     pub drive_fixed_timestep: bool,
+    /// See [`WeatherPlugin::overlap_gpu_frames`].
+    pub overlap_gpu_frames: bool,
 }
 
 impl Plugin for WeatherPlugin {
@@ -292,6 +312,7 @@ impl Plugin for WeatherPlugin {
             .insert_resource(WeatherSettings {
                 max_steps_per_update: self.max_steps_per_update,
                 drive_fixed_timestep: self.drive_fixed_timestep,
+                overlap_gpu_frames: self.overlap_gpu_frames,
             })
             .init_resource::<systems::StepsThisUpdate>()
             .configure_sets(Update, WeatherSystems::Publish.after(WeatherSystems::Build))

@@ -76,6 +76,18 @@ pub(super) struct WeatherRun {
     /// The device a baked effect's inference moves to at the next step (`use_gpu`).
     #[cfg(feature = "gpu")]
     playback_gpu: Option<std::sync::Arc<crate::sim::gpu::GpuContext>>,
+    /// The moving weather's Gaussians written for the last frame collected (drawn on the GPU).
+    #[cfg(feature = "gpu")]
+    drawn: Option<DrawnSplats>,
+}
+
+/// The buffers the GPU look kernel wrote a frame's Gaussians into (handles: the kernel's
+/// own buffers, kept so the frame stays drawn while the next one is in flight).
+#[cfg(feature = "gpu")]
+struct DrawnSplats {
+    gaussians: wgpu::Buffer,
+    sh: wgpu::Buffer,
+    len: usize,
 }
 
 impl WeatherRun {
@@ -112,6 +124,8 @@ impl WeatherRun {
             events_on_gpu: false,
             #[cfg(feature = "gpu")]
             playback_gpu: None,
+            #[cfg(feature = "gpu")]
+            drawn: None,
         })
     }
 
@@ -208,15 +222,12 @@ impl WeatherRun {
         self.gpu_draw
     }
 
-    /// The moving weather's Gaussians of the last frame, written on the GPU (after
-    /// [`Self::draw_on_gpu`]); `None` otherwise.
+    /// The moving weather's Gaussians of the last frame collected, written on the GPU then
+    /// (after [`Self::draw_on_gpu`]); `None` otherwise or before the first frame.
     #[cfg(feature = "gpu")]
-    pub fn gpu_splats(&mut self) -> Result<Option<crate::effects::simulation::GpuWeatherSplats<'_>>, SimulationError> {
-        if !self.gpu_draw {
-            return Ok(None);
-        }
-        let t = self.sim.frame_index().saturating_sub(1);
-        self.sim.draw_on_gpu(self.composer.look(), t)
+    pub fn gpu_splats(&self) -> Option<crate::effects::simulation::GpuWeatherSplats<'_>> {
+        let d = self.drawn.as_ref().filter(|_| self.gpu_draw)?;
+        Some(crate::effects::simulation::GpuWeatherSplats { gaussians: &d.gaussians, sh: &d.sh, len: d.len })
     }
 
     /// Every collided Gaussian drawn now, on the GPU (after [`Self::draw_on_gpu`], for effects
@@ -309,12 +320,62 @@ impl WeatherRun {
         shading
     }
 
-    /// Simulates one frame (endless mode: within the budget, see the module notes).
+    /// Simulates one frame ([`Self::submit`], then [`Self::collect`]).
     pub fn step(&mut self) -> Result<FrameOutcome, SimulationError> {
+        self.submit()?;
+        self.collect()
+    }
+
+    /// Begins the next frame (endless mode: within the budget, see the module notes): on the
+    /// GPU its kernels are submitted and left running until [`Self::collect`]; on the CPU it
+    /// is simulated whole.
+    pub fn submit(&mut self) -> Result<(), SimulationError> {
         if let Some(budget) = self.budget {
             self.make_room(budget)?;
         }
-        let outcome = self.sim.step()?;
+        self.sim.submit_step()
+    }
+
+    /// Whether a frame begun by [`Self::submit`] awaits [`Self::collect`].
+    pub fn in_flight(&self) -> bool {
+        self.sim.step_in_flight()
+    }
+
+    /// Whether [`Self::collect`] would not block on the device (polled once).
+    pub fn ready(&mut self) -> Result<bool, SimulationError> {
+        self.sim.step_ready()
+    }
+
+    /// Whether another frame is to be submitted: always in endless mode, else until the
+    /// preset's `frames` are simulated or in flight.
+    pub fn submits_more(&self) -> bool {
+        self.budget.is_some() || self.sim.frame_index() + u32::from(self.in_flight()) < self.preset.frames
+    }
+
+    /// Whether the frames run on the GPU.
+    pub fn on_gpu(&self) -> bool {
+        #[cfg(feature = "gpu")]
+        if self.sim.gpu_context().is_some() {
+            return true;
+        }
+        false
+    }
+
+    /// Reads that blocked the host on the run's device so far (`GpuContext::blocked`; 0 on
+    /// the CPU): its change over a tick is what the tick waited on the device.
+    pub fn device_waits(&self) -> u64 {
+        #[cfg(feature = "gpu")]
+        if let Some(ctx) = self.sim.gpu_context() {
+            return ctx.blocked();
+        }
+        0
+    }
+
+    /// Finishes the frame begun by [`Self::submit`]: the composer takes its record, a baked
+    /// effect's networks refine it, and — drawn on the GPU — its Gaussians are written
+    /// ([`Self::gpu_splats`]), all before the next frame is submitted.
+    pub fn collect(&mut self) -> Result<FrameOutcome, SimulationError> {
+        let outcome = self.sim.collect_step()?;
         if self.budget.is_some() && self.sim.accumulates_mass() && !self.collided_on_gpu() {
             // The composer draws exactly the finite events of an accumulating, visible effect.
             let drawn = outcome.record.freezes.iter().filter(|e| e.position.is_finite() && e.normal.is_finite());
@@ -331,6 +392,15 @@ impl WeatherRun {
                 r.step_collided(&slots, t)?;
             }
             self.sim.redraw_collided_on_gpu();
+        }
+        #[cfg(feature = "gpu")]
+        if self.gpu_draw {
+            let t = outcome.record.frame;
+            self.drawn = self.sim.draw_on_gpu(self.composer.look(), t)?.map(|s| DrawnSplats {
+                gaussians: s.gaussians.clone(),
+                sh: s.sh.clone(),
+                len: s.len,
+            });
             return Ok(outcome);
         }
         if let Some(p) = self.playback.as_mut() {

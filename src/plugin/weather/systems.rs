@@ -28,9 +28,12 @@ use crate::splat::GaussianCloud;
 /// interval). The scene itself is never re-uploaded: the projection shades it as it draws.
 pub const SCENE_REFRESH_FRAMES: u32 = WETNESS_SNAPSHOT_INTERVAL;
 
-/// Fixed ticks that have simulated this app update.
+/// Fixed ticks that have simulated this app update, and the updates so far.
 #[derive(Resource, Debug, Default)]
-pub(super) struct StepsThisUpdate(u32);
+pub(super) struct StepsThisUpdate {
+    steps: u32,
+    update: u64,
+}
 
 /// What a run was built from; a change of any of it rebuilds.
 #[derive(Debug, Clone, PartialEq)]
@@ -108,6 +111,8 @@ pub(super) struct EffectState {
     /// Whether the scene child is shaded from the GPU frames' own grids
     /// ([`GpuResidentShading`], given once per run).
     scene_on_gpu: bool,
+    /// The app update in which the run's frame in flight was submitted (overlapped GPU frames).
+    submitted_in: Option<u64>,
 }
 
 impl EffectState {
@@ -118,7 +123,8 @@ impl EffectState {
 }
 
 pub(super) fn reset_step_count(mut steps: ResMut<StepsThisUpdate>) {
-    steps.0 = 0;
+    steps.steps = 0;
+    steps.update += 1;
 }
 
 /// The asset messages [`track_changes`] reacts to.
@@ -372,6 +378,7 @@ pub(super) fn build_effects(
                     ..WeatherStats::default()
                 };
                 state.run = Some(run);
+                state.submitted_in = None;
                 state.built = Some(key);
                 state.fresh = true;
                 state.scene_frame = None;
@@ -498,6 +505,7 @@ fn choose_backend(
 fn fail(entity: Entity, state: &mut EffectState, stats: &mut WeatherStats, key: BuildKey, message: String) {
     error!("weather effect {entity}: {message}");
     state.run = None;
+    state.submitted_in = None;
     state.built = Some(key);
     stats.running = false;
     stats.last_error = Some(message);
@@ -530,16 +538,18 @@ fn particles_child(parent: Entity, cloud: GaussianCloud) -> impl Bundle {
     (Name::new("weather particles"), WeatherParticles, DynamicSplats { cloud }, ChildOf(parent))
 }
 
-/// Simulates one frame of every running effect (at most `max_steps_per_update` per update).
+/// Simulates one frame of every running effect (at most `max_steps_per_update` per update);
+/// a GPU run with [`WeatherSettings::overlap_gpu_frames`] keeps one frame in flight
+/// ([`tick`]).
 pub(super) fn step_effects(
     settings: Res<WeatherSettings>,
     mut steps: ResMut<StepsThisUpdate>,
     mut effects: Query<(Entity, &WeatherEffect, &mut WeatherEffectState, &mut WeatherStats)>,
 ) {
-    if steps.0 >= settings.max_steps_per_update {
+    if steps.steps >= settings.max_steps_per_update {
         return;
     }
-    steps.0 += 1;
+    steps.steps += 1;
     for (entity, effect, mut state, mut stats) in &mut effects {
         let state = &mut state.0;
         let Some(run) = state.run.as_mut() else { continue };
@@ -549,8 +559,12 @@ pub(super) fn step_effects(
         }
         run.set_controls(effect.intensity, effect.wind);
         let started = Instant::now();
-        match run.step() {
-            Ok(step) => {
+        let overlap = settings.overlap_gpu_frames && run.on_gpu();
+        let waits = run.device_waits();
+        let ticked = tick(run, overlap, &mut state.submitted_in, steps.update);
+        stats.device_waits += run.device_waits().saturating_sub(waits);
+        match ticked {
+            Ok(Tick::Collected(step)) => {
                 let ms = started.elapsed().as_secs_f32() * 1e3;
                 let totals = run.totals();
                 stats.sim_ms_mean =
@@ -566,14 +580,89 @@ pub(super) fn step_effects(
                 stats.finished = run.finished();
                 state.fresh = true;
             }
+            Ok(Tick::Submitted) => {}
+            Ok(Tick::DeviceBusy) => stats.busy_ticks += 1,
             Err(e) => {
                 error!("weather effect {entity}: simulation failed: {e}");
                 state.run = None;
+                state.submitted_in = None;
                 stats.running = false;
                 stats.last_error = Some(format!("simulation failed: {e}"));
             }
         }
     }
+}
+
+/// What one fixed tick did to a run.
+#[derive(Debug)]
+enum Tick {
+    /// A frame's outcome arrived.
+    Collected(crate::effects::simulation::FrameOutcome),
+    /// The first frame of an overlapped run was submitted; nothing to collect yet.
+    Submitted,
+    /// The frame in flight, submitted in an earlier app update, was still on the device: the
+    /// tick was skipped instead of waited for.
+    DeviceBusy,
+}
+
+/// One fixed tick of `run`. Without `overlap`, a whole frame. With it, one frame stays in
+/// flight: the tick collects the frame the last tick submitted, then submits the next, so
+/// the device works on it while the app goes on. A frame submitted in an earlier update
+/// (`submitted_in`, against this `update`) that the device has not finished is not waited
+/// for — the tick is skipped and the weather runs slower than real time instead of the app
+/// stalling; one submitted by an earlier tick of this update is waited for (the app asked
+/// for several frames in one update).
+fn tick(run: &mut WeatherRun, overlap: bool, submitted_in: &mut Option<u64>, update: u64) -> Result<Tick, String> {
+    let err = |e: crate::effects::simulation::SimulationError| e.to_string();
+    if !overlap {
+        return run.step().map(Tick::Collected).map_err(err);
+    }
+    let mut outcome = Tick::Submitted;
+    let in_flight = run.in_flight();
+    match pace(in_flight, *submitted_in, update, || run.ready().map_err(err))? {
+        Pace::Skip => return Ok(Tick::DeviceBusy),
+        Pace::Collect => {
+            outcome = Tick::Collected(run.collect().map_err(err)?);
+            *submitted_in = None;
+        }
+        Pace::Submit => {}
+    }
+    if run.submits_more() {
+        run.submit().map_err(err)?;
+        *submitted_in = Some(update);
+    }
+    Ok(outcome)
+}
+
+/// What an overlapped tick does before submitting ([`pace`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Pace {
+    /// Nothing in flight: submit.
+    Submit,
+    /// Collect the frame in flight (waiting if the device is still on it), then submit.
+    Collect,
+    /// Leave the frame in flight and skip the tick.
+    Skip,
+}
+
+/// The pacing rule of [`tick`]: a frame in flight submitted in an earlier update
+/// (`submitted_in` < `update`) is collected only when `ready` (polled once) says the device
+/// has finished it, else the tick is skipped; one submitted in this update is collected,
+/// waited for if need be, without polling.
+fn pace(
+    in_flight: bool,
+    submitted_in: Option<u64>,
+    update: u64,
+    ready: impl FnOnce() -> Result<bool, String>,
+) -> Result<Pace, String> {
+    if !in_flight {
+        return Ok(Pace::Submit);
+    }
+    let earlier = submitted_in.is_none_or(|u| u < update);
+    if earlier && !ready()? {
+        return Ok(Pace::Skip);
+    }
+    Ok(Pace::Collect)
 }
 
 /// Which of a GPU-drawn run's resident clouds.
@@ -589,7 +678,7 @@ enum Resident {
 #[cfg(feature = "gpu")]
 fn resident_splats(run: &mut WeatherRun, which: Resident) -> Result<Option<GpuResidentSplats>, String> {
     let splats = match which {
-        Resident::Moving => run.gpu_splats().map_err(|e| e.to_string())?,
+        Resident::Moving => run.gpu_splats(),
         Resident::Collided => run.gpu_collided_splats(),
     };
     Ok(splats.map(|s| GpuResidentSplats {
@@ -753,5 +842,25 @@ pub(super) fn publish(
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Pace, pace};
+
+    /// The pacing rule, case by case: nothing in flight submits without polling; a frame from
+    /// an earlier update is collected when the poll says it is done and skipped otherwise (a
+    /// poll error is passed on); one from this update is collected without a poll.
+    #[test]
+    fn an_overlapped_tick_skips_only_a_busy_frame_from_an_earlier_update() {
+        let never = || -> Result<bool, String> { panic!("polled") };
+        assert_eq!(pace(false, None, 7, never), Ok(Pace::Submit));
+        assert_eq!(pace(false, Some(7), 7, never), Ok(Pace::Submit));
+        assert_eq!(pace(true, Some(6), 7, || Ok(false)), Ok(Pace::Skip));
+        assert_eq!(pace(true, Some(6), 7, || Ok(true)), Ok(Pace::Collect));
+        assert_eq!(pace(true, None, 7, || Ok(false)), Ok(Pace::Skip), "unknown: treated as earlier");
+        assert_eq!(pace(true, Some(7), 7, never), Ok(Pace::Collect));
+        assert_eq!(pace(true, Some(6), 7, || Err("lost".into())), Err("lost".to_string()));
     }
 }
