@@ -247,6 +247,42 @@ fn a_valid_preset_edit_rebuilds_the_effect_with_the_new_parameters() {
     assert!(all_coloured(&drawn(&mut app, effect), red), "drawn in the edited colour");
 }
 
+/// Hot reload on the GPU backend, whose frames overlap the app (one always in flight between
+/// ticks): the edit lands while a frame is on the device, the run is rebuilt (the frame in
+/// flight dropped with the old one), the new run steps on the GPU from frame 0 and draws the
+/// edited colour.
+#[test]
+fn a_preset_edit_rebuilds_a_gpu_effect_while_a_frame_is_in_flight() {
+    use bevy_splat_weather::plugin::{WeatherBackend, WeatherSettings};
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("snow.weather.ron");
+    let mut preset = small_snow(30, 1_000);
+    std::fs::write(&path, preset.to_ron_string()).expect("write");
+    let mut app = app(dir.path());
+    assert!(app.world().resource::<WeatherSettings>().overlap_gpu_frames, "overlapped by default");
+    let handle: Handle<WeatherPreset> = app.world().resource::<AssetServer>().load("snow.weather.ron");
+    let effect = WeatherEffect { seed: 5, backend: WeatherBackend::Gpu, ..WeatherEffect::new(handle) };
+    let effect = app.world_mut().spawn(effect).id();
+    run_until(&mut app, "the first frames", |app| stats(app, effect).frame >= 10);
+    let s = stats(&app, effect);
+    if !s.backend.starts_with("GPU: ") {
+        assert!(!common::in_ci(), "CI=true but the GPU backend fell back: {}", s.backend);
+        eprintln!("skipping: {}", s.backend);
+        return;
+    }
+    let red = Vec3::new(0.9, 0.2, 0.1);
+    preset.appearance.active.color = red;
+    preset.appearance.collided.color = red;
+    std::fs::write(&path, preset.to_ron_string()).expect("write");
+    app.world().resource::<AssetServer>().reload("snow.weather.ron");
+    run_until(&mut app, "the rebuild", |app| stats(app, effect).builds == 2);
+    run_until(&mut app, "frames of the new preset", |app| stats(app, effect).frame >= 5);
+    let s = stats(&app, effect);
+    assert!(s.running && s.last_error.is_none() && s.frame < 30, "restarted: {s:?}");
+    assert!(s.backend.starts_with("GPU: "), "still on the GPU: {}", s.backend);
+    assert!(all_coloured(&drawn(&mut app, effect), red), "drawn in the edited colour");
+}
+
 #[test]
 fn intensity_scales_the_batches_and_wind_carries_new_flakes_ballistically() {
     let dir = tempfile::tempdir().expect("tempdir");
