@@ -473,7 +473,7 @@ fn the_gpu_weather_backend_runs_on_bevys_render_device_and_draws_in_place() {
         return;
     };
     let stats = |app: &App| app.world().get::<WeatherStats>(effect).expect("stats").clone();
-    assert!(s.backend.ends_with("Bevy's render device, drawn in place"), "{}", s.backend);
+    assert!(s.backend.ends_with("Bevy's render device, drawn in place, stepped in the render world"), "{}", s.backend);
     assert!(s.frame >= 6 && s.emitted > 0 && s.live > 0 && s.last_error.is_none(), "{s:?}");
     // Stop the clock so the image settles, then look at the box from the front.
     step(&mut gpu.app, 0);
@@ -577,7 +577,7 @@ fn the_gpu_weather_draws_the_collided_snow_in_place_within_the_endless_budget() 
         "{}: {} frames, {} emitted, {} collided, {} recycled, at most {max_drawn} drawn",
         s.backend, s.frame, s.emitted, s.collided_total, s.recycled
     );
-    assert!(s.backend.ends_with("drawn in place"), "{}", s.backend);
+    assert!(s.backend.contains("drawn in place"), "{}", s.backend);
     assert!(s.frame >= 2_000, "{s:?}");
     assert!(s.recycled > 0 && s.collided > 0, "the oldest collided snow was recycled, the rest stays: {s:?}");
     assert!(max_drawn > budget * 3 / 4, "the budget is used: at most {max_drawn}");
@@ -660,7 +660,7 @@ fn a_baked_effect_runs_its_networks_on_the_gpu_and_draws_in_place() {
         gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(4)));
         let (e, s) = spawn_on_gpu(gpu, WeatherEffect { seed: 5, ..effect }, frames)?;
         let stats = |app: &App| app.world().get::<WeatherStats>(e).expect("stats").clone();
-        assert!(s.backend.ends_with("drawn in place"), "{}", s.backend);
+        assert!(s.backend.contains("drawn in place"), "{}", s.backend);
         assert!(s.last_error.is_none() && s.collided > 0 && s.live > 0, "{s:?}");
         gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::ZERO));
         gpu.app.update();
@@ -772,7 +772,7 @@ fn rain_and_snow_on_the_gpu_weather_the_scene_from_the_grids_they_deposit_in_pla
             ..WeatherEffect::new(handle)
         };
         let Some((e, s)) = spawn_on_gpu(&mut gpu, effect, 40) else { return };
-        assert!(s.backend.ends_with("drawn in place"), "{name}: {}", s.backend);
+        assert!(s.backend.contains("drawn in place"), "{name}: {}", s.backend);
         assert!(s.collided_total > 1_000 && s.last_error.is_none(), "{name}: {s:?}");
         // Stop the clock, hide the weather itself and look down at the block.
         gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::ZERO));
@@ -881,7 +881,7 @@ fn overlapped_gpu_frames_do_not_wait_on_the_device_and_simulate_the_same_weather
             "overlap {overlap}: {} frames, {} emitted, {} collided; {} device waits, {} busy ticks ({})",
             s.frame, s.emitted, s.collided_total, s.device_waits, s.busy_ticks, s.backend
         );
-        assert!(s.backend.ends_with("drawn in place"), "{}", s.backend);
+        assert!(s.backend.contains("drawn in place"), "{}", s.backend);
         assert!(s.collided_total > 0 && s.live > 0, "{s:?}");
         assert_eq!(frames.len(), FRAMES as usize, "overlap {overlap}: every frame was seen once");
         runs.push((frames, s.device_waits));
@@ -890,4 +890,43 @@ fn overlapped_gpu_frames_do_not_wait_on_the_device_and_simulate_the_same_weather
     assert!(overlapped == waited, "the overlapped frames differ from the waited ones");
     assert!(*overlapped_waits <= 1, "{overlapped_waits} waits with one frame in flight");
     eprintln!("device waits: {overlapped_waits} overlapped, {waits} waiting for each frame");
+}
+
+/// A run drawn in place on Bevy's device is stepped in the render world: the main world's
+/// fixed ticks only count — run on their own, without the render world, ten of them simulate
+/// nothing — and the next render frame simulates the ticks owed, at most
+/// `max_steps_per_update` however many were counted, its frames reaching the main world's
+/// stats with the next publish (every tick collected a frame or was skipped as busy).
+#[test]
+fn a_run_drawn_in_place_is_stepped_in_the_render_world() {
+    use bevy_splat_weather::plugin::{STEPPED_IN_RENDER_WORLD, WeatherSettings};
+    let Some(mut gpu) = gpu(false) else { return };
+    gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(4)));
+    let max_steps = gpu.app.world().resource::<WeatherSettings>().max_steps_per_update;
+    let mut preset = bevy_splat_weather::effects::builtin_preset("snowfall").expect("snowfall");
+    preset.grid_resolution = 32;
+    preset.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(100);
+    let handle = gpu.app.world_mut().resource_mut::<Assets<WeatherPreset>>().add(WeatherPreset(preset));
+    let Some((e, s)) = spawn_on_gpu(&mut gpu, WeatherEffect { seed: 2, ..WeatherEffect::new(handle) }, 3) else {
+        return;
+    };
+    assert!(s.backend.ends_with(STEPPED_IN_RENDER_WORLD), "{}", s.backend);
+    let stats = |app: &App| app.world().get::<WeatherStats>(e).expect("stats").clone();
+    // Take any report the last render frame left, then tick the main world alone.
+    gpu.app.world_mut().run_schedule(Update);
+    let before = stats(&gpu.app);
+    for _ in 0..10 {
+        gpu.app.world_mut().run_schedule(FixedUpdate);
+        gpu.app.world_mut().run_schedule(Update);
+    }
+    assert_eq!(stats(&gpu.app).frame, before.frame, "the main world's ticks simulate nothing");
+    // The render frame of this update simulates what is owed; the next update publishes it.
+    gpu.app.update();
+    gpu.app.world_mut().run_schedule(Update);
+    let after = stats(&gpu.app);
+    let collected = after.frame - before.frame;
+    let busy = after.busy_ticks - before.busy_ticks;
+    eprintln!("{collected} frames collected and {busy} ticks busy of {max_steps} owed ({})", after.backend);
+    assert_eq!(u64::from(collected) + busy, u64::from(max_steps), "{before:?} → {after:?}");
+    assert!(collected > 0 && after.last_error.is_none(), "{after:?}");
 }

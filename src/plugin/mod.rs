@@ -24,8 +24,8 @@ pub use splats::{DynamicSplats, GpuResidentShading, GpuResidentSplats, SplatClou
 pub use weather::{
     CollisionMeshAsset, CollisionMeshLoader, CollisionMeshLoaderError, DEFAULT_BOX_FRAME, DEFAULT_PARTICLE_BUDGET,
     EndlessSettings, MOVING_SHARE_WHEN_ACCUMULATING, RECYCLE_SLACK_DIVISOR, SCENE_REFRESH_FRAMES, SIM_MS_SMOOTHING,
-    WeatherBackend, WeatherCollided, WeatherEffect, WeatherEffectState, WeatherParticles, WeatherPlugin, WeatherScene,
-    WeatherSettings, WeatherStats, WeatherSystems,
+    STEPPED_IN_RENDER_WORLD, WeatherBackend, WeatherCollided, WeatherEffect, WeatherEffectState, WeatherParticles,
+    WeatherPlugin, WeatherScene, WeatherSettings, WeatherStats, WeatherSystems,
 };
 
 pub use assets::{

@@ -71,6 +71,31 @@ pub struct ExtractedSplats {
     pub camera_far: HashMap<Entity, f32>,
 }
 
+impl ExtractedSplats {
+    /// Points the resident cloud of main-world `entity`, when it is drawn this frame, at
+    /// `gaussians` and `sh` with `count` Gaussians: for a cloud written in the render world
+    /// after the extraction (the weather stepped there). A count of 0 takes it out of the frame.
+    pub(crate) fn update_resident(
+        &mut self,
+        entity: Entity,
+        gaussians: &bevy::render::render_resource::Buffer,
+        sh: &bevy::render::render_resource::Buffer,
+        count: u32,
+    ) {
+        if count == 0 {
+            if self.resident.remove(&entity).is_some() {
+                self.instances.retain(|i| i.source != CloudSource::Resident(entity));
+            }
+            return;
+        }
+        if let Some(cloud) = self.resident.get_mut(&entity) {
+            cloud.gaussians = gaussians.clone();
+            cloud.sh = sh.clone();
+            cloud.count = count;
+        }
+    }
+}
+
 /// Copies this frame's splat state into the render world.
 #[expect(clippy::type_complexity, clippy::too_many_arguments, reason = "a Bevy system's queries")]
 pub fn extract_splats(

@@ -56,6 +56,7 @@ use bevy::render::render_asset::RenderAssetPlugin;
 use bevy::render::{ExtractSchedule, GpuResourceAppExt, Render, RenderApp, RenderSystems};
 
 pub use camera::{bevy_camera_for, camera_from_bevy, camera_from_view_matrices};
+pub(crate) use extract::ExtractedSplats;
 pub use pass::{DRAW_SPAN, PROJECT_SORT_SPAN};
 pub use radix::{GpuRadixSort, RadixSortBuffers};
 

@@ -29,7 +29,13 @@
 //! append each frame's collided Gaussians to those of a [`WeatherCollided`] child, which keep
 //! the whole settled cover; the children's `DynamicSplats` stay empty, so no Gaussian is
 //! uploaded or read back per frame (the stats end in "drawn in place"). Endless mode then
-//! recycles the oldest collided Gaussians on the GPU, with their static mass.
+//! recycles the oldest collided Gaussians on the GPU, with their static mass. Such a run is
+//! **stepped in the render world** (`render_step`; the stats end in
+//! [`STEPPED_IN_RENDER_WORLD`]): the main world's fixed ticks only count, the render world
+//! simulates the ticks owed in `Render` before the splats are laid out and draws exactly the
+//! frame it collected last; with pipelined rendering the simulation's host work leaves the
+//! main thread. Every GPU run keeps one frame in flight
+//! ([`WeatherPlugin::overlap_gpu_frames`]).
 //!
 //! **Coordinates**: the scene's Gaussians, the mesh and the weather are in the effect
 //! entity's local space (the scene's own coordinates); children inherit its `Transform`.
@@ -54,14 +60,17 @@
 //! effect stops after the preset's `frames` and its last frame stays drawn.
 
 mod mesh_asset;
+mod publish;
+mod render_step;
 mod run;
+mod step;
 mod systems;
 
 use bevy::prelude::*;
 
 pub use mesh_asset::{CollisionMeshAsset, CollisionMeshLoader, CollisionMeshLoaderError};
 pub use run::{MOVING_SHARE_WHEN_ACCUMULATING, RECYCLE_SLACK_DIVISOR};
-pub use systems::SCENE_REFRESH_FRAMES;
+pub use systems::{SCENE_REFRESH_FRAMES, STEPPED_IN_RENDER_WORLD};
 
 use super::assets::{BakedWeather, SplatCloud, WeatherPreset};
 use crate::scene::ground::UpAxis;
@@ -314,11 +323,23 @@ impl Plugin for WeatherPlugin {
                 drive_fixed_timestep: self.drive_fixed_timestep,
                 overlap_gpu_frames: self.overlap_gpu_frames,
             })
-            .init_resource::<systems::StepsThisUpdate>()
+            .init_resource::<step::StepsThisUpdate>()
             .configure_sets(Update, WeatherSystems::Publish.after(WeatherSystems::Build))
-            .add_systems(First, systems::reset_step_count)
+            .add_systems(First, step::reset_step_count)
             .add_systems(Update, (systems::track_changes, systems::build_effects).chain().in_set(WeatherSystems::Build))
-            .add_systems(FixedUpdate, systems::step_effects.in_set(WeatherSystems::Step))
-            .add_systems(Update, systems::publish.in_set(WeatherSystems::Publish));
+            .add_systems(FixedUpdate, step::step_effects.in_set(WeatherSystems::Step))
+            .add_systems(Update, publish::publish.in_set(WeatherSystems::Publish));
+    }
+
+    /// With a renderer, the runs drawn in place on its device are stepped in the render world
+    /// (`render_step`).
+    fn finish(&self, app: &mut App) {
+        use bevy::render::{ExtractSchedule, Render, RenderApp, RenderSystems};
+        let Some(render_app) = app.get_sub_app_mut(RenderApp) else { return };
+        render_app
+            .init_resource::<render_step::RenderRuns>()
+            .add_systems(ExtractSchedule, render_step::extract_render_runs)
+            .add_systems(Render, render_step::step_render_runs.in_set(RenderSystems::PrepareAssets));
+        app.insert_resource(systems::RenderStepping);
     }
 }

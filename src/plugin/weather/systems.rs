@@ -1,23 +1,24 @@
 //! The ECS side of [`WeatherEffect`]: change tracking, building, fixed-tick stepping and
 //! publishing into the children's splats (see the module notes of `plugin::weather`).
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use bevy::asset::{AssetLoadError, AssetLoadFailedEvent, LoadState, UntypedAssetId};
 use bevy::ecs::system::SystemParam;
 use bevy::prelude::*;
 
+use super::publish::resident_shading;
+use super::render_step::RenderStepped;
 use super::run::WeatherRun;
 use super::{
-    CollisionMeshAsset, CollisionMeshLoaderError, DEFAULT_BOX_FRAME, SIM_MS_SMOOTHING, WeatherBackend, WeatherCollided,
-    WeatherEffect, WeatherEffectState, WeatherParticles, WeatherScene, WeatherSettings, WeatherStats,
+    CollisionMeshAsset, CollisionMeshLoaderError, DEFAULT_BOX_FRAME, WeatherBackend, WeatherEffect, WeatherEffectState,
+    WeatherParticles, WeatherSettings, WeatherStats,
 };
 use crate::effects::simulation::{SimulationSetup, WETNESS_SNAPSHOT_INTERVAL, prepare_scene};
 use crate::effects::volume::Footprint;
 use crate::mesh::CollisionMesh;
 use crate::plugin::{
-    BakedLoaderError, BakedWeather, DynamicSplats, GpuResidentShading, GpuResidentSplats, PresetLoaderError,
-    SplatCloud, SplatCloudInstance, SplatLoaderError, SplatShading, WeatherPreset,
+    BakedLoaderError, BakedWeather, DynamicSplats, PresetLoaderError, SplatCloud, SplatLoaderError, WeatherPreset,
 };
 use crate::scene::frame::SimFrame;
 use crate::scene::ground::{GroundOptions, SceneError, UpAxis};
@@ -27,13 +28,6 @@ use crate::splat::GaussianCloud;
 /// this many simulated frames: the wetness changes slowly (it is snapshotted at the same
 /// interval). The scene itself is never re-uploaded: the projection shades it as it draws.
 pub const SCENE_REFRESH_FRAMES: u32 = WETNESS_SNAPSHOT_INTERVAL;
-
-/// Fixed ticks that have simulated this app update, and the updates so far.
-#[derive(Resource, Debug, Default)]
-pub(super) struct StepsThisUpdate {
-    steps: u32,
-    update: u64,
-}
 
 /// What a run was built from; a change of any of it rebuilds.
 #[derive(Debug, Clone, PartialEq)]
@@ -73,7 +67,7 @@ impl BuildKey {
 
 /// How the scene child draws the scene.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum SceneDraw {
+pub(super) enum SceneDraw {
     /// The asset as it is.
     Instance,
     /// The asset with the effect's surface shading (effects that wet or cover the scene).
@@ -92,39 +86,74 @@ struct Prepared {
 /// The internal state behind [`WeatherEffectState`].
 #[derive(Default)]
 pub(super) struct EffectState {
-    run: Option<WeatherRun>,
-    /// Key of `run`, or of the build that failed (not retried until something changes).
+    /// The run, stepped in the main world's `FixedUpdate`.
+    pub(super) run: Option<WeatherRun>,
+    /// Or the run shared with the render world, which steps it (drawn in place on Bevy's
+    /// render device, `super::render_step`).
+    pub(super) render: Option<RenderStepped>,
+    /// Key of the run, or of the build that failed (not retried until something changes).
     built: Option<BuildKey>,
     prepared: Option<Prepared>,
     /// The preset asset changed (hot reload): build again.
-    rebuild: bool,
+    pub(super) rebuild: bool,
     /// The scene or mesh asset changed: prepare and build again.
-    reprepare: bool,
-    particles: Option<Entity>,
+    pub(super) reprepare: bool,
+    pub(super) particles: Option<Entity>,
     /// The child that draws the collided weather from the GPU (a run drawn on the GPU).
-    collided_child: Option<Entity>,
-    scene_child: Option<(Entity, SceneDraw)>,
+    pub(super) collided_child: Option<Entity>,
+    pub(super) scene_child: Option<(Entity, SceneDraw)>,
     /// Stepped (or built) since the last publish.
-    fresh: bool,
+    pub(super) fresh: bool,
     /// Frame at which the scene's surface shading was last written.
-    scene_frame: Option<u32>,
+    pub(super) scene_frame: Option<u32>,
     /// Whether the scene child is shaded from the GPU frames' own grids
-    /// ([`GpuResidentShading`], given once per run).
-    scene_on_gpu: bool,
+    /// ([`crate::plugin::GpuResidentShading`], given once per run).
+    pub(super) scene_on_gpu: bool,
     /// The app update in which the run's frame in flight was submitted (overlapped GPU frames).
-    submitted_in: Option<u64>,
+    pub(super) submitted_in: Option<u64>,
 }
 
 impl EffectState {
     /// See [`super::WeatherEffectState::shading`].
     pub(super) fn shading(&self) -> Option<crate::effects::shading::SurfaceShading> {
+        if let Some(r) = &self.render {
+            return r.facts().changes_scene.then(|| r.with_run(WeatherRun::shading)).flatten();
+        }
         self.run.as_ref().filter(|r| r.changes_scene()).map(WeatherRun::shading)
     }
-}
 
-pub(super) fn reset_step_count(mut steps: ResMut<StepsThisUpdate>) {
-    steps.steps = 0;
-    steps.update += 1;
+    /// Whether a run is built (and has not failed).
+    pub(super) fn running(&self) -> bool {
+        self.run.is_some() || self.render.is_some()
+    }
+
+    /// Whether the run changes the scene's colours (rain's wetness, snow's cover).
+    pub(super) fn changes_scene(&self) -> bool {
+        match (&self.render, &self.run) {
+            (Some(r), _) => r.facts().changes_scene,
+            (None, Some(run)) => run.changes_scene(),
+            (None, None) => false,
+        }
+    }
+
+    /// The buffer of the surface grids the run's GPU frames deposit in place, if they do.
+    pub(super) fn resident_shading_values(&self) -> Option<bevy::render::render_resource::Buffer> {
+        match (&self.render, &self.run) {
+            (Some(r), _) => r.facts().shading_values.clone(),
+            (None, Some(run)) => resident_shading(run),
+            (None, None) => None,
+        }
+    }
+
+    /// The run's surface shading now (`None` without a run, or while the render world is
+    /// stepping a shared one: asked again at the next publish).
+    pub(super) fn current_shading(&self) -> Option<crate::effects::shading::SurfaceShading> {
+        match (&self.render, &self.run) {
+            (Some(r), _) => r.try_with_run(WeatherRun::shading),
+            (None, Some(run)) => Some(run.shading()),
+            (None, None) => None,
+        }
+    }
 }
 
 /// The asset messages [`track_changes`] reacts to.
@@ -173,7 +202,7 @@ pub(super) fn track_changes(
     for failure in baked_failures.read() {
         let uses = |e: &WeatherEffect| e.baked.as_ref().is_some_and(|h| h.id() == failure.id);
         for (entity, _, state, mut stats) in effects.iter_mut().filter(|(_, e, ..)| uses(e)) {
-            let keeps = if state.0.run.is_some() { "; it keeps running with the last good one" } else { "" };
+            let keeps = if state.0.running() { "; it keeps running with the last good one" } else { "" };
             let message = describe_load_error(&failure.error);
             warn!("weather effect {entity}: baked effect failed to load{keeps}: {message}");
             stats.last_error = Some(message);
@@ -193,7 +222,7 @@ pub(super) fn track_changes(
     }
     for failure in preset_failures.read() {
         for (entity, _, state, mut stats) in effects.iter_mut().filter(|(_, e, ..)| e.preset.id() == failure.id) {
-            let keeps = if state.0.run.is_some() { "; it keeps running with the last good preset" } else { "" };
+            let keeps = if state.0.running() { "; it keeps running with the last good preset" } else { "" };
             let message = describe_load_error(&failure.error);
             warn!("weather effect {entity}: preset failed to load{keeps}: {message}");
             stats.last_error = Some(message);
@@ -377,7 +406,15 @@ pub(super) fn build_effects(
                     particles_drawn: stats.particles_drawn,
                     ..WeatherStats::default()
                 };
-                state.run = Some(run);
+                // Drawn in place on Bevy's device, the render world steps it.
+                if bevy_device.steps_in_render_world() && run.draws_on_gpu() {
+                    stats.backend.push_str(STEPPED_IN_RENDER_WORLD);
+                    state.render = Some(RenderStepped::new(run));
+                    state.run = None;
+                } else {
+                    state.run = Some(run);
+                    state.render = None;
+                }
                 state.submitted_in = None;
                 state.built = Some(key);
                 state.fresh = true;
@@ -400,9 +437,19 @@ pub(super) struct GpuSlot {
     opened: Option<Result<(std::sync::Arc<crate::sim::gpu::GpuContext>, &'static str), String>>,
 }
 
+/// How [`WeatherStats::backend`] ends for a run stepped in the render world.
+pub const STEPPED_IN_RENDER_WORLD: &str = ", stepped in the render world";
+
+/// Marks an app whose render world steps the runs drawn in place on its device
+/// ([`super::WeatherPlugin`] adds it when the app renders).
+#[derive(Resource, Debug, Clone, Copy)]
+pub(super) struct RenderStepping;
+
 /// Bevy's render device, when the app has a renderer (its main world holds these too).
 #[derive(SystemParam)]
 pub(super) struct BevyDevice<'w> {
+    /// Present when the render world steps the runs drawn on its device.
+    stepping: Option<Res<'w, RenderStepping>>,
     #[cfg(feature = "gpu")]
     device: Option<Res<'w, bevy::render::renderer::RenderDevice>>,
     #[cfg(feature = "gpu")]
@@ -417,6 +464,11 @@ pub(super) struct BevyDevice<'w> {
 }
 
 impl BevyDevice<'_> {
+    /// Whether a run drawn in place on Bevy's device is stepped in the render world.
+    fn steps_in_render_world(&self) -> bool {
+        self.stepping.is_some()
+    }
+
     /// A solver context on Bevy's render device, if the app has one.
     #[cfg(feature = "gpu")]
     fn context(&self) -> Option<crate::sim::gpu::GpuContext> {
@@ -505,6 +557,7 @@ fn choose_backend(
 fn fail(entity: Entity, state: &mut EffectState, stats: &mut WeatherStats, key: BuildKey, message: String) {
     error!("weather effect {entity}: {message}");
     state.run = None;
+    state.render = None;
     state.submitted_in = None;
     state.built = Some(key);
     stats.running = false;
@@ -534,333 +587,6 @@ fn prepare(
 }
 
 /// The components of an effect's particles child.
-fn particles_child(parent: Entity, cloud: GaussianCloud) -> impl Bundle {
+pub(super) fn particles_child(parent: Entity, cloud: GaussianCloud) -> impl Bundle {
     (Name::new("weather particles"), WeatherParticles, DynamicSplats { cloud }, ChildOf(parent))
-}
-
-/// Simulates one frame of every running effect (at most `max_steps_per_update` per update);
-/// a GPU run with [`WeatherSettings::overlap_gpu_frames`] keeps one frame in flight
-/// ([`tick`]).
-pub(super) fn step_effects(
-    settings: Res<WeatherSettings>,
-    mut steps: ResMut<StepsThisUpdate>,
-    mut effects: Query<(Entity, &WeatherEffect, &mut WeatherEffectState, &mut WeatherStats)>,
-) {
-    if steps.steps >= settings.max_steps_per_update {
-        return;
-    }
-    steps.steps += 1;
-    for (entity, effect, mut state, mut stats) in &mut effects {
-        let state = &mut state.0;
-        let Some(run) = state.run.as_mut() else { continue };
-        if run.finished() {
-            stats.finished = true;
-            continue;
-        }
-        run.set_controls(effect.intensity, effect.wind);
-        let started = Instant::now();
-        let overlap = settings.overlap_gpu_frames && run.on_gpu();
-        let waits = run.device_waits();
-        let ticked = tick(run, overlap, &mut state.submitted_in, steps.update);
-        stats.device_waits += run.device_waits().saturating_sub(waits);
-        match ticked {
-            Ok(Tick::Collected(step)) => {
-                let ms = started.elapsed().as_secs_f32() * 1e3;
-                let totals = run.totals();
-                stats.sim_ms_mean =
-                    if stats.frame == 0 { ms } else { stats.sim_ms_mean + SIM_MS_SMOOTHING * (ms - stats.sim_ms_mean) };
-                stats.sim_ms = ms;
-                stats.frame = run.frames_done();
-                stats.live = run.live();
-                stats.collided_total = totals.collided;
-                stats.emitted = totals.emitted;
-                stats.collided = run.collided_drawn();
-                stats.recycled = run.recycled();
-                stats.substeps = step.substeps;
-                stats.finished = run.finished();
-                state.fresh = true;
-            }
-            Ok(Tick::Submitted) => {}
-            Ok(Tick::DeviceBusy) => stats.busy_ticks += 1,
-            Err(e) => {
-                error!("weather effect {entity}: simulation failed: {e}");
-                state.run = None;
-                state.submitted_in = None;
-                stats.running = false;
-                stats.last_error = Some(format!("simulation failed: {e}"));
-            }
-        }
-    }
-}
-
-/// What one fixed tick did to a run.
-#[derive(Debug)]
-enum Tick {
-    /// A frame's outcome arrived.
-    Collected(crate::effects::simulation::FrameOutcome),
-    /// The first frame of an overlapped run was submitted; nothing to collect yet.
-    Submitted,
-    /// The frame in flight, submitted in an earlier app update, was still on the device: the
-    /// tick was skipped instead of waited for.
-    DeviceBusy,
-}
-
-/// One fixed tick of `run`. Without `overlap`, a whole frame. With it, one frame stays in
-/// flight: the tick collects the frame the last tick submitted, then submits the next, so
-/// the device works on it while the app goes on. A frame submitted in an earlier update
-/// (`submitted_in`, against this `update`) that the device has not finished is not waited
-/// for — the tick is skipped and the weather runs slower than real time instead of the app
-/// stalling; one submitted by an earlier tick of this update is waited for (the app asked
-/// for several frames in one update).
-fn tick(run: &mut WeatherRun, overlap: bool, submitted_in: &mut Option<u64>, update: u64) -> Result<Tick, String> {
-    let err = |e: crate::effects::simulation::SimulationError| e.to_string();
-    if !overlap {
-        return run.step().map(Tick::Collected).map_err(err);
-    }
-    let mut outcome = Tick::Submitted;
-    let in_flight = run.in_flight();
-    match pace(in_flight, *submitted_in, update, || run.ready().map_err(err))? {
-        Pace::Skip => return Ok(Tick::DeviceBusy),
-        Pace::Collect => {
-            outcome = Tick::Collected(run.collect().map_err(err)?);
-            *submitted_in = None;
-        }
-        Pace::Submit => {}
-    }
-    if run.submits_more() {
-        run.submit().map_err(err)?;
-        *submitted_in = Some(update);
-    }
-    Ok(outcome)
-}
-
-/// What an overlapped tick does before submitting ([`pace`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Pace {
-    /// Nothing in flight: submit.
-    Submit,
-    /// Collect the frame in flight (waiting if the device is still on it), then submit.
-    Collect,
-    /// Leave the frame in flight and skip the tick.
-    Skip,
-}
-
-/// The pacing rule of [`tick`]: a frame in flight submitted in an earlier update
-/// (`submitted_in` < `update`) is collected only when `ready` (polled once) says the device
-/// has finished it, else the tick is skipped; one submitted in this update is collected,
-/// waited for if need be, without polling.
-fn pace(
-    in_flight: bool,
-    submitted_in: Option<u64>,
-    update: u64,
-    ready: impl FnOnce() -> Result<bool, String>,
-) -> Result<Pace, String> {
-    if !in_flight {
-        return Ok(Pace::Submit);
-    }
-    let earlier = submitted_in.is_none_or(|u| u < update);
-    if earlier && !ready()? {
-        return Ok(Pace::Skip);
-    }
-    Ok(Pace::Collect)
-}
-
-/// Which of a GPU-drawn run's resident clouds.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Resident {
-    /// The moving weather, written each frame.
-    Moving,
-    /// Every collided Gaussian so far.
-    Collided,
-}
-
-/// A resident cloud of a run that draws on the GPU, for a child; `None` when it has none.
-#[cfg(feature = "gpu")]
-fn resident_splats(run: &mut WeatherRun, which: Resident) -> Result<Option<GpuResidentSplats>, String> {
-    let splats = match which {
-        Resident::Moving => run.gpu_splats(),
-        Resident::Collided => run.gpu_collided_splats(),
-    };
-    Ok(splats.map(|s| GpuResidentSplats {
-        gaussians: s.gaussians.clone().into(),
-        sh: s.sh.clone().into(),
-        count: u32::try_from(s.len).unwrap_or(u32::MAX),
-        sh_degree: 0,
-    }))
-}
-
-/// Without the GPU solver nothing is drawn in place.
-#[cfg(not(feature = "gpu"))]
-fn resident_splats(_: &mut WeatherRun, _: Resident) -> Result<Option<GpuResidentSplats>, String> {
-    Ok(None)
-}
-
-/// The values of the surface grids a run drawn on the GPU deposits there, for the scene child.
-#[cfg(feature = "gpu")]
-fn resident_shading(run: &WeatherRun) -> Option<bevy::render::render_resource::Buffer> {
-    run.gpu_shading().map(|b| b.clone().into())
-}
-
-/// Without the GPU solver the grids are uploaded from the CPU.
-#[cfg(not(feature = "gpu"))]
-fn resident_shading(_: &WeatherRun) -> Option<bevy::render::render_resource::Buffer> {
-    None
-}
-
-/// Puts a [`resident_splats`] cloud on `child`, or takes it off.
-fn publish_resident(
-    commands: &mut Commands,
-    child: Entity,
-    run: &mut WeatherRun,
-    which: Resident,
-    stats: &mut WeatherStats,
-) {
-    let resident = resident_splats(run, which).unwrap_or_else(|e| {
-        warn!("weather particles not drawn on the GPU: {e}");
-        stats.last_error = Some(format!("GPU drawing: {e}"));
-        None
-    });
-    let Ok(mut c) = commands.get_entity(child) else { return };
-    match resident {
-        Some(r) => {
-            stats.particles_drawn += r.count as usize;
-            c.insert(r);
-        }
-        None => {
-            c.remove::<GpuResidentSplats>();
-        }
-    }
-}
-
-/// The collided child of a run drawn on the GPU: spawned when missing, despawned when the
-/// run no longer draws there.
-fn collided_child(commands: &mut Commands, parent: Entity, slot: &mut Option<Entity>, wanted: bool) -> Option<Entity> {
-    if !wanted {
-        if let Some(old) = slot.take()
-            && let Ok(mut c) = commands.get_entity(old)
-        {
-            c.try_despawn();
-        }
-        return None;
-    }
-    if let Some(c) = *slot
-        && commands.get_entity(c).is_ok()
-    {
-        return Some(c);
-    }
-    let c = commands.spawn((Name::new("weather collided"), WeatherCollided, ChildOf(parent))).id();
-    *slot = Some(c);
-    Some(c)
-}
-
-/// Writes the newest Gaussians into the effect's children (and keeps the scene child in
-/// step with `draw_scene` and the effect's wetness).
-pub(super) fn publish(
-    mut commands: Commands,
-    mut effects: Query<(Entity, &WeatherEffect, &mut WeatherEffectState, &mut WeatherStats)>,
-    mut splats: Query<&mut DynamicSplats>,
-) {
-    for (entity, effect, mut state, mut stats) in &mut effects {
-        let state = &mut state.0;
-        // Without a run (assets still loading, or a preset or mesh that failed, reported in
-        // `WeatherStats::last_error`) the scene is still drawn, as it is.
-        if let Some(run) = state.run.as_mut()
-            && state.fresh
-        {
-            state.fresh = false;
-            let on_gpu = run.draws_on_gpu();
-            // Drawn on the GPU, the children's CPU clouds stay empty (set once, not per frame).
-            let cloud = if on_gpu { GaussianCloud::default() } else { run.weather_gaussians() };
-            stats.particles_drawn = cloud.len();
-            let child = match state.particles.map(|c| splats.get_mut(c).map(|s| (c, s))) {
-                Some(Ok((c, mut s))) => {
-                    if !(on_gpu && s.cloud.is_empty()) {
-                        s.cloud = cloud;
-                    }
-                    c
-                }
-                // The child was despawned (or lost its splats): a new one.
-                _ => {
-                    if let Some(old) = state.particles
-                        && let Ok(mut c) = commands.get_entity(old)
-                    {
-                        c.try_despawn();
-                    }
-                    let c = commands.spawn(particles_child(entity, cloud)).id();
-                    state.particles = Some(c);
-                    c
-                }
-            };
-            publish_resident(&mut commands, child, run, Resident::Moving, &mut stats);
-            if let Some(c) =
-                collided_child(&mut commands, entity, &mut state.collided_child, on_gpu && run.collided_drawn() > 0)
-            {
-                publish_resident(&mut commands, c, run, Resident::Collided, &mut stats);
-            }
-        }
-        let run = state.run.as_ref();
-        let handle = effect.scene.as_ref().filter(|_| effect.draw_scene);
-        let weathered = run.is_some_and(|r| r.changes_scene());
-        let wanted = handle.map(|_| if weathered { SceneDraw::Weathered } else { SceneDraw::Instance });
-        if state.scene_child.map(|(_, d)| d) != wanted {
-            if let Some((child, _)) = state.scene_child.take()
-                && let Ok(mut c) = commands.get_entity(child)
-            {
-                c.try_despawn();
-            }
-            if let (Some(h), Some(draw)) = (handle, wanted) {
-                let child = commands.spawn((
-                    Name::new("weather scene"),
-                    WeatherScene,
-                    SplatCloudInstance(h.clone()),
-                    ChildOf(entity),
-                ));
-                state.scene_child = Some((child.id(), draw));
-                state.scene_frame = None;
-                state.scene_on_gpu = false;
-            }
-        }
-        if let (Some((child, SceneDraw::Weathered)), Some(run)) = (state.scene_child, run) {
-            let frame = run.frames_done();
-            let due = state.scene_frame.is_none_or(|f| frame >= f + SCENE_REFRESH_FRAMES);
-            let on_gpu = resident_shading(run);
-            if let Ok(mut c) = commands.get_entity(child) {
-                match on_gpu {
-                    // The GPU frames change the values in place: given once.
-                    Some(values) if !state.scene_on_gpu => {
-                        c.remove::<SplatShading>().insert(GpuResidentShading { values, shading: run.shading() });
-                        state.scene_on_gpu = true;
-                        state.scene_frame = Some(frame);
-                    }
-                    Some(_) => {}
-                    None if due => {
-                        c.remove::<GpuResidentShading>().insert(SplatShading(run.shading()));
-                        state.scene_on_gpu = false;
-                        state.scene_frame = Some(frame);
-                    }
-                    None => {}
-                }
-            }
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::{Pace, pace};
-
-    /// The pacing rule, case by case: nothing in flight submits without polling; a frame from
-    /// an earlier update is collected when the poll says it is done and skipped otherwise (a
-    /// poll error is passed on); one from this update is collected without a poll.
-    #[test]
-    fn an_overlapped_tick_skips_only_a_busy_frame_from_an_earlier_update() {
-        let never = || -> Result<bool, String> { panic!("polled") };
-        assert_eq!(pace(false, None, 7, never), Ok(Pace::Submit));
-        assert_eq!(pace(false, Some(7), 7, never), Ok(Pace::Submit));
-        assert_eq!(pace(true, Some(6), 7, || Ok(false)), Ok(Pace::Skip));
-        assert_eq!(pace(true, Some(6), 7, || Ok(true)), Ok(Pace::Collect));
-        assert_eq!(pace(true, None, 7, || Ok(false)), Ok(Pace::Skip), "unknown: treated as earlier");
-        assert_eq!(pace(true, Some(7), 7, never), Ok(Pace::Collect));
-        assert_eq!(pace(true, Some(6), 7, || Err("lost".into())), Err("lost".to_string()));
-    }
 }
