@@ -26,11 +26,7 @@ use gpu::env;
 
 use std::time::{Duration, Instant};
 
-use bevy_splat_weather::effects::builtin_preset;
-use bevy_splat_weather::effects::preset::EmissionRate;
-use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation};
-use bevy_splat_weather::glam::{Quat, Vec3};
-use bevy_splat_weather::scene::frame::SimFrame;
+use bevy_splat_weather::effects::simulation::WeatherSimulation;
 
 /// Frames per block before the runs swap.
 const BLOCK: usize = 10;
@@ -55,19 +51,9 @@ fn main() {
     let (batch, warm, timed) =
         (env("BSW_BENCH_BATCH", 2_000), env("BSW_BENCH_WARM_FRAMES", 30), env("BSW_BENCH_TIMED_FRAMES", 40));
     let app_ms = env("BSW_BENCH_APP_MS", 4) as f64;
-    let mut preset = builtin_preset("snowfall").expect("snowfall");
-    preset.emitter.rate = EmissionRate::PerBatch(batch as u32);
-    preset.emitter.region.min.y = 0.1;
-    preset.emitter.region.max.y = 0.3;
-    let frame = SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::ZERO).expect("frame");
     let mut runs: Vec<WeatherSimulation> = (0..2)
         .map(|_| {
-            let setup =
-                SimulationSetup { preset: &preset, frame, stationary: &[], mesh: None, footprint: None, seed: 3 };
-            let mut sim = WeatherSimulation::new(setup).expect("simulation");
-            sim.use_gpu(ctx.clone()).expect("gpu");
-            sim.set_reads_moving(false);
-            sim.draw_collided_on_gpu();
+            let mut sim = gpu::snowfall_on_gpu(&ctx, batch);
             sim.set_reads_events(false);
             sim
         })

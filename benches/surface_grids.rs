@@ -29,13 +29,11 @@ use std::time::Instant;
 
 use bevy_splat_weather::effects::builtin_preset;
 use bevy_splat_weather::effects::gpu_surface::GpuSurfaces;
-use bevy_splat_weather::effects::preset::EmissionRate;
-use bevy_splat_weather::effects::simulation::{SimulationSetup, WeatherSimulation};
+use bevy_splat_weather::effects::simulation::WeatherSimulation;
 use bevy_splat_weather::effects::surface::{GridParams, SurfaceGrid};
 use bevy_splat_weather::effects::volume::WeatherVolume;
-use bevy_splat_weather::glam::{Quat, Vec3};
+use bevy_splat_weather::glam::Vec3;
 use bevy_splat_weather::rng::SplitMix64;
-use bevy_splat_weather::scene::frame::SimFrame;
 use bevy_splat_weather::sim::gpu::GpuContext;
 use bevy_splat_weather::splat::Aabb;
 
@@ -106,22 +104,7 @@ fn deposit_and_decay(ctx: &Arc<GpuContext>, n: usize, frames: usize) -> (f64, f6
 
 /// Part 2: (ms with the events read, ms with them kept, landings per frame), medians.
 fn whole_frames(ctx: &Arc<GpuContext>, batch: usize, warm: usize, timed: usize) -> (f64, f64, f64) {
-    let mut preset = builtin_preset("snowfall").expect("snowfall");
-    preset.emitter.rate = EmissionRate::PerBatch(batch as u32);
-    preset.emitter.region.min.y = 0.1;
-    preset.emitter.region.max.y = 0.3;
-    let frame = SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::ZERO).expect("frame");
-    let mut runs: Vec<WeatherSimulation> = (0..2)
-        .map(|_| {
-            let setup =
-                SimulationSetup { preset: &preset, frame, stationary: &[], mesh: None, footprint: None, seed: 3 };
-            let mut sim = WeatherSimulation::new(setup).expect("simulation");
-            sim.use_gpu(ctx.clone()).expect("gpu");
-            sim.set_reads_moving(false);
-            sim.draw_collided_on_gpu();
-            sim
-        })
-        .collect();
+    let mut runs: Vec<WeatherSimulation> = (0..2).map(|_| gpu::snowfall_on_gpu(ctx, batch)).collect();
     runs[1].set_reads_events(false);
     let (mut read, mut kept, mut landed) = (Vec::new(), Vec::new(), Vec::new());
     for f in 0..warm + timed {

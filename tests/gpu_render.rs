@@ -496,6 +496,18 @@ fn the_gpu_weather_backend_runs_on_bevys_render_device_and_draws_in_place() {
     assert!(with > 0.002 && with > 2.0 * without + 1e-4, "the falling snow comes from the resident buffers");
 }
 
+/// A snowfall at 32³ with `per_batch` flakes per frame from a band just above the ground (so
+/// the snow lands within a few dozen frames), drawn at full opacity from its first frame.
+fn low_snowfall(per_batch: u32) -> bevy_splat_weather::effects::EffectPreset {
+    let mut preset = bevy_splat_weather::effects::builtin_preset("snowfall").expect("snowfall");
+    preset.grid_resolution = 32;
+    preset.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(per_batch);
+    preset.emitter.region.min = Vec3::new(0.25, 0.12, 0.25);
+    preset.emitter.region.max = Vec3::new(0.75, 0.16, 0.75);
+    preset.appearance.active.warmup_frames = 0;
+    preset
+}
+
 /// On Bevy's render device the collided snow is drawn in place too: each frame's collided
 /// Gaussians are appended on the GPU to the resident splats of the `WeatherCollided` child
 /// (one slot per collided flake drawn), the particles child's `DynamicSplats` stay empty and
@@ -507,13 +519,7 @@ fn the_gpu_weather_draws_the_collided_snow_in_place_within_the_endless_budget() 
     use bevy_splat_weather::plugin::{EndlessSettings, GpuResidentSplats, WeatherCollided, WeatherParticles};
     let Some(mut gpu) = gpu(false) else { return };
     gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(4)));
-    let mut preset = bevy_splat_weather::effects::builtin_preset("snowfall").expect("snowfall");
-    preset.grid_resolution = 32;
-    preset.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(150);
-    // A band just above the ground, so the snow lands within a few dozen frames.
-    preset.emitter.region.min = Vec3::new(0.25, 0.12, 0.25);
-    preset.emitter.region.max = Vec3::new(0.75, 0.16, 0.75);
-    preset.appearance.active.warmup_frames = 0;
+    let mut preset = low_snowfall(150);
     preset.appearance.edge_fade = 0.0;
     let budget = 1_200;
     let handle = gpu.app.world_mut().resource_mut::<Assets<WeatherPreset>>().add(WeatherPreset(preset));
@@ -842,13 +848,8 @@ fn overlapped_gpu_frames_do_not_wait_on_the_device_and_simulate_the_same_weather
             settings.max_steps_per_update = 1;
             settings.overlap_gpu_frames = overlap;
         }
-        let mut preset = bevy_splat_weather::effects::builtin_preset("snowfall").expect("snowfall");
-        preset.grid_resolution = 32;
         // Few enough flakes that the buffers never grow (a growth reads the state back).
-        preset.emitter.rate = bevy_splat_weather::effects::EmissionRate::PerBatch(60);
-        preset.emitter.region.min = Vec3::new(0.25, 0.12, 0.25);
-        preset.emitter.region.max = Vec3::new(0.75, 0.16, 0.75);
-        preset.appearance.active.warmup_frames = 0;
+        let preset = low_snowfall(60);
         let handle = gpu.app.world_mut().resource_mut::<Assets<WeatherPreset>>().add(WeatherPreset(preset));
         let effect = WeatherEffect { seed: 5, backend: WeatherBackend::Gpu, ..WeatherEffect::new(handle) };
         let e = gpu.app.world_mut().spawn(effect).id();

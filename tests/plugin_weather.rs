@@ -234,17 +234,24 @@ fn a_valid_preset_edit_rebuilds_the_effect_with_the_new_parameters() {
     let effect = start_effect(&mut app, "snow.weather.ron", 30);
     assert!(all_coloured(&drawn(&mut app, effect), preset.appearance.active.color));
 
+    preset.appearance.active.warmup_frames = 0;
+    recolour_and_reload(&mut app, &path, &mut preset, effect);
+}
+
+/// Edits `preset` to red, writes it to `path` (`snow.weather.ron`) and reloads it; the
+/// effect is rebuilt, restarts and draws red.
+fn recolour_and_reload(app: &mut App, path: &Path, preset: &mut EffectPreset, effect: Entity) -> WeatherStats {
     let red = Vec3::new(0.9, 0.2, 0.1);
     preset.appearance.active.color = red;
     preset.appearance.collided.color = red;
-    preset.appearance.active.warmup_frames = 0;
-    std::fs::write(&path, preset.to_ron_string()).expect("write");
+    std::fs::write(path, preset.to_ron_string()).expect("write");
     app.world().resource::<AssetServer>().reload("snow.weather.ron");
-    run_until(&mut app, "the rebuild", |app| stats(app, effect).builds == 2);
-    run_until(&mut app, "frames of the new preset", |app| stats(app, effect).frame >= 5);
-    let s = stats(&app, effect);
+    run_until(app, "the rebuild", |app| stats(app, effect).builds == 2);
+    run_until(app, "frames of the new preset", |app| stats(app, effect).frame >= 5);
+    let s = stats(app, effect);
     assert!(s.running && s.last_error.is_none() && s.frame < 30, "restarted: {s:?}");
-    assert!(all_coloured(&drawn(&mut app, effect), red), "drawn in the edited colour");
+    assert!(all_coloured(&drawn(app, effect), red), "drawn in the edited colour");
+    s
 }
 
 /// Hot reload on the GPU backend, whose frames overlap the app (one always in flight between
@@ -270,17 +277,8 @@ fn a_preset_edit_rebuilds_a_gpu_effect_while_a_frame_is_in_flight() {
         eprintln!("skipping: {}", s.backend);
         return;
     }
-    let red = Vec3::new(0.9, 0.2, 0.1);
-    preset.appearance.active.color = red;
-    preset.appearance.collided.color = red;
-    std::fs::write(&path, preset.to_ron_string()).expect("write");
-    app.world().resource::<AssetServer>().reload("snow.weather.ron");
-    run_until(&mut app, "the rebuild", |app| stats(app, effect).builds == 2);
-    run_until(&mut app, "frames of the new preset", |app| stats(app, effect).frame >= 5);
-    let s = stats(&app, effect);
-    assert!(s.running && s.last_error.is_none() && s.frame < 30, "restarted: {s:?}");
+    let s = recolour_and_reload(&mut app, &path, &mut preset, effect);
     assert!(s.backend.starts_with("GPU: "), "still on the GPU: {}", s.backend);
-    assert!(all_coloured(&drawn(&mut app, effect), red), "drawn in the edited colour");
 }
 
 #[test]
