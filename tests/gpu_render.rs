@@ -496,6 +496,25 @@ fn the_gpu_weather_backend_runs_on_bevys_render_device_and_draws_in_place() {
     assert!(with > 0.002 && with > 2.0 * without + 1e-4, "the falling snow comes from the resident buffers");
 }
 
+/// The count of the resident splats on the effect's collided child (`collided`) or on its
+/// particles child, if it has them.
+fn resident_count(app: &mut App, collided: bool) -> Option<u32> {
+    use bevy_splat_weather::plugin::{GpuResidentSplats, WeatherCollided, WeatherParticles};
+    let world = app.world_mut();
+    let mut q = world.query::<(&GpuResidentSplats, Has<WeatherCollided>, Has<WeatherParticles>)>();
+    q.iter(world).find(|(_, c, p)| *c == collided && *p != collided).map(|(r, ..)| r.count)
+}
+
+/// Whether a running effect fell back from the GPU backend (a skip, said; a failure under CI).
+fn fell_back(s: &WeatherStats) -> bool {
+    let fell = !s.backend.starts_with("GPU") && s.running;
+    if fell {
+        assert!(!common::in_ci(), "CI=true but the GPU backend fell back: {}", s.backend);
+        eprintln!("skipping: {}", s.backend);
+    }
+    fell
+}
+
 /// A snowfall at 32³ with `per_batch` flakes per frame from a band just above the ground (so
 /// the snow lands within a few dozen frames), drawn at full opacity from its first frame.
 fn low_snowfall(per_batch: u32) -> bevy_splat_weather::effects::EffectPreset {
@@ -516,7 +535,7 @@ fn low_snowfall(per_batch: u32) -> bevy_splat_weather::effects::EffectPreset {
 /// (checked every frame for 150 frames, then every 4); the settled snow shows in the image.
 #[test]
 fn the_gpu_weather_draws_the_collided_snow_in_place_within_the_endless_budget() {
-    use bevy_splat_weather::plugin::{EndlessSettings, GpuResidentSplats, WeatherCollided, WeatherParticles};
+    use bevy_splat_weather::plugin::{EndlessSettings, WeatherCollided, WeatherParticles};
     let Some(mut gpu) = gpu(false) else { return };
     gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(4)));
     let mut preset = low_snowfall(150);
@@ -534,18 +553,12 @@ fn the_gpu_weather_draws_the_collided_snow_in_place_within_the_endless_budget() 
         })
         .id();
     let stats = |app: &App| app.world().get::<WeatherStats>(effect).expect("stats").clone();
-    let resident = |app: &mut App, collided: bool| -> Option<u32> {
-        let world = app.world_mut();
-        let mut q = world.query::<(&GpuResidentSplats, Has<WeatherCollided>, Has<WeatherParticles>)>();
-        q.iter(world).find(|(_, c, p)| *c == collided && *p != collided).map(|(r, ..)| r.count)
-    };
+    let resident = resident_count;
     let (mut last, mut max_drawn, mut ticks) = (0, 0, None);
     for _ in 0..4_000 {
         gpu.app.update();
         let s = stats(&gpu.app);
-        if !s.backend.starts_with("GPU") && s.running {
-            assert!(!common::in_ci(), "CI=true but the GPU backend fell back: {}", s.backend);
-            eprintln!("skipping: {}", s.backend);
+        if fell_back(&s) {
             return;
         }
         if s.frame == last {
@@ -836,7 +849,7 @@ fn rain_and_snow_on_the_gpu_weather_the_scene_from_the_grids_they_deposit_in_pla
 /// either: the waits saved show on a real GPU only.)
 #[test]
 fn overlapped_gpu_frames_do_not_wait_on_the_device_and_simulate_the_same_weather() {
-    use bevy_splat_weather::plugin::{GpuResidentSplats, WeatherCollided, WeatherParticles, WeatherSettings};
+    use bevy_splat_weather::plugin::WeatherSettings;
     use std::collections::BTreeMap;
     const FRAMES: u32 = 40;
     let mut runs = Vec::new();
@@ -854,18 +867,12 @@ fn overlapped_gpu_frames_do_not_wait_on_the_device_and_simulate_the_same_weather
         let effect = WeatherEffect { seed: 5, backend: WeatherBackend::Gpu, ..WeatherEffect::new(handle) };
         let e = gpu.app.world_mut().spawn(effect).id();
         let stats = |app: &App| app.world().get::<WeatherStats>(e).expect("stats").clone();
-        let resident = |app: &mut App, collided: bool| -> u32 {
-            let world = app.world_mut();
-            let mut q = world.query::<(&GpuResidentSplats, Has<WeatherCollided>, Has<WeatherParticles>)>();
-            q.iter(world).find(|(_, c, p)| *c == collided && *p != collided).map_or(0, |(r, ..)| r.count)
-        };
+        let resident = |app: &mut App, collided: bool| resident_count(app, collided).unwrap_or(0);
         let mut frames = BTreeMap::new();
         for _ in 0..2_000 {
             gpu.app.update();
             let s = stats(&gpu.app);
-            if !s.backend.starts_with("GPU") && s.running {
-                assert!(!common::in_ci(), "CI=true but the GPU backend fell back: {}", s.backend);
-                eprintln!("skipping: {}", s.backend);
+            if fell_back(&s) {
                 return;
             }
             assert!(s.last_error.is_none(), "{s:?}");
