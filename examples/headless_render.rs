@@ -222,10 +222,17 @@ fn main() -> anyhow::Result<()> {
         app.world_mut().entity_mut(camera).insert((transform, Projection::Perspective(projection)));
     };
     if let Some(e) = weather {
-        for _ in 0..args.pre_roll {
+        // Until the effect has simulated `pre_roll` frames: its build, and — stepped in the
+        // render world — its reports take a few updates more than that.
+        let stats = |app: &App| app.world().get::<WeatherStats>(e).cloned().unwrap_or_default();
+        for _ in 0..args.pre_roll.saturating_mul(4) + 100 {
+            let s = stats(&app);
+            if s.frame as usize >= args.pre_roll || s.last_error.is_some() {
+                break;
+            }
             app.update();
         }
-        let stats = app.world().get::<WeatherStats>(e).cloned().unwrap_or_default();
+        let stats = stats(&app);
         if let Some(error) = &stats.last_error {
             bail!("the weather effect failed: {error}");
         }
