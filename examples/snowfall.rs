@@ -86,7 +86,12 @@ fn main() -> anyhow::Result<()> {
     // One simulated frame per rendered frame: the paper's 4 ms frames in slow motion, but
     // a steady frame rate whatever the simulation costs (a GPU frame stays in flight while
     // the app renders).
-    .insert_resource(WeatherSettings { max_steps_per_update: 1, drive_fixed_timestep: true, overlap_gpu_frames: true })
+    .insert_resource(WeatherSettings {
+        max_steps_per_update: 1,
+        drive_fixed_timestep: true,
+        overlap_gpu_frames: true,
+        step_in_render_world: true,
+    })
     .insert_resource(scene)
     .insert_resource(AutoScreenshot::from_env())
     .init_resource::<FrameTime>()

@@ -841,25 +841,27 @@ fn rain_and_snow_on_the_gpu_weather_the_scene_from_the_grids_they_deposit_in_pla
 /// With `overlap_gpu_frames` (the default) a GPU run keeps one frame in flight: each fixed
 /// tick collects the frame the last tick submitted, then submits the next, and a frame the
 /// device has not finished by the next update skips the tick instead of being waited for
-/// (the rule is unit-tested in `plugin::weather::systems`). At one tick per update the app
+/// (the rule is unit-tested in `plugin::weather::step`). At one tick per update the app
 /// then blocks on the device at most once, for the first frame's signal speed, and the
 /// frames are the same weather: every frame's emitted, collided and live counts and its
-/// drawn slots equal those of the run that waits for each frame. (Lavapipe runs a
-/// submission inside `queue.submit`, so the run that waits rarely finds the device busy
-/// either: the waits saved show on a real GPU only.)
+/// drawn slots are equal whether the frames overlap or are waited for, and whether the run
+/// is stepped in the render world (the default for a run drawn in place) or in the main
+/// world's `FixedUpdate`. (Lavapipe runs a submission inside `queue.submit`, so the runs that
+/// wait rarely find the device busy either: the waits saved show on a real GPU only.)
 #[test]
 fn overlapped_gpu_frames_do_not_wait_on_the_device_and_simulate_the_same_weather() {
-    use bevy_splat_weather::plugin::WeatherSettings;
+    use bevy_splat_weather::plugin::{STEPPED_IN_RENDER_WORLD, WeatherSettings};
     use std::collections::BTreeMap;
     const FRAMES: u32 = 40;
     let mut runs = Vec::new();
-    for overlap in [true, false] {
+    for (overlap, in_render_world) in [(true, true), (true, false), (false, true), (false, false)] {
         let Some(mut gpu) = gpu(false) else { return };
         gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(4)));
         {
             let mut settings = gpu.app.world_mut().resource_mut::<WeatherSettings>();
             settings.max_steps_per_update = 1;
             settings.overlap_gpu_frames = overlap;
+            settings.step_in_render_world = in_render_world;
         }
         // Few enough flakes that the buffers never grow (a growth reads the state back).
         let preset = low_snowfall(60);
@@ -885,19 +887,24 @@ fn overlapped_gpu_frames_do_not_wait_on_the_device_and_simulate_the_same_weather
             }
         }
         let s = stats(&gpu.app);
+        let mode = format!("overlap {overlap}, render world {in_render_world}");
         eprintln!(
-            "overlap {overlap}: {} frames, {} emitted, {} collided; {} device waits, {} busy ticks ({})",
+            "{mode}: {} frames, {} emitted, {} collided; {} device waits, {} busy ticks ({})",
             s.frame, s.emitted, s.collided_total, s.device_waits, s.busy_ticks, s.backend
         );
         assert!(s.backend.contains("drawn in place"), "{}", s.backend);
+        assert_eq!(s.backend.ends_with(STEPPED_IN_RENDER_WORLD), in_render_world, "{mode}: {}", s.backend);
         assert!(s.collided_total > 0 && s.live > 0, "{s:?}");
-        assert_eq!(frames.len(), FRAMES as usize, "overlap {overlap}: every frame was seen once");
-        runs.push((frames, s.device_waits));
+        assert_eq!(frames.len(), FRAMES as usize, "{mode}: every frame was seen once");
+        if overlap {
+            assert!(s.device_waits <= 1, "{mode}: {} waits with one frame in flight", s.device_waits);
+        }
+        runs.push((mode, frames));
     }
-    let [(overlapped, overlapped_waits), (waited, waits)] = &runs[..] else { panic!("two runs") };
-    assert!(overlapped == waited, "the overlapped frames differ from the waited ones");
-    assert!(*overlapped_waits <= 1, "{overlapped_waits} waits with one frame in flight");
-    eprintln!("device waits: {overlapped_waits} overlapped, {waits} waiting for each frame");
+    let (first, frames) = &runs[0];
+    for (mode, other) in &runs[1..] {
+        assert!(other == frames, "the frames of {mode} differ from those of {first}");
+    }
 }
 
 /// A run drawn in place on Bevy's device is stepped in the render world: the main world's

@@ -295,11 +295,20 @@ pub struct WeatherPlugin {
     /// simulated frame behind the one in flight. Off: every tick submits its frame and waits
     /// for it. CPU runs are never overlapped.
     pub overlap_gpu_frames: bool,
+    /// Step runs drawn in place on Bevy's render device in the render world (`render_step`;
+    /// read when an effect is built). Off: in the main world's `FixedUpdate`, like every
+    /// other run.
+    pub step_in_render_world: bool,
 }
 
 impl Default for WeatherPlugin {
     fn default() -> Self {
-        Self { max_steps_per_update: 4, drive_fixed_timestep: true, overlap_gpu_frames: true }
+        Self {
+            max_steps_per_update: 4,
+            drive_fixed_timestep: true,
+            overlap_gpu_frames: true,
+            step_in_render_world: true,
+        }
     }
 }
 
@@ -312,6 +321,8 @@ pub struct WeatherSettings {
     pub drive_fixed_timestep: bool,
     /// See [`WeatherPlugin::overlap_gpu_frames`].
     pub overlap_gpu_frames: bool,
+    /// See [`WeatherPlugin::step_in_render_world`].
+    pub step_in_render_world: bool,
 }
 
 impl Plugin for WeatherPlugin {
@@ -322,6 +333,7 @@ impl Plugin for WeatherPlugin {
                 max_steps_per_update: self.max_steps_per_update,
                 drive_fixed_timestep: self.drive_fixed_timestep,
                 overlap_gpu_frames: self.overlap_gpu_frames,
+                step_in_render_world: self.step_in_render_world,
             })
             .init_resource::<step::StepsThisUpdate>()
             .configure_sets(Update, WeatherSystems::Publish.after(WeatherSystems::Build))

@@ -407,7 +407,7 @@ pub(super) fn build_effects(
                     ..WeatherStats::default()
                 };
                 // Drawn in place on Bevy's device, the render world steps it.
-                if bevy_device.steps_in_render_world() && run.draws_on_gpu() {
+                if settings.step_in_render_world && bevy_device.steps_in_render_world() && run.draws_on_gpu() {
                     stats.backend.push_str(STEPPED_IN_RENDER_WORLD);
                     state.render = Some(RenderStepped::new(run));
                     state.run = None;
