@@ -6,6 +6,7 @@ use bevy_splat_weather::sim::gpu::GpuContext;
 
 /// The best adapter wgpu finds (lavapipe on a machine without a GPU), or `None` after
 /// printing why `bench` skips.
+#[allow(dead_code, reason = "a bench on Bevy's device opens none of its own")]
 pub fn context(bench: &str) -> Option<Arc<GpuContext>> {
     match GpuContext::headless() {
         Ok(c) => Some(Arc::new(c)),
