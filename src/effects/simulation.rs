@@ -114,9 +114,10 @@ pub enum SimulationError {
 enum InFlightStep {
     /// Simulated whole on the CPU: its outcome.
     Done(Box<FrameOutcome>),
-    /// Submitted to the GPU: frame `f`, with `emitted` particles emitted.
+    /// Submitted to the GPU (frame [`WeatherSimulation::frame_index`], which counts it only
+    /// once collected), with `emitted` particles emitted.
     #[cfg(feature = "gpu")]
-    Gpu { f: u32, emitted: usize },
+    Gpu { emitted: usize },
 }
 
 /// What the driver needs.
@@ -481,8 +482,8 @@ impl WeatherSimulation {
         }
         #[cfg(feature = "gpu")]
         if self.gpu.is_some() {
-            let (f, emitted) = self.submit_on_gpu()?;
-            self.in_flight = Some(InFlightStep::Gpu { f, emitted });
+            let emitted = self.submit_on_gpu()?;
+            self.in_flight = Some(InFlightStep::Gpu { emitted });
             return Ok(());
         }
         let outcome = self.step_on_cpu()?;
@@ -512,7 +513,7 @@ impl WeatherSimulation {
             None => Err(SimulationError::Sequence("no frame in flight to collect")),
             Some(InFlightStep::Done(outcome)) => Ok(*outcome),
             #[cfg(feature = "gpu")]
-            Some(InFlightStep::Gpu { f, emitted }) => self.collect_on_gpu(f, emitted),
+            Some(InFlightStep::Gpu { emitted }) => self.collect_on_gpu(emitted),
         }
     }
 

@@ -13,8 +13,8 @@ use crate::effects::trajectory::{FrameRecord, FreezeEvent};
 
 impl WeatherSimulation {
     /// Plans the next frame's batch, emits it on the GPU and submits the frame's kernels;
-    /// returns the frame's index and how many particles it emitted.
-    pub(super) fn submit_on_gpu(&mut self) -> Result<(u32, usize), SimulationError> {
+    /// returns how many particles it emitted.
+    pub(super) fn submit_on_gpu(&mut self) -> Result<usize, SimulationError> {
         let f = self.frame_index;
         let plan = self.emitter.plan_batch(f).filter(|p| p.count > 0);
         let emitted = plan.as_ref().map_or(0, |p| p.count);
@@ -34,11 +34,12 @@ impl WeatherSimulation {
             gpu.emit(plan)?;
         }
         gpu.submit(f, self.preset.frame_dt, emitted_speed)?;
-        Ok((f, emitted))
+        Ok(emitted)
     }
 
-    /// Finishes GPU frame `f` (which emitted `emitted` particles) into its outcome.
-    pub(super) fn collect_on_gpu(&mut self, f: u32, emitted: usize) -> Result<FrameOutcome, SimulationError> {
+    /// Finishes the GPU frame in flight (which emitted `emitted` particles) into its outcome.
+    pub(super) fn collect_on_gpu(&mut self, emitted: usize) -> Result<FrameOutcome, SimulationError> {
+        let f = self.frame_index;
         let Some(gpu) = self.gpu.as_mut() else {
             return Err(SimulationError::Sequence("the frames are not on the GPU"));
         };

@@ -107,8 +107,8 @@ impl RenderStepped {
     }
 
     /// `f` of the run, waiting while the render world steps it.
-    pub fn with_run<R>(&self, f: impl FnOnce(&WeatherRun) -> R) -> Option<R> {
-        Some(f(&lock(&self.run)))
+    pub fn with_run<R>(&self, f: impl FnOnce(&WeatherRun) -> R) -> R {
+        f(&lock(&self.run))
     }
 
     /// `f` of the run, or `None` while the render world steps it.

@@ -117,7 +117,7 @@ impl EffectState {
     /// See [`super::WeatherEffectState::shading`].
     pub(super) fn shading(&self) -> Option<crate::effects::shading::SurfaceShading> {
         if let Some(r) = &self.render {
-            return r.facts().changes_scene.then(|| r.with_run(WeatherRun::shading)).flatten();
+            return r.facts().changes_scene.then(|| r.with_run(WeatherRun::shading));
         }
         self.run.as_ref().filter(|r| r.changes_scene()).map(WeatherRun::shading)
     }
