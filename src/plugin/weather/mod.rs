@@ -262,7 +262,11 @@ impl WeatherEffectState {
     /// The surface shading of the effect's weather so far (wetness, snow cover), for an app
     /// that draws the scene with an entity of its own: put it there as a
     /// [`SplatShading`](crate::plugin::SplatShading). `None` before the run is built or for
-    /// effects that change no colours (sand, fog).
+    /// effects that change no colours (sand, fog). The grids of a run drawn on the GPU are
+    /// read back from the device, and a run stepped in the render world is waited for while
+    /// the render world steps it: call it when the shading is wanted (every
+    /// [`SCENE_REFRESH_FRAMES`] frames is what the effect's own scene child gets), not every
+    /// update.
     pub fn shading(&self) -> Option<crate::effects::shading::SurfaceShading> {
         self.0.shading()
     }
