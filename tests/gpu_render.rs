@@ -945,3 +945,65 @@ fn a_run_drawn_in_place_is_stepped_in_the_render_world() {
     assert_eq!(u64::from(collected) + busy, u64::from(max_steps), "{before:?} → {after:?}");
     assert!(collected > 0 && after.last_error.is_none(), "{after:?}");
 }
+
+/// With Bevy's pipelined rendering (a windowed app's default: the render world runs on its own
+/// thread beside the main world's next update), a run stepped in the render world still
+/// simulates and publishes its frames, and the effect can be despawned with a frame in flight
+/// and a new one spawned in its place, which runs from frame 0 — no deadlock between the
+/// threads, no lost or doubled run.
+#[test]
+fn a_run_stepped_in_the_render_world_survives_pipelined_rendering_and_despawning() {
+    use bevy::render::pipelined_rendering::PipelinedRenderingPlugin;
+    use bevy_splat_weather::plugin::STEPPED_IN_RENDER_WORLD;
+    let _lock = GPU_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let built = catch_unwind(AssertUnwindSafe(|| {
+        let mut app = App::new();
+        app.add_plugins(bevy_splat_weather::plugin::headless_plugins().enable::<PipelinedRenderingPlugin>())
+            .add_plugins((SplatAssetPlugin, SplatRenderPlugin, WeatherPresetPlugin, WeatherPlugin::default()));
+        app.finish();
+        app.cleanup();
+        app
+    }));
+    let Ok(mut app) = built else {
+        assert!(!common::in_ci(), "CI=true but no GPU adapter could be created");
+        eprintln!("skipping: no GPU adapter");
+        return;
+    };
+    app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(4)));
+    let handle = app.world_mut().resource_mut::<Assets<WeatherPreset>>().add(WeatherPreset(low_snowfall(60)));
+    let spawn = |app: &mut App| {
+        let effect = WeatherEffect { seed: 9, backend: WeatherBackend::Gpu, ..WeatherEffect::new(handle.clone()) };
+        app.world_mut().spawn(effect).id()
+    };
+    let run_to = |app: &mut App, e: Entity, frames: u32| -> Option<WeatherStats> {
+        for _ in 0..2_000 {
+            app.update();
+            let s = app.world().get::<WeatherStats>(e).expect("stats").clone();
+            if fell_back(&s) {
+                return None;
+            }
+            assert!(s.last_error.is_none(), "{s:?}");
+            if s.frame >= frames {
+                return Some(s);
+            }
+        }
+        panic!("the effect did not reach frame {frames}");
+    };
+    let first = spawn(&mut app);
+    let Some(before) = run_to(&mut app, first, 20) else { return };
+    assert!(before.backend.ends_with(STEPPED_IN_RENDER_WORLD), "{}", before.backend);
+    // Despawned with a frame in flight on the render thread.
+    app.world_mut().entity_mut(first).despawn();
+    for _ in 0..5 {
+        app.update();
+    }
+    let second = spawn(&mut app);
+    let Some(s) = run_to(&mut app, second, 20) else { return };
+    assert!(s.builds == 1 && s.frame >= 20 && s.emitted > 0, "{s:?}");
+    if s.frame == before.frame {
+        assert_eq!((s.emitted, s.collided_total), (before.emitted, before.collided_total), "the same run again");
+    }
+    let world = app.world_mut();
+    let effects = world.query::<&WeatherEffect>().iter(world).count();
+    assert_eq!(effects, 1, "the despawned effect is gone");
+}
