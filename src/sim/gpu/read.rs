@@ -9,7 +9,7 @@
 //! the host ([`GpuContext::blocked`]).
 
 use std::sync::atomic::Ordering;
-use std::sync::{Arc, OnceLock};
+use std::sync::{Arc, Condvar, Mutex};
 
 use super::{GpuContext, GpuError};
 
@@ -21,8 +21,10 @@ pub struct PendingRead {
     sizes: Vec<u64>,
     /// The submission of the copies.
     submission: Option<wgpu::SubmissionIndex>,
-    /// The map's completion, set by its callback (which runs inside a poll of the device).
-    mapped: Arc<OnceLock<Result<(), String>>>,
+    /// The map's completion, set by its callback. The callback runs inside *some* poll of the
+    /// device — on a shared device (Bevy's, or the tests') possibly another thread's, which
+    /// may still be about to call it when our own wait returns — hence the condition variable.
+    mapped: Arc<Mapped>,
     /// Its outcome, once received.
     outcome: Option<Result<(), String>>,
 }
@@ -57,11 +59,9 @@ impl GpuContext {
             at += bytes;
         }
         let submission = self.queue.submit([encoder.finish()]);
-        let mapped = Arc::new(OnceLock::new());
+        let mapped = Arc::new(Mapped::default());
         let done = mapped.clone();
-        staging.map_async(wgpu::MapMode::Read, .., move |r| {
-            let _ = done.set(r.map_err(|e| e.to_string()));
-        });
+        staging.map_async(wgpu::MapMode::Read, .., move |r| done.set(r.map_err(|e| e.to_string())));
         self.reads.fetch_add(1, Ordering::Relaxed);
         PendingRead { staging: Some(staging), sizes, submission: Some(submission), mapped, outcome: None }
     }
@@ -107,7 +107,7 @@ impl PendingRead {
     pub fn is_done(&mut self, ctx: &GpuContext) -> Result<bool, GpuError> {
         if self.outcome.is_none() {
             ctx.device.poll(wgpu::PollType::Poll).map_err(|e| GpuError::ReadBack(e.to_string()))?;
-            self.receive();
+            self.outcome = self.mapped.get();
         }
         Ok(self.outcome.is_some())
     }
@@ -121,7 +121,7 @@ impl PendingRead {
             ctx.device
                 .poll(wgpu::PollType::Wait { submission_index, timeout: None })
                 .map_err(|e| GpuError::ReadBack(e.to_string()))?;
-            self.receive();
+            self.outcome = Some(self.mapped.wait());
         }
         match self.outcome.take() {
             Some(Ok(())) => {}
@@ -140,11 +140,35 @@ impl PendingRead {
         staging.unmap();
         Ok(out)
     }
+}
 
-    /// Takes the map's outcome once its callback has run.
-    fn receive(&mut self) {
-        if let Some(r) = self.mapped.get() {
-            self.outcome = Some(r.clone());
+/// A map's outcome, once its callback has run.
+#[derive(Default)]
+struct Mapped {
+    outcome: Mutex<Option<Result<(), String>>>,
+    set: Condvar,
+}
+
+impl Mapped {
+    fn set(&self, outcome: Result<(), String>) {
+        *self.outcome.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = Some(outcome);
+        self.set.notify_all();
+    }
+
+    /// The outcome, if the callback has run.
+    fn get(&self) -> Option<Result<(), String>> {
+        self.outcome.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone()
+    }
+
+    /// The outcome, waiting for the callback: only after the device has finished the copies,
+    /// when the callback is run or about to be by whichever thread polled.
+    fn wait(&self) -> Result<(), String> {
+        let mut guard = self.outcome.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        loop {
+            if let Some(outcome) = guard.as_ref() {
+                return outcome.clone();
+            }
+            guard = self.set.wait(guard).unwrap_or_else(std::sync::PoisonError::into_inner);
         }
     }
 }
