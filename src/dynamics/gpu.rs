@@ -10,8 +10,11 @@ use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
 
 use super::mlp::{APPEARANCE_OUTPUTS, MOTION_OUTPUTS, Mlp};
-use crate::sim::gpu::pipeline::{ComputeKernel, Slot};
+use crate::sim::gpu::pipeline::{ComputeKernel, Slot, grid_stride_groups};
 use crate::sim::gpu::{GpuContext, GpuError};
+
+/// Threads per workgroup of the MLP kernel (`@workgroup_size` of `dynamics_mlp.wgsl`).
+const MLP_WORKGROUP: usize = 64;
 
 const SHADER: &str = include_str!("../../shaders/dynamics_mlp.wgsl");
 /// `MAX_HIDDEN` of the WGSL: the widest hidden layer the kernel holds.
@@ -154,7 +157,7 @@ impl GpuMlp {
 
     /// Records the network over `rows` rows with `bind_group`.
     pub(super) fn dispatch(&self, encoder: &mut wgpu::CommandEncoder, bind_group: &wgpu::BindGroup, rows: usize) {
-        self.kernel.dispatch(encoder, bind_group, (rows.div_ceil(64) as u32).clamp(1, 65_535));
+        self.kernel.dispatch(encoder, bind_group, grid_stride_groups(rows, MLP_WORKGROUP));
     }
 
     /// Records `before` (e.g. the encoder writing `input`), then the network over `rows` rows
@@ -182,7 +185,7 @@ impl GpuMlp {
         let bind_group = self.kernel.bind(&self.ctx, &[&uniform, &self.weights, input, &output]);
         let mut encoder = device.create_command_encoder(&Default::default());
         before(&mut encoder);
-        self.kernel.dispatch(&mut encoder, &bind_group, (rows.div_ceil(64) as u32).clamp(1, 65_535));
+        self.kernel.dispatch(&mut encoder, &bind_group, grid_stride_groups(rows, MLP_WORKGROUP));
         self.ctx.queue.submit([encoder.finish()]);
         let out: Vec<f32> = self.ctx.read_buffer(&output, bytes)?;
         let mut result = GpuOutputs {

@@ -45,7 +45,7 @@ pub struct GpuNetwork {
 }
 
 /// Rows one encoder dispatch takes (the kernel has no grid-stride loop).
-pub(super) const MAX_ROWS: usize = 65_535 * 64;
+pub(super) const MAX_ROWS: usize = crate::sim::gpu::pipeline::MAX_WORKGROUPS * 64;
 
 /// A network's buffers for running over raw inputs that stay on the GPU
 /// ([`GpuNetwork::resident_run`]), with room for `rows` rows.

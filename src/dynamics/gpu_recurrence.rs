@@ -27,14 +27,13 @@ use crate::effects::gpu_emit::SPLITMIX_SHADER;
 use crate::effects::gpu_frame::{SCENE_FRAME_SHADER, SceneFrameUniform};
 use crate::effects::look::Look;
 use crate::effects::simulation::{GpuCollidedParticles, GpuParticles, LookRefinement, REFINE_SHADER, TRAITS_SHADER};
-use crate::sim::gpu::pipeline::{ComputeKernel, Slot, storage_buffer};
+use crate::sim::gpu::pipeline::{ComputeKernel, Slot, grid_stride_groups, storage_buffer};
 use crate::sim::gpu::{GpuContext, GpuError};
 use crate::splat::logit;
 
 const SHADER: &str = include_str!("../../shaders/dynamics_step.wgsl");
 const COLLIDED_SHADER: &str = include_str!("../../shaders/dynamics_collided.wgsl");
 const WORKGROUP: usize = 64;
-const MAX_GROUPS: usize = 65_535;
 
 /// `StepParams` of the WGSL.
 #[repr(C)]
@@ -293,7 +292,7 @@ impl CollidedPart {
 
 /// Workgroups for `n` rows of the step kernels (they loop beyond the dispatch limit).
 fn groups(n: usize) -> u32 {
-    n.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32
+    grid_stride_groups(n, WORKGROUP)
 }
 
 /// The shared collided deltas of the *fixed appearance* ablation (zero without).

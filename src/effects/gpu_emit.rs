@@ -16,7 +16,7 @@ use super::emitter::{BatchPlan, DRAWS_PER_PARTICLE, REDRAW_STREAM};
 use super::gpu_frame::{SCENE_FRAME_SHADER, SceneFrameUniform};
 use crate::scene::frame::SimFrame;
 use crate::sim::gpu::distance_grid::SAMPLE_SHADER;
-use crate::sim::gpu::pipeline::{ComputeKernel, Slot};
+use crate::sim::gpu::pipeline::{ComputeKernel, MAX_WORKGROUPS, Slot};
 use crate::sim::gpu::{GpuContext, GpuError, mat_from_gpu};
 use crate::sim::gpu::{GpuDistanceGrid, StateBuffers};
 
@@ -117,13 +117,13 @@ impl GpuEmitter {
         }
         let fits = offset.checked_add(plan.count).is_some_and(|end| end <= buffers.capacity);
         let draws_fit = (plan.count as u64).checked_mul(DRAWS_PER_PARTICLE).is_some_and(|d| d < u64::from(u32::MAX));
-        let groups = u32::try_from(plan.count.div_ceil(WORKGROUP)).ok().filter(|&g| g <= 65_535);
+        let groups = u32::try_from(plan.count.div_ceil(WORKGROUP)).ok().filter(|&g| g as usize <= MAX_WORKGROUPS);
         let (Some(groups), true, true) = (groups, fits, draws_fit) else {
             return Err(GpuError::Step(format!(
                 "cannot emit {} particles at slot {offset} into buffers of {} (at most {} per dispatch)",
                 plan.count,
                 buffers.capacity,
-                65_535 * WORKGROUP
+                MAX_WORKGROUPS * WORKGROUP
             )));
         };
         let v4 = |v: Vec3, w: f32| v.extend(w).to_array();

@@ -17,7 +17,7 @@ use wgpu::util::DeviceExt;
 
 use super::surface::{Decay, SurfaceGrid, TRACE};
 use super::volume::WeatherVolume;
-use crate::sim::gpu::pipeline::{ComputeKernel, Slot, storage_buffer};
+use crate::sim::gpu::pipeline::{ComputeKernel, Slot, grid_stride_groups, storage_buffer};
 use crate::sim::gpu::{GpuContext, GpuError};
 
 const COMMON: &str = include_str!("../../shaders/mpm_common.wgsl");
@@ -42,8 +42,6 @@ const DECAY_ALWAYS: u32 = 1;
 const DECAY_WHEN_IDLE: u32 = 2;
 /// Threads per workgroup of the per-event and per-cell kernels (`WORKGROUP`).
 const WORKGROUP: usize = 64;
-/// Most workgroups of one dispatch: the kernels stride over the rest.
-const MAX_GROUPS: usize = 65_535;
 
 /// The fixed-point unit of a grid that deposits `deposit` per landing (1 when it deposits
 /// nothing, so the kernel never divides by zero).
@@ -207,7 +205,7 @@ impl GpuSurfaces {
         self.ctx.queue.write_buffer(&self.uniform, at, bytemuck::bytes_of(&frame));
         let buffers = [&self.uniform, events, &self.kernels, &self.sums, &self.values, &self.state, status];
         let bind = |k: &ComputeKernel| k.bind(&self.ctx, &buffers);
-        let groups = |n: usize| n.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32;
+        let groups = |n: usize| grid_stride_groups(n, WORKGROUP);
         self.deposit.dispatch(encoder, &bind(&self.deposit), groups(capacity));
         self.tick.dispatch(encoder, &bind(&self.tick), 1);
         self.fold.dispatch(encoder, &bind(&self.fold), groups(self.params.cells as usize));

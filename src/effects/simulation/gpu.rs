@@ -62,7 +62,7 @@ use crate::mesh::{CollisionMesh, DistanceGrid};
 use crate::scene::frame::SimFrame;
 use crate::sim::gpu::compact::GpuCompaction;
 use crate::sim::gpu::distance_grid::SAMPLE_SHADER;
-use crate::sim::gpu::pipeline::{ComputeKernel, Slot, storage_buffer};
+use crate::sim::gpu::pipeline::{ComputeKernel, Slot, grid_stride_groups, storage_buffer};
 use crate::sim::gpu::{FLAG_ACTIVE, GpuContext, GpuDistanceGrid, GpuError, GpuSolver, MATERIAL_MASK};
 use crate::sim::{MaterialId, MpmSolver, SolverState};
 
@@ -79,8 +79,6 @@ const EVENT: &str = include_str!("../../../shaders/weather_event.wgsl");
 pub(super) const DEPOSIT: &str = include_str!("../../../shaders/weather_deposit.wgsl");
 /// Threads per workgroup of the freeze and deposit kernels (`WORKGROUP` of the WGSL).
 const WORKGROUP: usize = 64;
-/// Workgroups per dispatch at most (the kernels loop with a grid stride beyond).
-const MAX_GROUPS: usize = 65_535;
 /// Bytes of one freeze event (`Event` of the WGSL: position and id, box position and ground
 /// flag, normal, surface point; 16 bytes each).
 const EVENT_BYTES: u64 = 64;
@@ -628,7 +626,7 @@ impl ResidentGpu {
 
 /// Workgroups for `items` threads of the freeze and deposit kernels.
 fn groups(items: usize) -> u32 {
-    items.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32
+    grid_stride_groups(items, WORKGROUP)
 }
 
 /// The distance grid's cells along the mesh's longest axis for [`DISTANCE_CELLS_PER_CELL`].

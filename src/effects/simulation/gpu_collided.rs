@@ -23,14 +23,13 @@ use super::gpu::ResidentGpu;
 use super::gpu_look::{GpuWeatherSplats, LookRefinement, REFINE_SHADER};
 use crate::effects::preset::EffectPreset;
 use crate::effects::volume::WeatherVolume;
-use crate::sim::gpu::pipeline::{ComputeKernel, Slot, storage_buffer};
+use crate::sim::gpu::pipeline::{ComputeKernel, Slot, grid_stride_groups, storage_buffer};
 use crate::sim::gpu::{GpuContext, GpuError};
 use crate::splat::packed::GpuGaussian;
 
 pub(super) const COLLIDED: &str = include_str!("../../../shaders/weather_collided.wgsl");
 const EVENT: &str = include_str!("../../../shaders/weather_event.wgsl");
 const WORKGROUP: usize = 64;
-const MAX_GROUPS: usize = 65_535;
 /// Slots of the first buffers (they double from here).
 const MIN_SLOTS: usize = 4096;
 /// Bytes of one slot's SH (three DC floats).
@@ -221,7 +220,7 @@ impl GpuCollided {
         // The events binding is not read by the redraw; any storage buffer of the layout fits.
         let bind = self.front.bind(&self.redraw, &self.ctx, &self.uniform, &self.front.deltas);
         let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-        self.redraw.dispatch(&mut encoder, &bind, n.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32);
+        self.redraw.dispatch(&mut encoder, &bind, grid_stride_groups(n, WORKGROUP));
         self.ctx.queue.submit([encoder.finish()]);
     }
 
@@ -261,7 +260,7 @@ impl GpuCollided {
             encoder.clear_buffer(&self.front.deltas, base as u64 * r, Some(n as u64 * r));
         }
         let bind = self.front.bind(&self.kernel, &self.ctx, &self.uniform, resident.events());
-        self.kernel.dispatch(&mut encoder, &bind, n.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32);
+        self.kernel.dispatch(&mut encoder, &bind, grid_stride_groups(n, WORKGROUP));
         self.ctx.queue.submit([encoder.finish()]);
         self.len = needed;
         Ok(())

@@ -16,7 +16,7 @@ use super::gpu::ResidentGpu;
 use crate::effects::gpu_emit::SPLITMIX_SHADER;
 use crate::effects::gpu_frame::{SCENE_FRAME_SHADER, SceneFrameUniform};
 use crate::effects::look::{Look, warmup_ramp};
-use crate::sim::gpu::pipeline::{ComputeKernel, Slot, storage_buffer};
+use crate::sim::gpu::pipeline::{ComputeKernel, Slot, grid_stride_groups, storage_buffer};
 use crate::sim::gpu::{GpuContext, GpuError};
 use crate::splat::packed::GpuGaussian;
 
@@ -37,7 +37,6 @@ pub const REFINE_SHADER: &str = concat!(
     include_str!("../../../shaders/weather_refine.wgsl")
 );
 const WORKGROUP: usize = 64;
-const MAX_GROUPS: usize = 65_535;
 
 /// `LookParams` of the WGSL.
 #[repr(C)]
@@ -196,7 +195,7 @@ impl GpuLook {
         let uniform = LookUniform { refine: mode, shared_a, shared_c, ..uniform };
         self.ctx.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&uniform));
         let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-        let groups = count.div_ceil(WORKGROUP).clamp(1, MAX_GROUPS) as u32;
+        let groups = grid_stride_groups(count, WORKGROUP);
         self.kernel.dispatch(&mut encoder, &self.bind_group, groups);
         self.ctx.queue.submit([encoder.finish()]);
         self.len = count * (1 + self.clones as usize);

@@ -13,7 +13,7 @@ use std::sync::Arc;
 use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
 
-use super::pipeline::{ComputeKernel, Slot, storage_buffer};
+use super::pipeline::{ComputeKernel, MAX_WORKGROUPS, Slot, grid_stride_groups, storage_buffer};
 use super::{GpuContext, GpuError};
 
 const COMMON: &str = include_str!("../../../shaders/mpm_common.wgsl");
@@ -23,12 +23,10 @@ const MOVE_SHADER: &str = include_str!("../../../shaders/mpm_compact_move.wgsl")
 const BLOCK: usize = 256;
 /// Threads per workgroup of the move (`WORKGROUP` in the WGSL).
 const MOVE_WORKGROUP: usize = 64;
-/// Workgroups per dispatch at most.
-const MAX_GROUPS: usize = 65_535;
 /// The status word the new particle count is written to (`STATUS_LIVE` in the WGSL).
 pub const STATUS_LIVE: usize = 2;
 /// The most particles one compaction takes: the scan's one workgroup per block of 256.
-pub const MAX_PARTICLES: usize = BLOCK * MAX_GROUPS;
+pub const MAX_PARTICLES: usize = BLOCK * MAX_WORKGROUPS;
 
 /// `CompactParams` of the WGSL.
 #[repr(C)]
@@ -130,7 +128,7 @@ impl GpuCompaction {
         self.count.dispatch(encoder, count_group, blocks);
         self.scan.dispatch(encoder, scan_group, 1);
         self.place.dispatch(encoder, place_group, blocks);
-        let groups = count.div_ceil(MOVE_WORKGROUP).clamp(1, MAX_GROUPS) as u32;
+        let groups = grid_stride_groups(count, MOVE_WORKGROUP);
         for m in &self.moves {
             q.write_buffer(&m.params, 0, bytemuck::bytes_of(&CompactParams { count: n, words: m.words, pad: [0; 2] }));
             self.mover.dispatch(encoder, &m.bind_group, groups);

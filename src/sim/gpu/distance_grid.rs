@@ -8,7 +8,7 @@ use bytemuck::{Pod, Zeroable};
 use glam::Vec3;
 use wgpu::util::DeviceExt;
 
-use super::pipeline::{ComputeKernel, Slot};
+use super::pipeline::{ComputeKernel, MAX_WORKGROUPS, Slot};
 use super::{GpuContext, GpuError};
 use crate::mesh::DistanceGrid;
 
@@ -81,12 +81,12 @@ impl GpuDistanceGrid {
         if points.is_empty() {
             return Ok(Vec::new());
         }
-        let groups = u32::try_from(points.len().div_ceil(WORKGROUP)).ok().filter(|&g| g <= 65_535);
+        let groups = u32::try_from(points.len().div_ceil(WORKGROUP)).ok().filter(|&g| g as usize <= MAX_WORKGROUPS);
         let Some(groups) = groups else {
             return Err(GpuError::Step(format!(
                 "{} points in one dispatch, at most {}",
                 points.len(),
-                65_535 * WORKGROUP
+                MAX_WORKGROUPS * WORKGROUP
             )));
         };
         let device = &self.ctx.device;

@@ -16,6 +16,16 @@ pub enum Slot {
     Write,
 }
 
+/// Most workgroups along one dimension of a dispatch: WebGPU's default
+/// `maxComputeWorkgroupsPerDimension`, which `GpuContext` and Bevy's device both keep.
+pub const MAX_WORKGROUPS: usize = 65_535;
+
+/// Workgroups of `workgroup` threads for a kernel over `items` that strides over whatever
+/// [`MAX_WORKGROUPS`] workgroups do not reach (at least one, so an empty pass still runs).
+pub fn grid_stride_groups(items: usize, workgroup: usize) -> u32 {
+    items.div_ceil(workgroup).clamp(1, MAX_WORKGROUPS) as u32
+}
+
 /// Usage of every storage buffer the kernels share: bound as storage, copied from (read-backs,
 /// compaction) and to (uploads, clears).
 pub const STORAGE_USAGE: wgpu::BufferUsages =

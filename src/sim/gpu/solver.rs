@@ -6,6 +6,7 @@ use std::sync::Arc;
 use bytemuck::Pod;
 use glam::{Mat3, Vec3, Vec4};
 
+use super::pipeline::{MAX_WORKGROUPS, grid_stride_groups};
 use super::setup::Params;
 use super::{GpuContext, GpuError, fixed};
 use crate::sim::solver::{cfl_dt_for, substeps_for};
@@ -15,8 +16,6 @@ use crate::sim::{MpmSolver, SolverConfig};
 pub const MAX_MATERIALS: usize = 8;
 /// Threads per workgroup of every kernel (`WORKGROUP` in the WGSL).
 pub(super) const WORKGROUP: u32 = 64;
-/// Workgroups per dispatch at most (the kernels loop with a grid stride beyond it).
-const MAX_GROUPS: u32 = 65_535;
 /// `NO_GROUND` of the WGSL: the ground height when there is no plane.
 pub(super) const NO_GROUND: f32 = -1.0e30;
 /// Flags word: the particle is simulated (`FLAG_ACTIVE` in `mpm_common.wgsl`).
@@ -145,9 +144,9 @@ pub(super) struct Kernel {
     pub(super) bind_group: wgpu::BindGroup,
 }
 
-/// Workgroups for `items` threads (the kernels loop beyond [`MAX_GROUPS`]).
+/// Workgroups for `items` threads (the kernels loop beyond [`MAX_WORKGROUPS`]).
 fn groups(items: usize) -> u32 {
-    (items.div_ceil(WORKGROUP as usize) as u32).clamp(1, MAX_GROUPS)
+    grid_stride_groups(items, WORKGROUP as usize)
 }
 
 impl GpuSolver {
@@ -313,7 +312,7 @@ impl GpuSolver {
                 self.dispatch(encoder, &self.bin_count, count);
                 self.dispatch_groups(encoder, &self.bin_scan, 1);
                 self.dispatch(encoder, &self.bin_place, count);
-                self.dispatch_groups(encoder, &self.p2g_gather, (self.blocks as u32).min(MAX_GROUPS));
+                self.dispatch_groups(encoder, &self.p2g_gather, self.blocks.min(MAX_WORKGROUPS) as u32);
             }
         }
     }
