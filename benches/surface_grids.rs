@@ -89,7 +89,7 @@ fn deposit_and_decay(ctx: &Arc<GpuContext>, n: usize, frames: usize) -> (f64, f6
         let cpu_ms = start.elapsed().as_secs_f64() * 1e3;
         let start = Instant::now();
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
-        gpu.record(&mut encoder, &events, n, &status, f);
+        gpu.record(&mut encoder, &events, n, &status, f, None);
         ctx.queue.submit([encoder.finish()]);
         let overflow = ctx.read_buffer::<u32>(&status, 16).expect("status")[0];
         let gpu_ms = start.elapsed().as_secs_f64() * 1e3;

@@ -53,10 +53,15 @@ const FLAG_ACTIVE: u32 = 0x80000000u;
 const FLAG_LEFT: u32 = 0x40000000u;
 const MATERIAL_MASK: u32 = 0xffffu;
 // status[0]: P2G or accumulation fixed-point overflow; status[1]: the frame's largest signal
-// speed (f32 bits); status[2]: the particles the last compaction kept (`mpm_compact.wgsl`).
+// speed (f32 bits); status[2]: the particles the last compaction kept (`mpm_compact.wgsl`);
+// status[3..6]: the last planned frame's substeps (0: skipped), whether a frame was skipped
+// (sticky until the host replays it) and the speed it was planned for (`mpm_plan.wgsl`).
 const STATUS_OVERFLOW: u32 = 0u;
 const STATUS_MAX_SPEED: u32 = 1u;
 const STATUS_LIVE: u32 = 2u;
+const STATUS_SUBSTEPS: u32 = 3u;
+const STATUS_SKIPPED: u32 = 4u;
+const STATUS_PLANNED_SPEED: u32 = 5u;
 const WORKGROUP: u32 = 64u;
 // Largest |value / unit| a P2G term may have to become an i32 (below 2³¹ with margin for f32
 // rounding); shared by the scatter and the gather.

@@ -94,6 +94,18 @@ pub struct GpuSurfaces {
     grids: [Option<SurfaceGrid>; 2],
 }
 
+/// Where a planned frame's end of the surface grids finds its indirect arguments
+/// ([`GpuSurfaces::record`]).
+#[derive(Clone, Copy)]
+pub struct SurfaceArgs<'a> {
+    /// The planned frame's arguments (`GpuSolver::frame_args`).
+    pub args: &'a wgpu::Buffer,
+    /// Offset of the idle count's (one workgroup).
+    pub tick: u64,
+    /// Offset of the decay's ([`GpuSurfaces::fold_groups`]).
+    pub fold: u64,
+}
+
 impl GpuSurfaces {
     /// The kernels and buffers for `grids` ([wetness, cover]; either may be absent) holding
     /// their current state, in the weather volume `volume` whose side walls fade landings
@@ -191,7 +203,9 @@ impl GpuSurfaces {
     /// Records frame `frame`'s deposits from the freeze events in `events` (the layout of
     /// `weather_event.wgsl` after a 16-byte header whose first word counts them, at most
     /// `capacity`) and its end — idle counts, decay — into `encoder`. An overflowing sum sets
-    /// word `STATUS_OVERFLOW` of `status` (the solver's status buffer).
+    /// word `STATUS_OVERFLOW` of `status` (the solver's status buffer). With `planned`, the
+    /// frame's end runs from the indirect arguments of a planned frame
+    /// (`GpuSolver::record_planned_frame`), so a skipped frame neither counts nor decays.
     pub fn record(
         &mut self,
         encoder: &mut wgpu::CommandEncoder,
@@ -199,6 +213,7 @@ impl GpuSurfaces {
         capacity: usize,
         status: &wgpu::Buffer,
         frame: u32,
+        planned: Option<SurfaceArgs<'_>>,
     ) {
         self.params.frame = frame;
         let at = std::mem::offset_of!(SurfacesUniform, frame) as u64;
@@ -207,8 +222,21 @@ impl GpuSurfaces {
         let bind = |k: &ComputeKernel| k.bind(&self.ctx, &buffers);
         let groups = |n: usize| grid_stride_groups(n, WORKGROUP);
         self.deposit.dispatch(encoder, &bind(&self.deposit), groups(capacity));
-        self.tick.dispatch(encoder, &bind(&self.tick), 1);
-        self.fold.dispatch(encoder, &bind(&self.fold), groups(self.params.cells as usize));
+        match planned {
+            Some(a) => {
+                self.tick.dispatch_indirect(encoder, &bind(&self.tick), a.args, a.tick);
+                self.fold.dispatch_indirect(encoder, &bind(&self.fold), a.args, a.fold);
+            }
+            None => {
+                self.tick.dispatch(encoder, &bind(&self.tick), 1);
+                self.fold.dispatch(encoder, &bind(&self.fold), self.fold_groups());
+            }
+        }
+    }
+
+    /// Workgroups of the frame's end (the decay over every cell; the idle count is one).
+    pub fn fold_groups(&self) -> u32 {
+        grid_stride_groups(self.params.cells as usize, WORKGROUP)
     }
 
     /// The values of both grids (wetness first) in the projection's layout.

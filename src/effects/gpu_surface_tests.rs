@@ -47,7 +47,7 @@ fn gpu_frame(s: &mut GpuSurfaces, events: &wgpu::Buffer, status: &wgpu::Buffer, 
     let ctx = s.ctx.clone();
     write_events(&ctx, events, landings);
     let mut encoder = ctx.device.create_command_encoder(&Default::default());
-    s.record(&mut encoder, events, landings.len(), status, f);
+    s.record(&mut encoder, events, landings.len(), status, f, None);
     ctx.queue.submit([encoder.finish()]);
     ctx.read_buffer::<u32>(status, 4).expect("status")[0]
 }

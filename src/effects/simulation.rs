@@ -386,6 +386,14 @@ impl WeatherSimulation {
         self.gpu.as_ref().map(|g| g.adapter())
     }
 
+    /// Frames the GPU skipped for want of recorded substeps and replayed with enough (their
+    /// signal speed outgrew the last frame's substeps by more than the headroom,
+    /// `sim::gpu::plan::substeps_to_record`); 0 on the CPU.
+    #[cfg(feature = "gpu")]
+    pub fn gpu_replays(&self) -> u64 {
+        self.gpu.as_ref().map_or(0, |g| g.replays())
+    }
+
     /// The next frame's index.
     pub fn frame_index(&self) -> u32 {
         self.frame_index

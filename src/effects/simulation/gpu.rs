@@ -5,6 +5,7 @@
 //! | step | kernel | CPU twin |
 //! |---|---|---|
 //! | emission (+ ids, re-draws out of the mesh) | `shaders/emit.wgsl` | `BatchPlan::draw_outside` |
+//! | the frame's substeps | `shaders/mpm_plan.wgsl` (`sim::gpu::plan`) | `sim::solver::substeps_for` |
 //! | substeps | `shaders/mpm_*.wgsl` | `MpmSolver::step_frame` |
 //! | freeze rule, snapping, drops | `shaders/weather_freeze.wgsl` | `freeze_and_snap`, `snap` |
 //! | accumulation | `shaders/weather_deposit.wgsl` | `MpmSolver::add_static_mass_at` |
@@ -22,10 +23,11 @@
 //! second wait) — or, for an app that needs no freeze event on the CPU
 //! ([`ResidentGpu::set_reads_events`]: the collided weather drawn from the GPU's slots, which
 //! keep their particles' box positions for endless mode's recycling, and the scene shaded from
-//! the GPU's grids), the status and the counts alone, 32 bytes. The substeps are still chosen on the CPU by its rule, from a signal speed
-//! that needs no wait of its own: the survivors' largest, reduced before the compaction and
-//! read with the status, maxed with the next batch's (computed from its plan on the CPU; the
-//! first frame on new buffers reduces it on the GPU and waits) — and, when the caller wants a
+//! the GPU's grids), the status and the counts alone, 48 bytes. The substeps are chosen on
+//! the GPU by the CPU's rule (`sim::gpu::plan`) from the survivors' largest signal speed,
+//! reduced before the last frame's compaction and left in the status, maxed with the batch's
+//! (computed from its plan on the CPU; the first frame on new buffers reduces it over all its
+//! particles first), so no frame waits to be recorded — and, when the caller wants a
 //! trajectory record, the live particles'
 //! positions, velocities and ids (36 bytes each;
 //! [`super::WeatherSimulation::set_reads_moving`] turns that off). Every wait is counted
@@ -243,6 +245,10 @@ pub(super) struct ResidentGpu {
     carried_speed: Option<f32>,
     /// The frame submitted and not yet collected ([`ResidentGpu::submit`]).
     in_flight: Option<InFlight>,
+    /// Substeps the next frame records instead of the rule's (tests).
+    recorded_next: Option<u32>,
+    /// Frames skipped for want of substeps and replayed.
+    replays: u64,
 }
 
 impl ResidentGpu {
@@ -375,6 +381,8 @@ impl ResidentGpu {
             last_landed: 0,
             carried_speed: None,
             in_flight: None,
+            recorded_next: None,
+            replays: 0,
         })
     }
 

@@ -51,7 +51,7 @@ impl WeatherSimulation {
     /// app that needs none of them on the CPU turns it off — one that draws the moving and
     /// the collided weather in place ([`Self::draw_on_gpu`], [`Self::draw_collided_on_gpu`])
     /// and shades the scene from [`Self::gpu_surfaces`] — and a frame then reads its status
-    /// and the events' counts alone (32 bytes); its records hold no freeze events (the
+    /// and the events' counts alone (48 bytes); its records hold no freeze events (the
     /// totals still count them, and the wetness snapshots are still read). Returns whether it
     /// took effect: not without GPU frames, and the events are still read while a wetness grid
     /// too large for the device is deposited on the CPU from them.

@@ -458,12 +458,13 @@ fn an_accumulation_overflow_is_reported_not_wrapped() {
 }
 
 /// A resident frame that records no moving particles waits on the device once: for the
-/// status (with the survivors' signal speed, which sets the next frame's substeps with the
-/// batch's), the events' counts and the events together (a frame with over twice the last
-/// frame's landings reads the rest in a second wait); the first frame also waits for the
-/// signal speed — over 60 frames of a snowfall that lands from frame ~10 on, except the
-/// frames whose batch outgrew the buffers (the state is read back and uploaded again, see
-/// `grow`, and the speed is reduced afresh). The speed carried is the survivors' own.
+/// status (with the survivors' signal speed, from which the next frame's plan kernel picks
+/// its substeps with the batch's), the events' counts and the events together (a frame with
+/// over twice the last frame's landings reads the rest in a second wait) — the first frame
+/// too, which reduces the speed on the GPU before planning — over 60 frames of a snowfall
+/// that lands from frame ~10 on, except the frames whose batch outgrew the buffers (the
+/// state is read back and uploaded again, see `grow`). The speed left in the status is the
+/// survivors' own.
 #[test]
 fn a_resident_frame_waits_on_the_device_once() {
     if crate::sim::gpu::tests::context().is_none() {
@@ -502,13 +503,60 @@ fn a_resident_frame_waits_on_the_device_once() {
         let (carried, fresh) = sim.gpu.as_mut().expect("on the GPU").speeds().expect("speeds");
         assert_eq!(carried.map(f32::to_bits), Some(fresh.to_bits()), "frame {}: carried speed", r.frame);
         waits.push(n);
-        // The first frame on new buffers reduces the signal speed and waits for it; later
-        // ones carry it from the last frame's end (with the batch's, from its plan).
-        let base = if r.frame == 0 { 2 } else { 1 };
-        assert!((base..=base + 1).contains(&n), "frame {}: {n} waits", r.frame);
-        extra += usize::from(n == base + 1);
+        assert!((1..=2).contains(&n), "frame {}: {n} waits", r.frame);
+        extra += usize::from(n == 2);
     }
     eprintln!("{landed} landed; waits per frame {waits:?}; {grown} frames grew the buffers");
     assert!(landed > 2000 && grown <= 3, "the snow lands ({landed}), the buffers grew {grown} times");
     assert!(extra <= 6, "{extra} frames needed a third wait: {waits:?}");
+}
+
+/// A frame recorded with fewer substeps than the CPU rule gives at its signal speed is
+/// skipped whole on the GPU (nothing moves, nothing lands, the wetness does not dry) and
+/// replayed with enough: a rainfall on a 32³ box whose every third frame is recorded with one
+/// substep is, frame for frame, the run recorded by the rule — the same substeps (7 or more,
+/// the reference count, so every forced frame is replayed), the same landings and bit-identical particles —
+/// and it counts one replay per forced frame.
+#[test]
+fn a_frame_recorded_with_too_few_substeps_is_skipped_and_replayed_to_the_same_frame() {
+    let Some(ctx) = crate::sim::gpu::tests::context() else { return };
+    let run = |force: bool| {
+        let mut preset = builtin_preset("rainfall").expect("preset");
+        preset.grid_resolution = 32;
+        preset.emitter.rate = crate::effects::preset::EmissionRate::PerBatch(200);
+        preset.emitter.region.min = Vec3::new(0.2, 0.12, 0.2);
+        preset.emitter.region.max = Vec3::new(0.8, 0.16, 0.8);
+        let setup = SimulationSetup {
+            preset: &preset,
+            frame: SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::ZERO).expect("frame"),
+            stationary: &[],
+            mesh: None,
+            footprint: None,
+            seed: 11,
+        };
+        let mut sim = WeatherSimulation::new(setup).expect("setup");
+        sim.use_gpu(ctx.clone()).expect("gpu");
+        let mut frames = Vec::new();
+        for f in 0..30 {
+            if force && f % 3 == 1 {
+                sim.gpu.as_mut().expect("on the GPU").record_substeps_next(1);
+            }
+            let out = sim.step().expect("step");
+            frames.push((out.substeps, out.record.freezes.len(), out.record.positions, out.record.velocities));
+        }
+        let replays = sim.gpu_replays();
+        (frames, replays, sim.totals().collided)
+    };
+    let (want, none, landed) = run(false);
+    let (got, replays, _) = run(true);
+    assert_eq!(none, 0, "the rule's own recording is never short");
+    assert_eq!(replays, 10, "one replay per forced frame");
+    assert!(landed > 100, "the rain lands ({landed})");
+    for (f, (a, b)) in want.iter().zip(&got).enumerate() {
+        assert!(a.0 >= 7, "frame {f}: {} substeps", a.0);
+        assert_eq!((a.0, a.1), (b.0, b.1), "frame {f}: substeps and landings");
+        let bits = |v: &[Vec3]| v.iter().flat_map(|p| p.to_array().map(f32::to_bits)).collect::<Vec<_>>();
+        assert_eq!(bits(&a.2), bits(&b.2), "frame {f}: positions");
+        assert_eq!(bits(&a.3), bits(&b.3), "frame {f}: velocities");
+    }
 }

@@ -37,12 +37,14 @@
 //!
 //! Substeps: [`GpuSolver::step_frame`] takes the CPU's rule (`max(⌈frame_dt / dt_cfl⌉, the
 //! reference count)`) with the largest signal speed reduced on the GPU (one 4-byte read per
-//! frame).
+//! frame); [`GpuSolver::record_planned_frame`] ([`plan`]) has the GPU pick the same count
+//! itself from a table of the rule, so a frame is recorded without any read.
 
 pub mod compact;
 pub mod distance_grid;
 pub mod fixed;
 pub mod pipeline;
+pub mod plan;
 mod read;
 mod setup;
 mod solver;

@@ -123,4 +123,19 @@ impl ComputeKernel {
         pass.set_bind_group(0, bind_group, &[]);
         pass.dispatch_workgroups(workgroups, 1, 1);
     }
+
+    /// Records one dispatch with `bind_group` whose workgroups are the indirect arguments at
+    /// `offset` of `args` (written by an earlier pass: `plan::frame_args_offset`).
+    pub fn dispatch_indirect(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        bind_group: &wgpu::BindGroup,
+        args: &wgpu::Buffer,
+        offset: u64,
+    ) {
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, bind_group, &[]);
+        pass.dispatch_workgroups_indirect(args, offset);
+    }
 }

@@ -228,7 +228,7 @@ pub(super) fn upload(ctx: Arc<GpuContext>, cpu: &MpmSolver, capacity: usize) -> 
     let grid = storage_buffer(device, "mpm grid sums", grid_bytes);
     let grid_v = storage_buffer(device, "mpm grid velocities", grid_bytes);
     let static_mass = init("mpm static mass", bytemuck::cast_slice(cpu.static_mass().mass()), storage);
-    let status = init("mpm status", bytemuck::cast_slice(&[0u32; 4]), storage);
+    let status = init("mpm status", bytemuck::cast_slice(&[0u32; super::plan::STATUS_WORDS]), storage);
     let counts = storage_buffer(device, "mpm block counts", (blocks * 4) as u64);
     let bins = storage_buffer(device, "mpm particle bins", bins_bytes);
 
@@ -306,5 +306,6 @@ pub(super) fn upload(ctx: Arc<GpuContext>, cpu: &MpmSolver, capacity: usize) -> 
         svd_check,
         last_substeps: 0,
         last_dt_cfl: f32::INFINITY,
+        planner: None,
     })
 }

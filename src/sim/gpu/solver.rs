@@ -136,6 +136,8 @@ pub struct GpuSolver {
     pub(super) svd_check: Kernel,
     pub(super) last_substeps: u32,
     pub(super) last_dt_cfl: f32,
+    /// The plan kernel of [`GpuSolver::record_planned_frame`] (made on first use).
+    pub(super) planner: Option<super::plan::Planner>,
 }
 
 /// One compute pipeline and the bind group it runs with.
@@ -266,6 +268,11 @@ impl GpuSolver {
         self.params.count == 0
     }
 
+    /// The grid spacing, box units.
+    pub fn dx(&self) -> f32 {
+        self.params.dx
+    }
+
     /// Substeps of the last frame.
     pub fn last_substeps(&self) -> u32 {
         self.last_substeps
@@ -273,7 +280,7 @@ impl GpuSolver {
 
     fn set_dt(&mut self, dt: f32) {
         self.params.dt = dt;
-        self.params.stress_scale = dt * self.params.p_vol * 4.0 * self.params.inv_dx * self.params.inv_dx;
+        self.params.stress_scale = super::plan::stress_factor(dt, self.params.p_vol, self.params.inv_dx);
         self.ctx.queue.write_buffer(&self.params_buf, 0, bytemuck::bytes_of(&self.params));
     }
 
@@ -295,7 +302,7 @@ impl GpuSolver {
         self.ctx.queue.submit([encoder.finish()]);
     }
 
-    fn nodes(&self) -> usize {
+    pub(super) fn nodes(&self) -> usize {
         (self.params.n as usize).pow(3)
     }
 
