@@ -9,7 +9,11 @@
 //!    writes the total (the new particle count) to `status[STATUS_LIVE]`;
 //! 3. `compact_place`: particle i of block b gets `dest_i = S_b + Σ_{j ∈ b, j < i} a_j`, the
 //!    in-block part by a Hillis–Steele scan in workgroup memory, or NO_DEST when inactive;
-//! 4. `compact_move` (per array, `words` u32 per element): `dst[dest_i] = src[i]`.
+//! 4. `compact_move` (per array, `words` u32 per element): `dst[dest_i] = src[i]`;
+//! 5. `compact_clear_tail`: the flags of the slots the survivors left, `[live, count)`, are
+//!    zeroed, so every slot past the live particles is inactive (and not `FLAG_LEFT`): a
+//!    frame may then run over more slots than are live (frames recorded before the last one's
+//!    count is known, `effects::simulation::gpu`), the slots beyond being no particle.
 //!
 //! `dest` is increasing over the active particles, so their order is kept: the same order as
 //! the CPU's `retain`, which is what lets a GPU run be compared particle by particle.
@@ -17,7 +21,7 @@
 const SCAN_BLOCK: u32 = 256u;
 
 @group(0) @binding(0) var<uniform> cp: CompactParams;
-@group(0) @binding(1) var<storage, read> flags: array<u32>;
+@group(0) @binding(1) var<storage, read_write> flags: array<u32>;
 @group(0) @binding(2) var<storage, read_write> block_sums: array<u32>;
 @group(0) @binding(3) var<storage, read_write> dest: array<u32>;
 @group(0) @binding(4) var<storage, read_write> status: array<u32>;
@@ -93,5 +97,14 @@ fn compact_place(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation
         } else {
             dest[i] = NO_DEST;
         }
+    }
+}
+
+@compute @workgroup_size(256)
+fn compact_clear_tail(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
+    let live = status[STATUS_LIVE];
+    let stride = groups.x * SCAN_BLOCK;
+    for (var i = live + gid.x; i < cp.count; i += stride) {
+        flags[i] = 0u;
     }
 }

@@ -334,8 +334,9 @@ fn a_gpu_run_moved_to_a_device_again_goes_on_where_it_was() {
 /// block (the context counts no blocked read) unless it reads more (events past the guess, a
 /// wetness snapshot), and the run is the same weather, record for record, and at the end
 /// its whole state bit for bit, as one stepped on the same device. While a frame is in
-/// flight a second submit, reading the state and releasing collided mass are refused with
-/// an error instead of racing the device; so is a collect with nothing in flight.
+/// flight, a second submit when the first is to read its moving particles back, reading the
+/// state and releasing collided mass are refused with an error instead of racing the device;
+/// so is a collect with nothing in flight.
 #[test]
 fn a_gpu_frame_submitted_and_collected_apart_is_the_same_frame_and_fences_the_particles() {
     if context().is_none() {
@@ -361,8 +362,16 @@ fn a_gpu_frame_submitted_and_collected_apart_is_the_same_frame_and_fences_the_pa
             let apart = &mut runs[1];
             apart.submit_step().expect("submit");
             assert!(apart.step_in_flight());
+            // Frames may be chained (`WeatherSimulation::can_submit_step`) — but not after a
+            // rain frame whose wetness is snapshot, nor while the frame in flight is to read
+            // its moving particles back.
+            let snapshot =
+                name == "rainfall" && f % bevy_splat_weather::effects::simulation::WETNESS_SNAPSHOT_INTERVAL == 0;
+            assert_eq!(apart.can_submit_step(), !snapshot, "{name}, frame {f}: another frame may go in flight");
+            apart.set_reads_moving(true);
             let err = apart.submit_step().expect_err("a second frame in flight");
             assert!(err.to_string().contains("in flight"), "{err}");
+            apart.set_reads_moving(false);
             if f == 30 {
                 let err = apart.state().expect_err("no state read while the frame runs");
                 assert!(err.to_string().contains("in flight"), "{err}");

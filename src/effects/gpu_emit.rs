@@ -101,8 +101,16 @@ impl GpuEmitter {
         Ok(Self { ctx, kernel, no_grid_info, no_grid_values })
     }
 
+    /// Workgroups of the emission of `count` particles (one thread each).
+    pub fn workgroups(count: usize) -> u32 {
+        u32::try_from(count.div_ceil(WORKGROUP)).unwrap_or(u32::MAX)
+    }
+
     /// Records the emission of `plan`'s particles into slots `offset …` of `buffers`, each
-    /// with `initial_jp` and the flags word `flags`.
+    /// with `initial_jp` and the flags word `flags`. With `indirect`, the dispatch takes its
+    /// workgroups from those arguments (a planned frame's, `GpuSolver::record_planned_frame`:
+    /// [`Self::workgroups`], or none when the frame is skipped).
+    #[allow(clippy::too_many_arguments)]
     pub fn record(
         &self,
         encoder: &mut wgpu::CommandEncoder,
@@ -111,6 +119,7 @@ impl GpuEmitter {
         offset: usize,
         initial_jp: f32,
         flags: u32,
+        indirect: Option<(&wgpu::Buffer, u64)>,
     ) -> Result<(), GpuError> {
         if plan.count == 0 {
             return Ok(());
@@ -157,7 +166,10 @@ impl GpuEmitter {
         };
         let bind_group =
             self.kernel.bind(&self.ctx, &[&uniform, st.x, st.v, st.c, st.f, st.tau, st.flags, b.ids, info, values]);
-        self.kernel.dispatch(encoder, &bind_group, groups);
+        match indirect {
+            Some((args, at)) => self.kernel.dispatch_indirect(encoder, &bind_group, args, at),
+            None => self.kernel.dispatch(encoder, &bind_group, groups),
+        }
         Ok(())
     }
 }
@@ -217,7 +229,7 @@ pub fn emit_and_read(
         capacity,
     };
     let mut encoder = ctx.device.create_command_encoder(&Default::default());
-    emitter.record(&mut encoder, plan, &buffers, offset, initial_jp, flags)?;
+    emitter.record(&mut encoder, plan, &buffers, offset, initial_jp, flags, None)?;
     ctx.queue.submit([encoder.finish()]);
     let x4: Vec<[f32; 4]> = ctx.read_buffer(&x, 16 * n)?;
     let v4: Vec<[f32; 4]> = ctx.read_buffer(&v, 16 * n)?;

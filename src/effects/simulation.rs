@@ -33,6 +33,8 @@
 mod budget;
 #[cfg(feature = "gpu")]
 mod gpu;
+#[cfg(all(test, feature = "gpu"))]
+mod gpu_chain_tests;
 #[cfg(feature = "gpu")]
 mod gpu_collided;
 #[cfg(feature = "gpu")]
@@ -114,8 +116,8 @@ pub enum SimulationError {
 enum InFlightStep {
     /// Simulated whole on the CPU: its outcome.
     Done(Box<FrameOutcome>),
-    /// Submitted to the GPU (frame [`WeatherSimulation::frame_index`], which counts it only
-    /// once collected), with `emitted` particles emitted.
+    /// Submitted to the GPU (the oldest is frame [`WeatherSimulation::frame_index`], which
+    /// counts a frame only once collected), with `emitted` particles emitted.
     #[cfg(feature = "gpu")]
     Gpu { emitted: usize },
 }
@@ -224,7 +226,9 @@ pub struct WeatherSimulation {
     /// The limit it was computed from.
     limit: crate::limits::MemoryLimit,
     /// The frame begun by [`submit_step`](Self::submit_step) and not yet collected.
-    in_flight: Option<InFlightStep>,
+    /// Frames begun and not yet collected, oldest first (several only on the GPU,
+    /// [`WeatherSimulation::can_submit_step`]).
+    in_flight: std::collections::VecDeque<InFlightStep>,
     /// The particles and kernels when the frames run on the GPU ([`WeatherSimulation::use_gpu`]).
     #[cfg(feature = "gpu")]
     gpu: Option<gpu::ResidentGpu>,
@@ -300,7 +304,7 @@ impl WeatherSimulation {
             totals: SimulationTotals::default(),
             max_particles,
             limit,
-            in_flight: None,
+            in_flight: std::collections::VecDeque::new(),
             #[cfg(feature = "gpu")]
             gpu: None,
             #[cfg(feature = "gpu")]
@@ -414,11 +418,7 @@ impl WeatherSimulation {
     pub fn live(&self) -> usize {
         #[cfg(feature = "gpu")]
         if let Some(gpu) = &self.gpu {
-            let emitted = match self.in_flight {
-                Some(InFlightStep::Gpu { emitted, .. }) => emitted,
-                _ => 0,
-            };
-            return gpu.len().saturating_sub(emitted);
+            return gpu.live();
         }
         self.solver.active_count()
     }
@@ -483,41 +483,61 @@ impl WeatherSimulation {
     /// host is free until [`collect_step`](Self::collect_step); in between, calls that touch
     /// the particles on the GPU fail with a `GpuError`); on the CPU it is simulated whole.
     /// [`frame_index`](Self::frame_index) and [`totals`](Self::totals) count a GPU frame once
-    /// collected.
+    /// collected. Frames may be begun while others are in flight when
+    /// [`can_submit_step`](Self::can_submit_step) says so; they are collected in order.
     pub fn submit_step(&mut self) -> Result<(), SimulationError> {
-        if self.in_flight.is_some() {
-            return Err(SimulationError::Sequence("a frame is in flight: collect it first"));
+        if !self.can_submit_step() {
+            return Err(SimulationError::Sequence("a frame is in flight that must be collected first"));
         }
         #[cfg(feature = "gpu")]
         if self.gpu.is_some() {
             let emitted = self.submit_on_gpu()?;
-            self.in_flight = Some(InFlightStep::Gpu { emitted });
+            self.in_flight.push_back(InFlightStep::Gpu { emitted });
             return Ok(());
         }
         let outcome = self.step_on_cpu()?;
-        self.in_flight = Some(InFlightStep::Done(Box::new(outcome)));
+        self.in_flight.push_back(InFlightStep::Done(Box::new(outcome)));
         Ok(())
+    }
+
+    /// Whether [`submit_step`](Self::submit_step) may begin a frame now: with none in flight,
+    /// always; with frames in flight, only on the GPU (`gpu_step`'s module notes), and not
+    /// when each frame reads its moving particles or the one before is a wetness snapshot's.
+    pub fn can_submit_step(&self) -> bool {
+        if self.in_flight.is_empty() {
+            return true;
+        }
+        #[cfg(feature = "gpu")]
+        if self.gpu.is_some() {
+            return self.can_submit_ahead_on_gpu();
+        }
+        false
     }
 
     /// Whether a frame begun by [`submit_step`](Self::submit_step) awaits collecting.
     pub fn step_in_flight(&self) -> bool {
-        self.in_flight.is_some()
+        !self.in_flight.is_empty()
+    }
+
+    /// Frames begun by [`submit_step`](Self::submit_step) and not yet collected.
+    pub fn steps_in_flight(&self) -> usize {
+        self.in_flight.len()
     }
 
     /// Whether [`collect_step`](Self::collect_step) would return without blocking on the
     /// device (polls it once); `true` for a CPU frame or none in flight.
     pub fn step_ready(&mut self) -> Result<bool, SimulationError> {
         #[cfg(feature = "gpu")]
-        if let (Some(InFlightStep::Gpu { .. }), Some(gpu)) = (&self.in_flight, self.gpu.as_mut()) {
+        if let (Some(InFlightStep::Gpu { .. }), Some(gpu)) = (self.in_flight.front(), self.gpu.as_mut()) {
             return Ok(gpu.is_done()?);
         }
         Ok(true)
     }
 
-    /// The outcome of the frame begun by [`submit_step`](Self::submit_step) (blocking only
-    /// while the device is still at work on it).
+    /// The outcome of the oldest frame begun by [`submit_step`](Self::submit_step) (blocking
+    /// only while the device is still at work on it).
     pub fn collect_step(&mut self) -> Result<FrameOutcome, SimulationError> {
-        match self.in_flight.take() {
+        match self.in_flight.pop_front() {
             None => Err(SimulationError::Sequence("no frame in flight to collect")),
             Some(InFlightStep::Done(outcome)) => Ok(*outcome),
             #[cfg(feature = "gpu")]

@@ -47,6 +47,7 @@
 //!   cell of the surface;
 //! - P2G and accumulation round each term to the fixed-point unit (`sim::gpu::fixed`).
 
+use std::collections::VecDeque;
 use std::sync::Arc;
 
 use bytemuck::{Pod, Zeroable};
@@ -54,8 +55,7 @@ use glam::{Mat3, Vec3};
 use wgpu::util::DeviceExt;
 
 use super::{MAX_SNAP_DISTANCE_CELLS, RESTING_STATIC_MASS_FRACTION};
-use crate::effects::emitter::BatchPlan;
-use crate::effects::gpu_emit::{EmitMesh, GpuEmitter, ParticleBuffers};
+use crate::effects::gpu_emit::GpuEmitter;
 use crate::effects::gpu_frame::{SCENE_FRAME_SHADER, SceneFrameUniform};
 use crate::effects::gpu_surface::GpuSurfaces;
 use crate::effects::preset::{EffectPreset, FreezeRule};
@@ -68,9 +68,11 @@ use crate::sim::gpu::pipeline::{ComputeKernel, Slot, grid_stride_groups, storage
 use crate::sim::gpu::{FLAG_ACTIVE, GpuContext, GpuDistanceGrid, GpuError, GpuSolver, MATERIAL_MASK};
 use crate::sim::{MaterialId, MpmSolver, SolverState};
 
+mod events;
 mod frame;
 mod refine;
 
+use events::EventsSlot;
 use frame::InFlight;
 pub use refine::{GpuParticles, MOTION_WORDS, REFINE_WORDS};
 use refine::{Refine, compaction};
@@ -218,14 +220,18 @@ pub(super) struct ResidentGpu {
     emitter: GpuEmitter,
     ids: wgpu::Buffer,
     prev: wgpu::Buffer,
-    events: wgpu::Buffer,
+    /// One freeze-events buffer per frame in flight (`events`'s module notes).
+    events: Vec<EventsSlot>,
+    /// The slot of the frame collected last ([`ResidentGpu::events`]).
+    collected_events: usize,
     freeze_buffer: wgpu::Buffer,
     freeze: ComputeKernel,
-    freeze_group: wgpu::BindGroup,
+    /// The distance grid's info and values the freeze kernel samples (placeholders without).
+    distance_info: wgpu::Buffer,
+    distance_values: wgpu::Buffer,
     deposit_buffer: wgpu::Buffer,
     deposit: ComputeKernel,
     fold: ComputeKernel,
-    deposit_groups: [wgpu::BindGroup; 2],
     compaction: GpuCompaction,
     /// The baked recurrence's states (after [`ResidentGpu::refine`]).
     refine: Option<Refine>,
@@ -235,7 +241,12 @@ pub(super) struct ResidentGpu {
     surfaces: Option<GpuSurfaces>,
     /// The run's fixed inputs (kept for rebuilding at a larger capacity).
     kept: Kept,
+    /// Slots the next frame's batch goes after: the particles held when no frame is in
+    /// flight, else the slots the last submitted frame ran over (a bound on its survivors,
+    /// the slots past them unflagged).
     count: usize,
+    /// Particles moving at the end of the frame collected last.
+    live: usize,
     next_id: u64,
     /// Particles that landed in the last frame (sizes the next frame's events read).
     last_landed: usize,
@@ -243,8 +254,11 @@ pub(super) struct ResidentGpu {
     /// before its compaction, read with its status); `None` until a frame ran on these
     /// buffers.
     carried_speed: Option<f32>,
-    /// The frame submitted and not yet collected ([`ResidentGpu::submit`]).
-    in_flight: Option<InFlight>,
+    /// Whether the status holds the signal speed of the particles (from a frame submitted on
+    /// these buffers); the first frame reduces it before planning.
+    speed_on_device: bool,
+    /// The frames submitted and not yet collected, oldest first ([`ResidentGpu::submit`]).
+    in_flight: VecDeque<InFlight>,
     /// Substeps the next frame records instead of the rule's (tests).
     recorded_next: Option<u32>,
     /// Frames skipped for want of substeps and replayed.
@@ -303,7 +317,6 @@ impl ResidentGpu {
         let sized = |label: &str, size: u64| storage_buffer(device, label, size);
         let ids = sized("weather ids", capacity as u64 * 4);
         let prevs = sized("weather previous positions", capacity as u64 * 16);
-        let events = sized("weather freeze events", EVENTS_HEADER + capacity as u64 * EVENT_BYTES);
         let q = &ctx.queue;
         if count > 0 {
             // Trajectory ids are u32 (`trajectory_id` saturates likewise).
@@ -328,68 +341,60 @@ impl ResidentGpu {
             Some(d) => (d.info_uniform().clone(), d.values().clone()),
             None => (no_info, placeholder),
         };
-        let b = solver.buffers();
         use Slot::{Read, Uniform, Write};
         let freeze_source = format!("{COMMON}\n{SAMPLE_SHADER}\n{SCENE_FRAME_SHADER}\n{EVENT}\n{FREEZE}");
         let freeze_slots = [Uniform, Uniform, Uniform, Read, Read, Write, Read, Read, Read, Write, Read];
         let freeze = ComputeKernel::new(&ctx, "weather_freeze", &freeze_source, "freeze", &freeze_slots)?;
-        let freeze_group = freeze.bind(
-            &ctx,
-            &[
-                b.params,
-                &freeze_buffer,
-                &info,
-                b.state.x,
-                &prevs,
-                b.state.flags,
-                &values,
-                &kept.footprint,
-                b.static_mass,
-                &events,
-                &ids,
-            ],
-        );
         let deposit_source = format!("{COMMON}\n{DEPOSIT}");
         let deposit_slots = [Uniform, Uniform, Read, Write, Write, Write];
         let deposit = ComputeKernel::new(&ctx, "weather_deposit", &deposit_source, "deposit", &deposit_slots)?;
         let fold = ComputeKernel::new(&ctx, "weather_fold", &deposit_source, "fold", &deposit_slots)?;
-        let deposit_buffers = [b.params, &deposit_buffer, &events, b.grid, b.static_mass, b.status];
-        let deposit_groups = [deposit.bind(&ctx, &deposit_buffers), fold.bind(&ctx, &deposit_buffers)];
         let refine = kept.refined.then(|| Refine::new(device, capacity));
         let compaction = compaction(&ctx, &solver, &ids, refine.as_ref(), capacity)?;
         let emitter = GpuEmitter::new(ctx.clone())?;
-        Ok(Self {
+        let mut resident = Self {
             solver,
             emitter,
             ids,
             prev: prevs,
-            events,
+            events: Vec::new(),
+            collected_events: 0,
             freeze_buffer,
             freeze,
-            freeze_group,
+            distance_info: info,
+            distance_values: values,
             deposit_buffer,
             deposit,
             fold,
-            deposit_groups,
             compaction,
             refine,
             no_refine: sized("no refinement", 16 * 4),
             surfaces: None,
             kept,
             count,
+            live: count,
             next_id: cpu.next_id(),
             last_landed: 0,
             carried_speed: None,
-            in_flight: None,
+            speed_on_device: false,
+            in_flight: VecDeque::new(),
             recorded_next: None,
             replays: 0,
-        })
+        };
+        let slot = resident.events_slot();
+        resident.events.push(slot);
+        Ok(resident)
     }
 
-    /// Particles held (all moving: every frame ends with a compaction); while a frame is in
-    /// flight, those it began with.
+    /// Particles held (all moving: every frame ends with a compaction) when no frame is in
+    /// flight; while frames are, the slots the next frame's batch goes after.
     pub fn len(&self) -> usize {
         self.count
+    }
+
+    /// Particles moving at the end of the frame collected last.
+    pub fn live(&self) -> usize {
+        self.live
     }
 
     /// Whether `more` particles fit the buffers.
@@ -413,36 +418,6 @@ impl ResidentGpu {
             ctx.queue.submit([encoder.finish()]);
         }
         Ok(())
-    }
-
-    /// Emits `plan`'s particles after the held ones.
-    pub fn emit(&mut self, plan: &BatchPlan) -> Result<(), GpuError> {
-        self.settled()?;
-        if plan.count == 0 {
-            return Ok(());
-        }
-        let (offset, n) = (self.count, plan.count);
-        let b = self.solver.buffers();
-        let buffers = ParticleBuffers {
-            state: b.state,
-            ids: &self.ids,
-            first_id: u32::try_from(self.next_id).unwrap_or(u32::MAX),
-            mesh: self.kept.distance.as_deref().map(|grid| EmitMesh { grid, frame: &self.kept.frame }),
-            capacity: self.solver.capacity(),
-        };
-        let mut encoder = self.solver.context().device.create_command_encoder(&Default::default());
-        self.emitter.record(&mut encoder, plan, &buffers, offset, self.kept.initial_jp, self.kept.flags_word)?;
-        // A new particle's previous position is where it spawned.
-        encoder.copy_buffer_to_buffer(b.state.x, offset as u64 * 16, &self.prev, offset as u64 * 16, n as u64 * 16);
-        if let Some(r) = &self.refine {
-            // Not yet seen by the recurrence.
-            let words = u64::from(REFINE_WORDS) * 4;
-            encoder.clear_buffer(&r.state, offset as u64 * words, Some(n as u64 * words));
-        }
-        self.solver.context().queue.submit([encoder.finish()]);
-        self.count += n;
-        self.next_id += n as u64;
-        self.solver.set_len(self.count)
     }
 
     /// Takes the mass of earlier collided particles (box positions `at`) back out of the
@@ -473,11 +448,11 @@ impl ResidentGpu {
                 let words: [[f32; 4]; 4] = [zero, p.extend(0.0).to_array(), zero, zero];
                 bytes.extend_from_slice(bytemuck::cast_slice(&words));
             }
-            ctx.queue.write_buffer(&self.events, 0, &bytes);
+            ctx.queue.write_buffer(&self.events[0].buffer, 0, &bytes);
             let asked = DepositUniform::at_events(mass);
             ctx.queue.write_buffer(&self.deposit_buffer, 0, bytemuck::bytes_of(&asked));
             let mut encoder = ctx.device.create_command_encoder(&Default::default());
-            self.record_deposit(&mut encoder, groups(chunk.len()));
+            self.record_deposit(&mut encoder, 0, groups(chunk.len()));
             ctx.queue.submit([encoder.finish()]);
             let restore = DepositUniform::at_events(self.kept.particle_mass);
             ctx.queue.write_buffer(&self.deposit_buffer, 0, bytemuck::bytes_of(&restore));
@@ -522,9 +497,10 @@ impl ResidentGpu {
         self.kept.reads_events = reads;
     }
 
-    fn record_deposit(&self, encoder: &mut wgpu::CommandEncoder, groups: u32) {
+    /// Records the deposit of the freeze events in events slot `slot` into the static field.
+    fn record_deposit(&self, encoder: &mut wgpu::CommandEncoder, slot: usize, groups: u32) {
         encoder.clear_buffer(self.solver.buffers().grid, 0, None);
-        let [deposit_group, fold_group] = &self.deposit_groups;
+        let [deposit_group, fold_group] = &self.events[slot].deposit_groups;
         self.deposit.dispatch(encoder, deposit_group, groups);
         self.fold.dispatch(encoder, fold_group, groups);
     }
@@ -600,10 +576,11 @@ impl ResidentGpu {
         self.surfaces.as_ref()
     }
 
-    /// The freeze events of the last frame (`weather_event.wgsl`'s layout after a 16-byte
-    /// header), which the collided look kernel (`super::gpu_collided`) reads.
+    /// The freeze events of the frame collected last (`weather_event.wgsl`'s layout after a
+    /// 16-byte header), which the collided look kernel (`super::gpu_collided`) reads; frames
+    /// still in flight write theirs elsewhere.
     pub fn events(&self) -> &wgpu::Buffer {
-        &self.events
+        &self.events[self.collected_events].buffer
     }
 
     /// The buffers the look kernel reads.

@@ -15,26 +15,51 @@ impl WeatherSimulation {
     /// Plans the next frame's batch, emits it on the GPU and submits the frame's kernels;
     /// returns how many particles it emitted.
     pub(super) fn submit_on_gpu(&mut self) -> Result<usize, SimulationError> {
-        let f = self.frame_index;
+        let f = self.next_submitted_frame();
+        let ahead = !self.in_flight.is_empty();
         let plan = self.emitter.plan_batch(f).filter(|p| p.count > 0);
         let emitted = plan.as_ref().map_or(0, |p| p.count);
         let emitted_speed = plan.as_ref().map_or(0.0, |p| self.emitted_signal_speed(p));
         let Some(gpu) = self.gpu.as_mut() else {
             return Err(SimulationError::Sequence("the frames are not on the GPU"));
         };
-        if let Some(plan) = &plan {
-            let holding = gpu.len() + emitted;
-            if holding > self.max_particles {
-                Self::plan_particles(self.preset.grid_resolution, holding, self.limit)?;
-            }
-            if !gpu.has_room_for(emitted) {
-                gpu.grow(&mut self.solver, 2 * holding)?;
-                self.gpu_look = None;
-            }
-            gpu.emit(plan)?;
+        let holding = gpu.len() + emitted;
+        if emitted > 0 && holding > self.max_particles {
+            Self::plan_particles(self.preset.grid_resolution, holding, self.limit)?;
         }
-        gpu.submit(f, self.preset.frame_dt, emitted_speed)?;
+        if !gpu.has_room_for(emitted) {
+            if ahead {
+                return Err(SimulationError::Sequence("the buffers must grow: collect the frames in flight first"));
+            }
+            gpu.grow(&mut self.solver, 2 * holding)?;
+            self.gpu_look = None;
+        }
+        gpu.submit(f, self.preset.frame_dt, plan.as_ref(), emitted_speed)?;
         Ok(emitted)
+    }
+
+    /// The index of the next frame [`WeatherSimulation::submit_step`] begins.
+    fn next_submitted_frame(&self) -> u32 {
+        self.frame_index + self.in_flight.len() as u32
+    }
+
+    /// [`WeatherSimulation::can_submit_step`] with frames in flight on the GPU: a frame is
+    /// recorded before the ones in flight are collected only when nothing of theirs is needed
+    /// on the host between them — no moving particles read for the record, and no wetness
+    /// snapshot, which reads the grid as the frame left it — and it fits the buffers as they
+    /// are (`ResidentGpu::can_submit`).
+    pub(super) fn can_submit_ahead_on_gpu(&self) -> bool {
+        let Some(gpu) = &self.gpu else { return false };
+        let newest = self.next_submitted_frame().saturating_sub(1);
+        let snapshot = self.wetness.is_some()
+            && gpu.surfaces().is_some()
+            && (newest.is_multiple_of(super::WETNESS_SNAPSHOT_INTERVAL) || newest + 1 == self.preset.frames);
+        let f = self.next_submitted_frame();
+        let batch = if self.emitter.emits_at(f) { self.emitter.batch_size() } else { 0 };
+        !self.reads_moving
+            && !snapshot
+            && self.in_flight.iter().all(|s| matches!(s, super::InFlightStep::Gpu { .. }))
+            && gpu.can_submit(batch)
     }
 
     /// Finishes the GPU frame in flight (which emitted `emitted` particles) into its outcome.

@@ -53,8 +53,9 @@ pub struct GpuCompaction {
     count: ComputeKernel,
     scan: ComputeKernel,
     place: ComputeKernel,
-    /// The bind groups of `count`, `scan` and `place` (one per pipeline layout).
-    scan_groups: [wgpu::BindGroup; 3],
+    clear: ComputeKernel,
+    /// The bind groups of `count`, `scan`, `place` and `clear` (one per pipeline layout).
+    scan_groups: [wgpu::BindGroup; 4],
     moves: Vec<Move>,
     scratch: wgpu::Buffer,
     mover: ComputeKernel,
@@ -93,13 +94,14 @@ impl GpuCompaction {
         let widest = arrays.iter().map(|&(_, w)| w).max().unwrap_or(1);
         let scratch = buffer("compact scratch", capacity as u64 * u64::from(widest) * 4);
         let params = uniform("compact params", 0);
-        let scan_slots = [Slot::Uniform, Slot::Read, Slot::Write, Slot::Write, Slot::Write];
+        let scan_slots = [Slot::Uniform, Slot::Write, Slot::Write, Slot::Write, Slot::Write];
         let scan_source = format!("{COMMON}\n{SCAN_SHADER}");
         let count = ComputeKernel::new(&ctx, "compact_count", &scan_source, "compact_count", &scan_slots)?;
         let scan = ComputeKernel::new(&ctx, "compact_scan", &scan_source, "compact_scan", &scan_slots)?;
         let place = ComputeKernel::new(&ctx, "compact_place", &scan_source, "compact_place", &scan_slots)?;
+        let clear = ComputeKernel::new(&ctx, "compact_clear_tail", &scan_source, "compact_clear_tail", &scan_slots)?;
         let scan_buffers = [&params, flags, &block_sums, &dest, status];
-        let scan_groups = [&count, &scan, &place].map(|k| k.bind(&ctx, &scan_buffers));
+        let scan_groups = [&count, &scan, &place, &clear].map(|k| k.bind(&ctx, &scan_buffers));
         let move_slots = [Slot::Uniform, Slot::Read, Slot::Read, Slot::Write];
         let move_source = format!("{COMMON}\n{MOVE_SHADER}");
         let mover = ComputeKernel::new(&ctx, "compact_move", &move_source, "compact_move", &move_slots)?;
@@ -111,7 +113,7 @@ impl GpuCompaction {
                 Move { array: array.clone(), words, params, bind_group }
             })
             .collect();
-        Ok(Self { ctx, capacity, params, count, scan, place, scan_groups, moves, scratch, mover })
+        Ok(Self { ctx, capacity, params, count, scan, place, clear, scan_groups, moves, scratch, mover })
     }
 
     /// Records the compaction of the first `count` particles into `encoder` (the uniforms are
@@ -124,7 +126,7 @@ impl GpuCompaction {
         let n = count as u32;
         q.write_buffer(&self.params, 0, bytemuck::bytes_of(&CompactParams { count: n, words: 0, pad: [0; 2] }));
         let blocks = count.div_ceil(BLOCK).max(1) as u32;
-        let [count_group, scan_group, place_group] = &self.scan_groups;
+        let [count_group, scan_group, place_group, clear_group] = &self.scan_groups;
         self.count.dispatch(encoder, count_group, blocks);
         self.scan.dispatch(encoder, scan_group, 1);
         self.place.dispatch(encoder, place_group, blocks);
@@ -137,6 +139,7 @@ impl GpuCompaction {
                 encoder.copy_buffer_to_buffer(&self.scratch, 0, &m.array, 0, bytes);
             }
         }
+        self.clear.dispatch(encoder, clear_group, grid_stride_groups(count, BLOCK));
         Ok(())
     }
 }
@@ -181,7 +184,8 @@ mod tests {
     type Case = (usize, Box<dyn Fn(usize) -> bool>);
 
     /// The GPU compaction keeps exactly the CPU's `remove_inactive` survivors, bit for bit and
-    /// in order, across block edges, a multi-block scan run per thread, all-dead and all-live.
+    /// in order, across block edges, a multi-block scan run per thread, all-dead and all-live,
+    /// and leaves every slot past them unflagged.
     #[test]
     fn compaction_keeps_the_cpu_survivors_in_order() {
         let Some(ctx) = crate::sim::gpu::tests::context() else { return };
@@ -220,6 +224,9 @@ mod tests {
                     && got.active[i];
                 assert!(same, "{n} particles: survivor {i} differs ({} vs {})", got.x[i], p.x[i]);
             }
+            // The slots the survivors left hold no particle.
+            let tail = (live..n).find(|&i| got.active[i] || got.left[i]);
+            assert_eq!(tail, None, "{n} particles: a slot past the {live} survivors is flagged");
         }
     }
 

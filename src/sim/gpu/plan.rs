@@ -45,7 +45,8 @@ fn substep_args_offset(i: u32, c: u64) -> u64 {
 }
 
 /// Substeps to record for a frame after one that ran `last` (0: none yet, so at least the
-/// reference count `reference`): `last` plus [`SUBSTEP_HEADROOM_MIN`] or a quarter of it.
+/// reference count `reference`): `last` plus [`SUBSTEP_HEADROOM_MIN`] or a quarter of it. A
+/// frame recorded `d` frames after the last one collected applies it `d + 1` times.
 pub fn substeps_to_record(last: u32, reference: u32) -> u32 {
     let base = last.max(reference);
     base.saturating_add((base / SUBSTEP_HEADROOM_DIVISOR).max(SUBSTEP_HEADROOM_MIN))
@@ -169,12 +170,13 @@ pub enum Planned {
 }
 
 impl GpuSolver {
-    /// Records a frame of `frame_dt` s whose substeps the GPU chooses: the plan kernel, the
-    /// copy of the chosen length into the kernels' parameters, and `recorded` substeps run
-    /// from its indirect arguments. `emitted_speed` is the largest signal speed of particles
-    /// emitted since the status's speed was reduced (m/s); `frame_groups` are the groups of the
-    /// caller's dispatches that run from [`frame_args`](Self::frame_args) only when the frame
-    /// is not skipped.
+    /// Records the plan of a frame of `frame_dt` s whose substeps the GPU chooses: the plan
+    /// kernel and the copy of the chosen length into the kernels' parameters; the caller then
+    /// records its own work (e.g. the batch's emission, from [`frame_args`](Self::frame_args))
+    /// and the `recorded` substeps with [`record_planned_substeps`](Self::record_planned_substeps).
+    /// `emitted_speed` is the largest signal speed of particles emitted since the status's
+    /// speed was reduced (m/s); `frame_groups` are the groups of the caller's dispatches that
+    /// run from [`frame_args`](Self::frame_args) only when the frame is not skipped.
     pub fn record_planned_frame(
         &mut self,
         encoder: &mut wgpu::CommandEncoder,
@@ -215,7 +217,14 @@ impl GpuSolver {
         planner.kernel.dispatch(encoder, &planner.group, 1);
         let at = std::mem::offset_of!(super::setup::Params, dt) as u64;
         encoder.copy_buffer_to_buffer(&planner.planned, 0, &self.params_buf, at, 8);
-        let Some(planner) = self.planner.as_ref() else { return Err(GpuError::Step("no frame planner".into())) };
+        Ok(())
+    }
+
+    /// Records the substeps of the frame [`record_planned_frame`](Self::record_planned_frame)
+    /// planned, as many as it was told were recorded, each run from its indirect arguments.
+    pub fn record_planned_substeps(&self, encoder: &mut wgpu::CommandEncoder) -> Result<(), GpuError> {
+        let Some(planner) = self.planner.as_ref() else { return Err(GpuError::Step("no frame planned".into())) };
+        let recorded = planner.table.as_ref().map_or(0, |t| t.recorded);
         for i in 0..recorded {
             self.record_indirect_substep(encoder, &planner.args, i);
         }

@@ -1,15 +1,27 @@
-//! The end of a resident frame, submitted and collected apart.
+//! Resident frames, submitted and collected apart, several in flight at once.
 //!
-//! [`ResidentGpu::submit`] records the frame's substeps, freeze rule, deposit, surface grids,
-//! signal-speed reduction and compaction in one encoder, submits it, and starts the read of
-//! the status words, the events' counts and (when read) the guessed events
-//! ([`crate::sim::gpu::PendingRead`]). [`ResidentGpu::collect`] takes that read — blocking only
-//! if the device is still at work — and gives the frame's counts and events. Between the two,
-//! the host is free and the buffers belong to the frame: every call that records work on the
-//! particles or reads them refuses with [`GpuError::Step`] until the frame is collected
-//! ([`ResidentGpu::settled`]).
+//! [`ResidentGpu::submit`] records a frame in one encoder — the plan of its substeps
+//! (`sim::gpu::plan`), its batch's emission, the substeps, freeze rule, deposit, surface
+//! grids, signal-speed reduction and compaction — submits it, and starts the read of the
+//! status words, the events' counts and (when read) the guessed events
+//! ([`crate::sim::gpu::PendingRead`]). [`ResidentGpu::collect`] takes the oldest frame's read —
+//! blocking only if the device is still at work — and gives its counts and events.
+//!
+//! Nothing the host records depends on a frame in flight: the GPU picks the substeps, and a
+//! frame runs over the slots of the frame before it plus its batch — a bound on the
+//! particles, since the compaction unflags every slot past the survivors — so frames are
+//! submitted back to back, up to [`MAX_FRAMES_IN_FLIGHT`], each with its own events buffer
+//! (`events`). Each frame is the frame the same call would have made with none in flight,
+//! bit for bit: the unflagged slots are no particle to any kernel, the fixed-point sums do not
+//! depend on the order, and the compaction keeps the order. A frame that needs more substeps
+//! than were recorded is skipped by the GPU with every frame after it (the sticky skip), and
+//! collecting it replays them all. While frames are in flight the buffers are theirs: every
+//! call that records other work on the particles or reads them refuses with
+//! [`GpuError::Step`] until all are collected ([`ResidentGpu::settled`]).
 
-use super::{EVENT_BYTES, EVENTS_HEADER, GpuFreeze, MIN_EVENTS_READ, ResidentGpu, groups};
+use super::{EVENT_BYTES, EVENTS_HEADER, GpuFreeze, MIN_EVENTS_READ, REFINE_WORDS, ResidentGpu, groups};
+use crate::effects::emitter::BatchPlan;
+use crate::effects::gpu_emit::{EmitMesh, GpuEmitter, ParticleBuffers};
 use crate::effects::gpu_surface::SurfaceArgs;
 use crate::sim::gpu::compact::STATUS_LIVE;
 use crate::sim::gpu::plan::{
@@ -17,6 +29,9 @@ use crate::sim::gpu::plan::{
 };
 use crate::sim::gpu::{GpuError, GpuSolver, PendingRead, STATUS_MAX_SPEED};
 use crate::sim::solver::substeps_for;
+
+/// Frames in flight at most: the plugin's default of four frames per app update, twice.
+pub const MAX_FRAMES_IN_FLIGHT: usize = 8;
 
 /// What one GPU frame did.
 pub(in crate::effects::simulation) struct GpuFrame {
@@ -45,42 +60,93 @@ enum Substeps {
     Fixed { substeps: u32, dt: f32 },
 }
 
-/// A frame whose kernels and status read are submitted.
-pub(in crate::effects::simulation) struct InFlight {
+/// Everything that makes a frame: what its recording needs again if it is replayed.
+#[derive(Debug, Clone, Copy)]
+struct FrameSpec {
     f: u32,
     substeps: Substeps,
-    entering: usize,
+    /// Its batch and the batch's first id.
+    batch: Option<(BatchPlan, u64)>,
+}
+
+/// A frame whose kernels and status read are submitted.
+pub(in crate::effects::simulation) struct InFlight {
+    spec: FrameSpec,
+    /// Particles its batch emitted.
+    emitted: usize,
+    /// Its events buffer (`events`).
+    slot: usize,
     /// Events read with the status.
     guess: usize,
     read: PendingRead,
 }
 
+impl InFlight {
+    /// The events buffer it writes.
+    pub(super) fn events_slot(&self) -> usize {
+        self.slot
+    }
+}
+
 /// Indirect-argument slots of a planned frame's conditional dispatches
 /// (`sim::gpu::plan::frame_args_offset`): the freeze rule, the surface grids' idle count and
-/// their decay.
+/// their decay, the batch's emission.
 const FREEZE_ARGS: usize = 0;
 const SURFACE_TICK_ARGS: usize = 1;
 const SURFACE_FOLD_ARGS: usize = 2;
+const EMIT_ARGS: usize = 3;
 /// Replays of one frame before its substeps count as unstable: a replay records what the
 /// skipped frame needed for the same speed, so one always suffices.
 const MAX_REPLAYS: u32 = 2;
 
 impl ResidentGpu {
-    /// Submits frame `f`: the plan of its substeps, the substeps, then the freeze rule,
-    /// snapping, accumulation, the surface grids and compaction, and the read of its status.
-    /// `emitted_speed` is the largest signal speed of the particles emitted since the last
-    /// frame (m/s; [`super::super::WeatherSimulation`] computes it from the batch plan): with
-    /// the survivors' speed, left in the status by the last frame's end, the GPU picks the
-    /// CPU rule's substeps (`shaders/mpm_plan.wgsl`), so nothing is waited for. The first
-    /// frame on new buffers reduces the speed over all its particles first.
-    pub fn submit(&mut self, f: u32, frame_dt: f32, emitted_speed: f32) -> Result<(), GpuError> {
-        self.settled()?;
+    /// Submits frame `f` of `frame_dt` s: the plan of its substeps, its batch `plan` (emitted
+    /// after the held particles, or after the slots of the frame in flight before it), the
+    /// substeps, then the freeze rule, snapping, accumulation, the surface grids and
+    /// compaction, and the read of its status. `emitted_speed` is the batch's largest signal
+    /// speed (m/s; [`super::super::WeatherSimulation`] computes it from the plan): with the
+    /// survivors' speed, left in the status by the frame before, the GPU picks the CPU rule's
+    /// substeps (`shaders/mpm_plan.wgsl`), so nothing is waited for. The first frame on new
+    /// buffers reduces the speed over its particles first. Frames already in flight are no
+    /// obstacle, up to [`MAX_FRAMES_IN_FLIGHT`] ([`Self::can_submit`]).
+    pub fn submit(
+        &mut self,
+        f: u32,
+        frame_dt: f32,
+        plan: Option<&BatchPlan>,
+        emitted_speed: f32,
+    ) -> Result<(), GpuError> {
+        let n = plan.map_or(0, |p| p.count);
+        if !self.can_submit(n) {
+            return Err(GpuError::Step(format!(
+                "a frame of {n} new particles after {} slots in buffers of {}, {} frames in flight: collect first",
+                self.count,
+                self.solver.capacity(),
+                self.in_flight.len()
+            )));
+        }
         let reference =
             substeps_for(frame_dt, f32::INFINITY, self.solver.dx()).map_err(|e| GpuError::Step(e.to_string()))?;
-        let recorded =
-            self.recorded_next.take().unwrap_or_else(|| substeps_to_record(self.solver.last_substeps(), reference));
-        let reduce_first = self.carried_speed.is_none();
-        self.record_end_frame(f, Substeps::Planned { frame_dt, emitted_speed, recorded, reduce_first })
+        // The headroom of one frame for each frame since the last one collected.
+        let ahead = self.in_flight.len();
+        let rule = (0..=ahead).fold(self.solver.last_substeps(), |k, _| substeps_to_record(k, reference));
+        let recorded = self.recorded_next.take().unwrap_or(rule);
+        let reduce_first = !self.speed_on_device;
+        self.speed_on_device = true;
+        let batch = plan.filter(|p| p.count > 0).map(|p| (*p, self.next_id));
+        self.next_id += n as u64;
+        self.record_frame(FrameSpec {
+            f,
+            substeps: Substeps::Planned { frame_dt, emitted_speed, recorded, reduce_first },
+            batch,
+        })
+    }
+
+    /// Whether a frame emitting `more` particles can be submitted now: fewer than
+    /// [`MAX_FRAMES_IN_FLIGHT`] in flight, and room in the buffers after the slots the frames
+    /// in flight run over (growing them needs every frame collected).
+    pub fn can_submit(&self, more: usize) -> bool {
+        self.in_flight.len() < MAX_FRAMES_IN_FLIGHT && self.has_room_for(more)
     }
 
     /// Runs frame `f`'s `substeps` substeps of the length set last, then the end of the
@@ -88,7 +154,7 @@ impl ResidentGpu {
     #[cfg(test)]
     pub fn end_frame(&mut self, f: u32, substeps: u32) -> Result<GpuFrame, GpuError> {
         self.settled()?;
-        self.record_end_frame(f, Substeps::Fixed { substeps, dt: 0.0 })?;
+        self.record_frame(FrameSpec { f, substeps: Substeps::Fixed { substeps, dt: 0.0 }, batch: None })?;
         self.collect()
     }
 
@@ -104,98 +170,139 @@ impl ResidentGpu {
         self.replays
     }
 
-    /// Whether the frame in flight has finished on the device (polled once, without
+    /// Whether the oldest frame in flight has finished on the device (polled once, without
     /// blocking); `true` when none is in flight.
     pub fn is_done(&mut self) -> Result<bool, GpuError> {
         let ctx = self.solver.context().clone();
-        match self.in_flight.as_mut() {
+        match self.in_flight.front_mut() {
             Some(frame) => frame.read.is_done(&ctx),
             None => Ok(true),
         }
     }
 
-    /// `Err` while a frame is in flight: the particle count and the buffers are the frame's.
+    /// `Err` while frames are in flight: the particle count and the buffers are theirs.
     pub(in crate::effects::simulation) fn settled(&self) -> Result<(), GpuError> {
-        match self.in_flight {
-            Some(_) => Err(GpuError::Step("a frame is in flight on the device: collect it first".into())),
-            None => Ok(()),
+        match self.in_flight.len() {
+            0 => Ok(()),
+            n => Err(GpuError::Step(format!("{n} frames in flight on the device: collect them first"))),
         }
     }
 
-    fn record_end_frame(&mut self, f: u32, substeps: Substeps) -> Result<(), GpuError> {
-        let entering = self.count;
+    fn record_frame(&mut self, spec: FrameSpec) -> Result<(), GpuError> {
+        let emitted = spec.batch.map_or(0, |(p, _)| p.count);
+        let (base, slots) = (self.count, self.count + emitted);
+        let slot = self.free_events_slot();
         let ctx = self.solver.context().clone();
-        self.kept.freeze_uniform.count = self.count as u32;
+        self.solver.set_len(slots)?;
+        self.kept.freeze_uniform.count = slots as u32;
         ctx.queue.write_buffer(&self.freeze_buffer, 0, bytemuck::bytes_of(&self.kept.freeze_uniform));
-        ctx.queue.write_buffer(&self.events, 0, &[0u8; EVENTS_HEADER as usize]);
+        let events = self.events[slot].buffer.clone();
+        ctx.queue.write_buffer(&events, 0, &[0u8; EVENTS_HEADER as usize]);
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
-        let groups = groups(self.count);
-        let planned = match substeps {
+        let groups = groups(slots);
+        let planned = match spec.substeps {
             Substeps::Planned { frame_dt, emitted_speed, recorded, reduce_first } => {
                 if reduce_first {
+                    // Over the held particles (the batch's slots are still unflagged).
                     self.solver.record_max_speed(&mut encoder);
                 }
-                let fold = self.surfaces.as_ref().map_or(0, |s| s.fold_groups());
                 let mut frame_groups = [0; FRAME_ARGS];
                 frame_groups[FREEZE_ARGS] = groups;
                 frame_groups[SURFACE_TICK_ARGS] = 1;
-                frame_groups[SURFACE_FOLD_ARGS] = fold;
+                frame_groups[SURFACE_FOLD_ARGS] = self.surfaces.as_ref().map_or(0, |s| s.fold_groups());
+                frame_groups[EMIT_ARGS] = GpuEmitter::workgroups(emitted);
                 self.solver.record_planned_frame(&mut encoder, frame_dt, emitted_speed, recorded, frame_groups)?;
                 true
             }
-            Substeps::Fixed { substeps, .. } => {
-                self.solver.record_substeps(&mut encoder, substeps);
-                false
-            }
+            Substeps::Fixed { .. } => false,
         };
-        let args = if planned { self.solver.frame_args() } else { None };
-        match args {
-            Some(a) => {
-                self.freeze.dispatch_indirect(&mut encoder, &self.freeze_group, a, frame_args_offset(FREEZE_ARGS))
-            }
-            None => self.freeze.dispatch(&mut encoder, &self.freeze_group, groups),
+        let args = if planned { self.solver.frame_args().cloned() } else { None };
+        if let Some((plan, first_id)) = &spec.batch {
+            self.record_emission(&mut encoder, plan, *first_id, base, args.as_ref())?;
+        }
+        match spec.substeps {
+            Substeps::Planned { .. } => self.solver.record_planned_substeps(&mut encoder)?,
+            Substeps::Fixed { substeps, .. } => self.solver.record_substeps(&mut encoder, substeps),
+        }
+        let freeze_group = &self.events[slot].freeze_group;
+        match &args {
+            Some(a) => self.freeze.dispatch_indirect(&mut encoder, freeze_group, a, frame_args_offset(FREEZE_ARGS)),
+            None => self.freeze.dispatch(&mut encoder, freeze_group, groups),
         }
         if self.kept.accumulate {
             // A skipped frame has no events: the deposit adds nothing.
-            self.record_deposit(&mut encoder, groups);
+            self.record_deposit(&mut encoder, slot, groups);
         }
         if let Some(surfaces) = &mut self.surfaces {
-            let planned = args.map(|args| SurfaceArgs {
+            let planned = args.as_ref().map(|args| SurfaceArgs {
                 args,
                 tick: frame_args_offset(SURFACE_TICK_ARGS),
                 fold: frame_args_offset(SURFACE_FOLD_ARGS),
             });
-            surfaces.record(&mut encoder, &self.events, self.count, self.solver.buffers().status, f, planned);
+            surfaces.record(&mut encoder, &events, slots, self.solver.buffers().status, spec.f, planned);
         }
         // The survivors' signal speed (the freeze kernel has cleared the others' active
         // flags), for the next frame's substeps.
         self.solver.record_max_speed(&mut encoder);
-        // A skipped frame's compaction keeps every particle in place (all are active).
-        self.compaction.record(&mut encoder, self.count)?;
+        // A skipped frame's compaction keeps every particle in place (all held are active,
+        // its batch was not emitted).
+        self.compaction.record(&mut encoder, slots)?;
         // The survivors' positions are the next frame's previous positions.
-        encoder.copy_buffer_to_buffer(self.solver.buffers().state.x, 0, &self.prev, 0, self.count as u64 * 16);
+        encoder.copy_buffer_to_buffer(self.solver.buffers().state.x, 0, &self.prev, 0, slots as u64 * 16);
         ctx.queue.submit([encoder.finish()]);
         // One read for the status, the events' counts and as many events as the last frame
-        // had (twice, at least `MIN_EVENTS_READ`); a frame with more reads the rest after.
-        // Without the events, the counts alone.
+        // collected had (twice, at least `MIN_EVENTS_READ`); a frame with more reads the rest
+        // when collected. Without the events, the counts alone.
         let guess = if self.kept.reads_events {
             (2 * self.last_landed).max(MIN_EVENTS_READ).min(self.solver.capacity())
         } else {
             0
         };
-        let status_buffer = self.solver.buffers().status;
         let status_bytes = (STATUS_WORDS * 4) as u64;
         let read = ctx.begin_read(&[
-            (status_buffer, 0, status_bytes),
-            (&self.events, 0, EVENTS_HEADER + guess as u64 * EVENT_BYTES),
+            (self.solver.buffers().status, 0, status_bytes),
+            (&events, 0, EVENTS_HEADER + guess as u64 * EVENT_BYTES),
         ]);
-        self.in_flight = Some(InFlight { f, substeps, entering, guess, read });
+        self.in_flight.push_back(InFlight { spec, emitted, slot, guess, read });
+        self.count = slots;
         Ok(())
     }
 
-    /// Takes the frame in flight's status and events (blocking only while the device is
-    /// still at work on it). A frame the GPU skipped for want of recorded substeps is replayed
-    /// here with as many as it needs, and waited for.
+    /// Records the emission of `plan` (ids from `first_id`) into slots `offset …`, from the
+    /// planned frame's arguments `args` when it has them.
+    fn record_emission(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        plan: &BatchPlan,
+        first_id: u64,
+        offset: usize,
+        args: Option<&wgpu::Buffer>,
+    ) -> Result<(), GpuError> {
+        let n = plan.count;
+        let b = self.solver.buffers();
+        let buffers = ParticleBuffers {
+            state: b.state,
+            ids: &self.ids,
+            first_id: u32::try_from(first_id).unwrap_or(u32::MAX),
+            mesh: self.kept.distance.as_deref().map(|grid| EmitMesh { grid, frame: &self.kept.frame }),
+            capacity: self.solver.capacity(),
+        };
+        let indirect = args.map(|a| (a, frame_args_offset(EMIT_ARGS)));
+        self.emitter.record(encoder, plan, &buffers, offset, self.kept.initial_jp, self.kept.flags_word, indirect)?;
+        // A new particle's previous position is where it spawned (a skipped frame copies
+        // slots that hold no particle).
+        encoder.copy_buffer_to_buffer(b.state.x, offset as u64 * 16, &self.prev, offset as u64 * 16, n as u64 * 16);
+        if let Some(r) = &self.refine {
+            // Not yet seen by the recurrence.
+            let words = u64::from(REFINE_WORDS) * 4;
+            encoder.clear_buffer(&r.state, offset as u64 * words, Some(n as u64 * words));
+        }
+        Ok(())
+    }
+
+    /// Takes the oldest frame in flight's status and events (blocking only while the device
+    /// is still at work on it). A frame the GPU skipped for want of recorded substeps is
+    /// replayed here with as many as it needs, with the frames after it, and waited for.
     pub fn collect(&mut self) -> Result<GpuFrame, GpuError> {
         for _ in 0..=MAX_REPLAYS {
             if let Some(frame) = self.collect_once()? {
@@ -207,7 +314,7 @@ impl ResidentGpu {
 
     /// [`Self::collect`] once: `None` when the frame was skipped and has been resubmitted.
     fn collect_once(&mut self) -> Result<Option<GpuFrame>, GpuError> {
-        let Some(InFlight { f, substeps, entering, guess, read }) = self.in_flight.take() else {
+        let Some(InFlight { spec, emitted, slot, guess, read }) = self.in_flight.pop_front() else {
             return Err(GpuError::Step("no frame in flight to collect".into()));
         };
         let ctx = self.solver.context().clone();
@@ -215,24 +322,18 @@ impl ResidentGpu {
         let words = |bytes: &[u8]| bytemuck::pod_collect_to_vec::<u8, u32>(bytes);
         let status_words = words(&parts[0]);
         let status = GpuSolver::check_status(&status_words)?;
-        let (k, dt) = match substeps {
+        let (k, dt) = match spec.substeps {
             Substeps::Fixed { substeps, dt } => (substeps, dt),
-            Substeps::Planned { frame_dt, emitted_speed, .. } => {
-                match self.solver.planned(&status_words, frame_dt)? {
-                    Planned::Ran { substeps, dt } => (substeps, dt),
-                    Planned::Skipped { needed } => {
-                        // Nothing moved: plan the same frame again at the speed it was planned
-                        // for, with room for what it needs.
-                        self.solver.clear_skip(status_words[STATUS_PLANNED_SPEED]);
-                        self.replays += 1;
-                        let reference = self.solver.reference_substeps().unwrap_or(needed);
-                        let recorded = substeps_to_record(needed, reference);
-                        let again = Substeps::Planned { frame_dt, emitted_speed, recorded, reduce_first: false };
-                        self.record_end_frame(f, again)?;
-                        return Ok(None);
-                    }
+            Substeps::Planned { frame_dt, emitted_speed, .. } => match self.solver.planned(&status_words, frame_dt)? {
+                Planned::Ran { substeps, dt } => (substeps, dt),
+                Planned::Skipped { needed } => {
+                    let reference = self.solver.reference_substeps().unwrap_or(needed);
+                    let recorded = substeps_to_record(needed, reference);
+                    let again = Substeps::Planned { frame_dt, emitted_speed, recorded, reduce_first: false };
+                    self.replay(FrameSpec { substeps: again, ..spec }, status_words[STATUS_PLANNED_SPEED])?;
+                    return Ok(None);
                 }
-            }
+            },
         };
         self.carried_speed = Some(f32::from_bits(status[STATUS_MAX_SPEED]));
         let events = words(&parts[1]);
@@ -246,16 +347,40 @@ impl ResidentGpu {
         if landed > first && self.kept.reads_events {
             let offset = EVENTS_HEADER + first as u64 * EVENT_BYTES;
             raw.extend(ctx.read_buffer_range::<[u32; 16]>(
-                &self.events,
+                &self.events[slot].buffer,
                 offset,
                 (landed - first) as u64 * EVENT_BYTES,
             )?);
         }
         self.last_landed = landed;
-        let freezes = parse_events(&raw);
-        self.count = status[STATUS_LIVE] as usize;
-        self.solver.set_len(self.count)?;
-        Ok(Some(GpuFrame { substeps: k, dt, entering, freezes, landed, removed }))
+        self.collected_events = slot;
+        let entering = self.live + emitted;
+        self.live = status[STATUS_LIVE] as usize;
+        if self.in_flight.is_empty() {
+            self.count = self.live;
+            self.solver.set_len(self.count)?;
+        }
+        Ok(Some(GpuFrame { substeps: k, dt, entering, freezes: parse_events(&raw), landed, removed }))
+    }
+
+    /// Replays the skipped frame `first` (planned for the signal speed of f32 bits `speed`)
+    /// and every frame submitted after it, which the sticky skip stopped too: none of them
+    /// moved, emitted or landed anything, so the device holds the state before `first`.
+    fn replay(&mut self, first: FrameSpec, speed: u32) -> Result<(), GpuError> {
+        let ctx = self.solver.context().clone();
+        let later: Vec<InFlight> = self.in_flight.drain(..).collect();
+        let mut specs = vec![first];
+        for frame in later {
+            frame.read.wait(&ctx)?;
+            specs.push(frame.spec);
+        }
+        self.solver.clear_skip(speed);
+        self.replays += 1;
+        self.count = self.live;
+        for spec in specs {
+            self.record_frame(spec)?;
+        }
+        Ok(())
     }
 }
 

@@ -1,0 +1,112 @@
+//! Resident GPU frames submitted back to back (`gpu::frame`'s module notes) against the
+//! same frames submitted one at a time: each frame is recorded before the ones in flight are
+//! collected, over a bound on their particles, so these tests hold the chained run to the
+//! unchained one bit for bit, with and without frames the GPU skips and replays.
+
+use glam::{Quat, Vec3};
+
+use super::*;
+use crate::effects::builtin_preset;
+use crate::mesh::box_mesh;
+
+/// A snowfall at 32³ onto a box on the ground (collisions, snapping and accumulation every
+/// frame from frame ~10 on), 300 flakes a batch, the moving particles not read back.
+fn snowfall(ctx: &std::sync::Arc<crate::sim::gpu::GpuContext>) -> WeatherSimulation {
+    let mut preset = builtin_preset("snowfall").expect("preset");
+    preset.grid_resolution = 32;
+    preset.emitter.rate = crate::effects::preset::EmissionRate::PerBatch(300);
+    preset.emitter.region.min = Vec3::new(0.2, 0.12, 0.2);
+    preset.emitter.region.max = Vec3::new(0.8, 0.16, 0.8);
+    let frame = SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::ZERO).expect("frame");
+    let mesh = box_mesh(Vec3::new(0.5, 0.04, 0.5), Vec3::new(0.15, 0.04, 0.1), Quat::IDENTITY);
+    let mesh = CollisionMesh::new(mesh).expect("mesh");
+    let setup = SimulationSetup { preset: &preset, frame, stationary: &[], mesh: Some(mesh), footprint: None, seed: 5 };
+    let mut sim = WeatherSimulation::new(setup).expect("setup");
+    sim.use_gpu(ctx.clone()).expect("gpu");
+    sim.set_reads_moving(false);
+    sim
+}
+
+/// One frame's outcome in comparable form: substeps, emitted, removed, and the landings'
+/// ids, positions and normals as bits.
+type Seen = (u32, usize, usize, Vec<(u32, [u32; 3], [u32; 3])>);
+
+fn seen(out: &FrameOutcome) -> Seen {
+    let bits = |v: Vec3| v.to_array().map(f32::to_bits);
+    let freezes = out.record.freezes.iter().map(|e| (e.id, bits(e.position), bits(e.normal))).collect();
+    (out.substeps, out.emitted, out.removed, freezes)
+}
+
+/// The particles at the end, as bits, in order (positions and velocities, ids) and the static
+/// mass field.
+type EndState = (Vec<u32>, Vec<u64>, Vec<u32>);
+
+/// A run as [`run`] gives it: each frame, the end, the deepest chain and the replays.
+type Run = (Vec<Seen>, EndState, usize, u64);
+
+fn end_state(sim: &mut WeatherSimulation) -> EndState {
+    let state = sim.state().expect("state");
+    let s = &state.solver;
+    let particles = s.x.iter().chain(&s.v).flat_map(|p| p.to_array().map(f32::to_bits)).collect();
+    let mass = s.static_mass.iter().map(|m| m.to_bits()).collect();
+    (particles, s.id.clone(), mass)
+}
+
+/// Runs `frames` frames, submitting up to `depth` before collecting them all; `force(f)`
+/// records frame `f` with a single substep (skipped and replayed). Returns each frame as
+/// seen, the end state, the deepest chain and the replays.
+fn run(depth: usize, frames: u32, force: impl Fn(u32) -> bool) -> Option<Run> {
+    let ctx = crate::sim::gpu::tests::context()?;
+    let mut sim = snowfall(&ctx);
+    let (mut out, mut deepest, mut submitted) = (Vec::new(), 0, 0);
+    while submitted < frames {
+        while submitted < frames && sim.steps_in_flight() < depth && sim.can_submit_step() {
+            if force(submitted) {
+                sim.gpu.as_mut().expect("on the GPU").record_substeps_next(1);
+            }
+            sim.submit_step().expect("submit");
+            submitted += 1;
+        }
+        deepest = deepest.max(sim.steps_in_flight());
+        while sim.step_in_flight() {
+            out.push(seen(&sim.collect_step().expect("collect")));
+        }
+    }
+    let replays = sim.gpu_replays();
+    Some((out, end_state(&mut sim), deepest, replays))
+}
+
+/// 48 frames submitted four at a time before any is collected are, frame for frame, the
+/// frames submitted and collected one at a time: the same substeps, batches, drops and
+/// landings (ids, snapped positions and normals bit for bit), and at the end the same
+/// particles in the same order and the same static mass, bit for bit. A frame that cannot
+/// be submitted ahead (the buffers must grow) waits for the chain to drain.
+#[test]
+fn frames_submitted_back_to_back_are_the_frames_submitted_one_at_a_time() {
+    let Some((want, want_end, _, _)) = run(1, 48, |_| false) else { return };
+    let Some((got, got_end, deepest, replays)) = run(4, 48, |_| false) else { return };
+    assert_eq!(deepest, 4, "four frames were in flight at once");
+    assert_eq!(replays, 0);
+    let landed: usize = want.iter().map(|s| s.3.len()).sum();
+    assert!(landed > 500, "the snow lands on the box and the ground ({landed})");
+    assert_eq!(want.len(), got.len());
+    for (f, (a, b)) in want.iter().zip(&got).enumerate() {
+        assert_eq!(a, b, "frame {f}");
+    }
+    assert!(want_end == got_end, "the end states differ");
+}
+
+/// A frame recorded with too few substeps in the middle of a chain is skipped with the frames
+/// after it (the sticky skip: none of them moves, emits or lands anything), and collecting it
+/// replays them all: the run is still, frame for frame and at the end, the unchained run.
+#[test]
+fn a_skip_inside_a_chain_replays_the_chain_to_the_same_frames() {
+    let Some((want, want_end, _, _)) = run(1, 36, |_| false) else { return };
+    // The second frame of every chain of four from frame 8 on.
+    let Some((got, got_end, _, replays)) = run(4, 36, |f| f >= 8 && f % 4 == 1) else { return };
+    assert_eq!(replays, 7, "one replay per forced frame");
+    for (f, (a, b)) in want.iter().zip(&got).enumerate() {
+        assert_eq!(a, b, "frame {f}");
+    }
+    assert!(want_end == got_end, "the end states differ");
+}
