@@ -532,7 +532,9 @@ fn low_snowfall(per_batch: u32) -> bevy_splat_weather::effects::EffectPreset {
 /// (one slot per collided flake drawn), the particles child's `DynamicSplats` stay empty and
 /// untouched (no Gaussian is uploaded per frame), and endless mode recycles the oldest
 /// collided snow on the GPU so the drawn count keeps within the budget over 2,000 frames
-/// (checked every frame for 150 frames, then every 4); the settled snow shows in the image.
+/// (checked every frame for 150 frames, then every 4, when each update's four frames go in
+/// flight back to back and are drawn once all are collected); the settled snow shows in the
+/// image.
 #[test]
 fn the_gpu_weather_draws_the_collided_snow_in_place_within_the_endless_budget() {
     use bevy_splat_weather::plugin::{EndlessSettings, WeatherCollided, WeatherParticles};
@@ -554,13 +556,14 @@ fn the_gpu_weather_draws_the_collided_snow_in_place_within_the_endless_budget() 
         .id();
     let stats = |app: &App| app.world().get::<WeatherStats>(effect).expect("stats").clone();
     let resident = resident_count;
-    let (mut last, mut max_drawn, mut ticks) = (0, 0, None);
+    let (mut last, mut max_drawn, mut ticks, mut deepest) = (0, 0, None, 0);
     for _ in 0..4_000 {
         gpu.app.update();
         let s = stats(&gpu.app);
         if fell_back(&s) {
             return;
         }
+        deepest = deepest.max(s.frames_in_flight);
         if s.frame == last {
             continue;
         }
@@ -598,6 +601,7 @@ fn the_gpu_weather_draws_the_collided_snow_in_place_within_the_endless_budget() 
     );
     assert!(s.backend.contains("drawn in place"), "{}", s.backend);
     assert!(s.frame >= 2_000, "{s:?}");
+    assert_eq!(deepest, 4, "an update's four frames were in flight at once");
     assert!(s.recycled > 0 && s.collided > 0, "the oldest collided snow was recycled, the rest stays: {s:?}");
     assert!(max_drawn > budget * 3 / 4, "the budget is used: at most {max_drawn}");
     assert_eq!(s.collided_total, s.recycled + s.collided as u64, "drawn = collided − recycled (none left the box)");
@@ -909,9 +913,10 @@ fn overlapped_gpu_frames_do_not_wait_on_the_device_and_simulate_the_same_weather
 
 /// A run drawn in place on Bevy's device is stepped in the render world: the main world's
 /// fixed ticks only count — run on their own, without the render world, ten of them simulate
-/// nothing — and the next render frame simulates the ticks owed, at most
-/// `max_steps_per_update` however many were counted, its frames reaching the main world's
-/// stats with the next publish (every tick collected a frame or was skipped as busy).
+/// nothing — and the next render frame runs the ticks owed, at most `max_steps_per_update`
+/// however many were counted: each submits a frame (or is skipped as busy), back to back
+/// behind the ones in flight, without waiting on the device, and the render frame after
+/// collects them all; both reach the main world's stats with the next publish.
 #[test]
 fn a_run_drawn_in_place_is_stepped_in_the_render_world() {
     use bevy_splat_weather::plugin::{STEPPED_IN_RENDER_WORLD, WeatherSettings};
@@ -941,9 +946,28 @@ fn a_run_drawn_in_place_is_stepped_in_the_render_world() {
     let after = stats(&gpu.app);
     let collected = after.frame - before.frame;
     let busy = after.busy_ticks - before.busy_ticks;
-    eprintln!("{collected} frames collected and {busy} ticks busy of {max_steps} owed ({})", after.backend);
-    assert_eq!(u64::from(collected) + busy, u64::from(max_steps), "{before:?} → {after:?}");
-    assert!(collected > 0 && after.last_error.is_none(), "{after:?}");
+    eprintln!(
+        "{collected} frames collected, {} in flight and {busy} ticks busy of {max_steps} owed ({})",
+        after.frames_in_flight, after.backend
+    );
+    // Every tick not skipped submitted one frame.
+    let submitted = u64::from(max_steps) - busy;
+    assert_eq!(
+        u64::from(collected) + after.frames_in_flight as u64,
+        before.frames_in_flight as u64 + submitted,
+        "{before:?} → {after:?}"
+    );
+    if busy == 0 {
+        assert_eq!(after.frames_in_flight, max_steps as usize, "one update's frames go in flight back to back");
+    }
+    assert_eq!(after.device_waits, before.device_waits, "no tick waited on the device");
+    assert!(after.last_error.is_none(), "{after:?}");
+    // The next render frame collects them, the last one drawn in place.
+    gpu.app.update();
+    gpu.app.world_mut().run_schedule(Update);
+    let next = stats(&gpu.app);
+    assert!(next.frame >= after.frame + after.frames_in_flight as u32, "{after:?} → {next:?}");
+    assert!(next.frame > before.frame && next.last_error.is_none(), "{next:?}");
 }
 
 /// With Bevy's pipelined rendering (a windowed app's default: the render world runs on its own

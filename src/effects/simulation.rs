@@ -423,6 +423,17 @@ impl WeatherSimulation {
         self.solver.active_count()
     }
 
+    /// At least the particles moving at the end of the last frame submitted: [`Self::live`]
+    /// with no frame in flight, else the slots the frames in flight run over (the particles
+    /// held when the oldest began and every batch since).
+    pub fn live_bound(&self) -> usize {
+        #[cfg(feature = "gpu")]
+        if let Some(gpu) = &self.gpu {
+            return gpu.len();
+        }
+        self.live()
+    }
+
     /// The wetness grid, for effects that have one (when the frames run on the GPU, as of the
     /// last wetness snapshot or [`state`](Self::state)).
     pub fn wetness(&self) -> Option<&SurfaceGrid> {
@@ -525,7 +536,8 @@ impl WeatherSimulation {
     }
 
     /// Whether [`collect_step`](Self::collect_step) would return without blocking on the
-    /// device (polls it once); `true` for a CPU frame or none in flight.
+    /// device for every frame in flight (polls it once); `true` for a CPU frame or none in
+    /// flight.
     pub fn step_ready(&mut self) -> Result<bool, SimulationError> {
         #[cfg(feature = "gpu")]
         if let (Some(InFlightStep::Gpu { .. }), Some(gpu)) = (self.in_flight.front(), self.gpu.as_mut()) {

@@ -227,10 +227,14 @@ pub struct WeatherStats {
     /// time instead of the app waiting on the device.
     pub busy_ticks: u64,
     /// Times the app blocked on the device in the weather's ticks: reads that found the
-    /// device still at work (the frame's status without overlapping; with it, only the first
-    /// frame's signal speed and the reads of a buffer growth). Another effect on the same
-    /// device in the same tick is not counted here.
+    /// device still at work (the frame's status without overlapping; with it, only a frame
+    /// the tick itself submitted that could not stay in flight, and the reads of a buffer
+    /// growth). Another effect on the same device in the same tick is not counted here.
     pub device_waits: u64,
+    /// GPU frames submitted and not yet collected after the last tick (overlapped frames:
+    /// the ticks of one app update submit their frames back to back when the run allows it,
+    /// and the next update collects them).
+    pub frames_in_flight: usize,
     /// The last error: a preset edit that failed to load (the effect keeps its last good
     /// preset), a scene that could not be prepared, a solver failure. Cleared by the next
     /// successful build.
@@ -292,12 +296,14 @@ pub struct WeatherPlugin {
     pub max_steps_per_update: u32,
     /// Set `Time<Fixed>`'s timestep to the preset's `frame_dt` when an effect is built.
     pub drive_fixed_timestep: bool,
-    /// Keep one GPU frame in flight: a fixed tick collects the frame the last tick submitted
-    /// and submits the next, so the device simulates while the app goes on, and a frame the
-    /// device has not finished by the next update skips the tick instead of stalling the app
-    /// ([`WeatherStats::busy_ticks`]). What is drawn is the last frame collected, one
-    /// simulated frame behind the one in flight. Off: every tick submits its frame and waits
-    /// for it. CPU runs are never overlapped.
+    /// Keep GPU frames in flight: a fixed tick submits its frame and the next update's first
+    /// tick collects what the last update submitted, so the device simulates while the app
+    /// goes on; the ticks of one update submit their frames back to back where the run allows
+    /// it (`step::tick`: no baked recurrence, no moving particles read back), else each tick
+    /// collects the last one's. Frames the device has not finished by the next update skip
+    /// the tick instead of stalling the app ([`WeatherStats::busy_ticks`]). What is drawn is
+    /// the last frame collected, one update behind the frames in flight. Off: every tick
+    /// submits its frame and waits for it. CPU runs are never overlapped.
     pub overlap_gpu_frames: bool,
     /// Step runs drawn in place on Bevy's render device in the render world (`render_step`;
     /// read when an effect is built). Off: in the main world's `FixedUpdate`, like every

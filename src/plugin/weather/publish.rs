@@ -172,6 +172,7 @@ fn publish_report(
     }
     stats.busy_ticks += report.busy_ticks;
     stats.device_waits += report.device_waits;
+    stats.frames_in_flight = report.in_flight;
     if let Some(e) = report.error {
         error!("weather effect {entity}: simulation failed: {e}");
         state.render = None;

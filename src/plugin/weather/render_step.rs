@@ -59,6 +59,8 @@ pub(super) struct Report {
     pub frames: Vec<FrameStats>,
     pub busy_ticks: u64,
     pub device_waits: u64,
+    /// Frames in flight after the last tick.
+    pub in_flight: usize,
     /// Why the run stopped, if it failed.
     pub error: Option<String>,
     /// The resident clouds of the last frame collected.
@@ -193,6 +195,7 @@ pub(super) fn step_render_runs(mut runs: ResMut<RenderRuns>, mut splats: Option<
                 }
             }
         }
+        report.in_flight = run.frames_in_flight();
         if !report.frames.is_empty() {
             report.moving = resident_splats(&run, Resident::Moving);
             report.collided = resident_splats(&run, Resident::Collided);
@@ -221,5 +224,6 @@ fn merge(into: &mut Report, new: Report) {
     into.frames.extend(new.frames);
     into.busy_ticks += new.busy_ticks;
     into.device_waits += new.device_waits;
+    into.in_flight = new.in_flight;
     into.error = into.error.take().or(new.error);
 }

@@ -20,6 +20,13 @@
 //! The frame then can only lower the count (a freeze turns `per` moving Gaussians into at
 //! most one collided one, a particle leaving the box removes `per`), so after every frame
 //! `drawn ≤ budget`.
+//!
+//! GPU frames submitted back to back ([`WeatherRun::submits_ahead`]) are drawn only once the
+//! last of them is collected; the frames after the first of such a chain cap their batches
+//! by the particles the frames before them may hold ([`WeatherSimulation::live_bound`]) and
+//! recycle nothing (their buffers are the device's), and the recycling of step 2 runs when
+//! the chain is collected, before the weather is drawn — so what is drawn is within the
+//! budget still.
 
 use std::collections::VecDeque;
 
@@ -336,6 +343,11 @@ impl WeatherRun {
         self.sim.submit_step()
     }
 
+    /// Frames begun by [`Self::submit`] and not yet collected.
+    pub fn frames_in_flight(&self) -> usize {
+        self.sim.steps_in_flight()
+    }
+
     /// Whether a frame begun by [`Self::submit`] awaits [`Self::collect`].
     pub fn in_flight(&self) -> bool {
         self.sim.step_in_flight()
@@ -349,7 +361,19 @@ impl WeatherRun {
     /// Whether another frame is to be submitted: always in endless mode, else until the
     /// preset's `frames` are simulated or in flight.
     pub fn submits_more(&self) -> bool {
-        self.budget.is_some() || self.sim.frame_index() + u32::from(self.in_flight()) < self.preset.frames
+        self.budget.is_some() || self.sim.frame_index() + (self.sim.steps_in_flight() as u32) < self.preset.frames
+    }
+
+    /// Whether the next frame may be submitted before the ones in flight are collected (GPU
+    /// frames with nothing of theirs needed on the host in between,
+    /// [`WeatherSimulation::can_submit_step`]; not with a baked recurrence, which steps
+    /// between frames).
+    pub fn submits_ahead(&self) -> bool {
+        #[cfg(feature = "gpu")]
+        if self.gpu_recurrence.is_some() {
+            return false;
+        }
+        self.sim.step_in_flight() && self.submits_more() && self.sim.can_submit_step()
     }
 
     /// Whether the frames run on the GPU.
@@ -371,9 +395,10 @@ impl WeatherRun {
         0
     }
 
-    /// Finishes the frame begun by [`Self::submit`]: the composer takes its record, a baked
-    /// effect's networks refine it, and — drawn on the GPU — its Gaussians are written
-    /// ([`Self::gpu_splats`]), all before the next frame is submitted.
+    /// Finishes the oldest frame begun by [`Self::submit`]: the composer takes its record, a
+    /// baked effect's networks refine it, and — drawn on the GPU, once no later frame is in
+    /// flight (in endless mode after the recycling that keeps it in budget) — its Gaussians
+    /// are written ([`Self::gpu_splats`]), all before the next frame is submitted.
     pub fn collect(&mut self) -> Result<FrameOutcome, SimulationError> {
         let outcome = self.sim.collect_step()?;
         if self.budget.is_some() && self.sim.accumulates_mass() && !self.collided_on_gpu() {
@@ -395,6 +420,13 @@ impl WeatherRun {
         }
         #[cfg(feature = "gpu")]
         if self.gpu_draw {
+            if self.sim.step_in_flight() {
+                // Later frames own the buffers: drawn when the last of them is collected.
+                return Ok(outcome);
+            }
+            if let Some(budget) = self.budget {
+                self.make_room(budget)?;
+            }
             let t = outcome.record.frame;
             self.drawn = self.sim.draw_on_gpu(self.composer.look(), t)?.map(|s| DrawnSplats {
                 gaussians: s.gaussians.clone(),
@@ -414,15 +446,19 @@ impl WeatherRun {
         Ok(outcome)
     }
 
-    /// Caps the coming batch and recycles collided particles so the frame stays in budget.
+    /// Caps the coming batch and recycles collided particles so the frame stays in budget
+    /// (with frames in flight, only caps it: see the module notes).
     fn make_room(&mut self, budget: usize) -> Result<(), SimulationError> {
-        let f = self.sim.frame_index();
-        let live = self.sim.live();
+        let f = self.sim.frame_index() + self.sim.steps_in_flight() as u32;
+        let live = self.sim.live_bound();
         let share = if self.sim.accumulates_mass() { MOVING_SHARE_WHEN_ACCUMULATING } else { 1.0 };
         let max_live = (budget as f32 * share) as usize / self.per_active;
         let emitter = self.sim.emitter_mut();
         emitter.max_batch = Some(max_live.saturating_sub(live));
         let batch = if emitter.emits_at(f) { emitter.batch_size() } else { 0 };
+        if self.sim.step_in_flight() {
+            return Ok(());
+        }
         let room = budget.saturating_sub((live + batch) * self.per_active);
         // The collided particles drawn: on the GPU's buffers, or the events kept here.
         let collided = if self.collided_on_gpu() { self.collided_drawn() } else { self.collided.len() };

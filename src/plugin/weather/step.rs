@@ -1,6 +1,6 @@
 //! Fixed-tick stepping: one simulated frame per `FixedUpdate` tick, at most
 //! [`WeatherSettings::max_steps_per_update`] per app update, and the rule by which a GPU run
-//! keeps one frame in flight ([`tick`], [`pace`]). Runs drawn in place on Bevy's render device
+//! keeps its frames in flight ([`tick`], [`pace`]). Runs drawn in place on Bevy's render device
 //! are stepped in the render world instead (`super::render_step`): for those, a tick here only
 //! counts and passes on the controls.
 
@@ -104,6 +104,7 @@ pub(super) fn step_effects(
         let waits = run.device_waits();
         let ticked = tick(run, overlap, &mut state.submitted_in, steps.update);
         stats.device_waits += run.device_waits().saturating_sub(waits);
+        stats.frames_in_flight = run.frames_in_flight();
         match ticked {
             Ok(Tick::Collected(step)) => {
                 FrameStats::of(run, &step, started.elapsed().as_secs_f32() * 1e3).apply(&mut stats);
@@ -125,7 +126,7 @@ pub(super) fn step_effects(
 /// What one fixed tick did to a run.
 #[derive(Debug)]
 pub(super) enum Tick {
-    /// A frame's outcome arrived.
+    /// Frames' outcomes arrived: the last of them.
     Collected(FrameOutcome),
     /// The first frame of an overlapped run was submitted; nothing to collect yet.
     Submitted,
@@ -134,13 +135,15 @@ pub(super) enum Tick {
     DeviceBusy,
 }
 
-/// One fixed tick of `run`. Without `overlap`, a whole frame. With it, one frame stays in
-/// flight: the tick collects the frame the last tick submitted, then submits the next, so
-/// the device works on it while the app goes on. A frame submitted in an earlier update
-/// (`submitted_in`, against this `update`) that the device has not finished is not waited
+/// One fixed tick of `run`. Without `overlap`, a whole frame. With it, frames stay in
+/// flight: the tick collects what earlier ticks submitted, then submits the next frame, so
+/// the device works on it while the app goes on. Frames submitted in an earlier update
+/// (`submitted_in`, against this `update`) that the device has not finished are not waited
 /// for — the tick is skipped and the weather runs slower than real time instead of the app
-/// stalling; one submitted by an earlier tick of this update is waited for (the app asked
-/// for several frames in one update).
+/// stalling. When the app asks for several frames in one update, a run that can submit
+/// ahead ([`WeatherRun::submits_ahead`]) submits each tick's frame behind the ones in flight
+/// and collects them all in the next update's first tick, waiting for none; one that cannot
+/// waits for the frame the tick before submitted.
 pub(super) fn tick(
     run: &mut WeatherRun,
     overlap: bool,
@@ -153,10 +156,15 @@ pub(super) fn tick(
     }
     let mut outcome = Tick::Submitted;
     let in_flight = run.in_flight();
-    match pace(in_flight, *submitted_in, update, || run.ready().map_err(err))? {
+    let ahead = run.submits_ahead();
+    match pace(in_flight, *submitted_in, update, ahead, || run.ready().map_err(err))? {
         Pace::Skip => return Ok(Tick::DeviceBusy),
         Pace::Collect => {
-            outcome = Tick::Collected(run.collect().map_err(err)?);
+            let mut last = run.collect().map_err(err)?;
+            while run.in_flight() {
+                last = run.collect().map_err(err)?;
+            }
+            outcome = Tick::Collected(last);
             *submitted_in = None;
         }
         Pace::Submit => {}
@@ -171,50 +179,56 @@ pub(super) fn tick(
 /// What an overlapped tick does before submitting ([`pace`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Pace {
-    /// Nothing in flight: submit.
+    /// Nothing in flight, or frames that may stay in flight behind the next: submit.
     Submit,
-    /// Collect the frame in flight (waiting if the device is still on it), then submit.
+    /// Collect every frame in flight (waiting if the device is still on them), then submit.
     Collect,
-    /// Leave the frame in flight and skip the tick.
+    /// Leave the frames in flight and skip the tick.
     Skip,
 }
 
-/// The pacing rule of [`tick`]: a frame in flight submitted in an earlier update
-/// (`submitted_in` < `update`) is collected only when `ready` (polled once) says the device
-/// has finished it, else the tick is skipped; one submitted in this update is collected,
+/// The pacing rule of [`tick`]: frames in flight submitted in an earlier update
+/// (`submitted_in` < `update`) are collected only when `ready` (polled once) says the device
+/// has finished them, else the tick is skipped; ones submitted in this update stay in flight
+/// behind the next frame when the run can submit `ahead`, and are otherwise collected,
 /// waited for if need be, without polling.
 fn pace(
     in_flight: bool,
     submitted_in: Option<u64>,
     update: u64,
+    ahead: bool,
     ready: impl FnOnce() -> Result<bool, String>,
 ) -> Result<Pace, String> {
     if !in_flight {
         return Ok(Pace::Submit);
     }
     let earlier = submitted_in.is_none_or(|u| u < update);
-    if earlier && !ready()? {
-        return Ok(Pace::Skip);
+    if earlier {
+        return Ok(if ready()? { Pace::Collect } else { Pace::Skip });
     }
-    Ok(Pace::Collect)
+    Ok(if ahead { Pace::Submit } else { Pace::Collect })
 }
 
 #[cfg(test)]
 mod tests {
     use super::{Pace, pace};
 
-    /// The pacing rule, case by case: nothing in flight submits without polling; a frame from
-    /// an earlier update is collected when the poll says it is done and skipped otherwise (a
-    /// poll error is passed on); one from this update is collected without a poll.
+    /// The pacing rule, case by case: nothing in flight submits without polling; frames from
+    /// an earlier update are collected when the poll says they are done and skipped otherwise
+    /// (a poll error is passed on), whether or not the run could submit ahead; ones from this
+    /// update are collected without a poll, or submitted behind when the run can submit ahead.
     #[test]
     fn an_overlapped_tick_skips_only_a_busy_frame_from_an_earlier_update() {
         let never = || -> Result<bool, String> { panic!("polled") };
-        assert_eq!(pace(false, None, 7, never), Ok(Pace::Submit));
-        assert_eq!(pace(false, Some(7), 7, never), Ok(Pace::Submit));
-        assert_eq!(pace(true, Some(6), 7, || Ok(false)), Ok(Pace::Skip));
-        assert_eq!(pace(true, Some(6), 7, || Ok(true)), Ok(Pace::Collect));
-        assert_eq!(pace(true, None, 7, || Ok(false)), Ok(Pace::Skip), "unknown: treated as earlier");
-        assert_eq!(pace(true, Some(7), 7, never), Ok(Pace::Collect));
-        assert_eq!(pace(true, Some(6), 7, || Err("lost".into())), Err("lost".to_string()));
+        for ahead in [false, true] {
+            assert_eq!(pace(false, None, 7, ahead, never), Ok(Pace::Submit));
+            assert_eq!(pace(false, Some(7), 7, ahead, never), Ok(Pace::Submit));
+            assert_eq!(pace(true, Some(6), 7, ahead, || Ok(false)), Ok(Pace::Skip));
+            assert_eq!(pace(true, Some(6), 7, ahead, || Ok(true)), Ok(Pace::Collect));
+            assert_eq!(pace(true, None, 7, ahead, || Ok(false)), Ok(Pace::Skip), "unknown: treated as earlier");
+            assert_eq!(pace(true, Some(6), 7, ahead, || Err("lost".into())), Err("lost".to_string()));
+        }
+        assert_eq!(pace(true, Some(7), 7, false, never), Ok(Pace::Collect));
+        assert_eq!(pace(true, Some(7), 7, true, never), Ok(Pace::Submit), "submitted behind");
     }
 }

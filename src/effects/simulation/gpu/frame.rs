@@ -170,11 +170,11 @@ impl ResidentGpu {
         self.replays
     }
 
-    /// Whether the oldest frame in flight has finished on the device (polled once, without
-    /// blocking); `true` when none is in flight.
+    /// Whether every frame in flight has finished on the device (the newest has: the queue
+    /// runs them in order; polled once, without blocking); `true` when none is in flight.
     pub fn is_done(&mut self) -> Result<bool, GpuError> {
         let ctx = self.solver.context().clone();
-        match self.in_flight.front_mut() {
+        match self.in_flight.back_mut() {
             Some(frame) => frame.read.is_done(&ctx),
             None => Ok(true),
         }
