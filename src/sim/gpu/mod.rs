@@ -10,6 +10,7 @@
 //! | grid update | `shaders/mpm_grid.wgsl` | `sim::grid::update_node` |
 //! | G2P + constitutive | `shaders/mpm_g2p.wgsl` | `MpmSolver::g2p`, `sim::constitutive`, `svd` |
 //! | signal speed (CFL) | `shaders/mpm_g2p.wgsl` `max_speed` | `MpmSolver::cfl_dt` |
+//! | a frame's substeps ([`plan`]) | `shaders/mpm_plan.wgsl` | `sim::solver::substeps_for` |
 //! | collision-mesh distance (φ, ∇φ) | `shaders/distance_grid.wgsl` | `mesh::DistanceGrid::sample` |
 //!
 //! A [`GpuSolver`] starts from a CPU [`MpmSolver`] (its particles, materials, static scene

@@ -44,12 +44,15 @@ fn substep_args_offset(i: u32, c: u64) -> u64 {
     (FRAME_ARGS as u64 + 4 * u64::from(i) + c) * ARGS_BYTES
 }
 
-/// Substeps to record for a frame after one that ran `last` (0: none yet, so at least the
-/// reference count `reference`): `last` plus [`SUBSTEP_HEADROOM_MIN`] or a quarter of it. A
-/// frame recorded `d` frames after the last one collected applies it `d + 1` times.
-pub fn substeps_to_record(last: u32, reference: u32) -> u32 {
+/// Substeps to record for a frame `ahead` frames after the one after the last frame
+/// collected, which ran `last` (0: none yet, so at least the reference count `reference`):
+/// `last` plus [`SUBSTEP_HEADROOM_MIN`] or a quarter of it for each frame from there. A
+/// recorded substep the frame does not need costs an empty dispatch per kernel; one too few
+/// costs a replay of the frame and of those after it.
+pub fn substeps_to_record(last: u32, reference: u32, ahead: usize) -> u32 {
     let base = last.max(reference);
-    base.saturating_add((base / SUBSTEP_HEADROOM_DIVISOR).max(SUBSTEP_HEADROOM_MIN))
+    let step = (base / SUBSTEP_HEADROOM_DIVISOR).max(SUBSTEP_HEADROOM_MIN);
+    base.saturating_add(step.saturating_mul(u32::try_from(ahead).unwrap_or(u32::MAX).saturating_add(1)))
 }
 
 /// `FramePlan` of `mpm_plan.wgsl`.
@@ -356,7 +359,8 @@ mod tests {
         }
         assert_eq!(wgsl_constant(SHADER, "FRAME_ARGS").map(|v| v[0] as usize), Some(FRAME_ARGS));
         const { assert!(STATUS_PLANNED_SPEED < STATUS_WORDS) };
-        assert_eq!(substeps_to_record(0, 13), 16);
-        assert_eq!(substeps_to_record(40, 13), 50);
+        assert_eq!(substeps_to_record(0, 13, 0), 16);
+        assert_eq!(substeps_to_record(40, 13, 0), 50);
+        assert_eq!(substeps_to_record(13, 13, 3), 25, "a headroom per frame ahead");
     }
 }

@@ -127,9 +127,8 @@ impl ResidentGpu {
         }
         let reference =
             substeps_for(frame_dt, f32::INFINITY, self.solver.dx()).map_err(|e| GpuError::Step(e.to_string()))?;
-        // The headroom of one frame for each frame since the last one collected.
-        let ahead = self.in_flight.len();
-        let rule = (0..=ahead).fold(self.solver.last_substeps(), |k, _| substeps_to_record(k, reference));
+        // A headroom for each frame since the last one collected.
+        let rule = substeps_to_record(self.solver.last_substeps(), reference, self.in_flight.len());
         let recorded = self.recorded_next.take().unwrap_or(rule);
         let reduce_first = !self.speed_on_device;
         self.speed_on_device = true;
@@ -328,7 +327,7 @@ impl ResidentGpu {
                 Planned::Ran { substeps, dt } => (substeps, dt),
                 Planned::Skipped { needed } => {
                     let reference = self.solver.reference_substeps().unwrap_or(needed);
-                    let recorded = substeps_to_record(needed, reference);
+                    let recorded = substeps_to_record(needed, reference, 0);
                     let again = Substeps::Planned { frame_dt, emitted_speed, recorded, reduce_first: false };
                     self.replay(FrameSpec { substeps: again, ..spec }, status_words[STATUS_PLANNED_SPEED])?;
                     return Ok(None);
