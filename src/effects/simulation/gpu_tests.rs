@@ -457,6 +457,32 @@ fn an_accumulation_overflow_is_reported_not_wrapped() {
     }
 }
 
+/// The built-in preset `name` at 32³ in the unit box with no mesh, `batch` particles a batch
+/// emitted low (landing from frame ~10 on), on the GPU of `ctx`.
+fn low_batches_on_gpu(
+    ctx: &std::sync::Arc<crate::sim::gpu::GpuContext>,
+    name: &str,
+    batch: u32,
+    seed: u64,
+) -> WeatherSimulation {
+    let mut preset = builtin_preset(name).expect("preset");
+    preset.grid_resolution = 32;
+    preset.emitter.rate = crate::effects::preset::EmissionRate::PerBatch(batch);
+    preset.emitter.region.min = Vec3::new(0.2, 0.12, 0.2);
+    preset.emitter.region.max = Vec3::new(0.8, 0.16, 0.8);
+    let setup = SimulationSetup {
+        preset: &preset,
+        frame: SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::ZERO).expect("frame"),
+        stationary: &[],
+        mesh: None,
+        footprint: None,
+        seed,
+    };
+    let mut sim = WeatherSimulation::new(setup).expect("setup");
+    sim.use_gpu(ctx.clone()).expect("gpu");
+    sim
+}
+
 /// A resident frame that records no moving particles waits on the device once: for the
 /// status (with the survivors' signal speed, from which the next frame's plan kernel picks
 /// its substeps with the batch's), the events' counts and the events together (a frame with
@@ -472,21 +498,7 @@ fn a_resident_frame_waits_on_the_device_once() {
     }
     // A device of its own: the shared one counts the waits of the tests running beside it.
     let ctx = std::sync::Arc::new(crate::sim::gpu::GpuContext::headless().expect("a second device"));
-    let mut preset = builtin_preset("snowfall").expect("preset");
-    preset.grid_resolution = 32;
-    preset.emitter.rate = crate::effects::preset::EmissionRate::PerBatch(300);
-    preset.emitter.region.min = Vec3::new(0.2, 0.12, 0.2);
-    preset.emitter.region.max = Vec3::new(0.8, 0.16, 0.8);
-    let setup = SimulationSetup {
-        preset: &preset,
-        frame: SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::ZERO).expect("frame"),
-        stationary: &[],
-        mesh: None,
-        footprint: None,
-        seed: 3,
-    };
-    let mut sim = WeatherSimulation::new(setup).expect("setup");
-    sim.use_gpu(ctx.clone()).expect("gpu");
+    let mut sim = low_batches_on_gpu(&ctx, "snowfall", 300, 3);
     sim.set_reads_moving(false);
     let (mut landed, mut extra, mut waits, mut grown) = (0, 0, Vec::new(), 0);
     let capacity = |sim: &WeatherSimulation| sim.gpu.as_ref().map(|g| g.capacity());
@@ -521,21 +533,7 @@ fn a_resident_frame_waits_on_the_device_once() {
 fn a_frame_recorded_with_too_few_substeps_is_skipped_and_replayed_to_the_same_frame() {
     let Some(ctx) = crate::sim::gpu::tests::context() else { return };
     let run = |force: bool| {
-        let mut preset = builtin_preset("rainfall").expect("preset");
-        preset.grid_resolution = 32;
-        preset.emitter.rate = crate::effects::preset::EmissionRate::PerBatch(200);
-        preset.emitter.region.min = Vec3::new(0.2, 0.12, 0.2);
-        preset.emitter.region.max = Vec3::new(0.8, 0.16, 0.8);
-        let setup = SimulationSetup {
-            preset: &preset,
-            frame: SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::ZERO).expect("frame"),
-            stationary: &[],
-            mesh: None,
-            footprint: None,
-            seed: 11,
-        };
-        let mut sim = WeatherSimulation::new(setup).expect("setup");
-        sim.use_gpu(ctx.clone()).expect("gpu");
+        let mut sim = low_batches_on_gpu(&ctx, "rainfall", 200, 11);
         let mut frames = Vec::new();
         for f in 0..30 {
             if force && f % 3 == 1 {
