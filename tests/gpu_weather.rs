@@ -362,12 +362,10 @@ fn a_gpu_frame_submitted_and_collected_apart_is_the_same_frame_and_fences_the_pa
             let apart = &mut runs[1];
             apart.submit_step().expect("submit");
             assert!(apart.step_in_flight());
-            // Frames may be chained (`WeatherSimulation::can_submit_step`) — but not after a
-            // rain frame whose wetness is snapshot, nor while the frame in flight is to read
+            // Frames may be chained (`WeatherSimulation::can_submit_step`; a rain frame's
+            // wetness snapshot is read with it) — but not while the frame in flight is to read
             // its moving particles back.
-            let snapshot =
-                name == "rainfall" && f % bevy_splat_weather::effects::simulation::WETNESS_SNAPSHOT_INTERVAL == 0;
-            assert_eq!(apart.can_submit_step(), !snapshot, "{name}, frame {f}: another frame may go in flight");
+            assert!(apart.can_submit_step(), "{name}, frame {f}: another frame may go in flight");
             apart.set_reads_moving(true);
             let err = apart.submit_step().expect_err("a second frame in flight");
             assert!(err.to_string().contains("in flight"), "{err}");

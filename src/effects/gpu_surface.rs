@@ -257,14 +257,33 @@ impl GpuSurfaces {
     /// The grids `wanted` ([wetness, cover]) as they are now on the GPU, read back in one wait
     /// (only their values); the others `None`.
     pub fn read_grids(&self, wanted: [bool; 2]) -> Result<[Option<SurfaceGrid>; 2], GpuError> {
+        let parts = self.ctx.read_ranges(&self.grid_ranges(wanted))?;
+        self.parse_grids(wanted, &parts)
+    }
+
+    /// The ranges a read of the grids `wanted` copies (the grids' state, then each one's
+    /// values), for a caller that reads them with other ranges ([`Self::parse_grids`]).
+    pub fn grid_ranges(&self, wanted: [bool; 2]) -> Vec<(&wgpu::Buffer, u64, u64)> {
         let state_bytes = (2 * STATE_WORDS * 4) as u64;
         let mut ranges = vec![(&self.state, 0, state_bytes)];
-        let read: Vec<usize> = (0..2).filter(|&k| wanted[k] && self.grids[k].is_some()).collect();
-        for &k in &read {
-            let cells = self.grids[k].as_ref().map_or(0, |g| g.values.len()) as u64;
-            ranges.push((&self.values, u64::from(self.params.grids[k].offset) * 4, cells * 4));
+        for k in (0..2).filter(|&k| wanted[k]) {
+            if let Some(g) = &self.grids[k] {
+                ranges.push((&self.values, u64::from(self.params.grids[k].offset) * 4, g.values.len() as u64 * 4));
+            }
         }
-        let parts = self.ctx.read_ranges(&ranges)?;
+        ranges
+    }
+
+    /// The grids `wanted` from the bytes of the ranges of [`Self::grid_ranges`], in order.
+    pub fn parse_grids(&self, wanted: [bool; 2], parts: &[Vec<u8>]) -> Result<[Option<SurfaceGrid>; 2], GpuError> {
+        let read: Vec<usize> = (0..2).filter(|&k| wanted[k] && self.grids[k].is_some()).collect();
+        if parts.len() != read.len() + 1 {
+            return Err(GpuError::ReadBack(format!(
+                "{} parts of the surface grids, expected {}",
+                parts.len(),
+                read.len() + 1
+            )));
+        }
         let state: Vec<u32> = bytemuck::pod_collect_to_vec(&parts[0]);
         let mut out = [None, None];
         for (&k, bytes) in read.iter().zip(&parts[1..]) {

@@ -9,10 +9,12 @@ use super::*;
 use crate::effects::builtin_preset;
 use crate::mesh::box_mesh;
 
-/// A snowfall at 32³ onto a box on the ground (collisions, snapping and accumulation every
-/// frame from frame ~10 on), 300 flakes a batch, the moving particles not read back.
-fn snowfall(ctx: &std::sync::Arc<crate::sim::gpu::GpuContext>) -> WeatherSimulation {
-    let mut preset = builtin_preset("snowfall").expect("preset");
+/// The built-in preset `name` (snowfall: collisions, snapping and accumulation; rainfall: the
+/// wetness grid, deposited and dried on the GPU and snapshot every 10 frames) at 32³ onto a
+/// box on the ground, landing every frame from frame ~10 on, 300 particles a batch, the
+/// moving particles not read back.
+fn weather(ctx: &std::sync::Arc<crate::sim::gpu::GpuContext>, name: &str) -> WeatherSimulation {
+    let mut preset = builtin_preset(name).expect("preset");
     preset.grid_resolution = 32;
     preset.emitter.rate = crate::effects::preset::EmissionRate::PerBatch(300);
     preset.emitter.region.min = Vec3::new(0.2, 0.12, 0.2);
@@ -27,14 +29,15 @@ fn snowfall(ctx: &std::sync::Arc<crate::sim::gpu::GpuContext>) -> WeatherSimulat
     sim
 }
 
-/// One frame's outcome in comparable form: substeps, emitted, removed, and the landings'
-/// ids, positions and normals as bits.
-type Seen = (u32, usize, usize, Vec<(u32, [u32; 3], [u32; 3])>);
+/// One frame's outcome in comparable form: substeps, emitted, removed, the landings' ids,
+/// positions and normals as bits, and the wetness snapshot's cells as bits.
+type Seen = (u32, usize, usize, Vec<(u32, [u32; 3], [u32; 3])>, Option<Vec<(u32, u32)>>);
 
 fn seen(out: &FrameOutcome) -> Seen {
     let bits = |v: Vec3| v.to_array().map(f32::to_bits);
     let freezes = out.record.freezes.iter().map(|e| (e.id, bits(e.position), bits(e.normal))).collect();
-    (out.substeps, out.emitted, out.removed, freezes)
+    let wetness = out.record.wetness.as_ref().map(|w| w.cells.iter().map(|&(c, v)| (c, v.to_bits())).collect());
+    (out.substeps, out.emitted, out.removed, freezes, wetness)
 }
 
 /// The particles at the end, as bits, in order (positions and velocities, ids) and the static
@@ -55,9 +58,9 @@ fn end_state(sim: &mut WeatherSimulation) -> EndState {
 /// Runs `frames` frames, submitting up to `depth` before collecting them all; `force(f)`
 /// records frame `f` with a single substep (skipped and replayed). Returns each frame as
 /// seen, the end state, the deepest chain and the replays.
-fn run(depth: usize, frames: u32, force: impl Fn(u32) -> bool) -> Option<Run> {
+fn run(name: &str, depth: usize, frames: u32, force: impl Fn(u32) -> bool) -> Option<Run> {
     let ctx = crate::sim::gpu::tests::context()?;
-    let mut sim = snowfall(&ctx);
+    let mut sim = weather(&ctx, name);
     let (mut out, mut deepest, mut submitted) = (Vec::new(), 0, 0);
     while submitted < frames {
         while submitted < frames && sim.steps_in_flight() < depth && sim.can_submit_step() {
@@ -78,22 +81,27 @@ fn run(depth: usize, frames: u32, force: impl Fn(u32) -> bool) -> Option<Run> {
 
 /// 48 frames submitted four at a time before any is collected are, frame for frame, the
 /// frames submitted and collected one at a time: the same substeps, batches, drops and
-/// landings (ids, snapped positions and normals bit for bit), and at the end the same
-/// particles in the same order and the same static mass, bit for bit. A frame that cannot
-/// be submitted ahead (the buffers must grow) waits for the chain to drain.
+/// landings (ids, snapped positions and normals bit for bit), the same wetness snapshots
+/// (rain: each read with its frame, though frames after it are in flight), and at the end the
+/// same particles in the same order and the same static mass, bit for bit. A frame that
+/// cannot be submitted ahead (the buffers must grow) waits for the chain to drain.
 #[test]
 fn frames_submitted_back_to_back_are_the_frames_submitted_one_at_a_time() {
-    let Some((want, want_end, _, _)) = run(1, 48, |_| false) else { return };
-    let Some((got, got_end, deepest, replays)) = run(4, 48, |_| false) else { return };
-    assert_eq!(deepest, 4, "four frames were in flight at once");
-    assert_eq!(replays, 0);
-    let landed: usize = want.iter().map(|s| s.3.len()).sum();
-    assert!(landed > 500, "the snow lands on the box and the ground ({landed})");
-    assert_eq!(want.len(), got.len());
-    for (f, (a, b)) in want.iter().zip(&got).enumerate() {
-        assert_eq!(a, b, "frame {f}");
+    for name in ["snowfall", "rainfall"] {
+        let Some((want, want_end, _, _)) = run(name, 1, 48, |_| false) else { return };
+        let Some((got, got_end, deepest, replays)) = run(name, 4, 48, |_| false) else { return };
+        assert_eq!(deepest, 4, "{name}: four frames were in flight at once");
+        assert_eq!(replays, 0, "{name}");
+        let landed: usize = want.iter().map(|s| s.3.len()).sum();
+        assert!(landed > 500, "{name}: the weather lands on the box and the ground ({landed})");
+        let wet = want.iter().filter_map(|s| s.4.as_ref()).filter(|w| !w.is_empty()).count();
+        assert_eq!(wet >= 2, name == "rainfall", "{name}: {wet} wet snapshots");
+        assert_eq!(want.len(), got.len());
+        for (f, (a, b)) in want.iter().zip(&got).enumerate() {
+            assert_eq!(a, b, "{name}, frame {f}");
+        }
+        assert!(want_end == got_end, "{name}: the end states differ");
     }
-    assert!(want_end == got_end, "the end states differ");
 }
 
 /// A frame recorded with too few substeps in the middle of a chain is skipped with the frames
@@ -101,9 +109,9 @@ fn frames_submitted_back_to_back_are_the_frames_submitted_one_at_a_time() {
 /// replays them all: the run is still, frame for frame and at the end, the unchained run.
 #[test]
 fn a_skip_inside_a_chain_replays_the_chain_to_the_same_frames() {
-    let Some((want, want_end, _, _)) = run(1, 36, |_| false) else { return };
+    let Some((want, want_end, _, _)) = run("snowfall", 1, 36, |_| false) else { return };
     // The second frame of every chain of four from frame 8 on.
-    let Some((got, got_end, _, replays)) = run(4, 36, |f| f >= 8 && f % 4 == 1) else { return };
+    let Some((got, got_end, _, replays)) = run("snowfall", 4, 36, |f| f >= 8 && f % 4 == 1) else { return };
     assert_eq!(replays, 7, "one replay per forced frame");
     for (f, (a, b)) in want.iter().zip(&got).enumerate() {
         assert_eq!(a, b, "frame {f}");

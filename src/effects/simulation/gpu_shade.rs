@@ -3,7 +3,7 @@
 //! always, a snow cover when an app asks), and read back into the CPU's grid only for the
 //! trajectory's wetness snapshots and checkpoints.
 
-use super::{SimulationError, WETNESS_SNAPSHOT_INTERVAL, WeatherSimulation, WetnessState};
+use super::{SimulationError, WeatherSimulation, WetnessState};
 use crate::effects::gpu_surface::GpuSurfaces;
 use crate::effects::surface::SurfaceGrid;
 use crate::sim::gpu::GpuError;
@@ -77,13 +77,14 @@ impl WeatherSimulation {
     }
 
     /// The GPU twin of `end_wetness_frame`: the kernels have dried the grid; every
-    /// [`WETNESS_SNAPSHOT_INTERVAL`] frames and on the last it is read back for the record.
-    /// A grid that stays on the CPU (too large for the device) is deposited from the frame's
+    /// [`super::WETNESS_SNAPSHOT_INTERVAL`] frames and on the last it is read back for the record —
+    /// `snapshot`, read with the frame's status, as the frame left it. A grid that stays on the CPU (too large for the device) is deposited from the frame's
     /// `freezes` here and ends its frame as on the CPU.
     pub(super) fn end_wetness_frame_on_gpu(
         &mut self,
         f: u32,
         freezes: &[crate::effects::trajectory::FreezeEvent],
+        snapshot: Option<SurfaceGrid>,
     ) -> Result<Option<WetnessState>, SimulationError> {
         if self.gpu_surfaces().is_none() {
             if let Some(w) = &mut self.wetness {
@@ -95,11 +96,14 @@ impl WeatherSimulation {
             }
             return Ok(self.end_wetness_frame(f));
         }
-        let last = f + 1 == self.preset.frames;
-        if self.wetness.is_none() || !(last || f.is_multiple_of(WETNESS_SNAPSHOT_INTERVAL)) {
+        if self.wetness.is_none() || !self.snapshots_wetness(f) {
             return Ok(None);
         }
-        self.read_wetness_from_gpu()?;
+        // Read with the frame's status, as the frame left the grid.
+        match snapshot {
+            Some(grid) => self.wetness = Some(grid),
+            None => self.read_wetness_from_gpu()?,
+        }
         Ok(self.wetness.as_ref().map(|w| WetnessState::from_dense(w.resolution, &w.values)))
     }
 }

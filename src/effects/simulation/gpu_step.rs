@@ -20,6 +20,7 @@ impl WeatherSimulation {
         let plan = self.emitter.plan_batch(f).filter(|p| p.count > 0);
         let emitted = plan.as_ref().map_or(0, |p| p.count);
         let emitted_speed = plan.as_ref().map_or(0.0, |p| self.emitted_signal_speed(p));
+        let snapshot = self.wetness.is_some() && self.snapshots_wetness(f);
         let Some(gpu) = self.gpu.as_mut() else {
             return Err(SimulationError::Sequence("the frames are not on the GPU"));
         };
@@ -34,7 +35,7 @@ impl WeatherSimulation {
             gpu.grow(&mut self.solver, 2 * holding)?;
             self.gpu_look = None;
         }
-        gpu.submit(f, self.preset.frame_dt, plan.as_ref(), emitted_speed)?;
+        gpu.submit(f, self.preset.frame_dt, plan.as_ref(), emitted_speed, snapshot)?;
         Ok(emitted)
     }
 
@@ -43,21 +44,22 @@ impl WeatherSimulation {
         self.frame_index + self.in_flight.len() as u32
     }
 
+    /// Whether frame `f` snapshots the wetness for the record: every
+    /// [`super::WETNESS_SNAPSHOT_INTERVAL`] frames and on the last.
+    pub(super) fn snapshots_wetness(&self, f: u32) -> bool {
+        f.is_multiple_of(super::WETNESS_SNAPSHOT_INTERVAL) || f + 1 == self.preset.frames
+    }
+
     /// [`WeatherSimulation::can_submit_step`] with frames in flight on the GPU: a frame is
     /// recorded before the ones in flight are collected only when nothing of theirs is needed
-    /// on the host between them — no moving particles read for the record, and no wetness
-    /// snapshot, which reads the grid as the frame left it — and it fits the buffers as they
-    /// are (`ResidentGpu::can_submit`).
+    /// on the host between them — no moving particles read for the record (a wetness
+    /// snapshot is read with its frame) — and it fits the buffers as they are
+    /// (`ResidentGpu::can_submit`).
     pub(super) fn can_submit_ahead_on_gpu(&self) -> bool {
         let Some(gpu) = &self.gpu else { return false };
-        let newest = self.next_submitted_frame().saturating_sub(1);
-        let snapshot = self.wetness.is_some()
-            && gpu.surfaces().is_some()
-            && (newest.is_multiple_of(super::WETNESS_SNAPSHOT_INTERVAL) || newest + 1 == self.preset.frames);
         let f = self.next_submitted_frame();
         let batch = if self.emitter.emits_at(f) { self.emitter.batch_size() } else { 0 };
         !self.reads_moving
-            && !snapshot
             && self.in_flight.iter().all(|s| matches!(s, super::InFlightStep::Gpu { .. }))
             && gpu.can_submit(batch)
     }
@@ -85,7 +87,7 @@ impl WeatherSimulation {
             .collect();
         // The wetness was deposited and dried by the frame's kernels (or, too large for the
         // device, is deposited on the CPU from the events).
-        let wetness = self.end_wetness_frame_on_gpu(f, &freezes)?;
+        let wetness = self.end_wetness_frame_on_gpu(f, &freezes, frame.wetness)?;
         self.totals.emitted += emitted as u64;
         self.totals.collided += frame.landed as u64;
         self.totals.removed += frame.removed as u64;

@@ -7,6 +7,8 @@
 //! ([`crate::sim::gpu::PendingRead`]). [`ResidentGpu::collect`] takes the oldest frame's read —
 //! blocking only if the device is still at work — and gives its counts and events.
 //!
+//! A frame that snapshots the wetness grid reads it with its status, as the frame left it.
+//!
 //! Nothing the host records depends on a frame in flight: the GPU picks the substeps, and a
 //! frame runs over the slots of the frame before it plus its batch — a bound on the
 //! particles, since the compaction unflags every slot past the survivors — so frames are
@@ -23,6 +25,7 @@ use super::{EVENT_BYTES, EVENTS_HEADER, GpuFreeze, MIN_EVENTS_READ, REFINE_WORDS
 use crate::effects::emitter::BatchPlan;
 use crate::effects::gpu_emit::{EmitMesh, GpuEmitter, ParticleBuffers};
 use crate::effects::gpu_surface::SurfaceArgs;
+use crate::effects::surface::SurfaceGrid;
 use crate::sim::gpu::compact::STATUS_LIVE;
 use crate::sim::gpu::plan::{
     FRAME_ARGS, Planned, STATUS_PLANNED_SPEED, STATUS_WORDS, frame_args_offset, substeps_to_record,
@@ -46,6 +49,9 @@ pub(in crate::effects::simulation) struct GpuFrame {
     pub landed: usize,
     /// Particles dropped (left the grid or the box, or fell past the scene).
     pub removed: usize,
+    /// The wetness grid as the frame left it, when it was read with the frame
+    /// ([`ResidentGpu::submit`]'s `snapshot`).
+    pub wetness: Option<SurfaceGrid>,
 }
 
 /// How a frame's substeps are set.
@@ -67,6 +73,8 @@ struct FrameSpec {
     substeps: Substeps,
     /// Its batch and the batch's first id.
     batch: Option<(BatchPlan, u64)>,
+    /// Whether its read takes the wetness grid too.
+    snapshot: bool,
 }
 
 /// A frame whose kernels and status read are submitted.
@@ -95,6 +103,8 @@ const FREEZE_ARGS: usize = 0;
 const SURFACE_TICK_ARGS: usize = 1;
 const SURFACE_FOLD_ARGS: usize = 2;
 const EMIT_ARGS: usize = 3;
+/// The surface grids a wetness snapshot reads: the wetness, not the cover.
+const WETNESS_ONLY: [bool; 2] = [true, false];
 /// Replays of one frame before its substeps count as unstable: a replay records what the
 /// skipped frame needed for the same speed, so one always suffices.
 const MAX_REPLAYS: u32 = 2;
@@ -103,7 +113,8 @@ impl ResidentGpu {
     /// Submits frame `f` of `frame_dt` s: the plan of its substeps, its batch `plan` (emitted
     /// after the held particles, or after the slots of the frame in flight before it), the
     /// substeps, then the freeze rule, snapping, accumulation, the surface grids and
-    /// compaction, and the read of its status. `emitted_speed` is the batch's largest signal
+    /// compaction, and the read of its status (with the wetness grid as the frame leaves it,
+    /// when `snapshot`). `emitted_speed` is the batch's largest signal
     /// speed (m/s; [`super::super::WeatherSimulation`] computes it from the plan): with the
     /// survivors' speed, left in the status by the frame before, the GPU picks the CPU rule's
     /// substeps (`shaders/mpm_plan.wgsl`), so nothing is waited for. The first frame on new
@@ -115,6 +126,7 @@ impl ResidentGpu {
         frame_dt: f32,
         plan: Option<&BatchPlan>,
         emitted_speed: f32,
+        snapshot: bool,
     ) -> Result<(), GpuError> {
         let n = plan.map_or(0, |p| p.count);
         if !self.can_submit(n) {
@@ -138,6 +150,7 @@ impl ResidentGpu {
             f,
             substeps: Substeps::Planned { frame_dt, emitted_speed, recorded, reduce_first },
             batch,
+            snapshot,
         })
     }
 
@@ -153,7 +166,12 @@ impl ResidentGpu {
     #[cfg(test)]
     pub fn end_frame(&mut self, f: u32, substeps: u32) -> Result<GpuFrame, GpuError> {
         self.settled()?;
-        self.record_frame(FrameSpec { f, substeps: Substeps::Fixed { substeps, dt: 0.0 }, batch: None })?;
+        self.record_frame(FrameSpec {
+            f,
+            substeps: Substeps::Fixed { substeps, dt: 0.0 },
+            batch: None,
+            snapshot: false,
+        })?;
         self.collect()
     }
 
@@ -258,10 +276,14 @@ impl ResidentGpu {
             0
         };
         let status_bytes = (STATUS_WORDS * 4) as u64;
-        let read = ctx.begin_read(&[
+        let mut ranges = vec![
             (self.solver.buffers().status, 0, status_bytes),
             (&events, 0, EVENTS_HEADER + guess as u64 * EVENT_BYTES),
-        ]);
+        ];
+        if let (true, Some(surfaces)) = (spec.snapshot, &self.surfaces) {
+            ranges.extend(surfaces.grid_ranges(WETNESS_ONLY));
+        }
+        let read = ctx.begin_read(&ranges);
         self.in_flight.push_back(InFlight { spec, emitted, slot, guess, read });
         self.count = slots;
         Ok(())
@@ -359,7 +381,11 @@ impl ResidentGpu {
             self.count = self.live;
             self.solver.set_len(self.count)?;
         }
-        Ok(Some(GpuFrame { substeps: k, dt, entering, freezes: parse_events(&raw), landed, removed }))
+        let wetness = match (spec.snapshot, &self.surfaces) {
+            (true, Some(surfaces)) => surfaces.parse_grids(WETNESS_ONLY, &parts[2..])?[0].take(),
+            _ => None,
+        };
+        Ok(Some(GpuFrame { substeps: k, dt, entering, freezes: parse_events(&raw), landed, removed, wetness }))
     }
 
     /// Replays the skipped frame `first` (planned for the signal speed of f32 bits `speed`)
