@@ -250,10 +250,6 @@ pub(super) struct ResidentGpu {
     next_id: u64,
     /// Particles that landed in the last frame (sizes the next frame's events read).
     last_landed: usize,
-    /// The largest signal speed of the particles that survived the last frame (reduced
-    /// before its compaction, read with its status); `None` until a frame ran on these
-    /// buffers.
-    carried_speed: Option<f32>,
     /// Whether the status holds the signal speed of the particles (from a frame submitted on
     /// these buffers); the first frame reduces it before planning.
     speed_on_device: bool,
@@ -375,7 +371,6 @@ impl ResidentGpu {
             live: count,
             next_id: cpu.next_id(),
             last_landed: 0,
-            carried_speed: None,
             speed_on_device: false,
             in_flight: VecDeque::new(),
             recorded_next: None,
@@ -590,11 +585,15 @@ impl ResidentGpu {
         LookInputs { x: b.state.x, v: b.state.v, ids: &self.ids, footprint: &self.kept.footprint, refine }
     }
 
-    /// The signal speed carried from the last frame, and the same reduced afresh over the
-    /// particles held now (tests).
+    /// The signal speed the last frame left in the status for the next one's plan (`None`
+    /// before a frame ran on these buffers), and the same reduced afresh over the particles
+    /// held now (tests).
     #[cfg(test)]
     pub fn speeds(&mut self) -> Result<(Option<f32>, f32), GpuError> {
-        Ok((self.carried_speed, self.solver.max_speed()?))
+        let left =
+            self.speed_on_device.then(|| self.solver.read_status().map(|s| s[crate::sim::gpu::STATUS_MAX_SPEED]));
+        let left = left.transpose()?.map(f32::from_bits);
+        Ok((left, self.solver.max_speed()?))
     }
 
     /// The static mass field, read back.

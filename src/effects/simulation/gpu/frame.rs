@@ -30,7 +30,7 @@ use crate::sim::gpu::compact::STATUS_LIVE;
 use crate::sim::gpu::plan::{
     FRAME_ARGS, Planned, STATUS_PLANNED_SPEED, STATUS_WORDS, frame_args_offset, substeps_to_record,
 };
-use crate::sim::gpu::{GpuError, GpuSolver, PendingRead, STATUS_MAX_SPEED};
+use crate::sim::gpu::{GpuError, GpuSolver, PendingRead};
 use crate::sim::solver::substeps_for;
 
 /// Frames in flight at most: the plugin's default of four frames per app update, twice.
@@ -356,7 +356,6 @@ impl ResidentGpu {
                 }
             },
         };
-        self.carried_speed = Some(f32::from_bits(status[STATUS_MAX_SPEED]));
         let events = words(&parts[1]);
         let (landed, removed) = (events[0] as usize, events[1] as usize);
         let first = landed.min(guess);
