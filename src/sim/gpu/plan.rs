@@ -282,7 +282,10 @@ impl GpuSolver {
         let at = |c: u64| substep_args_offset(i, c);
         match self.p2g_method {
             super::P2gMethod::Scatter => {
-                encoder.clear_buffer(&self.grid, 0, None);
+                // Later substeps find the grid cleared by the grid update before them.
+                if i == 0 {
+                    encoder.clear_buffer(&self.grid, 0, None);
+                }
                 dispatch_indirect(encoder, &self.p2g, args, at(0));
             }
             super::P2gMethod::Gather => {

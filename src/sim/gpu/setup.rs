@@ -263,7 +263,7 @@ pub(super) fn upload(ctx: Arc<GpuContext>, cpu: &MpmSolver, capacity: usize) -> 
         device,
         &grid_module,
         "grid_update",
-        &[Uniform, Read, Read, Write],
+        &[Uniform, Write, Read, Write],
         &[&params_buf, &grid, &static_mass, &grid_v],
     );
     let g2p_slots = [Uniform, Uniform, Write, Write, Write, Write, Write, Write, Read, Write];

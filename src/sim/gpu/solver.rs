@@ -306,12 +306,16 @@ impl GpuSolver {
         (self.params.n as usize).pow(3)
     }
 
-    /// Records P2G by the chosen method.
-    fn encode_p2g(&self, encoder: &mut wgpu::CommandEncoder) {
+    /// Records P2G by the chosen method; the scatter clears the grid first when `clear` (the
+    /// first substep of a frame: the grid update zeroes the sums it reads, so later substeps
+    /// find it clear).
+    fn encode_p2g(&self, encoder: &mut wgpu::CommandEncoder, clear: bool) {
         let count = self.len();
         match self.p2g_method {
             P2gMethod::Scatter => {
-                encoder.clear_buffer(&self.grid, 0, None);
+                if clear {
+                    encoder.clear_buffer(&self.grid, 0, None);
+                }
                 self.dispatch(encoder, &self.p2g, count);
             }
             P2gMethod::Gather => {
@@ -324,10 +328,10 @@ impl GpuSolver {
         }
     }
 
-    /// Records one substep: P2G, grid update, G2P.
-    fn encode_substep(&self, encoder: &mut wgpu::CommandEncoder) {
+    /// Records one substep: P2G (into a cleared grid when `first`), grid update, G2P.
+    fn encode_substep(&self, encoder: &mut wgpu::CommandEncoder, first: bool) {
         let count = self.len();
-        self.encode_p2g(encoder);
+        self.encode_p2g(encoder, first);
         self.dispatch(encoder, &self.grid_update, self.nodes());
         self.dispatch(encoder, &self.g2p, count);
     }
@@ -341,7 +345,7 @@ impl GpuSolver {
 
     /// Records `k` substeps of the length the last [`plan_frame`](Self::plan_frame) chose.
     pub fn record_substeps(&self, encoder: &mut wgpu::CommandEncoder, k: u32) {
-        (0..k).for_each(|_| self.encode_substep(encoder));
+        (0..k).for_each(|i| self.encode_substep(encoder, i == 0));
     }
 
     /// The largest signal speed max(c(h(Jp)), |v|) of the active particles, m/s.
@@ -501,7 +505,7 @@ impl GpuSolver {
     /// Runs only P2G for a substep of `dt` (kernel tests).
     pub fn p2g_only(&mut self, dt: f32) -> Result<(), GpuError> {
         self.set_dt(dt);
-        self.submit(|e| self.encode_p2g(e));
+        self.submit(|e| self.encode_p2g(e, true));
         self.check_overflow()
     }
 
