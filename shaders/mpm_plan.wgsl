@@ -20,7 +20,7 @@
 struct FramePlan {
     // f32 bits of the largest signal speed of the particles emitted since the last reduction.
     emitted_speed: u32,
-    // Substeps the encoder recorded (K); the table has entries 0 ..= K.
+    // Substeps the encoder recorded (K); the table has entries 0 ..= K at least.
     recorded: u32,
     // k(0): the reference count, the fewest substeps of any frame.
     reference: u32,

@@ -80,7 +80,8 @@ pub struct SubstepTable {
     /// `[s_k bits, dt bits, stress-factor bits, 0]` for `k = 0 ..= recorded` (below the
     /// reference count, none: a frame recorded with fewer always skips).
     pub entries: Vec<[u32; 4]>,
-    key: (u32, u32, u32),
+    /// The frame length's and grid spacing's bits it was built for.
+    key: (u32, u32),
 }
 
 impl SubstepTable {
@@ -102,7 +103,7 @@ impl SubstepTable {
             let dt = frame_dt / k as f32;
             entries[k as usize] = [lo, dt.to_bits(), stress(dt).to_bits(), 0];
         }
-        Ok(Self { reference, recorded, entries, key: (frame_dt.to_bits(), dx.to_bits(), recorded) })
+        Ok(Self { reference, recorded, entries, key: (frame_dt.to_bits(), dx.to_bits()) })
     }
 
     /// The substeps the kernel picks for `speed` (m/s): the CPU rule's, or `None` beyond
@@ -123,7 +124,10 @@ pub(super) struct Planner {
     args: wgpu::Buffer,
     /// Substeps the table and argument buffers hold room for.
     room: u32,
+    /// The table, built up to `room` for the frame length and grid spacing in use.
     table: Option<SubstepTable>,
+    /// Substeps the last planned frame recorded.
+    recorded: u32,
 }
 
 const SHADER: &str = include_str!("../../../shaders/mpm_plan.wgsl");
@@ -151,7 +155,7 @@ impl Planner {
             mapped_at_creation: false,
         });
         let group = kernel.bind(ctx, &[&uniform, &table_buffer, &solver.status, &planned, &args]);
-        Ok(Self { kernel, group, uniform, table_buffer, planned, args, room, table: None })
+        Ok(Self { kernel, group, uniform, table_buffer, planned, args, room, table: None, recorded: 0 })
     }
 }
 
@@ -195,19 +199,22 @@ impl GpuSolver {
             let room = recorded.max(self.planner.as_ref().map_or(0, |p| 2 * p.room));
             self.planner = Some(Planner::new(self, room)?);
         }
-        let key = (frame_dt.to_bits(), self.params.dx.to_bits(), recorded);
+        let key = (frame_dt.to_bits(), self.params.dx.to_bits());
         let (dx, p_vol, inv_dx) = (self.params.dx, self.params.p_vol, self.params.inv_dx);
         let groups = |items: usize| super::pipeline::grid_stride_groups(items, WORKGROUP as usize);
         let substep =
             [groups(self.len()), groups(self.nodes()), 1, self.blocks.min(super::pipeline::MAX_WORKGROUPS) as u32];
         let Some(planner) = self.planner.as_mut() else { return Err(GpuError::Step("no frame planner".into())) };
         let q = &self.ctx.queue;
+        // Built once for every count the buffers hold room for: a frame's recorded count,
+        // which changes with the depth of frames in flight, is only the kernel's search bound.
         if planner.table.as_ref().is_none_or(|t| t.key != key) {
-            let table = SubstepTable::build(frame_dt, dx, recorded, |dt| stress_factor(dt, p_vol, inv_dx))?;
+            let table = SubstepTable::build(frame_dt, dx, planner.room, |dt| stress_factor(dt, p_vol, inv_dx))?;
             q.write_buffer(&planner.table_buffer, 0, bytemuck::cast_slice(&table.entries));
             planner.table = Some(table);
         }
         let reference = planner.table.as_ref().map_or(recorded, |t| t.reference);
+        planner.recorded = recorded;
         let uniform = PlanUniform {
             emitted_speed: emitted_speed.max(0.0).to_bits(),
             recorded,
@@ -227,8 +234,7 @@ impl GpuSolver {
     /// planned, as many as it was told were recorded, each run from its indirect arguments.
     pub fn record_planned_substeps(&self, encoder: &mut wgpu::CommandEncoder) -> Result<(), GpuError> {
         let Some(planner) = self.planner.as_ref() else { return Err(GpuError::Step("no frame planned".into())) };
-        let recorded = planner.table.as_ref().map_or(0, |t| t.recorded);
-        for i in 0..recorded {
+        for i in 0..planner.recorded {
             self.record_indirect_substep(encoder, &planner.args, i);
         }
         Ok(())
