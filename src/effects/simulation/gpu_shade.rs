@@ -3,9 +3,10 @@
 //! always, a snow cover when an app asks), and read back into the CPU's grid only for the
 //! trajectory's wetness snapshots and checkpoints.
 
-use super::{SimulationError, WeatherSimulation, WetnessState};
+use super::{SimulationError, WeatherSimulation};
 use crate::effects::gpu_surface::GpuSurfaces;
 use crate::effects::surface::SurfaceGrid;
+use crate::effects::trajectory::WetnessState;
 use crate::sim::gpu::GpuError;
 
 impl WeatherSimulation {
