@@ -27,8 +27,9 @@ struct FramePlan {
     pad: u32,
     // Groups of one substep's dispatches: particles, grid nodes, one, grid blocks.
     substep: vec4<u32>,
-    // Groups of the caller's dispatches that run only when the frame is not skipped.
-    frame: vec4<u32>,
+    // Groups of the caller's FRAME_ARGS dispatches that run only when the frame is not
+    // skipped (in whole vec4s).
+    frame: array<vec4<u32>, 2>,
 }
 
 @group(0) @binding(0) var<uniform> plan: FramePlan;
@@ -40,7 +41,7 @@ struct FramePlan {
 // Indirect arguments (x, 1, 1): FRAME_ARGS for the caller's dispatches, then four a substep.
 @group(0) @binding(4) var<storage, read_write> args: array<u32>;
 
-const FRAME_ARGS: u32 = 4u;
+const FRAME_ARGS: u32 = 5u;
 
 fn set_args(slot: u32, groups: u32) {
     args[3u * slot] = groups;
@@ -70,7 +71,7 @@ fn plan_frame() {
         planned[1] = table[k].z;
     }
     for (var c = 0u; c < FRAME_ARGS; c++) {
-        set_args(c, select(0u, plan.frame[c], k > 0u));
+        set_args(c, select(0u, plan.frame[c / 4u][c % 4u], k > 0u));
     }
     for (var i = 0u; i < plan.recorded; i++) {
         for (var c = 0u; c < 4u; c++) {

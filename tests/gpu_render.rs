@@ -652,7 +652,8 @@ fn blueness(rgba: &[u8]) -> (f64, usize) {
 /// A baked snowfall on Bevy's render device runs its networks on the GPU as well
 /// (`dynamics::GpuRecurrence`) and is drawn in place: the backend says so, the moving and the
 /// collided snow are resident splats (one slot per moving flake, one per collided one) with
-/// no CPU cloud, and the networks' work shows in the image — they turn every flake and every
+/// no CPU cloud, the frames of an update are submitted back to back as without a bake, and
+/// the networks' work shows in the image — they turn every flake and every
 /// collided Gaussian bluer each frame, and the baked snow is clearly bluer than the same
 /// physics (same seed) drawn without them.
 #[test]
@@ -685,6 +686,15 @@ fn a_baked_effect_runs_its_networks_on_the_gpu_and_draws_in_place() {
         let stats = |app: &App| app.world().get::<WeatherStats>(e).expect("stats").clone();
         assert!(s.backend.contains("drawn in place"), "{}", s.backend);
         assert!(s.last_error.is_none() && s.collided > 0 && s.live > 0, "{s:?}");
+        // An update owing four ticks submits their frames back to back, baked or not (the
+        // recurrence follows each frame on the device).
+        gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_millis(16)));
+        let mut deepest = 0;
+        for _ in 0..3 {
+            gpu.app.update();
+            deepest = deepest.max(stats(&gpu.app).frames_in_flight);
+        }
+        assert_eq!(deepest, 4, "four frames in flight at once");
         gpu.app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::ZERO));
         gpu.app.update();
         let s = stats(&gpu.app);

@@ -26,7 +26,9 @@ use super::recurrence::Recurrence;
 use crate::effects::gpu_emit::SPLITMIX_SHADER;
 use crate::effects::gpu_frame::{SCENE_FRAME_SHADER, SceneFrameUniform};
 use crate::effects::look::Look;
-use crate::effects::simulation::{GpuCollidedParticles, GpuParticles, LookRefinement, REFINE_SHADER, TRAITS_SHADER};
+use crate::effects::simulation::{
+    FrameFollower, FrameGate, GpuCollidedParticles, GpuParticles, LookRefinement, REFINE_SHADER, TRAITS_SHADER,
+};
 use crate::sim::gpu::pipeline::{ComputeKernel, Slot, grid_stride_groups, storage_buffer};
 use crate::sim::gpu::{GpuContext, GpuError};
 use crate::splat::logit;
@@ -225,8 +227,20 @@ impl GpuRecurrence {
     }
 
     /// Steps every particle of `particles` (as the frame `t` just simulated left them) from
-    /// its state at t − 1 to t; particles not yet seen start as simulated.
+    /// its state at t − 1 to t; particles not yet seen start as simulated. (A run whose
+    /// frames are submitted back to back steps through [`FrameFollower`] instead.)
     pub fn step(&mut self, particles: &GpuParticles<'_>, t: u32) -> Result<(), GpuError> {
+        self.step_gated(particles, t, None)
+    }
+
+    /// [`Self::step`], the kernels that read and write the states run from `gate` when given
+    /// (zero workgroups for a frame the GPU skipped: nothing changes).
+    fn step_gated(
+        &mut self,
+        particles: &GpuParticles<'_>,
+        t: u32,
+        gate: Option<FrameGate<'_>>,
+    ) -> Result<(), GpuError> {
         if !Arc::ptr_eq(particles.context, &self.ctx) {
             return Err(GpuError::Step("the particles live on another device than the networks".into()));
         }
@@ -253,12 +267,32 @@ impl GpuRecurrence {
             let params = StepUniform { count: n as u32, first: first as u32, time_prev, ..self.params };
             self.ctx.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&params));
             let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-            self.inputs.dispatch(&mut encoder, &inputs, groups(n));
+            match gate {
+                Some(g) => self.inputs.dispatch_indirect(&mut encoder, &inputs, g.args, g.offset),
+                None => self.inputs.dispatch(&mut encoder, &inputs, groups(n)),
+            }
             self.network.record(&rows.run, &mut encoder, n, t)?;
-            self.apply.dispatch(&mut encoder, &apply, groups(n));
+            match gate {
+                Some(g) => self.apply.dispatch_indirect(&mut encoder, &apply, g.args, g.offset),
+                None => self.apply.dispatch(&mut encoder, &apply, groups(n)),
+            }
             self.ctx.queue.submit([encoder.finish()]);
         }
         Ok(())
+    }
+}
+
+/// The moving particles' recurrence follows every resident frame: recorded right after it,
+/// on its slots, its `inputs` and `apply` kernels (which loop over their rows) gated by the
+/// frame — so frames of a baked effect are submitted back to back, and a frame the GPU skips
+/// and replays steps the states once.
+impl FrameFollower for GpuRecurrence {
+    fn workgroups(&self, slots: usize) -> u32 {
+        groups(slots.min(self.pass))
+    }
+
+    fn follow(&mut self, particles: &GpuParticles<'_>, f: u32, gate: Option<FrameGate<'_>>) -> Result<(), GpuError> {
+        self.step_gated(particles, f, gate)
     }
 }
 
@@ -301,7 +335,7 @@ fn shared_collided(dynamics: &NeuralDynamics) -> [f32; 7] {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use glam::{Quat, Vec3, Vec4};
 
     use super::*;
@@ -316,7 +350,7 @@ mod tests {
 
     /// Networks of `config` whose heads (and shared deltas) are small random numbers, so every
     /// output moves the states a little each frame.
-    fn random_dynamics(config: DynamicsConfig, seed: u64) -> NeuralDynamics {
+    pub(in crate::dynamics) fn random_dynamics(config: DynamicsConfig, seed: u64) -> NeuralDynamics {
         let mut d = NeuralDynamics::new(config, seed);
         let mut rng = SplitMix64::new(seed ^ 0x5EED);
         let mut randomise = |t: &mut [f32], r: f32| t.iter_mut().for_each(|w| *w = rng.range_f32(-r, r));

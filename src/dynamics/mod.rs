@@ -22,6 +22,8 @@ pub mod draw;
 pub mod embedding;
 #[cfg(feature = "gpu")]
 pub mod gpu;
+#[cfg(all(test, feature = "gpu"))]
+mod gpu_chain_tests;
 #[cfg(feature = "gpu")]
 pub mod gpu_encode;
 #[cfg(feature = "gpu")]

@@ -50,7 +50,7 @@ mod snapshot;
 
 pub use budget::DRIVER_BYTES_PER_PARTICLE;
 #[cfg(feature = "gpu")]
-pub use gpu::{GpuParticles, MOTION_WORDS, REFINE_WORDS};
+pub use gpu::{FrameFollower, FrameGate, GpuParticles, MOTION_WORDS, REFINE_WORDS};
 #[cfg(feature = "gpu")]
 pub use gpu_collided::{GpuCollidedParticles, REFINE_BYTES};
 #[cfg(feature = "gpu")]
@@ -501,7 +501,7 @@ impl WeatherSimulation {
         }
         #[cfg(feature = "gpu")]
         if self.gpu.is_some() {
-            let emitted = self.submit_on_gpu()?;
+            let emitted = self.submit_on_gpu(None)?;
             self.in_flight.push_back(InFlightStep::Gpu { emitted });
             return Ok(());
         }
@@ -552,7 +552,7 @@ impl WeatherSimulation {
             None => Err(SimulationError::Sequence("no frame in flight to collect")),
             Some(InFlightStep::Done(outcome)) => Ok(*outcome),
             #[cfg(feature = "gpu")]
-            Some(InFlightStep::Gpu { emitted }) => self.collect_on_gpu(emitted),
+            Some(InFlightStep::Gpu { emitted }) => self.collect_on_gpu(emitted, None),
         }
     }
 }

@@ -202,66 +202,63 @@ struct Snap {
 
 #[cfg(test)]
 mod tests {
-    mod tests {
-        use glam::{Quat, Vec3};
+    use glam::{Quat, Vec3};
 
-        use crate::effects::builtin_preset;
-        use crate::effects::simulation::{SimulationSetup, WeatherSimulation};
-        use crate::effects::trajectory::FreezeEvent;
-        use crate::scene::frame::SimFrame;
+    use crate::effects::builtin_preset;
+    use crate::effects::simulation::{SimulationSetup, WeatherSimulation};
+    use crate::effects::trajectory::FreezeEvent;
+    use crate::scene::frame::SimFrame;
 
-        /// A 32³ snowfall/rainfall with a low emission band over the bare ground: scene space is
-        /// the box shifted down by its ground height.
-        fn small_run(name: &str, frames: u32) -> (WeatherSimulation, Vec<FreezeEvent>) {
-            let mut preset = builtin_preset(name).expect("preset");
-            preset.grid_resolution = 32;
-            preset.emitter.rate = crate::effects::preset::EmissionRate::PerBatch(60);
-            preset.emitter.region.min = Vec3::new(0.3, 0.12, 0.3);
-            preset.emitter.region.max = Vec3::new(0.7, 0.16, 0.7);
-            let frame =
-                SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::new(0.0, 0.05, 0.0)).expect("frame");
-            let mut sim = WeatherSimulation::new(SimulationSetup {
-                preset: &preset,
-                frame,
-                stationary: &[],
-                mesh: None,
-                footprint: None,
-                seed: 3,
-            })
-            .expect("setup");
-            let events = (0..frames).flat_map(|_| sim.step().expect("step").record.freezes).collect();
-            (sim, events)
-        }
+    /// A 32³ snowfall/rainfall with a low emission band over the bare ground: scene space is
+    /// the box shifted down by its ground height.
+    fn small_run(name: &str, frames: u32) -> (WeatherSimulation, Vec<FreezeEvent>) {
+        let mut preset = builtin_preset(name).expect("preset");
+        preset.grid_resolution = 32;
+        preset.emitter.rate = crate::effects::preset::EmissionRate::PerBatch(60);
+        preset.emitter.region.min = Vec3::new(0.3, 0.12, 0.3);
+        preset.emitter.region.max = Vec3::new(0.7, 0.16, 0.7);
+        let frame = SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::new(0.0, 0.05, 0.0)).expect("frame");
+        let mut sim = WeatherSimulation::new(SimulationSetup {
+            preset: &preset,
+            frame,
+            stationary: &[],
+            mesh: None,
+            footprint: None,
+            seed: 3,
+        })
+        .expect("setup");
+        let events = (0..frames).flat_map(|_| sim.step().expect("step").record.freezes).collect();
+        (sim, events)
+    }
 
-        #[test]
-        fn releasing_frozen_snow_takes_exactly_its_static_mass_back_out() {
-            let (mut sim, events) = small_run("snowfall", 60);
-            assert!(events.len() > 50, "only {} froze", events.len());
-            let added = sim.solver().static_mass().total();
-            let expected = events.len() as f64 * f64::from(sim.particle_mass);
-            assert!(
-                (added - expected).abs() < 1e-4 * expected,
-                "static mass {added} vs {expected} for the collided flakes"
-            );
-            let (old, new) = events.split_at(events.len() / 2);
-            let removed = sim.release_collided(old).expect("release");
-            let want = old.len() as f32 * sim.particle_mass;
-            assert!((removed - want).abs() < 1e-4 * want, "removed {removed}, want {want}");
-            let left = sim.solver().static_mass().total();
-            let want_left = new.len() as f64 * f64::from(sim.particle_mass);
-            assert!((left - want_left).abs() < 1e-4 * expected, "left {left}, want {want_left}");
-            sim.release_collided(new).expect("release");
-            let residue = sim.solver().static_mass().mass().iter().fold(0f32, |m, &x| m.max(x.abs()));
-            assert!(residue < 1e-5 * sim.particle_mass, "residue {residue} on a node after releasing every flake");
-        }
+    #[test]
+    fn releasing_frozen_snow_takes_exactly_its_static_mass_back_out() {
+        let (mut sim, events) = small_run("snowfall", 60);
+        assert!(events.len() > 50, "only {} froze", events.len());
+        let added = sim.solver().static_mass().total();
+        let expected = events.len() as f64 * f64::from(sim.particle_mass);
+        assert!(
+            (added - expected).abs() < 1e-4 * expected,
+            "static mass {added} vs {expected} for the collided flakes"
+        );
+        let (old, new) = events.split_at(events.len() / 2);
+        let removed = sim.release_collided(old).expect("release");
+        let want = old.len() as f32 * sim.particle_mass;
+        assert!((removed - want).abs() < 1e-4 * want, "removed {removed}, want {want}");
+        let left = sim.solver().static_mass().total();
+        let want_left = new.len() as f64 * f64::from(sim.particle_mass);
+        assert!((left - want_left).abs() < 1e-4 * expected, "left {left}, want {want_left}");
+        sim.release_collided(new).expect("release");
+        let residue = sim.solver().static_mass().mass().iter().fold(0f32, |m, &x| m.max(x.abs()));
+        assert!(residue < 1e-5 * sim.particle_mass, "residue {residue} on a node after releasing every flake");
+    }
 
-        #[test]
-        fn releasing_rain_removes_nothing_because_rain_adds_no_mass() {
-            let (mut sim, events) = small_run("rainfall", 40);
-            assert!(!events.is_empty() && !sim.accumulates_mass());
-            assert_eq!(sim.solver().static_mass().total(), 0.0);
-            assert_eq!(sim.release_collided(&events).expect("release"), 0.0);
-            assert_eq!(sim.solver().static_mass().total(), 0.0);
-        }
+    #[test]
+    fn releasing_rain_removes_nothing_because_rain_adds_no_mass() {
+        let (mut sim, events) = small_run("rainfall", 40);
+        assert!(!events.is_empty() && !sim.accumulates_mass());
+        assert_eq!(sim.solver().static_mass().total(), 0.0);
+        assert_eq!(sim.release_collided(&events).expect("release"), 0.0);
+        assert_eq!(sim.solver().static_mass().total(), 0.0);
     }
 }

@@ -13,7 +13,7 @@
 //! | compaction | `shaders/mpm_compact*.wgsl` | `MpmSolver::remove_inactive` |
 //! | the moving weather's Gaussians | `shaders/weather_look.wgsl` (`super::gpu_look`) | `FrameParticles::splat` |
 //! | the collided weather's Gaussians | `shaders/weather_collided.wgsl` (`super::gpu_collided`) | `FrameComposer::push` |
-//! | a baked recurrence's states (moved with the particles) | `dynamics::GpuRecurrence` | `BakedPlayback::advance` |
+//! | a baked recurrence's states (moved with the particles; stepped after each frame, gated by it: `follow`) | `dynamics::GpuRecurrence` | `BakedPlayback::advance` |
 //!
 //! What crosses the bus per frame: the batch plan (a 192-byte uniform) and one read after the
 //! frame's kernels, started with them and collected apart (`frame`'s module notes: the host
@@ -69,10 +69,12 @@ use crate::sim::gpu::{FLAG_ACTIVE, GpuContext, GpuDistanceGrid, GpuError, GpuSol
 use crate::sim::{MaterialId, MpmSolver, SolverState};
 
 mod events;
+mod follow;
 mod frame;
 mod refine;
 
 use events::EventsSlot;
+pub use follow::{FrameFollower, FrameGate};
 use frame::InFlight;
 pub use refine::{GpuParticles, MOTION_WORDS, REFINE_WORDS};
 use refine::{Refine, compaction};

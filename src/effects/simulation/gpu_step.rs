@@ -6,15 +6,59 @@
 
 use glam::Quat;
 
-use super::gpu::LiveParticles;
-use super::{FrameOutcome, SimulationError, WeatherSimulation};
+use super::gpu::{FrameFollower, LiveParticles};
+use super::{FrameOutcome, InFlightStep, SimulationError, WeatherSimulation};
 use crate::effects::emitter::BatchPlan;
 use crate::effects::trajectory::{FrameRecord, FreezeEvent};
 
 impl WeatherSimulation {
-    /// Plans the next frame's batch, emits it on the GPU and submits the frame's kernels;
-    /// returns how many particles it emitted.
-    pub(super) fn submit_on_gpu(&mut self) -> Result<usize, SimulationError> {
+    /// [`submit_step`](Self::submit_step) on the GPU with `follower` recorded after the frame,
+    /// on the particles as it leaves them, and only if it runs (`gpu::follow`'s notes): a
+    /// baked recurrence (`dynamics::GpuRecurrence`) that steps between frames without
+    /// keeping frames from being submitted back to back. Needs
+    /// [`refine_on_gpu`](Self::refine_on_gpu); collect the frame with
+    /// [`collect_step_followed`](Self::collect_step_followed) and the same follower.
+    pub fn submit_step_followed(&mut self, follower: &mut dyn FrameFollower) -> Result<(), SimulationError> {
+        if !self.can_submit_step() {
+            return Err(SimulationError::Sequence("a frame is in flight that must be collected first"));
+        }
+        if self.gpu.is_none() {
+            return Err(SimulationError::Sequence("a frame follower needs the frames on the GPU"));
+        }
+        let emitted = self.submit_on_gpu(Some(follower))?;
+        self.in_flight.push_back(InFlightStep::Gpu { emitted });
+        Ok(())
+    }
+
+    /// [`collect_step`](Self::collect_step) of a frame begun by
+    /// [`submit_step_followed`](Self::submit_step_followed): a frame the GPU skipped is replayed
+    /// with the frames after it, each followed by `follower` again.
+    pub fn collect_step_followed(&mut self, follower: &mut dyn FrameFollower) -> Result<FrameOutcome, SimulationError> {
+        match self.in_flight.pop_front() {
+            Some(InFlightStep::Gpu { emitted }) => self.collect_on_gpu(emitted, Some(follower)),
+            Some(other) => {
+                self.in_flight.push_front(other);
+                Err(SimulationError::Sequence("the frame in flight was not submitted with a follower"))
+            }
+            None => Err(SimulationError::Sequence("no frame in flight to collect")),
+        }
+    }
+
+    /// Records only `recorded` substeps in the next frame submitted on the GPU (tests: a frame
+    /// that needs more is skipped and replayed).
+    #[cfg(test)]
+    pub(crate) fn record_substeps_next_on_gpu(&mut self, recorded: u32) {
+        if let Some(gpu) = self.gpu.as_mut() {
+            gpu.record_substeps_next(recorded);
+        }
+    }
+
+    /// Plans the next frame's batch, emits it on the GPU and submits the frame's kernels
+    /// (then `follower`'s); returns how many particles it emitted.
+    pub(super) fn submit_on_gpu(
+        &mut self,
+        follower: Option<&mut (dyn FrameFollower + '_)>,
+    ) -> Result<usize, SimulationError> {
         let f = self.next_submitted_frame();
         let ahead = !self.in_flight.is_empty();
         let plan = self.emitter.plan_batch(f).filter(|p| p.count > 0);
@@ -35,7 +79,7 @@ impl WeatherSimulation {
             gpu.grow(&mut self.solver, 2 * holding)?;
             self.gpu_look = None;
         }
-        gpu.submit(f, self.preset.frame_dt, plan.as_ref(), emitted_speed, snapshot)?;
+        gpu.submit(f, self.preset.frame_dt, plan.as_ref(), emitted_speed, snapshot, follower)?;
         Ok(emitted)
     }
 
@@ -64,13 +108,18 @@ impl WeatherSimulation {
             && gpu.can_submit(batch)
     }
 
-    /// Finishes the GPU frame in flight (which emitted `emitted` particles) into its outcome.
-    pub(super) fn collect_on_gpu(&mut self, emitted: usize) -> Result<FrameOutcome, SimulationError> {
+    /// Finishes the GPU frame in flight (which emitted `emitted` particles) into its outcome;
+    /// `follower`: the one it was submitted with, for a replay.
+    pub(super) fn collect_on_gpu(
+        &mut self,
+        emitted: usize,
+        follower: Option<&mut (dyn FrameFollower + '_)>,
+    ) -> Result<FrameOutcome, SimulationError> {
         let f = self.frame_index;
         let Some(gpu) = self.gpu.as_mut() else {
             return Err(SimulationError::Sequence("the frames are not on the GPU"));
         };
-        let frame = gpu.collect()?;
+        let frame = gpu.collect(follower)?;
         let Some(gpu) = self.gpu.take() else { return Err(SimulationError::Sequence("the frames are not on the GPU")) };
         let appended = self.append_collided_on_gpu(&gpu, frame.landed);
         let live = match (&appended, self.reads_moving) {

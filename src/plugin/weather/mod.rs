@@ -34,8 +34,8 @@
 //! [`STEPPED_IN_RENDER_WORLD`]): the main world's fixed ticks only count, the render world
 //! simulates the ticks owed in `Render` before the splats are laid out and draws exactly the
 //! frame it collected last; with pipelined rendering the simulation's host work leaves the
-//! main thread. Every GPU run keeps one frame in flight
-//! ([`WeatherPlugin::overlap_gpu_frames`]).
+//! main thread. Every GPU run keeps its frames in flight, an update's ticks submitting
+//! theirs back to back, baked effects included ([`WeatherPlugin::overlap_gpu_frames`]).
 //!
 //! **Coordinates**: the scene's Gaussians, the mesh and the weather are in the effect
 //! entity's local space (the scene's own coordinates); children inherit its `Transform`.
@@ -299,7 +299,8 @@ pub struct WeatherPlugin {
     /// Keep GPU frames in flight: a fixed tick submits its frame and the next update's first
     /// tick collects what the last update submitted, so the device simulates while the app
     /// goes on; the ticks of one update submit their frames back to back where the run allows
-    /// it (`step::tick`: no baked recurrence, no moving particles read back), else each tick
+    /// it (`step::tick`: no moving particles read back; a baked recurrence follows each frame
+    /// on the device), else each tick
     /// collects the last one's. Frames the device has not finished by the next update skip
     /// the tick instead of stalling the app ([`WeatherStats::busy_ticks`]). What is drawn is
     /// the last frame collected, one update behind the frames in flight. Off: every tick

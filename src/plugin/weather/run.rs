@@ -340,6 +340,11 @@ impl WeatherRun {
         if let Some(budget) = self.budget {
             self.make_room(budget)?;
         }
+        #[cfg(feature = "gpu")]
+        if let Some(r) = self.gpu_recurrence.as_mut() {
+            // Stepped after each frame on the device, only where the frame ran.
+            return self.sim.submit_step_followed(r);
+        }
         self.sim.submit_step()
     }
 
@@ -366,13 +371,9 @@ impl WeatherRun {
 
     /// Whether the next frame may be submitted before the ones in flight are collected (GPU
     /// frames with nothing of theirs needed on the host in between,
-    /// [`WeatherSimulation::can_submit_step`]; not with a baked recurrence, which steps
-    /// between frames).
+    /// [`WeatherSimulation::can_submit_step`]; a baked recurrence on the GPU follows each
+    /// frame on the device).
     pub fn submits_ahead(&self) -> bool {
-        #[cfg(feature = "gpu")]
-        if self.gpu_recurrence.is_some() {
-            return false;
-        }
         self.sim.step_in_flight() && self.submits_more() && self.sim.can_submit_step()
     }
 
@@ -400,6 +401,12 @@ impl WeatherRun {
     /// flight (in endless mode after the recycling that keeps it in budget) — its Gaussians
     /// are written ([`Self::gpu_splats`]), all before the next frame is submitted.
     pub fn collect(&mut self) -> Result<FrameOutcome, SimulationError> {
+        #[cfg(feature = "gpu")]
+        let outcome = match self.gpu_recurrence.as_mut() {
+            Some(r) => self.sim.collect_step_followed(r)?,
+            None => self.sim.collect_step()?,
+        };
+        #[cfg(not(feature = "gpu"))]
         let outcome = self.sim.collect_step()?;
         if self.budget.is_some() && self.sim.accumulates_mass() && !self.collided_on_gpu() {
             // The composer draws exactly the finite events of an accumulating, visible effect.
@@ -409,10 +416,8 @@ impl WeatherRun {
         self.composer.push(&outcome.record);
         #[cfg(feature = "gpu")]
         if let Some(r) = self.gpu_recurrence.as_mut() {
+            // The moving particles' states were stepped after the frame, on the device.
             let t = outcome.record.frame;
-            if let Some(particles) = self.sim.gpu_particles() {
-                r.step(&particles, t)?;
-            }
             if let Some(slots) = self.sim.gpu_collided_particles() {
                 r.step_collided(&slots, t)?;
             }

@@ -24,7 +24,10 @@ pub const STATUS_PLANNED_SPEED: usize = 5;
 pub const STATUS_WORDS: usize = 8;
 /// Indirect-argument slots for the caller's dispatches that run only in a frame that is not
 /// skipped (`FRAME_ARGS` of the WGSL; [`frame_args_offset`]).
-pub const FRAME_ARGS: usize = 4;
+pub const FRAME_ARGS: usize = 5;
+/// [`FRAME_ARGS`] rounded up to whole `vec4`s: the plan uniform's `frame` groups.
+const FRAME_ARGS_WORDS: usize = FRAME_ARGS.next_multiple_of(4);
+const _: () = assert!(FRAME_ARGS_WORDS == 8, "mpm_plan.wgsl's `frame: array<vec4<u32>, 2>`");
 /// Bytes of one indirect dispatch's arguments (x, y, z workgroups).
 const ARGS_BYTES: u64 = 12;
 /// Substeps a frame records beyond those the last frame ran, at least: room for the signal
@@ -64,7 +67,7 @@ struct PlanUniform {
     reference: u32,
     pad: u32,
     substep: [u32; 4],
-    frame: [u32; FRAME_ARGS],
+    frame: [u32; FRAME_ARGS_WORDS],
 }
 
 /// The CPU rule's substeps as a table over the signal speed (`mpm_plan.wgsl`'s notes): entry
@@ -215,13 +218,15 @@ impl GpuSolver {
         }
         let reference = planner.table.as_ref().map_or(recorded, |t| t.reference);
         planner.recorded = recorded;
+        let mut frame = [0; FRAME_ARGS_WORDS];
+        frame[..FRAME_ARGS].copy_from_slice(&frame_groups);
         let uniform = PlanUniform {
             emitted_speed: emitted_speed.max(0.0).to_bits(),
             recorded,
             reference,
             pad: 0,
             substep,
-            frame: frame_groups,
+            frame,
         };
         q.write_buffer(&planner.uniform, 0, bytemuck::bytes_of(&uniform));
         planner.kernel.dispatch(encoder, &planner.group, 1);

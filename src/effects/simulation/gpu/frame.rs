@@ -8,6 +8,8 @@
 //! blocking only if the device is still at work — and gives its counts and events.
 //!
 //! A frame that snapshots the wetness grid reads it with its status, as the frame left it.
+//! A [`FrameFollower`] (a baked recurrence) is recorded after each frame, gated by it
+//! (`follow`'s module notes).
 //!
 //! Nothing the host records depends on a frame in flight: the GPU picks the substeps, and a
 //! frame runs over the slots of the frame before it plus its batch — a bound on the
@@ -21,6 +23,7 @@
 //! call that records other work on the particles or reads them refuses with
 //! [`GpuError::Step`] until all are collected ([`ResidentGpu::settled`]).
 
+use super::follow::{FrameFollower, FrameGate};
 use super::{EVENT_BYTES, EVENTS_HEADER, GpuFreeze, MIN_EVENTS_READ, REFINE_WORDS, ResidentGpu, groups};
 use crate::effects::emitter::BatchPlan;
 use crate::effects::gpu_emit::{EmitMesh, GpuEmitter, ParticleBuffers};
@@ -75,6 +78,8 @@ struct FrameSpec {
     batch: Option<(BatchPlan, u64)>,
     /// Whether its read takes the wetness grid too.
     snapshot: bool,
+    /// Whether a [`FrameFollower`] follows it.
+    followed: bool,
 }
 
 /// A frame whose kernels and status read are submitted.
@@ -98,11 +103,13 @@ impl InFlight {
 
 /// Indirect-argument slots of a planned frame's conditional dispatches
 /// (`sim::gpu::plan::frame_args_offset`): the freeze rule, the surface grids' idle count and
-/// their decay, the batch's emission.
+/// their decay, the batch's emission, the follower's gated dispatches.
 const FREEZE_ARGS: usize = 0;
 const SURFACE_TICK_ARGS: usize = 1;
 const SURFACE_FOLD_ARGS: usize = 2;
 const EMIT_ARGS: usize = 3;
+const FOLLOW_ARGS: usize = 4;
+const _: () = assert!(FOLLOW_ARGS < FRAME_ARGS);
 /// The surface grids a wetness snapshot reads: the wetness, not the cover.
 const WETNESS_ONLY: [bool; 2] = [true, false];
 /// Replays of one frame before its substeps count as unstable: a replay records what the
@@ -119,7 +126,9 @@ impl ResidentGpu {
     /// survivors' speed, left in the status by the frame before, the GPU picks the CPU rule's
     /// substeps (`shaders/mpm_plan.wgsl`), so nothing is waited for. The first frame on new
     /// buffers reduces the speed over its particles first. Frames already in flight are no
-    /// obstacle, up to [`MAX_FRAMES_IN_FLIGHT`] ([`Self::can_submit`]).
+    /// obstacle, up to [`MAX_FRAMES_IN_FLIGHT`] ([`Self::can_submit`]). A `follower` (which
+    /// needs the recurrence states, [`Self::refine`]) is recorded right after the frame, and
+    /// the frame must be collected with it.
     pub fn submit(
         &mut self,
         f: u32,
@@ -127,6 +136,7 @@ impl ResidentGpu {
         plan: Option<&BatchPlan>,
         emitted_speed: f32,
         snapshot: bool,
+        follower: Option<&mut (dyn FrameFollower + '_)>,
     ) -> Result<(), GpuError> {
         let n = plan.map_or(0, |p| p.count);
         if !self.can_submit(n) {
@@ -137,6 +147,9 @@ impl ResidentGpu {
                 self.in_flight.len()
             )));
         }
+        if follower.is_some() && self.refine.is_none() {
+            return Err(GpuError::Step("a frame follower needs the particles' recurrence states (refine)".into()));
+        }
         let reference =
             substeps_for(frame_dt, f32::INFINITY, self.solver.dx()).map_err(|e| GpuError::Step(e.to_string()))?;
         // A headroom for each frame since the last one collected.
@@ -146,12 +159,9 @@ impl ResidentGpu {
         self.speed_on_device = true;
         let batch = plan.filter(|p| p.count > 0).map(|p| (*p, self.next_id));
         self.next_id += n as u64;
-        self.record_frame(FrameSpec {
-            f,
-            substeps: Substeps::Planned { frame_dt, emitted_speed, recorded, reduce_first },
-            batch,
-            snapshot,
-        })
+        let followed = follower.is_some();
+        let substeps = Substeps::Planned { frame_dt, emitted_speed, recorded, reduce_first };
+        self.record_frame(FrameSpec { f, substeps, batch, snapshot, followed }, follower)
     }
 
     /// Whether a frame emitting `more` particles can be submitted now: fewer than
@@ -166,13 +176,17 @@ impl ResidentGpu {
     #[cfg(test)]
     pub fn end_frame(&mut self, f: u32, substeps: u32) -> Result<GpuFrame, GpuError> {
         self.settled()?;
-        self.record_frame(FrameSpec {
-            f,
-            substeps: Substeps::Fixed { substeps, dt: 0.0 },
-            batch: None,
-            snapshot: false,
-        })?;
-        self.collect()
+        self.record_frame(
+            FrameSpec {
+                f,
+                substeps: Substeps::Fixed { substeps, dt: 0.0 },
+                batch: None,
+                snapshot: false,
+                followed: false,
+            },
+            None,
+        )?;
+        self.collect(None)
     }
 
     /// Records only `recorded` substeps in the next submitted frame (tests: a frame that
@@ -205,7 +219,11 @@ impl ResidentGpu {
         }
     }
 
-    fn record_frame(&mut self, spec: FrameSpec) -> Result<(), GpuError> {
+    fn record_frame(
+        &mut self,
+        spec: FrameSpec,
+        follower: Option<&mut (dyn FrameFollower + '_)>,
+    ) -> Result<(), GpuError> {
         let emitted = spec.batch.map_or(0, |(p, _)| p.count);
         let (base, slots) = (self.count, self.count + emitted);
         let slot = self.free_events_slot();
@@ -228,6 +246,7 @@ impl ResidentGpu {
                 frame_groups[SURFACE_TICK_ARGS] = 1;
                 frame_groups[SURFACE_FOLD_ARGS] = self.surfaces.as_ref().map_or(0, |s| s.fold_groups());
                 frame_groups[EMIT_ARGS] = GpuEmitter::workgroups(emitted);
+                frame_groups[FOLLOW_ARGS] = follower.as_ref().map_or(0, |f| f.workgroups(slots));
                 self.solver.record_planned_frame(&mut encoder, frame_dt, emitted_speed, recorded, frame_groups)?;
                 true
             }
@@ -286,6 +305,10 @@ impl ResidentGpu {
         let read = ctx.begin_read(&ranges);
         self.in_flight.push_back(InFlight { spec, emitted, slot, guess, read });
         self.count = slots;
+        if let (Some(follower), Some(particles)) = (follower, self.particles()) {
+            let gate = args.as_ref().map(|args| FrameGate { args, offset: frame_args_offset(FOLLOW_ARGS) });
+            follower.follow(&particles, spec.f, gate)?;
+        }
         Ok(())
     }
 
@@ -323,10 +346,19 @@ impl ResidentGpu {
 
     /// Takes the oldest frame in flight's status and events (blocking only while the device
     /// is still at work on it). A frame the GPU skipped for want of recorded substeps is
-    /// replayed here with as many as it needs, with the frames after it, and waited for.
-    pub fn collect(&mut self) -> Result<GpuFrame, GpuError> {
+    /// replayed here with as many as it needs, with the frames after it, and waited for —
+    /// followed by `follower` again, which must be the follower they were submitted with
+    /// (or none, as they were).
+    pub fn collect(&mut self, mut follower: Option<&mut (dyn FrameFollower + '_)>) -> Result<GpuFrame, GpuError> {
+        if let Some(frame) = self.in_flight.iter().find(|i| i.spec.followed != follower.is_some()) {
+            let how = if frame.spec.followed { "with" } else { "without" };
+            return Err(GpuError::Step(format!(
+                "frame {} was submitted {how} a follower: collect it so",
+                frame.spec.f
+            )));
+        }
         for _ in 0..=MAX_REPLAYS {
-            if let Some(frame) = self.collect_once()? {
+            if let Some(frame) = self.collect_once(follower.as_deref_mut())? {
                 return Ok(frame);
             }
         }
@@ -334,7 +366,7 @@ impl ResidentGpu {
     }
 
     /// [`Self::collect`] once: `None` when the frame was skipped and has been resubmitted.
-    fn collect_once(&mut self) -> Result<Option<GpuFrame>, GpuError> {
+    fn collect_once(&mut self, follower: Option<&mut (dyn FrameFollower + '_)>) -> Result<Option<GpuFrame>, GpuError> {
         let Some(InFlight { spec, emitted, slot, guess, read }) = self.in_flight.pop_front() else {
             return Err(GpuError::Step("no frame in flight to collect".into()));
         };
@@ -351,7 +383,7 @@ impl ResidentGpu {
                     let reference = self.solver.reference_substeps().unwrap_or(needed);
                     let recorded = substeps_to_record(needed, reference, 0);
                     let again = Substeps::Planned { frame_dt, emitted_speed, recorded, reduce_first: false };
-                    self.replay(FrameSpec { substeps: again, ..spec }, status_words[STATUS_PLANNED_SPEED])?;
+                    self.replay(FrameSpec { substeps: again, ..spec }, status_words[STATUS_PLANNED_SPEED], follower)?;
                     return Ok(None);
                 }
             },
@@ -389,8 +421,14 @@ impl ResidentGpu {
 
     /// Replays the skipped frame `first` (planned for the signal speed of f32 bits `speed`)
     /// and every frame submitted after it, which the sticky skip stopped too: none of them
-    /// moved, emitted or landed anything, so the device holds the state before `first`.
-    fn replay(&mut self, first: FrameSpec, speed: u32) -> Result<(), GpuError> {
+    /// moved, emitted or landed anything — nor did `follower`'s gated work after them — so
+    /// the device holds the state before `first`.
+    fn replay(
+        &mut self,
+        first: FrameSpec,
+        speed: u32,
+        mut follower: Option<&mut (dyn FrameFollower + '_)>,
+    ) -> Result<(), GpuError> {
         let ctx = self.solver.context().clone();
         let later: Vec<InFlight> = self.in_flight.drain(..).collect();
         let mut specs = vec![first];
@@ -402,7 +440,7 @@ impl ResidentGpu {
         self.replays += 1;
         self.count = self.live;
         for spec in specs {
-            self.record_frame(spec)?;
+            self.record_frame(spec, follower.as_deref_mut())?;
         }
         Ok(())
     }
