@@ -130,4 +130,10 @@ fn main() {
     for (name, v) in [("wall ms", &wall), ("host ms in the simulation calls", &host)] {
         println!("| {name} | {:.1} | {:.1} | {:.1} | {:.2}× |", v[0], v[1], v[2], v[0] / v[2]);
     }
+    let frames = MODES.len() * updates * per_update;
+    println!(
+        "read-backs {}, staging buffers made {} (pooled), for {frames} frames",
+        ctx.reads(),
+        ctx.staging_buffers_made()
+    );
 }

@@ -113,6 +113,8 @@ pub struct GpuContext {
     reads: std::sync::atomic::AtomicU64,
     /// Read-backs that found the device still busy and blocked the host ([`Self::blocked`]).
     blocked: std::sync::atomic::AtomicU64,
+    /// Staging buffers of finished read-backs, for the next ones (`read`'s module notes).
+    staging: read::StagingPool,
 }
 
 impl GpuContext {
@@ -142,7 +144,15 @@ impl GpuContext {
     pub fn from_device(device: wgpu::Device, queue: wgpu::Queue, info: &wgpu::AdapterInfo) -> Self {
         let software = info.device_type == wgpu::DeviceType::Cpu;
         let adapter = format!("{} ({:?})", info.name, info.backend);
-        Self { device, queue, adapter, software, reads: Default::default(), blocked: Default::default() }
+        Self {
+            device,
+            queue,
+            adapter,
+            software,
+            reads: Default::default(),
+            blocked: Default::default(),
+            staging: Default::default(),
+        }
     }
 }
 
