@@ -239,6 +239,23 @@ impl GpuSolver {
     /// planned, as many as it was told were recorded, each run from its indirect arguments.
     pub fn record_planned_substeps(&self, encoder: &mut wgpu::CommandEncoder) -> Result<(), GpuError> {
         let Some(planner) = self.planner.as_ref() else { return Err(GpuError::Step("no frame planned".into())) };
+        if self.p2g_method == super::P2gMethod::Scatter {
+            // Every substep in one compute pass (WebGPU orders a dispatch's storage writes
+            // before the next dispatch's reads within a pass): one pass a frame instead of
+            // three a substep, most of them empty headroom. Later substeps find the grid
+            // cleared by the grid update before them.
+            encoder.clear_buffer(&self.grid, 0, None);
+            let mut pass =
+                encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
+            for i in 0..planner.recorded {
+                for (k, c) in [(&self.p2g, 0), (&self.grid_update, 1), (&self.g2p, 0)] {
+                    pass.set_pipeline(&k.pipeline);
+                    pass.set_bind_group(0, &k.bind_group, &[]);
+                    pass.dispatch_workgroups_indirect(&planner.args, substep_args_offset(i, c));
+                }
+            }
+            return Ok(());
+        }
         for i in 0..planner.recorded {
             self.record_indirect_substep(encoder, &planner.args, i);
         }
@@ -288,25 +305,15 @@ impl GpuSolver {
         q.write_buffer(&self.status, 4 * STATUS_SKIPPED as u64, bytemuck::bytes_of(&0u32));
     }
 
-    /// Records substep `i` of a planned frame from `args`: P2G, grid update, G2P.
+    /// Records substep `i` of a planned frame from `args` with the gather P2G (its bin counts
+    /// are cleared between substeps, outside a pass): binning, P2G, grid update, G2P.
     fn record_indirect_substep(&self, encoder: &mut wgpu::CommandEncoder, args: &wgpu::Buffer, i: u32) {
         let at = |c: u64| substep_args_offset(i, c);
-        match self.p2g_method {
-            super::P2gMethod::Scatter => {
-                // Later substeps find the grid cleared by the grid update before them.
-                if i == 0 {
-                    encoder.clear_buffer(&self.grid, 0, None);
-                }
-                dispatch_indirect(encoder, &self.p2g, args, at(0));
-            }
-            super::P2gMethod::Gather => {
-                encoder.clear_buffer(&self.counts, 0, None);
-                dispatch_indirect(encoder, &self.bin_count, args, at(0));
-                dispatch_indirect(encoder, &self.bin_scan, args, at(2));
-                dispatch_indirect(encoder, &self.bin_place, args, at(0));
-                dispatch_indirect(encoder, &self.p2g_gather, args, at(3));
-            }
-        }
+        encoder.clear_buffer(&self.counts, 0, None);
+        dispatch_indirect(encoder, &self.bin_count, args, at(0));
+        dispatch_indirect(encoder, &self.bin_scan, args, at(2));
+        dispatch_indirect(encoder, &self.bin_place, args, at(0));
+        dispatch_indirect(encoder, &self.p2g_gather, args, at(3));
         dispatch_indirect(encoder, &self.grid_update, args, at(1));
         dispatch_indirect(encoder, &self.g2p, args, at(0));
     }
