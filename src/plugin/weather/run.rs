@@ -421,7 +421,11 @@ impl WeatherRun {
             if let Some(slots) = self.sim.gpu_collided_particles() {
                 r.step_collided(&slots, t)?;
             }
-            self.sim.redraw_collided_on_gpu();
+            if !self.sim.step_in_flight() {
+                // Drawn from the slots' bases and deltas as they are: once the chain is
+                // collected, not once per frame of it.
+                self.sim.redraw_collided_on_gpu();
+            }
         }
         #[cfg(feature = "gpu")]
         if self.gpu_draw {
