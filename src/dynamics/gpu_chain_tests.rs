@@ -4,16 +4,15 @@
 //! the follower steps the frame's slots (a bound on its particles) from the same positions,
 //! and a frame the GPU skips steps nothing until it is replayed.
 
-use glam::{Quat, Vec3};
+use glam::Vec3;
 
 use super::gpu_recurrence::tests::random_dynamics;
 use super::{BakedPlayback, DynamicsConfig, GpuRecurrence};
 use crate::effects::builtin_preset;
 use crate::effects::compose::FrameComposer;
 use crate::effects::look::Look;
-use crate::effects::simulation::{FrameOutcome, MOTION_WORDS, REFINE_WORDS, SimulationSetup, WeatherSimulation};
-use crate::mesh::{CollisionMesh, box_mesh};
-use crate::scene::frame::SimFrame;
+use crate::effects::simulation::gpu_chain_tests::onto_a_box_on_gpu;
+use crate::effects::simulation::{FrameOutcome, MOTION_WORDS, REFINE_WORDS};
 
 /// How the frames and the recurrence are stepped.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -48,13 +47,8 @@ fn run(stepping: Stepping, frames: u32, pass: Option<usize>) -> Option<Run> {
     preset.emitter.rate = crate::effects::preset::EmissionRate::PerBatch(200);
     preset.emitter.region.min = Vec3::new(0.2, 0.09, 0.2);
     preset.emitter.region.max = Vec3::new(0.8, 0.12, 0.8);
-    let frame = SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::ZERO).expect("frame");
-    let mesh = box_mesh(Vec3::new(0.5, 0.04, 0.5), Vec3::new(0.15, 0.04, 0.1), Quat::IDENTITY);
-    let mesh = CollisionMesh::new(mesh).expect("mesh");
-    let setup = SimulationSetup { preset: &preset, frame, stationary: &[], mesh: Some(mesh), footprint: None, seed: 5 };
-    let mut sim = WeatherSimulation::new(setup).expect("setup");
-    sim.use_gpu(ctx.clone()).expect("gpu");
-    sim.set_reads_moving(false);
+    let mut sim = onto_a_box_on_gpu(&ctx, &preset);
+    let frame = *sim.sim_frame();
     let dynamics = random_dynamics(DynamicsConfig::default(), 23);
     let look = Look::new(&preset, frame, sim.volume().clone(), 5);
     let composer = FrameComposer::new(look.clone(), None);

@@ -35,7 +35,7 @@ mod cpu_step;
 #[cfg(feature = "gpu")]
 mod gpu;
 #[cfg(all(test, feature = "gpu"))]
-mod gpu_chain_tests;
+pub(crate) mod gpu_chain_tests;
 #[cfg(feature = "gpu")]
 mod gpu_collided;
 #[cfg(feature = "gpu")]

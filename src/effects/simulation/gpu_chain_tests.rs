@@ -19,10 +19,19 @@ fn weather(ctx: &std::sync::Arc<crate::sim::gpu::GpuContext>, name: &str) -> Wea
     preset.emitter.rate = crate::effects::preset::EmissionRate::PerBatch(300);
     preset.emitter.region.min = Vec3::new(0.2, 0.12, 0.2);
     preset.emitter.region.max = Vec3::new(0.8, 0.16, 0.8);
+    onto_a_box_on_gpu(ctx, &preset)
+}
+
+/// `preset` in the unit box over the ground, onto a box mesh in its middle, on `ctx`'s GPU,
+/// the moving particles not read back (seed 5).
+pub(crate) fn onto_a_box_on_gpu(
+    ctx: &std::sync::Arc<crate::sim::gpu::GpuContext>,
+    preset: &EffectPreset,
+) -> WeatherSimulation {
     let frame = SimFrame::from_parts(Quat::IDENTITY, Vec3::ZERO, 1.0, Vec3::ZERO).expect("frame");
     let mesh = box_mesh(Vec3::new(0.5, 0.04, 0.5), Vec3::new(0.15, 0.04, 0.1), Quat::IDENTITY);
     let mesh = CollisionMesh::new(mesh).expect("mesh");
-    let setup = SimulationSetup { preset: &preset, frame, stationary: &[], mesh: Some(mesh), footprint: None, seed: 5 };
+    let setup = SimulationSetup { preset, frame, stationary: &[], mesh: Some(mesh), footprint: None, seed: 5 };
     let mut sim = WeatherSimulation::new(setup).expect("setup");
     sim.use_gpu(ctx.clone()).expect("gpu");
     sim.set_reads_moving(false);
