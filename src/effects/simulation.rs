@@ -501,9 +501,7 @@ impl WeatherSimulation {
         }
         #[cfg(feature = "gpu")]
         if self.gpu.is_some() {
-            let emitted = self.submit_on_gpu(None)?;
-            self.in_flight.push_back(InFlightStep::Gpu { emitted });
-            return Ok(());
+            return self.submit_on_gpu(None);
         }
         let outcome = self.step_on_cpu()?;
         self.in_flight.push_back(InFlightStep::Done(Box::new(outcome)));

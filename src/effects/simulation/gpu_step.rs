@@ -25,9 +25,7 @@ impl WeatherSimulation {
         if self.gpu.is_none() {
             return Err(SimulationError::Sequence("a frame follower needs the frames on the GPU"));
         }
-        let emitted = self.submit_on_gpu(Some(follower))?;
-        self.in_flight.push_back(InFlightStep::Gpu { emitted });
-        Ok(())
+        self.submit_on_gpu(Some(follower))
     }
 
     /// [`collect_step`](Self::collect_step) of a frame begun by
@@ -54,11 +52,11 @@ impl WeatherSimulation {
     }
 
     /// Plans the next frame's batch, emits it on the GPU and submits the frame's kernels
-    /// (then `follower`'s); returns how many particles it emitted.
+    /// (then `follower`'s), in flight until collected.
     pub(super) fn submit_on_gpu(
         &mut self,
         follower: Option<&mut (dyn FrameFollower + '_)>,
-    ) -> Result<usize, SimulationError> {
+    ) -> Result<(), SimulationError> {
         let f = self.next_submitted_frame();
         let ahead = !self.in_flight.is_empty();
         let plan = self.emitter.plan_batch(f).filter(|p| p.count > 0);
@@ -80,7 +78,8 @@ impl WeatherSimulation {
             self.gpu_look = None;
         }
         gpu.submit(f, self.preset.frame_dt, plan.as_ref(), emitted_speed, snapshot, follower)?;
-        Ok(emitted)
+        self.in_flight.push_back(InFlightStep::Gpu { emitted });
+        Ok(())
     }
 
     /// The index of the next frame [`WeatherSimulation::submit_step`] begins.
