@@ -78,9 +78,10 @@ impl WeatherSimulation {
     }
 
     /// The GPU twin of `end_wetness_frame`: the kernels have dried the grid; every
-    /// [`super::WETNESS_SNAPSHOT_INTERVAL`] frames and on the last it is read back for the record —
-    /// `snapshot`, read with the frame's status, as the frame left it. A grid that stays on the CPU (too large for the device) is deposited from the frame's
-    /// `freezes` here and ends its frame as on the CPU.
+    /// [`super::WETNESS_SNAPSHOT_INTERVAL`] frames and on the last it is read back for the
+    /// record — `snapshot`, read with the frame's status, as the frame left it. A grid that
+    /// stays on the CPU (too large for the device) is deposited from the frame's `freezes`
+    /// here and ends its frame as on the CPU.
     pub(super) fn end_wetness_frame_on_gpu(
         &mut self,
         f: u32,
